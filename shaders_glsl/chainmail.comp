@@ -1,0 +1,109 @@
+#version 460
+// One pass of the parallel, inverted ChainMail rule (stage 2). Reads image `src` (the previous
+// pass) and writes image `dst`; the images swap after each pass with a barrier (chainmail.rs).
+//
+// An element that is not pinned and has a neighbour that moved in the previous pass (pinned
+// neighbours count as just moved) intersects the boxes all six neighbours allow, clamps into
+// that box per axis, and on an empty axis takes the bound farther from rest. Corrections of at
+// most eps * h are dropped: the element keeps its old texel bit for bit and does not count.
+#include "common.glsl"
+#include "chainmail_state.glsl"
+
+layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+
+layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
+layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
+layout(set = 0, binding = 2, rgba32f) uniform readonly image3D coeff;
+layout(set = 0, binding = 3, std430) coherent buffer State { ChainMailState s; };
+
+layout(push_constant) uniform Push {
+    ivec4 dims;   // xyz = grid dims
+    vec4 h;       // xyz = rest spacing, w = eps (relative to h)
+} pc;
+
+shared uint g_moved;
+shared uint g_min[3];
+shared uint g_max[3];
+
+void main() {
+    if (gl_LocalInvocationIndex == 0) {
+        g_moved = 0;
+        g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
+        g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
+    }
+    barrier();
+
+    uint pass = s.pass;
+    uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
+    uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);
+    uvec3 eu = rmin + gl_GlobalInvocationID;
+    bool inside = all(lessThan(eu, rmax));
+    bool moved = false;
+    if (inside) {
+        ivec3 e = ivec3(eu);
+        vec4 old = imageLoad(src, e);
+        uint flags = floatBitsToUint(old.w);
+        vec4 outv = old;
+        if ((flags & PINNED_BIT) == 0u) {
+            vec4 n_tex[6];
+            bool awake = false;
+            for (int k = 0; k < 6; k++) {
+                ivec3 n = e + (((k & 1) == 0) ? -AXIS_STEP[k >> 1] : AXIS_STEP[k >> 1]);
+                bool exists = all(greaterThanEqual(n, ivec3(0))) && all(lessThan(n, pc.dims.xyz));
+                n_tex[k] = exists ? imageLoad(src, n) : vec4(0.0, 0.0, 0.0, uintBitsToFloat(0xffffffffu));
+                uint nf = floatBitsToUint(n_tex[k].w);
+                if (exists) {
+                    uint np = nf & PASS_MASK;
+                    awake = awake || ((nf & PINNED_BIT) != 0u) || (np != 0u && np + 1u == pass);
+                }
+            }
+            if (awake) {
+                vec3 ce = imageLoad(coeff, e).xyz;
+                vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
+                vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
+                for (int k = 0; k < 6; k++) {
+                    int axis = k >> 1;
+                    int dir = ((k & 1) == 0) ? -1 : 1;
+                    ivec3 n = e + dir * AXIS_STEP[axis];
+                    if (any(lessThan(n, ivec3(0))) || any(greaterThanEqual(n, pc.dims.xyz))) continue;
+                    vec3 link = link_coefficients(ce, imageLoad(coeff, n).xyz);
+                    for (int c = 0; c < 3; c++) {
+                        vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
+                        precise float l = n_tex[k][c] + b.x;
+                        precise float u = n_tex[k][c] + b.y;
+                        lo[c] = max(lo[c], l);
+                        hi[c] = min(hi[c], u);
+                    }
+                }
+                vec3 d = old.xyz;
+                vec3 nd;
+                for (int c = 0; c < 3; c++) {
+                    if (lo[c] <= hi[c]) {
+                        nd[c] = min(max(d[c], lo[c]), hi[c]);
+                    } else {
+                        nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];
+                    }
+                }
+                precise vec3 delta = abs(nd - d);
+                precise vec3 tol = pc.h.w * pc.h.xyz;
+                if (any(greaterThan(delta, tol))) {
+                    moved = true;
+                    outv = vec4(nd, uintBitsToFloat((flags & PINNED_BIT) | (pass & PASS_MASK)));
+                }
+            }
+        }
+        imageStore(dst, e, outv);
+    }
+
+    if (moved) {
+        atomicAdd(g_moved, 1u);
+        atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
+        atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
+    }
+    barrier();
+    if (gl_LocalInvocationIndex == 0 && g_moved > 0u) {
+        atomicAdd(s.moved, g_moved);
+        atomicMin(s.bbox_min_x, g_min[0]); atomicMin(s.bbox_min_y, g_min[1]); atomicMin(s.bbox_min_z, g_min[2]);
+        atomicMax(s.bbox_max_x, g_max[0]); atomicMax(s.bbox_max_y, g_max[1]); atomicMax(s.bbox_max_z, g_max[2]);
+    }
+}

@@ -1,0 +1,51 @@
+#version 460
+// The one-thread step after each ChainMail pass: logs the pass's moved count, grows the active
+// region (union of all regions so far, grown by one element) and writes the next pass's
+// vkCmdDispatchIndirect arguments. When nothing moved, or the pass cap is reached, the next
+// pass gets zero groups. The host reads this state once per batch of passes, never per pass.
+#include "chainmail_state.glsl"
+
+layout(local_size_x = 1) in;
+
+layout(set = 0, binding = 0, std430) coherent buffer State { ChainMailState s; };
+layout(set = 0, binding = 1, std430) buffer MovedLog { uint moved_log[]; };
+
+layout(push_constant) uniform Push {
+    uvec4 dims;        // xyz = grid dims
+    uvec4 local_size;  // xyz = the ChainMail pass's workgroup size
+} pc;
+
+void main() {
+    bool ran = s.dispatch_x > 0u && s.dispatch_y > 0u && s.dispatch_z > 0u;
+    if (ran) {
+        uint moved = s.moved;
+        if (s.passes_run < s.log_capacity) {
+            moved_log[s.passes_run] = moved;
+        }
+        s.passes_run += 1u;
+        s.moved_total += moved;
+        s.last_moved = moved;
+        s.pass += 1u;
+        if (moved == 0u) {
+            s.converged = 1u;
+        } else {
+            uvec3 bmin = uvec3(s.bbox_min_x, s.bbox_min_y, s.bbox_min_z);
+            uvec3 bmax = uvec3(s.bbox_max_x, s.bbox_max_y, s.bbox_max_z) + 1u;
+            uvec3 gmin = uvec3(max(ivec3(bmin) - 1, ivec3(0)));
+            uvec3 gmax = min(bmax + 1u, pc.dims.xyz);
+            uvec3 rmin = min(uvec3(s.region_min_x, s.region_min_y, s.region_min_z), gmin);
+            uvec3 rmax = max(uvec3(s.region_max_x, s.region_max_y, s.region_max_z), gmax);
+            s.region_min_x = rmin.x; s.region_min_y = rmin.y; s.region_min_z = rmin.z;
+            s.region_max_x = rmax.x; s.region_max_y = rmax.y; s.region_max_z = rmax.z;
+        }
+    }
+    uvec3 ext = uvec3(s.region_max_x - s.region_min_x, s.region_max_y - s.region_min_y, s.region_max_z - s.region_min_z);
+    uvec3 groups = (ext + pc.local_size.xyz - 1u) / pc.local_size.xyz;
+    if (s.converged != 0u || s.passes_run >= s.max_passes) {
+        groups = uvec3(0u);
+    }
+    s.dispatch_x = groups.x; s.dispatch_y = groups.y; s.dispatch_z = groups.z;
+    s.moved = 0u;
+    s.bbox_min_x = 0xffffffffu; s.bbox_min_y = 0xffffffffu; s.bbox_min_z = 0xffffffffu;
+    s.bbox_max_x = 0u; s.bbox_max_y = 0u; s.bbox_max_z = 0u;
+}

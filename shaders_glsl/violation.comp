@@ -1,0 +1,62 @@
+#version 460
+// Link-constraint check: the largest violation of any link's box, in units of the link's rest
+// spacing, the number of links violated by more than `tol`, and the number of non-finite texels.
+// Each link is checked once, from its lower element (+x, +y, +z neighbours).
+#include "common.glsl"
+
+layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+
+layout(set = 0, binding = 0, rgba32f) uniform readonly image3D grid;
+layout(set = 0, binding = 1, rgba32f) uniform readonly image3D coeff;
+layout(set = 0, binding = 2, std430) buffer Result {
+    uint max_violation_bits;   // float bits of the largest violation (non-negative, so uint order works)
+    uint violated_links;
+    uint non_finite;
+    uint _pad;
+} r;
+
+layout(push_constant) uniform Push {
+    ivec4 dims;   // xyz = grid dims
+    vec4 h;       // xyz = rest spacing, w = tolerance in units of h
+} pc;
+
+shared uint g_max;
+shared uint g_count;
+shared uint g_nan;
+
+void main() {
+    if (gl_LocalInvocationIndex == 0) { g_max = 0u; g_count = 0u; g_nan = 0u; }
+    barrier();
+    ivec3 e = ivec3(gl_GlobalInvocationID);
+    if (all(lessThan(e, pc.dims.xyz))) {
+        vec4 te = imageLoad(grid, e);
+        if (any(isnan(te.xyz)) || any(isinf(te.xyz))) {
+            atomicAdd(g_nan, 1u);
+        } else {
+            vec3 ce = imageLoad(coeff, e).xyz;
+            for (int axis = 0; axis < 3; axis++) {
+                ivec3 n = e + AXIS_STEP[axis];
+                if (n[axis] >= pc.dims[axis]) continue;
+                vec4 tn = imageLoad(grid, n);
+                vec3 link = link_coefficients(ce, imageLoad(coeff, n).xyz);
+                float worst = 0.0;
+                for (int c = 0; c < 3; c++) {
+                    vec2 b = allowed_offset(link, axis, 1, c, pc.h[axis]);
+                    precise float off = te[c] - tn[c];
+                    worst = max(worst, max(b.x - off, off - b.y));
+                }
+                precise float v = worst / pc.h[axis];
+                if (!(isnan(v) || isinf(v))) {
+                    atomicMax(g_max, floatBitsToUint(max(v, 0.0)));
+                    if (v > pc.h.w) atomicAdd(g_count, 1u);
+                }
+            }
+        }
+    }
+    barrier();
+    if (gl_LocalInvocationIndex == 0) {
+        if (g_max > 0u) atomicMax(r.max_violation_bits, g_max);
+        if (g_count > 0u) atomicAdd(r.violated_links, g_count);
+        if (g_nan > 0u) atomicAdd(r.non_finite, g_nan);
+    }
+}

@@ -1,0 +1,177 @@
+//! The `vkdeform` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use vkdeform::engine::{Engine, FrameReport, FrameStatus};
+use vkdeform::scene::Scene;
+use vkdeform::vk::{self, Context, ContextOptions};
+
+#[derive(Parser)]
+#[command(name = "vkdeform", version, about = "Direct GPU volume deformation (3D ChainMail) in Vulkan")]
+struct Cli {
+    /// Device to use: its index in `vkdeform info` or part of its name.
+    #[arg(long, global = true)]
+    device: Option<String>,
+    /// Enable the Khronos validation layer with synchronization validation (also VKDEFORM_VALIDATION=1).
+    #[arg(long, global = true)]
+    validation: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List devices, the features and limits vkdeform relies on, and what is missing.
+    Info {
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run a scene's interactions: manipulation and ChainMail, frame by frame.
+    Run {
+        /// Scene file (TOML).
+        scene: PathBuf,
+        /// Write grid.json, forward.f32 and coeff.f32 into this directory.
+        #[arg(long)]
+        export: Option<PathBuf>,
+        /// Also run the CPU reference and report the largest GPU/CPU difference per frame.
+        #[arg(long)]
+        verify: bool,
+        /// Print the frame reports as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn options(cli: &Cli) -> ContextOptions {
+    ContextOptions {
+        validation: cli.validation || vk::validation_from_env(),
+        device: cli.device.clone(),
+        ..ContextOptions::default()
+    }
+}
+
+fn info(cli: &Cli, json: bool) -> anyhow::Result<()> {
+    let devices = vk::list_devices(options(cli).validation)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&devices)?);
+        return Ok(());
+    }
+    for d in &devices {
+        println!(
+            "device {}: {} ({}, {} {}, Vulkan {})",
+            d.index, d.name, d.device_type, d.driver_name, d.driver_info, d.api_version
+        );
+        println!("  maxImageDimension3D      {}", d.max_image_dimension_3d);
+        println!("  maxStorageBufferRange    {} MiB", d.max_storage_buffer_range >> 20);
+        println!("  maxMemoryAllocationSize  {} MiB", d.max_memory_allocation_size >> 20);
+        println!("  device-local heap        {} MiB", d.device_local_bytes >> 20);
+        println!("  maxComputeWorkGroupCount {:?}", d.max_compute_work_group_count);
+        println!("  subgroup size            {}", d.subgroup_size);
+        println!(
+            "  timestamps               {} valid bits, {} ns per tick",
+            d.timestamp_valid_bits, d.timestamp_period_ns
+        );
+        println!("  synchronization2         {}", yes(d.synchronization2));
+        println!("  RGBA32F storage images   {}", yes(d.rgba32f_storage));
+        println!("  RGBA32F linear filtering {}", yes(d.rgba32f_linear_filter));
+        println!("  RGBA16F storage images   {}", yes(d.rgba16f_storage));
+        println!("  sparseResidencyImage3D   {}", yes(d.sparse_residency_image_3d));
+        let missing = d.missing();
+        if missing.is_empty() {
+            println!("  required: all present");
+        } else {
+            println!("  required but MISSING: {}", missing.join("; "));
+        }
+        for m in d.optional_missing() {
+            println!("  optional, missing: {m}");
+        }
+    }
+    Ok(())
+}
+
+fn yes(b: bool) -> &'static str {
+    if b {
+        "yes"
+    } else {
+        "no"
+    }
+}
+
+fn print_frame(f: &FrameReport) {
+    let status = match f.status {
+        FrameStatus::Equilibrium => "equilibrium".to_string(),
+        FrameStatus::StuckWithViolations => format!("stuck: {} links still violated", f.violation.violated_links),
+        FrameStatus::PassCap => {
+            format!("NOT converged: pass cap reached, {} elements still moving", f.chainmail.last_moved)
+        }
+    };
+    println!(
+        "frame {}: grab at {:?} move {:?}: {} passes in {} batches, {} moves, {status}; max link violation {:.3e} h; chainmail {:.2} ms GPU",
+        f.index, f.at, f.mv, f.chainmail.passes, f.batches, f.chainmail.moved_total, f.violation.max_violation_h, f.chainmail_gpu_ms
+    );
+    if let Some(v) = &f.verification {
+        println!(
+            "  verify: CPU reference {} passes in {:.2} ms, GPU {} passes; largest difference {:.3e} h",
+            v.cpu_passes, v.cpu_ms, v.gpu_passes, v.max_diff_h
+        );
+    }
+}
+
+fn run(cli: &Cli, scene_path: &PathBuf, export: Option<&PathBuf>, verify: bool, json: bool) -> anyhow::Result<()> {
+    let scene = Scene::load(scene_path)?;
+    scene.validate()?;
+    let ctx = Context::new(&options(cli))?;
+    println!("device: {} ({})", ctx.info().name, ctx.info().driver_info);
+    let mut engine = Engine::new(ctx.clone(), scene, verify)?;
+    let g = engine.geometry;
+    println!(
+        "grid {}x{}x{} over box {:?}, h = {:?}; tissue: {} unmatched elements",
+        g.dims.x,
+        g.dims.y,
+        g.dims.z,
+        g.model_box.extent.to_array(),
+        g.spacing().to_array(),
+        engine.tissue.unmatched
+    );
+    let frames = engine.run_scene()?;
+    for f in &frames {
+        print_frame(f);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&frames)?);
+    }
+    if let Some(dir) = export {
+        let written = vkdeform::export::export(dir, &engine, &frames)?;
+        for p in written {
+            println!("wrote {}", p.display());
+        }
+    }
+    if ctx.validation_enabled() {
+        let n = ctx.validation_messages().len();
+        println!("validation messages: {n}");
+        if n > 0 {
+            anyhow::bail!("{n} validation messages (see stderr)");
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Info { json } => info(&cli, *json),
+        Command::Run { scene, export, verify, json } => run(&cli, scene, export.as_ref(), *verify, *json),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            let user = e.downcast_ref::<vkdeform::Error>().map(|e| e.is_user_input()).unwrap_or(false);
+            ExitCode::from(if user { 2 } else { 1 })
+        }
+    }
+}

@@ -1,0 +1,75 @@
+//! Link-constraint violations of a displacement field (the CPU twin of `violation.comp`).
+
+use glam::UVec3;
+use serde::Serialize;
+
+use crate::grid::{Coefficients, DisplacementField};
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct ViolationReport {
+    /// Largest violation of any link's box, in units of that link's rest spacing.
+    pub max_violation_h: f32,
+    /// Links violated by more than the tolerance.
+    pub violated_links: u32,
+    /// Elements with a NaN or infinite displacement.
+    pub non_finite: u32,
+}
+
+/// Checks every link once (from its lower element); `tol_h` is in units of h.
+pub fn violations(field: &DisplacementField, coeff: &[Coefficients], tol_h: f32) -> ViolationReport {
+    let g = field.geometry;
+    let h = g.spacing();
+    let mut r = ViolationReport::default();
+    for idx in 0..g.len() {
+        let e = g.coord(idx);
+        let de = field.displacement(idx);
+        if !de.is_finite() {
+            r.non_finite += 1;
+            continue;
+        }
+        for axis in 0..3 {
+            let mut n = e;
+            n[axis] += 1;
+            if n[axis] >= g.dims[axis] {
+                continue;
+            }
+            let ni = g.index(n);
+            let dn = field.displacement(ni);
+            let link = Coefficients::link(&coeff[idx], &coeff[ni]);
+            let mut worst = 0.0f32;
+            for c in 0..3 {
+                let (lo, hi) = link.allowed_offset(axis, 1, c, h[axis]);
+                let off = de[c] - dn[c];
+                worst = worst.max((lo - off).max(off - hi));
+            }
+            let v = worst / h[axis];
+            if v.is_finite() {
+                r.max_violation_h = r.max_violation_h.max(v.max(0.0));
+                if v > tol_h {
+                    r.violated_links += 1;
+                }
+            }
+        }
+    }
+    r
+}
+
+/// Per-element largest violation over its six links (for locating problems), in units of h.
+pub fn element_violation(field: &DisplacementField, coeff: &[Coefficients], e: UVec3) -> f32 {
+    let g = field.geometry;
+    let h = g.spacing();
+    let idx = g.index(e);
+    let de = field.displacement(idx);
+    let mut worst = 0.0f32;
+    for (axis, dir, n) in g.neighbours(e) {
+        let ni = g.index(n);
+        let dn = field.displacement(ni);
+        let link = Coefficients::link(&coeff[idx], &coeff[ni]);
+        for c in 0..3 {
+            let (lo, hi) = link.allowed_offset(axis, dir, c, h[axis]);
+            let off = de[c] - dn[c];
+            worst = worst.max(((lo - off).max(off - hi)) / h[axis]);
+        }
+    }
+    worst
+}

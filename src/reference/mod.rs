@@ -1,0 +1,18 @@
+//! CPU references, plain Rust without Vulkan. Every GPU kernel is checked against one of these.
+//!
+//! - [`parallel`]: the GPU's parallel inverted ChainMail rule, pass for pass.
+//! - [`gibson`]: Gibson's sequential ChainMail (sponsor-only box, FIFO list, fixed order).
+//! - [`ldf`]: largest-displacement-first sequential ChainMail (Schill), a per-axis Dijkstra.
+//! - [`closed_form`]: the exact equilibrium of one grab in homogeneous material.
+//! - [`constraints`]: link-constraint violations of a field.
+//! - [`tissue`]: the box filter behind the tissue coefficients.
+
+pub mod closed_form;
+pub mod constraints;
+pub mod gibson;
+pub mod ldf;
+pub mod parallel;
+pub mod tissue;
+
+pub use constraints::{violations, ViolationReport};
+pub use parallel::{parallel_chainmail, ChainMailReport, ChainMailSettings};

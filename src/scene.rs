@@ -1,0 +1,336 @@
+//! Scene files (TOML): the volume, the grid, the deformation transfer function (materials),
+//! the interactions and the pipeline settings. Every key is checked; a bad one is refused with
+//! an error that names it.
+
+use std::path::{Path, PathBuf};
+
+use glam::{DVec3, UVec3, Vec3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::grid::coefficients::validate_materials;
+use crate::grid::{GridGeometry, Material, ModelBox};
+use crate::reference::ChainMailSettings;
+use crate::vk::DeviceInfo;
+use crate::volume::raw::{Endian, VoxelType};
+use crate::volume::{phantom, raw, Volume};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    pub volume: VolumeSpec,
+    pub grid: GridSpec,
+    #[serde(default, rename = "material")]
+    pub materials: Vec<Material>,
+    #[serde(default, rename = "interaction")]
+    pub interactions: Vec<Interaction>,
+    #[serde(default)]
+    pub pipeline: PipelineSpec,
+    /// The scene file's directory; relative volume paths resolve against it.
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VolumeSpec {
+    /// `phantom:NAME` or a file path.
+    pub source: String,
+    /// Phantom size in voxels.
+    #[serde(default)]
+    pub size: Option<[u32; 3]>,
+    /// Voxel size in millimetres (phantoms default to 1 mm; raw files need it).
+    #[serde(default)]
+    pub spacing: Option<[f64; 3]>,
+    /// Raw files: voxel counts.
+    #[serde(default)]
+    pub dims: Option<[u32; 3]>,
+    /// Raw files: u8, u16, i16 or f32.
+    #[serde(default, rename = "type")]
+    pub voxel_type: Option<VoxelType>,
+    /// Raw files: little (default) or big.
+    #[serde(default)]
+    pub endian: Option<Endian>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridSpec {
+    pub dims: [u32; 3],
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InteractionKind {
+    Grab,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Interaction {
+    pub kind: InteractionKind,
+    /// Model-space point (rest coordinates) whose eight nearest elements are grabbed.
+    pub at: [f32; 3],
+    /// Displacement in model units added to the grabbed elements.
+    #[serde(rename = "move")]
+    pub mv: [f32; 3],
+    /// Keep these elements pinned in later interactions (default: released after this one).
+    #[serde(default)]
+    pub hold: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineSpec {
+    #[serde(default = "default_max_passes")]
+    pub max_passes: u32,
+    /// ChainMail passes recorded per submission; the host reads the counters once per batch.
+    #[serde(default = "default_batch")]
+    pub batch: u32,
+    /// Corrections of at most `epsilon * h` are dropped.
+    #[serde(default = "default_epsilon")]
+    pub epsilon: f32,
+}
+
+fn default_max_passes() -> u32 {
+    10_000
+}
+fn default_batch() -> u32 {
+    32
+}
+fn default_epsilon() -> f32 {
+    1e-6
+}
+
+impl Default for PipelineSpec {
+    fn default() -> Self {
+        Self { max_passes: default_max_passes(), batch: default_batch(), epsilon: default_epsilon() }
+    }
+}
+
+impl PipelineSpec {
+    pub fn chainmail(&self) -> ChainMailSettings {
+        ChainMailSettings { max_passes: self.max_passes, epsilon: self.epsilon }
+    }
+}
+
+fn finite3(v: [f32; 3], key: &str) -> Result<Vec3> {
+    let v = Vec3::from_array(v);
+    if !v.is_finite() {
+        return Err(Error::input(key, format!("must be finite numbers, got {v}")));
+    }
+    Ok(v)
+}
+
+impl Scene {
+    pub fn parse(text: &str, origin: &str) -> Result<Self> {
+        let scene: Scene =
+            toml::from_str(text).map_err(|e| Error::input(origin, e.to_string().trim_end().to_string()))?;
+        Ok(scene)
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let mut s = Self::parse(&text, &path.display().to_string())?;
+        s.base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Ok(s)
+    }
+
+    /// Checks everything that needs no device and no volume data.
+    pub fn validate(&self) -> Result<()> {
+        let g = UVec3::from_array(self.grid.dims);
+        if g.min_element() == 0 {
+            return Err(Error::input("grid.dims", format!("every dimension must be at least 1, got {g}")));
+        }
+        validate_materials(&self.materials)?;
+        let p = &self.pipeline;
+        if p.max_passes == 0 || p.max_passes > 1_000_000 {
+            return Err(Error::input(
+                "pipeline.max_passes",
+                format!("must be between 1 and 1000000, got {}", p.max_passes),
+            ));
+        }
+        if p.batch == 0 || p.batch > 1024 {
+            return Err(Error::input("pipeline.batch", format!("must be between 1 and 1024, got {}", p.batch)));
+        }
+        if !p.epsilon.is_finite() || p.epsilon < 0.0 || p.epsilon > 0.1 {
+            return Err(Error::input(
+                "pipeline.epsilon",
+                format!("must lie in [0, 0.1] (units of h), got {}", p.epsilon),
+            ));
+        }
+        let v = &self.volume;
+        if let Some(s) = v.spacing {
+            let s = DVec3::from_array(s);
+            if !s.is_finite() || s.min_element() <= 0.0 {
+                return Err(Error::input("volume.spacing", format!("must be finite and positive, got {s}")));
+            }
+        }
+        if let Some(name) = v.source.strip_prefix("phantom:") {
+            if !phantom::NAMES.contains(&name) {
+                phantom::generate(name, UVec3::ONE, DVec3::ONE)?;
+            }
+            if v.size.is_none() {
+                return Err(Error::input("volume.size", "a phantom needs size = [x, y, z]"));
+            }
+            for (k, set) in [("volume.dims", v.dims.is_some()), ("volume.type", v.voxel_type.is_some())] {
+                if set {
+                    return Err(Error::input(k, "only raw files take this key; phantoms use size"));
+                }
+            }
+        } else {
+            for (k, missing) in [
+                ("volume.dims", v.dims.is_none()),
+                ("volume.type", v.voxel_type.is_none()),
+                ("volume.spacing", v.spacing.is_none()),
+            ] {
+                if missing {
+                    return Err(Error::input(k, format!("a raw volume (`{}`) needs dims, type and spacing", v.source)));
+                }
+            }
+        }
+        if let Some(size) = v.size.or(v.dims) {
+            let key = if v.size.is_some() { "volume.size" } else { "volume.dims" };
+            crate::volume::check_dims(UVec3::from_array(size), key)?;
+            crate::volume::voxel_count(UVec3::from_array(size), key)?;
+        }
+        for (i, it) in self.interactions.iter().enumerate() {
+            finite3(it.at, &format!("interaction[{i}].at"))?;
+            finite3(it.mv, &format!("interaction[{i}].move"))?;
+        }
+        Ok(())
+    }
+
+    /// The physical extent without loading the volume (for the model box).
+    pub fn volume_extent_mm(&self) -> Option<DVec3> {
+        let dims = self.volume.size.or(self.volume.dims)?;
+        let spacing = self.volume.spacing.unwrap_or([1.0; 3]);
+        Some(UVec3::from_array(dims).as_dvec3() * DVec3::from_array(spacing))
+    }
+
+    /// Checks grabs against the model box.
+    pub fn validate_interactions(&self, model_box: &ModelBox) -> Result<()> {
+        for (i, it) in self.interactions.iter().enumerate() {
+            let at = finite3(it.at, &format!("interaction[{i}].at"))?;
+            if !model_box.contains(at) {
+                return Err(Error::input(
+                    &format!("interaction[{i}].at"),
+                    format!("grab point {at} lies outside the model box [0, {}]", model_box.extent),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks the grid and volume against the device's limits.
+    pub fn validate_for_device(&self, info: &DeviceInfo) -> Result<()> {
+        let max = info.max_image_dimension_3d;
+        let g = UVec3::from_array(self.grid.dims);
+        if g.max_element() > max {
+            return Err(Error::input(
+                "grid.dims",
+                format!("{g} exceeds the device's maxImageDimension3D of {max} on `{}`", info.name),
+            ));
+        }
+        let bytes = g.as_u64vec3().element_product() * 16;
+        if info.max_memory_allocation_size > 0 && bytes > info.max_memory_allocation_size {
+            return Err(Error::input(
+                "grid.dims",
+                format!(
+                    "{g} needs {} MiB per RGBA32F grid image, over the device's maxMemoryAllocationSize of {} MiB; use a coarser grid",
+                    bytes >> 20,
+                    info.max_memory_allocation_size >> 20
+                ),
+            ));
+        }
+        if let Some(v) = self.volume.size.or(self.volume.dims) {
+            let v = UVec3::from_array(v);
+            if v.max_element() > max {
+                return Err(Error::input(
+                    "volume",
+                    format!("dims {v} exceed the device's maxImageDimension3D of {max} on `{}`", info.name),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn load_volume(&self) -> Result<Volume> {
+        let v = &self.volume;
+        let spacing = DVec3::from_array(v.spacing.unwrap_or([1.0; 3]));
+        if let Some(name) = v.source.strip_prefix("phantom:") {
+            let size = v.size.ok_or_else(|| Error::input("volume.size", "a phantom needs size = [x, y, z]"))?;
+            return phantom::generate(name, UVec3::from_array(size), spacing);
+        }
+        let path = self.base_dir.join(&v.source);
+        let dims = v.dims.ok_or_else(|| Error::input("volume.dims", "a raw volume needs dims"))?;
+        let ty = v.voxel_type.ok_or_else(|| Error::input("volume.type", "a raw volume needs type"))?;
+        raw::load(&path, UVec3::from_array(dims), ty, spacing, v.endian.unwrap_or_default())
+    }
+
+    pub fn geometry(&self, model_box: ModelBox) -> Result<GridGeometry> {
+        GridGeometry::new(UVec3::from_array(self.grid.dims), model_box)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+[volume]
+source = "phantom:sphere"
+size = [16, 16, 16]
+
+[grid]
+dims = [8, 8, 8]
+
+[[material]]
+range = [-2000, 3000]
+amin = 0.8
+amax = 1.2
+shear = 0.1
+
+[[interaction]]
+kind = "grab"
+at = [0.5, 0.5, 0.5]
+move = [0.05, 0, 0]
+"#;
+
+    fn err(text: &str) -> String {
+        match Scene::parse(text, "t.toml").and_then(|s| s.validate().map(|_| s)) {
+            Ok(_) => panic!("accepted:\n{text}"),
+            Err(e) => {
+                assert!(e.is_user_input());
+                e.to_string()
+            }
+        }
+    }
+
+    #[test]
+    fn good_scene_parses() {
+        let s = Scene::parse(GOOD, "t").unwrap();
+        s.validate().unwrap();
+        assert_eq!(s.pipeline.max_passes, 10_000);
+        assert_eq!(s.interactions[0].mv, [0.05, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn bad_scenes_name_the_key() {
+        assert!(err(&GOOD.replace("dims = [8, 8, 8]", "dims = [8, 8, 8]\ncolour = 1")).contains("colour"));
+        assert!(err(&GOOD.replace("amin = 0.8", "amin = 1.5")).contains("material[0].amin"));
+        assert!(err(&GOOD.replace("amax = 1.2", "amax = 0.5")).contains("material[0].amax"));
+        assert!(err(&GOOD.replace("shear = 0.1", "shear = -0.1")).contains("material[0].shear"));
+        assert!(err(&GOOD.replace("shear = 0.1", "shear = nan")).contains("material[0]"));
+        assert!(err(&GOOD.replace("dims = [8, 8, 8]", "dims = [8, 0, 8]")).contains("grid.dims"));
+        assert!(err(&GOOD.replace("move = [0.05, 0, 0]", "move = [nan, 0, 0]")).contains("interaction[0].move"));
+        assert!(err(&GOOD.replace("kind = \"grab\"", "kind = \"poke\"")).contains("poke"));
+    }
+
+    #[test]
+    fn grab_outside_the_box_is_refused() {
+        let s = Scene::parse(&GOOD.replace("at = [0.5, 0.5, 0.5]", "at = [0.5, 1.5, 0.5]"), "t").unwrap();
+        let e = s.validate_interactions(&ModelBox::unit()).unwrap_err().to_string();
+        assert!(e.contains("interaction[0].at") && e.contains("outside"), "{e}");
+    }
+}

@@ -1,0 +1,110 @@
+//! Link-constraint residuals on the GPU (`violation.comp`): the largest violation in units of h,
+//! the links violated beyond a tolerance, and non-finite texels. CPU reference:
+//! `reference::constraints::violations`.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::{groups_for, LOCAL_SIZE};
+use crate::error::Result;
+use crate::grid::ForwardGrid;
+use crate::reference::ViolationReport;
+use crate::shaders;
+use crate::stages::tissue::TissueImage;
+use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet};
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Push {
+    dims: [i32; 4],
+    h: [f32; 4],
+}
+
+pub struct ConstraintCheck {
+    pipeline: ComputePipeline,
+    sets: [DescriptorSet; 2],
+    result: Buffer,
+    readback: Buffer,
+    used: bool,
+}
+
+impl ConstraintCheck {
+    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage) -> Result<Self> {
+        let pipeline = ComputePipeline::new(
+            ctx,
+            "constraint check",
+            shaders::VIOLATION_COMP,
+            &[BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer],
+            std::mem::size_of::<Push>() as u32,
+            &LOCAL_SIZE,
+        )?;
+        let result = Buffer::storage(ctx, "constraint check result", 16)?;
+        let readback = Buffer::readback(ctx, "constraint check readback", 16)?;
+        let (a, b) = grid.images();
+        let sets = [
+            DescriptorSet::new(
+                ctx,
+                &pipeline,
+                "check A",
+                &[Bound::StorageImage(a), Bound::StorageImage(&tissue.image), Bound::StorageBuffer(&result)],
+            )?,
+            DescriptorSet::new(
+                ctx,
+                &pipeline,
+                "check B",
+                &[Bound::StorageImage(b), Bound::StorageImage(&tissue.image), Bound::StorageBuffer(&result)],
+            )?,
+        ];
+        Ok(Self { pipeline, sets, result, readback, used: false })
+    }
+
+    /// Checks the grid's current image; `tol_h` is the tolerance in units of h.
+    pub fn run(
+        &mut self,
+        ctx: &Context,
+        grid: &ForwardGrid,
+        tissue: &TissueImage,
+        tol_h: f32,
+    ) -> Result<ViolationReport> {
+        let dims = grid.geometry.dims;
+        let h = grid.geometry.spacing();
+        let push = Push { dims: [dims.x as i32, dims.y as i32, dims.z as i32, 0], h: [h.x, h.y, h.z, tol_h] };
+        let home: &[Access] = if self.used { &[Access::ComputeWrite] } else { &[Access::Nothing] };
+        let img = grid.current();
+        ctx.submit("constraint check", |rec| {
+            rec.begin_label("constraint check");
+            rec.buffer_barrier(&self.result, home, &[Access::TransferWrite]);
+            rec.fill_buffer(&self.result, 0);
+            rec.barrier(&[
+                Barrier::Buffer {
+                    buffer: &self.result,
+                    from: &[Access::TransferWrite],
+                    to: &[Access::ComputeReadWrite],
+                },
+                Barrier::Image { image: img, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
+                Barrier::Image { image: &tissue.image, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
+            ]);
+            rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
+            rec.push(&self.pipeline, &push);
+            rec.dispatch(groups_for(dims));
+            rec.barrier(&[
+                Barrier::Buffer {
+                    buffer: &self.result,
+                    from: &[Access::ComputeReadWrite],
+                    to: &[Access::TransferRead],
+                },
+                Barrier::Image { image: img, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
+                Barrier::Image { image: &tissue.image, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
+            ]);
+            rec.copy_buffer(&self.result, &self.readback, 0, 0, 16);
+            rec.barrier(&[
+                Barrier::Buffer { buffer: &self.readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
+                Barrier::Buffer { buffer: &self.result, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
+            ]);
+            rec.end_label();
+            Ok(())
+        })?;
+        self.used = true;
+        let r: Vec<u32> = self.readback.read()?;
+        Ok(ViolationReport { max_violation_h: f32::from_bits(r[0]), violated_links: r[1], non_finite: r[2] })
+    }
+}

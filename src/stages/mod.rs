@@ -1,0 +1,23 @@
+//! The pipeline's stages, one file each. A stage file names its shader; the shader names its
+//! bindings in the same order as the stage's descriptor set.
+//!
+//! - [`tissue`]: tissue coefficients (box filter + deformation transfer function), `tissue.comp`
+//! - [`manipulate`]: stage 1, grabbing grid elements, `grab.comp`
+//! - [`chainmail`]: stage 2, the parallel ChainMail rule, `chainmail.comp` + `chainmail_step.comp`
+//! - [`check`]: link-constraint residuals, `violation.comp`
+
+pub mod chainmail;
+pub mod check;
+pub mod manipulate;
+pub mod tissue;
+
+use glam::UVec3;
+
+/// Workgroup size of the 3D grid kernels (a specialization constant of each shader).
+pub const LOCAL_SIZE: [u32; 3] = [4, 4, 4];
+
+/// Groups covering `extent` elements.
+pub fn groups_for(extent: UVec3) -> [u32; 3] {
+    let l = UVec3::from_array(LOCAL_SIZE);
+    ((extent + l - 1) / l).to_array()
+}

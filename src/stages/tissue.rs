@@ -1,0 +1,149 @@
+//! Tissue coefficients on the GPU (`tissue.comp`): the volume box-filtered to the grid's
+//! resolution, classified through the material list. CPU reference:
+//! `reference::tissue::box_filter` followed by `TissueCoefficients::classify`.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::{groups_for, LOCAL_SIZE};
+use crate::error::{Error, Result};
+use crate::grid::{GridGeometry, Material, TissueCoefficients};
+use crate::shaders;
+use crate::vk::{vk, Access, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler};
+use crate::volume::Volume;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct MaterialEntry {
+    lo: f32,
+    hi: f32,
+    amin: f32,
+    amax: f32,
+    shear: f32,
+    _pad: [f32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Push {
+    grid: [i32; 4],
+    vol: [i32; 4],
+}
+
+/// The volume as a sampled R32F 3D image.
+pub struct VolumeImage {
+    pub image: Image,
+    pub sampler: Sampler,
+}
+
+impl VolumeImage {
+    pub fn upload(ctx: &Context, volume: &Volume) -> Result<Self> {
+        let max = ctx.info().max_image_dimension_3d;
+        if volume.dims.max_element() > max {
+            return Err(Error::input(
+                "volume",
+                format!("dims {} exceed the device's maxImageDimension3D of {max}", volume.dims),
+            ));
+        }
+        let image = Image::new(
+            ctx,
+            &format!("volume {}", volume.source),
+            crate::vk::Dim::D3,
+            volume.dims.to_array(),
+            vk::Format::R32_SFLOAT,
+            vk::ImageUsageFlags::SAMPLED | vk::ImageUsageFlags::TRANSFER_DST,
+        )?;
+        ctx.upload_image(&image, &volume.data, Access::ComputeSampled)?;
+        let sampler = Sampler::new(ctx, "volume sampler (nearest)", false)?;
+        Ok(Self { image, sampler })
+    }
+}
+
+/// The per-element coefficients as an RGBA32F 3D image: (amin, amax, shear, material index).
+pub struct TissueImage {
+    pub image: Image,
+    /// Elements whose mean matched no material (they took the last one).
+    pub unmatched: u32,
+}
+
+pub fn compute(
+    ctx: &Context,
+    volume: &VolumeImage,
+    vol_dims: glam::UVec3,
+    geometry: &GridGeometry,
+    materials: &[Material],
+) -> Result<TissueImage> {
+    let pipeline = ComputePipeline::new(
+        ctx,
+        "tissue coefficients",
+        shaders::TISSUE_COMP,
+        &[BindingKind::SampledImage, BindingKind::StorageImage, BindingKind::StorageBuffer, BindingKind::StorageBuffer],
+        std::mem::size_of::<Push>() as u32,
+        &LOCAL_SIZE,
+    )?;
+    let table: Vec<MaterialEntry> = materials
+        .iter()
+        .map(|m| {
+            let [lo, hi] = m.range_or_all();
+            MaterialEntry { lo, hi, amin: m.amin, amax: m.amax, shear: m.shear, _pad: [0.0; 3] }
+        })
+        .collect();
+    let table = ctx.upload_buffer("material table", &table, vk::BufferUsageFlags::STORAGE_BUFFER)?;
+    let stats = Buffer::storage(ctx, "tissue stats", 16)?;
+    let image =
+        Image::storage_3d(ctx, "tissue coefficients", geometry.dims.to_array(), vk::Format::R32G32B32A32_SFLOAT)?;
+    let set = DescriptorSet::new(
+        ctx,
+        &pipeline,
+        "tissue coefficients set",
+        &[
+            Bound::SampledImage(&volume.image, &volume.sampler),
+            Bound::StorageImage(&image),
+            Bound::StorageBuffer(&table),
+            Bound::StorageBuffer(&stats),
+        ],
+    )?;
+    let push = Push {
+        grid: [geometry.dims.x as i32, geometry.dims.y as i32, geometry.dims.z as i32, materials.len() as i32],
+        vol: [vol_dims.x as i32, vol_dims.y as i32, vol_dims.z as i32, 0],
+    };
+    ctx.submit("tissue coefficients", |rec| {
+        rec.buffer_barrier(&stats, &[Access::Nothing], &[Access::TransferWrite]);
+        rec.fill_buffer(&stats, 0);
+        rec.barrier(&[
+            crate::vk::Barrier::Buffer {
+                buffer: &stats,
+                from: &[Access::TransferWrite],
+                to: &[Access::ComputeReadWrite],
+            },
+            crate::vk::Barrier::Buffer { buffer: &table, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
+            crate::vk::Barrier::Image { image: &image, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
+        ]);
+        rec.bind_compute(&pipeline, &set);
+        rec.push(&pipeline, &push);
+        rec.dispatch(groups_for(geometry.dims));
+        Ok(())
+    })?;
+    let unmatched = ctx.read_buffer::<u32>(&stats, Access::ComputeWrite)?[0];
+    Ok(TissueImage { image, unmatched })
+}
+
+impl TissueImage {
+    pub fn read(&self, ctx: &Context) -> Result<TissueCoefficients> {
+        let texels: Vec<[f32; 4]> = ctx.read_image(&self.image, Access::ComputeWrite)?;
+        let mut t = TissueCoefficients::from_texels(&texels);
+        t.unmatched = self.unmatched as usize;
+        Ok(t)
+    }
+
+    /// Replaces the coefficients (for tests and synthetic materials).
+    pub fn upload(ctx: &Context, geometry: &GridGeometry, tissue: &TissueCoefficients) -> Result<Self> {
+        let image =
+            Image::storage_3d(ctx, "tissue coefficients", geometry.dims.to_array(), vk::Format::R32G32B32A32_SFLOAT)?;
+        ctx.upload_image(&image, &tissue.texels(), Access::ComputeWrite)?;
+        Ok(Self { image, unmatched: tissue.unmatched as u32 })
+    }
+
+    pub fn bytes(&self) -> u64 {
+        self.image.byte_size()
+    }
+}

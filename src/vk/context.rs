@@ -1,0 +1,485 @@
+//! Instance, physical-device choice, the logical device with its one queue, and the allocator.
+
+use std::ffi::CStr;
+use std::mem::ManuallyDrop;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use ash::vk;
+use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
+use gpu_allocator::{AllocationSizes, AllocatorDebugSettings};
+
+use super::debug::{cstr_list, messenger_info, MessageLog, Messenger, Namer};
+use crate::error::{Error, Result, VkResultExt};
+
+const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+
+/// How to open a device.
+#[derive(Clone, Debug)]
+pub struct ContextOptions {
+    /// Enable the Khronos validation layer with synchronization validation.
+    pub validation: bool,
+    /// `N` (index in `vkdeform info`) or a case-insensitive part of the device name.
+    pub device: Option<String>,
+    /// Longest wait for one submission's fence.
+    pub fence_timeout: Duration,
+}
+
+impl Default for ContextOptions {
+    fn default() -> Self {
+        Self { validation: validation_from_env(), device: None, fence_timeout: Duration::from_secs(120) }
+    }
+}
+
+/// `VKDEFORM_VALIDATION=1` switches validation on.
+pub fn validation_from_env() -> bool {
+    std::env::var("VKDEFORM_VALIDATION").map(|v| v == "1" || v.eq_ignore_ascii_case("true")).unwrap_or(false)
+}
+
+/// What vkdeform knows and checks about a physical device.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct DeviceInfo {
+    pub index: usize,
+    pub name: String,
+    pub device_type: String,
+    pub driver_name: String,
+    pub driver_info: String,
+    pub api_version: String,
+    pub max_image_dimension_3d: u32,
+    pub max_compute_work_group_count: [u32; 3],
+    pub max_compute_work_group_invocations: u32,
+    pub max_storage_buffer_range: u32,
+    pub max_memory_allocation_size: u64,
+    pub max_push_constants_size: u32,
+    pub subgroup_size: u32,
+    pub timestamp_period_ns: f32,
+    pub timestamp_valid_bits: u32,
+    pub device_local_bytes: u64,
+    pub sparse_residency_image_3d: bool,
+    pub synchronization2: bool,
+    pub rgba32f_storage: bool,
+    pub rgba32f_linear_filter: bool,
+    pub rgba16f_storage: bool,
+    pub queue_family: Option<u32>,
+}
+
+impl DeviceInfo {
+    /// Plain-words list of what vkdeform needs and this device lacks.
+    pub fn missing(&self) -> Vec<String> {
+        let mut m = Vec::new();
+        if self.queue_family.is_none() {
+            m.push("a queue family with both graphics and compute".to_string());
+        }
+        if !self.synchronization2 {
+            m.push("Vulkan 1.3 synchronization2 (vkCmdPipelineBarrier2)".to_string());
+        }
+        if !self.rgba32f_storage {
+            m.push("R32G32B32A32_SFLOAT 3D storage images".to_string());
+        }
+        if self.timestamp_valid_bits == 0 {
+            m.push("timestamp queries on the compute queue".to_string());
+        }
+        m
+    }
+
+    /// Optional features: missing ones only limit what some commands can do.
+    pub fn optional_missing(&self) -> Vec<String> {
+        let mut m = Vec::new();
+        if !self.sparse_residency_image_3d {
+            m.push("sparseResidencyImage3D (bricking is done in software)".to_string());
+        }
+        if !self.rgba32f_linear_filter {
+            m.push("linear filtering of RGBA32F (the shaders interpolate manually)".to_string());
+        }
+        if !self.rgba16f_storage {
+            m.push("RGBA16F storage images".to_string());
+        }
+        m
+    }
+}
+
+pub(crate) struct Shared {
+    _entry: ash::Entry,
+    pub instance: ash::Instance,
+    messenger: Option<Messenger>,
+    pub physical: vk::PhysicalDevice,
+    pub device: ash::Device,
+    pub queue: Mutex<vk::Queue>,
+    pub queue_family: u32,
+    pub allocator: ManuallyDrop<Mutex<Allocator>>,
+    pub command_pool: Mutex<vk::CommandPool>,
+    pub namer: Namer,
+    pub info: DeviceInfo,
+    pub log: Arc<MessageLog>,
+    pub validation: bool,
+    pub fence_timeout: Duration,
+}
+
+impl Drop for Shared {
+    fn drop(&mut self) {
+        // SAFETY: every resource holds an Arc<Shared>, so none is alive here; the device is idle
+        // after the wait, the allocator is dropped before the device, the device before the instance.
+        unsafe {
+            let _ = self.device.device_wait_idle();
+            self.device.destroy_command_pool(*self.command_pool.get_mut().unwrap_or_else(|p| p.into_inner()), None);
+            ManuallyDrop::drop(&mut self.allocator);
+            self.device.destroy_device(None);
+            if let Some(m) = &mut self.messenger {
+                m.destroy();
+            }
+            self.instance.destroy_instance(None);
+        }
+    }
+}
+
+/// An open Vulkan device: the root every resource keeps alive.
+#[derive(Clone)]
+pub struct Context {
+    pub(crate) shared: Arc<Shared>,
+}
+
+fn load_entry() -> Result<ash::Entry> {
+    // SAFETY: loading the system Vulkan loader; no Vulkan calls are in flight.
+    unsafe { ash::Entry::load() }.map_err(|e| Error::NoLoader { detail: e.to_string() })
+}
+
+fn has_layer(entry: &ash::Entry, name: &CStr) -> bool {
+    // SAFETY: plain enumeration call.
+    let layers = unsafe { entry.enumerate_instance_layer_properties() }.unwrap_or_default();
+    layers.iter().any(|l| l.layer_name_as_c_str().map(|n| n == name).unwrap_or(false))
+}
+
+fn has_instance_extension(entry: &ash::Entry, name: &CStr) -> bool {
+    // SAFETY: plain enumeration call.
+    let exts = unsafe { entry.enumerate_instance_extension_properties(None) }.unwrap_or_default();
+    exts.iter().any(|e| e.extension_name_as_c_str().map(|n| n == name).unwrap_or(false))
+}
+
+fn create_instance(
+    entry: &ash::Entry,
+    validation: bool,
+    extra_extensions: &[&'static CStr],
+    log: &Arc<MessageLog>,
+) -> Result<(ash::Instance, Option<Messenger>)> {
+    if validation && !has_layer(entry, VALIDATION_LAYER) {
+        return Err(Error::NoValidationLayer);
+    }
+    let debug_utils = has_instance_extension(entry, ash::ext::debug_utils::NAME) || validation;
+    let mut extensions: Vec<&'static CStr> = extra_extensions.to_vec();
+    if debug_utils {
+        extensions.push(ash::ext::debug_utils::NAME);
+    }
+    let layers: Vec<&'static CStr> = if validation { vec![VALIDATION_LAYER] } else { vec![] };
+    let ext_ptrs = cstr_list(&extensions);
+    let layer_ptrs = cstr_list(&layers);
+    let app = vk::ApplicationInfo::default()
+        .application_name(c"vkdeform")
+        .engine_name(c"vkdeform")
+        .api_version(vk::API_VERSION_1_3);
+    let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+    let mut features = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+    // Messages raised while the instance itself is created or destroyed go to the log as well.
+    let log_ptr = Arc::as_ptr(log);
+    let mut early_messenger = messenger_info(log_ptr);
+    let mut info = vk::InstanceCreateInfo::default()
+        .application_info(&app)
+        .enabled_extension_names(&ext_ptrs)
+        .enabled_layer_names(&layer_ptrs);
+    if validation {
+        info = info.push_next(&mut features).push_next(&mut early_messenger);
+    }
+    // SAFETY: every pointer in `info` lives until the call returns; log outlives the instance.
+    let instance = unsafe { entry.create_instance(&info, None) }.map_err(|r| match r {
+        vk::Result::ERROR_INCOMPATIBLE_DRIVER => Error::NoDevice(
+            "no Vulkan 1.3 driver found (vkCreateInstance: ERROR_INCOMPATIBLE_DRIVER); install one, e.g. `apt-get install mesa-vulkan-drivers` for lavapipe".into(),
+        ),
+        r => Error::vk("vkCreateInstance", r),
+    })?;
+    let messenger = if debug_utils {
+        match Messenger::new(entry, &instance, log) {
+            Ok(m) => Some(m),
+            Err(r) => {
+                // SAFETY: nothing else was created from the instance yet.
+                unsafe { instance.destroy_instance(None) };
+                return Err(Error::vk("vkCreateDebugUtilsMessengerEXT", r));
+            }
+        }
+    } else {
+        None
+    };
+    Ok((instance, messenger))
+}
+
+fn describe(instance: &ash::Instance, index: usize, pd: vk::PhysicalDevice) -> DeviceInfo {
+    // SAFETY: `pd` comes from enumerate_physical_devices on this instance; all structs live for the calls.
+    unsafe {
+        let mut driver = vk::PhysicalDeviceDriverProperties::default();
+        let mut v11 = vk::PhysicalDeviceVulkan11Properties::default();
+        let mut props2 = vk::PhysicalDeviceProperties2::default().push_next(&mut driver).push_next(&mut v11);
+        instance.get_physical_device_properties2(pd, &mut props2);
+        let props = props2.properties;
+        let mut f13 = vk::PhysicalDeviceVulkan13Features::default();
+        let mut feats2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut f13);
+        instance.get_physical_device_features2(pd, &mut feats2);
+        let feats = feats2.features;
+        let families = instance.get_physical_device_queue_family_properties(pd);
+        let family = families.iter().position(|f| {
+            f.queue_flags.contains(vk::QueueFlags::GRAPHICS | vk::QueueFlags::COMPUTE) && f.timestamp_valid_bits > 0
+        });
+        let family = family.or_else(|| {
+            families.iter().position(|f| f.queue_flags.contains(vk::QueueFlags::GRAPHICS | vk::QueueFlags::COMPUTE))
+        });
+        let fmt = |f: vk::Format| instance.get_physical_device_format_properties(pd, f).optimal_tiling_features;
+        let rgba32 = fmt(vk::Format::R32G32B32A32_SFLOAT);
+        let rgba16 = fmt(vk::Format::R16G16B16A16_SFLOAT);
+        let mem = instance.get_physical_device_memory_properties(pd);
+        let device_local_bytes = mem.memory_heaps[..mem.memory_heap_count as usize]
+            .iter()
+            .filter(|h| h.flags.contains(vk::MemoryHeapFlags::DEVICE_LOCAL))
+            .map(|h| h.size)
+            .max()
+            .unwrap_or(0);
+        let v = props.api_version;
+        DeviceInfo {
+            index,
+            name: props.device_name_as_c_str().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+            device_type: format!("{:?}", props.device_type),
+            driver_name: driver.driver_name_as_c_str().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+            driver_info: driver.driver_info_as_c_str().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+            api_version: format!(
+                "{}.{}.{}",
+                vk::api_version_major(v),
+                vk::api_version_minor(v),
+                vk::api_version_patch(v)
+            ),
+            max_image_dimension_3d: props.limits.max_image_dimension3_d,
+            max_compute_work_group_count: props.limits.max_compute_work_group_count,
+            max_compute_work_group_invocations: props.limits.max_compute_work_group_invocations,
+            max_storage_buffer_range: props.limits.max_storage_buffer_range,
+            max_memory_allocation_size: v11.max_memory_allocation_size,
+            max_push_constants_size: props.limits.max_push_constants_size,
+            subgroup_size: v11.subgroup_size,
+            timestamp_period_ns: props.limits.timestamp_period,
+            timestamp_valid_bits: family.map(|f| families[f].timestamp_valid_bits).unwrap_or(0),
+            device_local_bytes,
+            sparse_residency_image_3d: feats.sparse_residency_image3_d == vk::TRUE,
+            synchronization2: f13.synchronization2 == vk::TRUE && vk::api_version_minor(v) >= 3,
+            rgba32f_storage: rgba32.contains(vk::FormatFeatureFlags::STORAGE_IMAGE),
+            rgba32f_linear_filter: rgba32.contains(vk::FormatFeatureFlags::SAMPLED_IMAGE_FILTER_LINEAR),
+            rgba16f_storage: rgba16.contains(vk::FormatFeatureFlags::STORAGE_IMAGE),
+            queue_family: family.map(|f| f as u32),
+        }
+    }
+}
+
+fn rank(info: &DeviceInfo) -> u32 {
+    match info.device_type.as_str() {
+        "DISCRETE_GPU" => 0,
+        "INTEGRATED_GPU" => 1,
+        "VIRTUAL_GPU" => 2,
+        "CPU" => 3,
+        _ => 4,
+    }
+}
+
+fn no_device_message() -> String {
+    "no Vulkan device found; on Debian/Ubuntu install a driver with `apt-get install mesa-vulkan-drivers libvulkan1` \
+     (lavapipe runs Vulkan on the CPU), and check `vulkaninfo --summary` (package vulkan-tools)"
+        .to_string()
+}
+
+/// Lists the physical devices without opening one (for `vkdeform info`).
+pub fn list_devices(validation: bool) -> Result<Vec<DeviceInfo>> {
+    let entry = load_entry()?;
+    let log = Arc::new(MessageLog::default());
+    let (instance, mut messenger) = create_instance(&entry, validation, &[], &log)?;
+    // SAFETY: plain enumeration; the instance is destroyed right after.
+    let pds = unsafe { instance.enumerate_physical_devices() };
+    let out: std::result::Result<Vec<DeviceInfo>, vk::Result> =
+        pds.map(|pds| pds.iter().enumerate().map(|(i, &pd)| describe(&instance, i, pd)).collect());
+    // SAFETY: nothing else was created from the instance.
+    unsafe {
+        if let Some(m) = &mut messenger {
+            m.destroy();
+        }
+        instance.destroy_instance(None);
+    }
+    let out: Vec<DeviceInfo> = out.vk("vkEnumeratePhysicalDevices")?;
+    if out.is_empty() {
+        return Err(Error::NoDevice(no_device_message()));
+    }
+    Ok(out)
+}
+
+impl Context {
+    pub fn new(options: &ContextOptions) -> Result<Self> {
+        Self::with_extensions(options, &[], &[])
+    }
+
+    /// Opens a device with extra instance and device extensions (the viewer's surface and swapchain).
+    pub fn with_extensions(
+        options: &ContextOptions,
+        instance_extensions: &[&'static CStr],
+        device_extensions: &[&'static CStr],
+    ) -> Result<Self> {
+        let entry = load_entry()?;
+        let log = Arc::new(MessageLog::default());
+        let (instance, mut messenger) = create_instance(&entry, options.validation, instance_extensions, &log)?;
+        let cleanup = |instance: &ash::Instance, messenger: &mut Option<Messenger>| {
+            // SAFETY: called only on failure paths, before any device exists.
+            unsafe {
+                if let Some(m) = messenger {
+                    m.destroy();
+                }
+                instance.destroy_instance(None);
+            }
+        };
+        let picked = (|| -> Result<(vk::PhysicalDevice, DeviceInfo)> {
+            // SAFETY: plain enumeration.
+            let pds = unsafe { instance.enumerate_physical_devices() }.vk("vkEnumeratePhysicalDevices")?;
+            if pds.is_empty() {
+                return Err(Error::NoDevice(no_device_message()));
+            }
+            let infos: Vec<DeviceInfo> = pds.iter().enumerate().map(|(i, &pd)| describe(&instance, i, pd)).collect();
+            let chosen = match &options.device {
+                Some(sel) => {
+                    let by_index = sel.parse::<usize>().ok().filter(|&i| i < infos.len());
+                    let by_name = || infos.iter().position(|d| d.name.to_lowercase().contains(&sel.to_lowercase()));
+                    by_index.or_else(by_name).ok_or_else(|| {
+                        let names: Vec<String> = infos.iter().map(|d| format!("{}: {}", d.index, d.name)).collect();
+                        Error::input("--device", format!("no device matches `{sel}`; available: {}", names.join(", ")))
+                    })?
+                }
+                None => {
+                    let mut order: Vec<usize> = (0..infos.len()).filter(|&i| infos[i].missing().is_empty()).collect();
+                    order.sort_by_key(|&i| rank(&infos[i]));
+                    *order.first().ok_or_else(|| Error::Unsupported {
+                        device: infos[0].name.clone(),
+                        what: infos[0].missing().join(", "),
+                    })?
+                }
+            };
+            let info = infos[chosen].clone();
+            let missing = info.missing();
+            if !missing.is_empty() {
+                return Err(Error::Unsupported { device: info.name.clone(), what: missing.join(", ") });
+            }
+            Ok((pds[chosen], info))
+        })();
+        let (physical, info) = match picked {
+            Ok(p) => p,
+            Err(e) => {
+                cleanup(&instance, &mut messenger);
+                return Err(e);
+            }
+        };
+        let family = info.queue_family.expect("checked by missing()");
+        let priorities = [1.0f32];
+        let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
+        let mut f13 = vk::PhysicalDeviceVulkan13Features::default().synchronization2(true);
+        let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
+        let base = vk::PhysicalDeviceFeatures::default();
+        let dev_ext = cstr_list(device_extensions);
+        let dinfo = vk::DeviceCreateInfo::default()
+            .queue_create_infos(&queues)
+            .enabled_features(&base)
+            .enabled_extension_names(&dev_ext)
+            .push_next(&mut f13)
+            .push_next(&mut f12);
+        // SAFETY: physical comes from this instance; every pointer lives for the call.
+        let device = match unsafe { instance.create_device(physical, &dinfo, None) } {
+            Ok(d) => d,
+            Err(r) => {
+                cleanup(&instance, &mut messenger);
+                return Err(Error::vk("vkCreateDevice", r));
+            }
+        };
+        // SAFETY: family/index 0 were requested at device creation.
+        let queue = unsafe { device.get_device_queue(family, 0) };
+        let allocator = Allocator::new(&AllocatorCreateDesc {
+            instance: instance.clone(),
+            device: device.clone(),
+            physical_device: physical,
+            debug_settings: AllocatorDebugSettings::default(),
+            buffer_device_address: false,
+            allocation_sizes: AllocationSizes::new(64 << 20, 16 << 20).with_max_device_memblock_size(512 << 20),
+        });
+        let allocator = match allocator {
+            Ok(a) => a,
+            Err(e) => {
+                // SAFETY: the device has no objects yet.
+                unsafe { device.destroy_device(None) };
+                cleanup(&instance, &mut messenger);
+                return Err(Error::Allocation { what: "the allocator".into(), detail: e.to_string() });
+            }
+        };
+        let pool_info = vk::CommandPoolCreateInfo::default()
+            .queue_family_index(family)
+            .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER | vk::CommandPoolCreateFlags::TRANSIENT);
+        // SAFETY: valid create info for this device.
+        let pool = unsafe { device.create_command_pool(&pool_info, None) };
+        let pool = match pool {
+            Ok(p) => p,
+            Err(r) => {
+                drop(allocator);
+                // SAFETY: the device has no objects left.
+                unsafe { device.destroy_device(None) };
+                cleanup(&instance, &mut messenger);
+                return Err(Error::vk("vkCreateCommandPool", r));
+            }
+        };
+        let namer =
+            Namer { loader: messenger.as_ref().map(|_| ash::ext::debug_utils::Device::new(&instance, &device)) };
+        let shared = Shared {
+            _entry: entry,
+            instance,
+            messenger,
+            physical,
+            device,
+            queue: Mutex::new(queue),
+            queue_family: family,
+            allocator: ManuallyDrop::new(Mutex::new(allocator)),
+            command_pool: Mutex::new(pool),
+            namer,
+            info,
+            log,
+            validation: options.validation,
+            fence_timeout: options.fence_timeout,
+        };
+        shared.namer.name(shared.device.handle(), "vkdeform device");
+        shared.namer.name(queue, "vkdeform queue (compute + graphics)");
+        shared.namer.name(pool, "vkdeform command pool");
+        Ok(Self { shared: Arc::new(shared) })
+    }
+
+    pub fn info(&self) -> &DeviceInfo {
+        &self.shared.info
+    }
+
+    pub fn validation_enabled(&self) -> bool {
+        self.shared.validation
+    }
+
+    /// Validation messages (warnings and errors) seen so far.
+    pub fn validation_messages(&self) -> Vec<String> {
+        self.shared.log.messages()
+    }
+
+    pub fn clear_validation_messages(&self) {
+        self.shared.log.clear()
+    }
+
+    pub fn wait_idle(&self) -> Result<()> {
+        let _q = self.shared.queue.lock().unwrap_or_else(|p| p.into_inner());
+        // SAFETY: queue access is serialised by the lock.
+        unsafe { self.shared.device.device_wait_idle() }.vk("vkDeviceWaitIdle")
+    }
+
+    pub(crate) fn namer(&self) -> &Namer {
+        &self.shared.namer
+    }
+
+    pub(crate) fn device(&self) -> &ash::Device {
+        &self.shared.device
+    }
+}

@@ -1,0 +1,20 @@
+//! The Vulkan layer: one file per concept. All `unsafe` of the crate lives here.
+
+pub mod buffer;
+pub mod command;
+pub mod context;
+pub mod debug;
+pub mod image;
+mod memory;
+pub mod pipeline;
+pub mod query;
+pub mod sync;
+
+pub use ash::vk;
+pub use buffer::{Buffer, MemoryLocation};
+pub use command::{Barrier, Recorder};
+pub use context::{list_devices, validation_from_env, Context, ContextOptions, DeviceInfo};
+pub use image::{Dim, Image, Sampler};
+pub use pipeline::{BindingKind, Bound, ComputePipeline, DescriptorSet};
+pub use query::TimestampPool;
+pub use sync::Access;

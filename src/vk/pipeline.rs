@@ -1,0 +1,288 @@
+//! Compute pipelines and their descriptor sets.
+//!
+//! A pipeline is made from embedded SPIR-V and a list of binding kinds in binding order; a
+//! descriptor set is made by giving resources in the same order, and is checked against it.
+
+use std::sync::Arc;
+
+use ash::vk;
+
+use super::buffer::Buffer;
+use super::context::{Context, Shared};
+use super::image::{Image, Sampler};
+use crate::error::{Error, Result, VkResultExt};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BindingKind {
+    StorageImage,
+    SampledImage,
+    StorageBuffer,
+    UniformBuffer,
+}
+
+impl BindingKind {
+    fn descriptor_type(self) -> vk::DescriptorType {
+        match self {
+            BindingKind::StorageImage => vk::DescriptorType::STORAGE_IMAGE,
+            BindingKind::SampledImage => vk::DescriptorType::COMBINED_IMAGE_SAMPLER,
+            BindingKind::StorageBuffer => vk::DescriptorType::STORAGE_BUFFER,
+            BindingKind::UniformBuffer => vk::DescriptorType::UNIFORM_BUFFER,
+        }
+    }
+}
+
+/// A resource bound at one binding.
+pub enum Bound<'a> {
+    StorageImage(&'a Image),
+    SampledImage(&'a Image, &'a Sampler),
+    StorageBuffer(&'a Buffer),
+    UniformBuffer(&'a Buffer),
+}
+
+impl Bound<'_> {
+    fn kind(&self) -> BindingKind {
+        match self {
+            Bound::StorageImage(_) => BindingKind::StorageImage,
+            Bound::SampledImage(..) => BindingKind::SampledImage,
+            Bound::StorageBuffer(_) => BindingKind::StorageBuffer,
+            Bound::UniformBuffer(_) => BindingKind::UniformBuffer,
+        }
+    }
+}
+
+/// The layout part shared by compute and graphics pipelines.
+pub(crate) struct Layout {
+    pub set_layout: vk::DescriptorSetLayout,
+    pub layout: vk::PipelineLayout,
+    pub bindings: Vec<BindingKind>,
+    pub push_size: u32,
+    pub stages: vk::ShaderStageFlags,
+}
+
+pub(crate) fn create_layout(
+    shared: &Shared,
+    name: &str,
+    bindings: &[BindingKind],
+    push_size: u32,
+    stages: vk::ShaderStageFlags,
+) -> Result<Layout> {
+    let b: Vec<vk::DescriptorSetLayoutBinding> = bindings
+        .iter()
+        .enumerate()
+        .map(|(i, k)| {
+            vk::DescriptorSetLayoutBinding::default()
+                .binding(i as u32)
+                .descriptor_type(k.descriptor_type())
+                .descriptor_count(1)
+                .stage_flags(stages)
+        })
+        .collect();
+    let info = vk::DescriptorSetLayoutCreateInfo::default().bindings(&b);
+    // SAFETY: valid create info.
+    let set_layout =
+        unsafe { shared.device.create_descriptor_set_layout(&info, None) }.vk("vkCreateDescriptorSetLayout")?;
+    shared.namer.name(set_layout, &format!("{name} set layout"));
+    let ranges = [vk::PushConstantRange { stage_flags: stages, offset: 0, size: push_size }];
+    let set_layouts = [set_layout];
+    let mut linfo = vk::PipelineLayoutCreateInfo::default().set_layouts(&set_layouts);
+    if push_size > 0 {
+        linfo = linfo.push_constant_ranges(&ranges);
+    }
+    // SAFETY: valid create info.
+    let layout = match unsafe { shared.device.create_pipeline_layout(&linfo, None) } {
+        Ok(l) => l,
+        Err(r) => {
+            unsafe { shared.device.destroy_descriptor_set_layout(set_layout, None) };
+            return Err(Error::vk("vkCreatePipelineLayout", r));
+        }
+    };
+    shared.namer.name(layout, &format!("{name} pipeline layout"));
+    Ok(Layout { set_layout, layout, bindings: bindings.to_vec(), push_size, stages })
+}
+
+pub(crate) unsafe fn destroy_layout(shared: &Shared, l: &Layout) {
+    shared.device.destroy_pipeline_layout(l.layout, None);
+    shared.device.destroy_descriptor_set_layout(l.set_layout, None);
+}
+
+pub(crate) fn shader_module(shared: &Shared, name: &str, spirv: &[u8]) -> Result<vk::ShaderModule> {
+    let words = ash::util::read_spv(&mut std::io::Cursor::new(spirv))
+        .map_err(|e| Error::Check(format!("shader `{name}` is not valid SPIR-V: {e}")))?;
+    let info = vk::ShaderModuleCreateInfo::default().code(&words);
+    // SAFETY: `words` is SPIR-V produced by build.rs.
+    let module = unsafe { shared.device.create_shader_module(&info, None) }.vk("vkCreateShaderModule")?;
+    shared.namer.name(module, name);
+    Ok(module)
+}
+
+pub struct ComputePipeline {
+    shared: Arc<Shared>,
+    pub(crate) layout: Layout,
+    pub(crate) raw: vk::Pipeline,
+    name: String,
+}
+
+impl ComputePipeline {
+    /// `spec` gives specialization constants 0, 1, 2, ... (u32 each), e.g. the workgroup size.
+    pub fn new(
+        ctx: &Context,
+        name: &str,
+        spirv: &[u8],
+        bindings: &[BindingKind],
+        push_size: u32,
+        spec: &[u32],
+    ) -> Result<Self> {
+        let shared = ctx.shared.clone();
+        if push_size > shared.info.max_push_constants_size {
+            return Err(Error::Check(format!("{name}: {push_size} bytes of push constants exceed the device's limit")));
+        }
+        let layout = create_layout(&shared, name, bindings, push_size, vk::ShaderStageFlags::COMPUTE)?;
+        let module = match shader_module(&shared, name, spirv) {
+            Ok(m) => m,
+            Err(e) => {
+                unsafe { destroy_layout(&shared, &layout) };
+                return Err(e);
+            }
+        };
+        let entries: Vec<vk::SpecializationMapEntry> = (0..spec.len() as u32)
+            .map(|i| vk::SpecializationMapEntry { constant_id: i, offset: i * 4, size: 4 })
+            .collect();
+        let spec_data: &[u8] = bytemuck::cast_slice(spec);
+        let spec_info = vk::SpecializationInfo::default().map_entries(&entries).data(spec_data);
+        let mut stage = vk::PipelineShaderStageCreateInfo::default()
+            .stage(vk::ShaderStageFlags::COMPUTE)
+            .module(module)
+            .name(c"main");
+        if !spec.is_empty() {
+            stage = stage.specialization_info(&spec_info);
+        }
+        let info = [vk::ComputePipelineCreateInfo::default().stage(stage).layout(layout.layout)];
+        // SAFETY: module and layout are valid; the module is destroyed after creation.
+        let result = unsafe { shared.device.create_compute_pipelines(vk::PipelineCache::null(), &info, None) };
+        unsafe { shared.device.destroy_shader_module(module, None) };
+        let raw = match result {
+            Ok(p) => p[0],
+            Err((_, r)) => {
+                unsafe { destroy_layout(&shared, &layout) };
+                return Err(Error::vk("vkCreateComputePipelines", r));
+            }
+        };
+        shared.namer.name(raw, name);
+        Ok(Self { shared, layout, raw, name: name.to_string() })
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn push_size(&self) -> u32 {
+        self.layout.push_size
+    }
+}
+
+impl Drop for ComputePipeline {
+    fn drop(&mut self) {
+        // SAFETY: no submission using it is in flight.
+        unsafe {
+            self.shared.device.destroy_pipeline(self.raw, None);
+            destroy_layout(&self.shared, &self.layout);
+        }
+    }
+}
+
+/// One descriptor set, in its own small pool so that it frees itself.
+pub struct DescriptorSet {
+    shared: Arc<Shared>,
+    pool: vk::DescriptorPool,
+    pub(crate) raw: vk::DescriptorSet,
+}
+
+impl DescriptorSet {
+    pub fn new(ctx: &Context, pipeline: &ComputePipeline, name: &str, resources: &[Bound<'_>]) -> Result<Self> {
+        Self::for_layout(ctx, &pipeline.layout, name, resources)
+    }
+
+    pub(crate) fn for_layout(ctx: &Context, layout: &Layout, name: &str, resources: &[Bound<'_>]) -> Result<Self> {
+        let shared = ctx.shared.clone();
+        let kinds: Vec<BindingKind> = resources.iter().map(|r| r.kind()).collect();
+        if kinds != layout.bindings {
+            return Err(Error::Check(format!(
+                "descriptor set `{name}`: resources {kinds:?} do not match the shader's bindings {:?}",
+                layout.bindings
+            )));
+        }
+        let mut sizes: Vec<vk::DescriptorPoolSize> = Vec::new();
+        for k in &layout.bindings {
+            let ty = k.descriptor_type();
+            match sizes.iter_mut().find(|s| s.ty == ty) {
+                Some(s) => s.descriptor_count += 1,
+                None => sizes.push(vk::DescriptorPoolSize { ty, descriptor_count: 1 }),
+            }
+        }
+        let pinfo = vk::DescriptorPoolCreateInfo::default().max_sets(1).pool_sizes(&sizes);
+        // SAFETY: valid create info.
+        let pool = unsafe { shared.device.create_descriptor_pool(&pinfo, None) }.vk("vkCreateDescriptorPool")?;
+        shared.namer.name(pool, &format!("{name} pool"));
+        let layouts = [layout.set_layout];
+        let ainfo = vk::DescriptorSetAllocateInfo::default().descriptor_pool(pool).set_layouts(&layouts);
+        // SAFETY: the pool has room for exactly this set.
+        let raw = match unsafe { shared.device.allocate_descriptor_sets(&ainfo) } {
+            Ok(s) => s[0],
+            Err(r) => {
+                unsafe { shared.device.destroy_descriptor_pool(pool, None) };
+                return Err(Error::vk("vkAllocateDescriptorSets", r));
+            }
+        };
+        shared.namer.name(raw, name);
+        let mut image_infos = Vec::with_capacity(resources.len());
+        let mut buffer_infos = Vec::with_capacity(resources.len());
+        for r in resources {
+            match r {
+                Bound::StorageImage(img) => image_infos.push(vk::DescriptorImageInfo {
+                    sampler: vk::Sampler::null(),
+                    image_view: img.view,
+                    image_layout: vk::ImageLayout::GENERAL,
+                }),
+                Bound::SampledImage(img, s) => image_infos.push(vk::DescriptorImageInfo {
+                    sampler: s.raw,
+                    image_view: img.view,
+                    image_layout: vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL,
+                }),
+                Bound::StorageBuffer(b) | Bound::UniformBuffer(b) => {
+                    buffer_infos.push(vk::DescriptorBufferInfo { buffer: b.raw, offset: 0, range: vk::WHOLE_SIZE })
+                }
+            }
+        }
+        let (mut ii, mut bi) = (0, 0);
+        let writes: Vec<vk::WriteDescriptorSet> = resources
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let w = vk::WriteDescriptorSet::default()
+                    .dst_set(raw)
+                    .dst_binding(i as u32)
+                    .descriptor_type(r.kind().descriptor_type());
+                match r {
+                    Bound::StorageImage(_) | Bound::SampledImage(..) => {
+                        ii += 1;
+                        w.image_info(std::slice::from_ref(&image_infos[ii - 1]))
+                    }
+                    _ => {
+                        bi += 1;
+                        w.buffer_info(std::slice::from_ref(&buffer_infos[bi - 1]))
+                    }
+                }
+            })
+            .collect();
+        // SAFETY: every write names a live resource of the kind the layout declares.
+        unsafe { shared.device.update_descriptor_sets(&writes, &[]) };
+        Ok(Self { shared, pool, raw })
+    }
+}
+
+impl Drop for DescriptorSet {
+    fn drop(&mut self) {
+        // SAFETY: no submission using it is in flight; destroying the pool frees the set.
+        unsafe { self.shared.device.destroy_descriptor_pool(self.pool, None) };
+    }
+}

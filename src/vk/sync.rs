@@ -1,0 +1,216 @@
+//! Synchronisation said as named accesses.
+//!
+//! Every use of a resource is one [`Access`]; the table in [`Access::info`] says which pipeline
+//! stage, access mask and image layout it means. A barrier is "these accesses happened, these
+//! come next", and [`plan`] turns that into the `vkCmdPipelineBarrier2` fields. This is plain CPU
+//! logic and is unit-tested without a GPU.
+
+use ash::vk;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Access {
+    /// Nothing yet: contents undefined (first use of a new image).
+    Nothing,
+    /// `imageLoad` / storage-buffer reads in a compute shader.
+    ComputeRead,
+    /// `imageStore` / storage-buffer writes (including atomics) in a compute shader.
+    ComputeWrite,
+    /// Reads and writes in the same compute dispatch (atomics, in-place updates).
+    ComputeReadWrite,
+    /// Sampled (`texture`, `texelFetch`) in a compute shader.
+    ComputeSampled,
+    /// Read as `vkCmdDispatchIndirect` / draw-indirect arguments.
+    IndirectRead,
+    /// Source of a copy.
+    TransferRead,
+    /// Destination of a copy, fill, update or clear.
+    TransferWrite,
+    /// Read by the host after a fence wait.
+    HostRead,
+    /// Written by the host before submission.
+    HostWrite,
+    /// Sampled in a fragment shader.
+    FragmentSampled,
+    /// Uniform or storage reads in a vertex shader.
+    VertexRead,
+    /// Written as a colour attachment.
+    ColorAttachmentWrite,
+    /// Handed to the presentation engine.
+    Present,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AccessInfo {
+    pub stage: vk::PipelineStageFlags2,
+    pub access: vk::AccessFlags2,
+    pub layout: vk::ImageLayout,
+    pub writes: bool,
+}
+
+impl Access {
+    pub fn info(self) -> AccessInfo {
+        use vk::AccessFlags2 as A;
+        use vk::ImageLayout as L;
+        use vk::PipelineStageFlags2 as S;
+        let (stage, access, layout, writes) = match self {
+            Access::Nothing => (S::NONE, A::NONE, L::UNDEFINED, false),
+            Access::ComputeRead => (S::COMPUTE_SHADER, A::SHADER_STORAGE_READ, L::GENERAL, false),
+            Access::ComputeWrite => (S::COMPUTE_SHADER, A::SHADER_STORAGE_WRITE, L::GENERAL, true),
+            Access::ComputeReadWrite => {
+                (S::COMPUTE_SHADER, A::SHADER_STORAGE_READ | A::SHADER_STORAGE_WRITE, L::GENERAL, true)
+            }
+            Access::ComputeSampled => (S::COMPUTE_SHADER, A::SHADER_SAMPLED_READ, L::SHADER_READ_ONLY_OPTIMAL, false),
+            Access::IndirectRead => (S::DRAW_INDIRECT, A::INDIRECT_COMMAND_READ, L::UNDEFINED, false),
+            Access::TransferRead => (S::ALL_TRANSFER, A::TRANSFER_READ, L::TRANSFER_SRC_OPTIMAL, false),
+            Access::TransferWrite => (S::ALL_TRANSFER, A::TRANSFER_WRITE, L::TRANSFER_DST_OPTIMAL, true),
+            Access::HostRead => (S::HOST, A::HOST_READ, L::GENERAL, false),
+            Access::HostWrite => (S::HOST, A::HOST_WRITE, L::GENERAL, true),
+            Access::FragmentSampled => (S::FRAGMENT_SHADER, A::SHADER_SAMPLED_READ, L::SHADER_READ_ONLY_OPTIMAL, false),
+            Access::VertexRead => (S::VERTEX_SHADER, A::SHADER_READ, L::UNDEFINED, false),
+            Access::ColorAttachmentWrite => (
+                S::COLOR_ATTACHMENT_OUTPUT,
+                A::COLOR_ATTACHMENT_READ | A::COLOR_ATTACHMENT_WRITE,
+                L::COLOR_ATTACHMENT_OPTIMAL,
+                true,
+            ),
+            Access::Present => (S::NONE, A::NONE, L::PRESENT_SRC_KHR, false),
+        };
+        AccessInfo { stage, access, layout, writes }
+    }
+}
+
+/// The fields of one barrier (memory or image), or `None` when no barrier is needed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BarrierPlan {
+    pub src_stage: vk::PipelineStageFlags2,
+    pub src_access: vk::AccessFlags2,
+    pub dst_stage: vk::PipelineStageFlags2,
+    pub dst_access: vk::AccessFlags2,
+    pub old_layout: vk::ImageLayout,
+    pub new_layout: vk::ImageLayout,
+}
+
+/// Plans the barrier between `prev` and `next` accesses of one resource.
+///
+/// Rules (as in vk-sync): only writes need to be made available (src access); a read followed
+/// by a write needs an execution dependency only; read after read with the same layout needs
+/// nothing. `image` decides whether a layout change is part of the barrier.
+pub fn plan(prev: &[Access], next: &[Access], image: bool) -> Option<BarrierPlan> {
+    let mut p = BarrierPlan {
+        src_stage: vk::PipelineStageFlags2::NONE,
+        src_access: vk::AccessFlags2::NONE,
+        dst_stage: vk::PipelineStageFlags2::NONE,
+        dst_access: vk::AccessFlags2::NONE,
+        old_layout: vk::ImageLayout::UNDEFINED,
+        new_layout: vk::ImageLayout::UNDEFINED,
+    };
+    let mut prev_writes = false;
+    for a in prev {
+        let i = a.info();
+        p.src_stage |= i.stage;
+        if i.writes {
+            p.src_access |= i.access;
+            prev_writes = true;
+        }
+        p.old_layout = i.layout;
+    }
+    let mut next_writes = false;
+    for a in next {
+        let i = a.info();
+        p.dst_stage |= i.stage;
+        next_writes |= i.writes;
+        p.new_layout = i.layout;
+    }
+    if image {
+        // A compute access is always in GENERAL; a buffer-only access (indirect) never names one.
+        for a in prev {
+            let l = a.info().layout;
+            debug_assert!(l == p.old_layout, "{prev:?} disagree on the image layout");
+        }
+        for a in next {
+            let l = a.info().layout;
+            debug_assert!(l == p.new_layout, "{next:?} disagree on the image layout");
+        }
+    }
+    let layout_change = image && p.old_layout != p.new_layout;
+    if prev_writes {
+        // Make the writes visible to every next access.
+        for a in next {
+            p.dst_access |= a.info().access;
+        }
+    } else if !next_writes && !layout_change {
+        return None;
+    }
+    if layout_change {
+        for a in next {
+            p.dst_access |= a.info().access;
+        }
+    }
+    if !image {
+        p.old_layout = vk::ImageLayout::UNDEFINED;
+        p.new_layout = vk::ImageLayout::UNDEFINED;
+    }
+    Some(p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vk::AccessFlags2 as A;
+    use vk::ImageLayout as L;
+    use vk::PipelineStageFlags2 as S;
+
+    #[test]
+    fn ping_pong_swap_is_write_to_read() {
+        let p = plan(&[Access::ComputeWrite], &[Access::ComputeRead], true).unwrap();
+        assert_eq!(p.src_stage, S::COMPUTE_SHADER);
+        assert_eq!(p.src_access, A::SHADER_STORAGE_WRITE);
+        assert_eq!(p.dst_access, A::SHADER_STORAGE_READ);
+        assert_eq!((p.old_layout, p.new_layout), (L::GENERAL, L::GENERAL));
+    }
+
+    #[test]
+    fn read_then_write_is_execution_only() {
+        let p = plan(&[Access::ComputeRead], &[Access::ComputeWrite], true).unwrap();
+        assert_eq!(p.src_access, A::NONE);
+        assert_eq!(p.dst_access, A::NONE);
+        assert_eq!(p.dst_stage, S::COMPUTE_SHADER);
+    }
+
+    #[test]
+    fn read_after_read_needs_nothing() {
+        assert_eq!(plan(&[Access::ComputeRead], &[Access::ComputeRead], true), None);
+        assert_eq!(plan(&[Access::IndirectRead], &[Access::ComputeRead], false), None);
+    }
+
+    #[test]
+    fn first_use_transitions_layout() {
+        let p = plan(&[Access::Nothing], &[Access::TransferWrite], true).unwrap();
+        assert_eq!((p.old_layout, p.new_layout), (L::UNDEFINED, L::TRANSFER_DST_OPTIMAL));
+        assert_eq!(p.src_stage, S::NONE);
+        assert_eq!(p.dst_access, A::TRANSFER_WRITE);
+    }
+
+    #[test]
+    fn indirect_arguments_after_compute_write() {
+        let p = plan(&[Access::ComputeWrite], &[Access::IndirectRead, Access::ComputeRead], false).unwrap();
+        assert_eq!(p.dst_stage, S::DRAW_INDIRECT | S::COMPUTE_SHADER);
+        assert_eq!(p.dst_access, A::INDIRECT_COMMAND_READ | A::SHADER_STORAGE_READ);
+        assert_eq!(p.old_layout, L::UNDEFINED);
+    }
+
+    #[test]
+    fn readback_goes_through_transfer_then_host() {
+        let p = plan(&[Access::ComputeWrite], &[Access::TransferRead], true).unwrap();
+        assert_eq!((p.old_layout, p.new_layout), (L::GENERAL, L::TRANSFER_SRC_OPTIMAL));
+        let h = plan(&[Access::TransferWrite], &[Access::HostRead], false).unwrap();
+        assert_eq!((h.src_access, h.dst_access), (A::TRANSFER_WRITE, A::HOST_READ));
+    }
+
+    #[test]
+    fn sampled_read_layout_change_without_writes_still_barriers() {
+        let p = plan(&[Access::ComputeRead], &[Access::FragmentSampled], true).unwrap();
+        assert_eq!((p.old_layout, p.new_layout), (L::GENERAL, L::SHADER_READ_ONLY_OPTIMAL));
+        assert_eq!(p.dst_access, A::SHADER_SAMPLED_READ);
+    }
+}
