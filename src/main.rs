@@ -32,9 +32,11 @@ enum Command {
     },
     /// Run a scene's interactions: manipulation and ChainMail, frame by frame.
     Run {
-        /// Scene file (TOML).
-        scene: PathBuf,
-        /// Write grid.json, forward.f32 and coeff.f32 into this directory.
+        /// Scene files (TOML). All are checked before any runs.
+        #[arg(required = true)]
+        scenes: Vec<PathBuf>,
+        /// Write grid.json, forward.f32 and coeff.f32 into this directory (into DIR/<scene name>/
+        /// when several scenes are given).
         #[arg(long)]
         export: Option<PathBuf>,
         /// Also run the CPU reference and report the largest GPU/CPU difference per frame.
@@ -110,46 +112,67 @@ fn print_frame(f: &FrameReport) {
         }
     };
     println!(
-        "frame {}: grab at {:?} move {:?}: {} passes in {} batches, {} moves, {status}; max link violation {:.3e} h; chainmail {:.2} ms GPU",
+        "  frame {}: grab at {:?} move {:?}: {} passes in {} batches, {} moves, {status}; max link violation {:.3e} h; chainmail {:.2} ms GPU",
         f.index, f.at, f.mv, f.chainmail.passes, f.batches, f.chainmail.moved_total, f.violation.max_violation_h, f.chainmail_gpu_ms
     );
     if let Some(v) = &f.verification {
         println!(
-            "  verify: CPU reference {} passes in {:.2} ms, GPU {} passes; largest difference {:.3e} h",
+            "    verify: CPU reference {} passes in {:.2} ms, GPU {} passes; largest difference {:.3e} h",
             v.cpu_passes, v.cpu_ms, v.gpu_passes, v.max_diff_h
         );
     }
 }
 
-fn run(cli: &Cli, scene_path: &PathBuf, export: Option<&PathBuf>, verify: bool, json: bool) -> anyhow::Result<()> {
-    let scene = Scene::load(scene_path)?;
-    scene.validate()?;
+fn run(cli: &Cli, paths: &[PathBuf], export: Option<&PathBuf>, verify: bool, json: bool) -> anyhow::Result<()> {
+    // Every scene is parsed and checked before anything runs or is written.
+    let mut scenes = Vec::new();
+    for p in paths {
+        let scene = Scene::load(p)?;
+        scene.validate()?;
+        scenes.push(scene);
+    }
     let ctx = Context::new(&options(cli))?;
     println!("device: {} ({})", ctx.info().name, ctx.info().driver_info);
-    let mut engine = Engine::new(ctx.clone(), scene, verify)?;
-    let g = engine.geometry;
-    println!(
-        "grid {}x{}x{} over box {:?}, h = {:?}; tissue: {} unmatched elements",
-        g.dims.x,
-        g.dims.y,
-        g.dims.z,
-        g.model_box.extent.to_array(),
-        g.spacing().to_array(),
-        engine.tissue.unmatched
-    );
-    let frames = engine.run_scene()?;
-    for f in &frames {
-        print_frame(f);
+    for s in &scenes {
+        s.validate_for_device(ctx.info())?;
     }
-    if json {
-        println!("{}", serde_json::to_string_pretty(&frames)?);
+    let mut results = Vec::new();
+    for (path, scene) in paths.iter().zip(scenes) {
+        println!("scene {}", path.display());
+        let mut engine = Engine::new(ctx.clone(), scene, verify)?;
+        let g = engine.geometry;
+        println!(
+            "  grid {}x{}x{} over box {:?}, h = {:?}; tissue: {} elements matched no material",
+            g.dims.x,
+            g.dims.y,
+            g.dims.z,
+            g.model_box.extent.to_array(),
+            g.spacing().to_array(),
+            engine.tissue.unmatched
+        );
+        let frames = engine.run_scene()?;
+        for f in &frames {
+            print_frame(f);
+        }
+        if json {
+            println!("{}", serde_json::to_string_pretty(&frames)?);
+        }
+        results.push((path, engine, frames));
     }
     if let Some(dir) = export {
-        let written = vkdeform::export::export(dir, &engine, &frames)?;
-        for p in written {
-            println!("wrote {}", p.display());
+        let several = results.len() > 1;
+        for (path, engine, frames) in &results {
+            let target = if several {
+                dir.join(path.file_stem().map(|s| s.to_os_string()).unwrap_or_else(|| "scene".into()))
+            } else {
+                dir.clone()
+            };
+            for p in vkdeform::export::export(&target, engine, frames)? {
+                println!("wrote {}", p.display());
+            }
         }
     }
+    drop(results);
     if ctx.validation_enabled() {
         let n = ctx.validation_messages().len();
         println!("validation messages: {n}");
@@ -164,7 +187,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Info { json } => info(&cli, *json),
-        Command::Run { scene, export, verify, json } => run(&cli, scene, export.as_ref(), *verify, *json),
+        Command::Run { scenes, export, verify, json } => run(&cli, scenes, export.as_ref(), *verify, *json),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -102,10 +102,8 @@ pub(crate) struct Shared {
     _entry: ash::Entry,
     pub instance: ash::Instance,
     messenger: Option<Messenger>,
-    pub physical: vk::PhysicalDevice,
     pub device: ash::Device,
     pub queue: Mutex<vk::Queue>,
-    pub queue_family: u32,
     pub allocator: ManuallyDrop<Mutex<Allocator>>,
     pub command_pool: Mutex<vk::CommandPool>,
     pub namer: Namer,
@@ -434,10 +432,8 @@ impl Context {
             _entry: entry,
             instance,
             messenger,
-            physical,
             device,
             queue: Mutex::new(queue),
-            queue_family: family,
             allocator: ManuallyDrop::new(Mutex::new(allocator)),
             command_pool: Mutex::new(pool),
             namer,
@@ -477,9 +473,5 @@ impl Context {
 
     pub(crate) fn namer(&self) -> &Namer {
         &self.shared.namer
-    }
-
-    pub(crate) fn device(&self) -> &ash::Device {
-        &self.shared.device
     }
 }

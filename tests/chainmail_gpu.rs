@@ -1,0 +1,203 @@
+//! GPU ChainMail against the CPU references, with numbers: closed form, largest-displacement-
+//! first, the parallel rule pass for pass, rigid translation, opposing pins and the pass cap.
+
+mod common;
+
+use glam::{UVec3, Vec3};
+use vkdeform::engine::{max_diff_h, Engine, FrameStatus};
+use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, ModelBox, Region};
+use vkdeform::reference::{self, closed_form, ldf};
+
+fn pinned_region(geometry: &GridGeometry, at: [f32; 3]) -> Region {
+    let mut r = Region::EMPTY;
+    for e in geometry.nearest_eight(Vec3::from_array(at)) {
+        r.include(e);
+    }
+    r
+}
+
+/// Largest difference between a field and expected displacements, in units of the smallest h.
+fn diff_to(field: &DisplacementField, expected: &[Vec3]) -> f64 {
+    let h = field.geometry.spacing().min_element() as f64;
+    (0..expected.len()).map(|i| (field.displacement(i) - expected[i]).abs().max_element() as f64).fold(0.0, f64::max)
+        / h
+}
+
+fn homogeneous_case(dims: [u32; 3], at: [f32; 3], mv_h: [f32; 3]) {
+    let ctx = common::gpu();
+    let c = Coefficients { amin: 0.7, amax: 1.4, shear: 0.3 };
+    let geometry = GridGeometry::new(UVec3::from_array(dims), ModelBox::unit()).unwrap();
+    let mv = Vec3::from_array(mv_h) * geometry.spacing();
+    let scene = common::scene(dims, vec![common::grab(at, mv.to_array(), false)], 1000);
+    let mut engine =
+        Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform(dims, c), true).unwrap();
+    let frames = engine.run_scene().unwrap();
+    let f = &frames[0];
+    assert_eq!(f.status, FrameStatus::Equilibrium);
+    let gpu = engine.read_forward().unwrap();
+    let expected = closed_form::homogeneous_grab(&geometry, &c, &pinned_region(&geometry, at), mv);
+    let d = diff_to(&gpu, &expected);
+    assert!(d < 1e-3, "GPU vs closed form: {d} h");
+    // The same parallel rule on the CPU agrees to 1e-5 h and takes the same passes.
+    let v = f.verification.as_ref().unwrap();
+    assert!(v.max_diff_h < 1e-5, "GPU vs CPU parallel rule: {} h", v.max_diff_h);
+    assert_eq!(v.cpu_passes, v.gpu_passes);
+    // Every link satisfies its box at equilibrium, on the GPU check and on the CPU check.
+    assert!(f.violation.max_violation_h < 1e-4, "{:?}", f.violation);
+    let cpu_check = reference::violations(&gpu, &common::uniform(dims, c).coeff, 1e-4);
+    assert_eq!(cpu_check.violated_links, 0);
+    assert!((cpu_check.max_violation_h - f.violation.max_violation_h).abs() < 1e-6);
+    // The deformation reached somewhere but not everywhere: the test is not trivially satisfied.
+    let moved = (0..gpu.texels.len()).filter(|&i| gpu.displacement(i).abs().max_element() > 0.0).count();
+    assert!(moved > 8 && moved < gpu.texels.len(), "moved {moved}");
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn homogeneous_axial_grab_matches_the_closed_form() {
+    homogeneous_case([20, 20, 20], [0.5, 0.5, 0.5], [3.0, 0.0, 0.0]);
+}
+
+#[test]
+fn homogeneous_diagonal_grab_matches_the_closed_form() {
+    homogeneous_case([18, 16, 20], [0.4, 0.55, 0.6], [2.0, -1.5, 1.0]);
+}
+
+#[test]
+fn random_inhomogeneous_material_matches_largest_displacement_first() {
+    let ctx = common::gpu();
+    let dims = [16, 14, 12];
+    let model_box = ModelBox { extent: Vec3::new(1.0, 0.8, 0.6) };
+    let coeff = common::random_coefficients(dims, 0x5eed_1234);
+    let geometry = GridGeometry::new(UVec3::from_array(dims), model_box).unwrap();
+    let h = geometry.spacing();
+    let at = [0.45, 0.4, 0.3];
+    let mv = (Vec3::new(3.0, 2.0, -2.5) * h).to_array();
+    let scene = common::scene(dims, vec![common::grab(at, mv, false)], 1000);
+    let mut engine = Engine::with_coefficients(ctx.clone(), scene, model_box, coeff.clone(), true).unwrap();
+    let f = engine.run_scene().unwrap().remove(0);
+    assert_eq!(f.status, FrameStatus::Equilibrium);
+    let gpu = engine.read_forward().unwrap();
+
+    let mut start = DisplacementField::at_rest(geometry);
+    start.grab(&geometry.nearest_eight(Vec3::from_array(at)), Vec3::ZERO, false);
+    let mut ldf_field = start.clone();
+    ldf_field.grab(&geometry.nearest_eight(Vec3::from_array(at)), Vec3::from_array(mv), true);
+    ldf::ldf_chainmail(&mut ldf_field, &coeff.coeff, &start, 1e-6);
+    let d = max_diff_h(&gpu, &ldf_field);
+    assert!(d < 1e-5, "GPU vs largest-displacement-first: {d} h");
+    assert!(f.verification.unwrap().max_diff_h < 1e-5);
+    assert!(f.violation.max_violation_h < 1e-4, "{:?}", f.violation);
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn rigid_material_translates_the_whole_grid() {
+    let ctx = common::gpu();
+    let dims = [12, 10, 8];
+    let geometry = GridGeometry::new(UVec3::from_array(dims), ModelBox::unit()).unwrap();
+    let mv = [0.1, 0.05, -0.03];
+    let scene = common::scene(dims, vec![common::grab([0.02, 0.02, 0.02], mv, false)], 1000);
+    let mut engine = Engine::with_coefficients(
+        ctx.clone(),
+        scene,
+        ModelBox::unit(),
+        common::uniform(dims, Coefficients::RIGID),
+        false,
+    )
+    .unwrap();
+    let f = engine.run_scene().unwrap().remove(0);
+    assert_eq!(f.status, FrameStatus::Equilibrium);
+    assert!(f.chainmail.passes <= dims.iter().sum::<u32>(), "{} passes", f.chainmail.passes);
+    let gpu = engine.read_forward().unwrap();
+    let expected = vec![Vec3::from_array(mv); geometry.len()];
+    let d = diff_to(&gpu, &expected);
+    assert!(d < 1e-5, "rigid translation off by {d} h");
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn opposing_pins_report_their_residual_violation() {
+    let ctx = common::gpu();
+    let dims = [20, 8, 8];
+    let c = Coefficients { amin: 0.8, amax: 1.2, shear: 0.2 };
+    let interactions = vec![
+        common::grab([0.2, 0.5, 0.5], [-0.15, 0.0, 0.0], true),
+        common::grab([0.8, 0.5, 0.5], [0.15, 0.0, 0.0], false),
+    ];
+    let scene = common::scene(dims, interactions, 400);
+    let mut engine =
+        Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform(dims, c), true).unwrap();
+    let frames = engine.run_scene().unwrap();
+    assert_eq!(frames[0].status, FrameStatus::Equilibrium);
+    let f = &frames[1];
+    assert_eq!(f.pinned.len(), 16, "both pinned sets are active");
+    assert_ne!(f.status, FrameStatus::Equilibrium, "pulling 0.3 apart over 11 links of 1.2 cannot hold");
+    assert!(f.violation.violated_links > 0);
+    // The stretch that cannot be taken up: 0.3 demanded, 11 links * 0.2 h = 2.2 h offered.
+    assert!(f.violation.max_violation_h > 0.1, "{:?}", f.violation);
+    let gpu = engine.read_forward().unwrap();
+    let cpu_check = reference::violations(&gpu, &common::uniform(dims, c).coeff, 1e-4);
+    assert_eq!(cpu_check.violated_links, f.violation.violated_links);
+    assert!((cpu_check.max_violation_h - f.violation.max_violation_h).abs() < 1e-5);
+    assert!(f.verification.as_ref().unwrap().max_diff_h < 1e-5);
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn the_pass_cap_is_reported_with_the_remaining_count() {
+    let ctx = common::gpu();
+    let dims = [24, 24, 24];
+    let c = Coefficients { amin: 0.9, amax: 1.1, shear: 0.05 };
+    let scene = common::scene(
+        dims,
+        vec![
+            common::grab([0.5, 0.5, 0.5], [0.2, 0.0, 0.0], false),
+            common::grab([0.3, 0.3, 0.3], [0.0, 0.02, 0.0], false),
+        ],
+        5,
+    );
+    let mut engine =
+        Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform(dims, c), true).unwrap();
+    let frames = engine.run_scene().unwrap();
+    for f in &frames {
+        assert_eq!(f.status, FrameStatus::PassCap);
+        assert!(!f.chainmail.converged);
+        assert_eq!(f.chainmail.passes, 5);
+        assert!(f.chainmail.last_moved > 0);
+        assert_eq!(f.chainmail.last_moved, *f.chainmail.moved_per_pass.last().unwrap());
+        // The CPU reference with the same cap stops at the same place, also in the next frame,
+        // which only holds if the ping-pong images were made to agree after the cap.
+        assert!(f.verification.as_ref().unwrap().max_diff_h < 1e-5, "{:?}", f.verification);
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn consecutive_grabs_continue_from_the_previous_state_and_read_back_once_per_batch() {
+    let ctx = common::gpu();
+    let dims = [16, 16, 16];
+    let coeff = common::random_coefficients(dims, 77);
+    let interactions = vec![
+        common::grab([0.3, 0.5, 0.5], [0.1, 0.0, 0.0], false),
+        common::grab([0.7, 0.4, 0.6], [0.0, -0.08, 0.05], false),
+        common::grab([0.5, 0.5, 0.2], [0.0, 0.0, 0.1], true),
+    ];
+    let mut scene = common::scene(dims, interactions, 1000);
+    scene.pipeline.batch = 4;
+    let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff.clone(), true).unwrap();
+    let frames = engine.run_scene().unwrap();
+    for f in &frames {
+        assert_eq!(f.status, FrameStatus::Equilibrium);
+        assert_eq!(f.batches, f.chainmail.passes.div_ceil(4), "one readback per batch of 4 passes");
+        assert_eq!(f.chainmail.moved_per_pass.len() as u32, f.chainmail.passes);
+        assert_eq!(*f.chainmail.moved_per_pass.last().unwrap(), 0, "the last pass moved nothing");
+        assert_eq!(f.chainmail.moved_total, f.chainmail.moved_per_pass.iter().map(|&m| m as u64).sum::<u64>());
+        assert!(f.verification.as_ref().unwrap().max_diff_h < 1e-5);
+    }
+    let gpu = engine.read_forward().unwrap();
+    let cpu = engine.cpu_field().unwrap();
+    assert_eq!(max_diff_h(&gpu, cpu), 0.0, "bit-identical to the CPU parallel rule");
+    assert_eq!(gpu.pinned().len(), 8);
+    common::assert_clean(&ctx);
+}

@@ -1,0 +1,163 @@
+//! The command line: `run --export` writes the documented files; bad scenes are refused with
+//! exit code 2, an error that names the key, and nothing written.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn vkdeform(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_vkdeform"))
+        .args(args)
+        .env("VKDEFORM_VALIDATION", "1")
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run vkdeform")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("vkdeform-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn read_f32(path: &Path) -> Vec<f32> {
+    std::fs::read(path).unwrap().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+
+#[test]
+fn run_exports_the_documented_files() {
+    let dir = tmp("export");
+    let out_dir = dir.join("out");
+    let o = vkdeform(&["run", "examples/head-grab.toml", "--export", out_dir.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("validation messages: 0"), "{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("grid.json")).unwrap()).unwrap();
+    assert_eq!(json["format"], "vkdeform-grid");
+    assert_eq!(json["dims"], serde_json::json!([32, 32, 32]));
+    assert_eq!(json["files"]["forward"], "forward.f32");
+    assert_eq!(json["converged"], true);
+    let passes = json["passes"].as_u64().unwrap();
+    assert!(passes > 5);
+    assert_eq!(json["moved_counts"].as_array().unwrap().len() as u64, passes);
+    let n = 32 * 32 * 32;
+    let fwd = read_f32(&out_dir.join("forward.f32"));
+    let coeff = read_f32(&out_dir.join("coeff.f32"));
+    assert_eq!(fwd.len(), n * 4);
+    assert_eq!(coeff.len(), n * 4);
+    // Each pinned element moved by exactly the scene's move (0, 0.06, 0) and carries the pin flag.
+    let pinned = json["pinned"].as_array().unwrap();
+    assert_eq!(pinned.len(), 8);
+    for p in pinned {
+        let [x, y, z] = [0, 1, 2].map(|i| p[i].as_u64().unwrap() as usize);
+        let i = (z * 32 + y) * 32 + x;
+        assert_eq!(&fwd[i * 4..i * 4 + 3], &[0.0, 0.06, 0.0]);
+        assert_ne!(fwd[i * 4 + 3].to_bits() & 0x8000_0000, 0);
+    }
+    // Coefficients are one of the three materials, with the index in w.
+    for t in coeff.chunks_exact(4) {
+        assert!([0.0, 1.0, 2.0].contains(&t[3]));
+        assert!(t[0] <= 1.0 && t[1] >= 1.0 && t[2] >= 0.0);
+    }
+    assert!(fwd.chunks_exact(4).filter(|t| t[1] > 0.0).count() > 100, "the grab spread");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+const BASE: &str = r#"
+[volume]
+source = "phantom:sphere"
+size = [16, 16, 16]
+
+[grid]
+dims = [8, 8, 8]
+
+[[material]]
+amin = 0.8
+amax = 1.2
+shear = 0.1
+
+[[interaction]]
+kind = "grab"
+at = [0.5, 0.5, 0.5]
+move = [0.05, 0, 0]
+"#;
+
+fn refused(name: &str, scene: &str, expect: &[&str]) {
+    let dir = tmp(name);
+    let path = dir.join("scene.toml");
+    std::fs::write(&path, scene).unwrap();
+    let out_dir = dir.join("out");
+    let o = vkdeform(&["run", path.to_str().unwrap(), "--export", out_dir.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{name}: {stderr}");
+    for e in expect {
+        assert!(stderr.contains(e), "{name}: expected `{e}` in: {stderr}");
+    }
+    assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+    assert!(!out_dir.exists(), "{name}: nothing may be written");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_scenes_are_refused_by_key() {
+    refused("unknown-key", &BASE.replace("dims = [8, 8, 8]", "dims = [8, 8, 8]\nsmoothing = 2"), &["smoothing"]);
+    refused("amin", &BASE.replace("amin = 0.8", "amin = 1.1"), &["material[0].amin"]);
+    refused("amax", &BASE.replace("amax = 1.2", "amax = 0.9"), &["material[0].amax"]);
+    refused("shear", &BASE.replace("shear = 0.1", "shear = -0.5"), &["material[0].shear"]);
+    refused("nan", &BASE.replace("amax = 1.2", "amax = nan"), &["material[0]", "finite"]);
+    refused("nan-move", &BASE.replace("move = [0.05, 0, 0]", "move = [0.05, nan, 0]"), &["interaction[0].move"]);
+    refused("zero-dims", &BASE.replace("dims = [8, 8, 8]", "dims = [8, 0, 8]"), &["grid.dims"]);
+    refused(
+        "huge-dims",
+        &BASE.replace("dims = [8, 8, 8]", "dims = [8, 100000, 8]"),
+        &["grid.dims", "maxImageDimension3D"],
+    );
+    refused(
+        "outside",
+        &BASE.replace("at = [0.5, 0.5, 0.5]", "at = [0.5, 1.2, 0.5]"),
+        &["interaction[0].at", "outside"],
+    );
+    refused(
+        "negative-spacing",
+        &BASE.replace("size = [16, 16, 16]", "size = [16, 16, 16]\nspacing = [1, -1, 1]"),
+        &["volume.spacing"],
+    );
+    refused("broken-toml", "[volume\nsource = ", &["scene.toml"]);
+    refused(
+        "raw-missing",
+        &BASE.replace("source = \"phantom:sphere\"\nsize = [16, 16, 16]", "source = \"nope.raw\""),
+        &["volume.dims"],
+    );
+    refused(
+        "raw-short",
+        &BASE.replace(
+            "source = \"phantom:sphere\"\nsize = [16, 16, 16]",
+            "source = \"/dev/null\"\ndims = [4, 4, 4]\ntype = \"u16\"\nspacing = [1, 1, 1]",
+        ),
+        &["0 bytes", "need 128"],
+    );
+}
+
+#[test]
+fn a_missing_scene_file_is_exit_code_2() {
+    let o = vkdeform(&["run", "does/not/exist.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("does/not/exist.toml"));
+}
+
+#[test]
+fn info_lists_the_device_and_what_it_lacks() {
+    let o = vkdeform(&["info"]);
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{s}");
+    assert!(s.contains("maxImageDimension3D") && s.contains("sparseResidencyImage3D"), "{s}");
+    assert!(s.contains("required: all present"), "{s}");
+}
+
+#[test]
+fn an_unknown_device_is_named() {
+    let o = vkdeform(&["run", "examples/head-grab.toml", "--device", "no-such-gpu"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no device matches `no-such-gpu`"));
+}

@@ -1,0 +1,47 @@
+//! The tissue-coefficient pass on the GPU against the CPU box filter and classification.
+
+mod common;
+
+use glam::{DVec3, UVec3};
+use vkdeform::engine::Engine;
+use vkdeform::grid::{Material, TissueCoefficients};
+use vkdeform::reference::tissue::box_filter;
+use vkdeform::volume::phantom;
+
+fn materials() -> Vec<Material> {
+    vec![
+        Material { name: "air".into(), range: Some([-2000.0, -300.0]), amin: 0.2, amax: 3.0, shear: 1.0 },
+        Material { name: "soft".into(), range: Some([-300.0, 200.0]), amin: 0.8, amax: 1.25, shear: 0.15 },
+        Material { name: "bone".into(), range: Some([200.0, 450.0]), amin: 0.98, amax: 1.02, shear: 0.01 },
+    ]
+}
+
+fn case(vol: [u32; 3], grid: [u32; 3]) {
+    let ctx = common::gpu();
+    let volume = phantom::generate("head", UVec3::from_array(vol), DVec3::new(1.0, 1.2, 0.9)).unwrap();
+    let mut scene = common::scene(grid, vec![], 10);
+    scene.materials = materials();
+    let engine = Engine::with_volume(ctx.clone(), scene, volume.clone(), false).unwrap();
+    let gpu = engine.read_tissue().unwrap();
+    let means = box_filter(&volume.data, volume.dims, UVec3::from_array(grid));
+    let cpu = TissueCoefficients::classify(&means, &materials());
+    assert_eq!(gpu.material, cpu.material, "material index per element");
+    assert_eq!(gpu.coeff, cpu.coeff);
+    // Cells mostly of bone (mean above 450 HU) lie above the last range: those elements are unmatched and take the last material.
+    assert_eq!(engine.tissue.unmatched as usize, cpu.unmatched);
+    assert!(cpu.unmatched > 0, "the phantom's pure bone cells must show up as unmatched");
+    for m in 0..3u32 {
+        assert!(cpu.material.contains(&m), "material {m} never chosen");
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn grid_coarser_than_the_volume_averages_blocks() {
+    case([40, 40, 40], [10, 10, 10]);
+}
+
+#[test]
+fn grid_not_dividing_the_volume_and_finer_on_one_axis() {
+    case([33, 20, 12], [10, 8, 16]);
+}
