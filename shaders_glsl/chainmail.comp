@@ -2,19 +2,19 @@
 // One pass of the parallel, inverted ChainMail rule (stage 2). Reads image `src` (the previous
 // pass) and writes image `dst`; the images swap after each pass with a barrier (chainmail.rs).
 //
-// An element that is not pinned and has a neighbour that moved in the previous pass (pinned
+// An element that is neither pinned nor fixed and has a neighbour that moved in the previous pass (pinned
 // neighbours count as just moved) intersects the boxes all six neighbours allow, clamps into
 // that box per axis, and on an empty axis takes the bound farther from rest. Corrections of at
 // most eps * h are dropped: the element keeps its old texel bit for bit and does not count.
 #include "common.glsl"
-#include "chainmail_state.glsl"
+#include "pass_state.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
 layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
 layout(set = 0, binding = 2, rgba32f) uniform readonly image3D coeff;
-layout(set = 0, binding = 3, std430) coherent buffer State { ChainMailState s; };
+layout(set = 0, binding = 3, std430) coherent buffer State { PassState s; };
 
 layout(push_constant) uniform Push {
     ivec4 dims;   // xyz = grid dims
@@ -22,12 +22,14 @@ layout(push_constant) uniform Push {
 } pc;
 
 shared uint g_moved;
+shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
 
 void main() {
     if (gl_LocalInvocationIndex == 0) {
         g_moved = 0;
+        g_max_move = 0;
         g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
@@ -39,12 +41,13 @@ void main() {
     uvec3 eu = rmin + gl_GlobalInvocationID;
     bool inside = all(lessThan(eu, rmax));
     bool moved = false;
+    float move_h = 0.0;
     if (inside) {
         ivec3 e = ivec3(eu);
         vec4 old = imageLoad(src, e);
         uint flags = floatBitsToUint(old.w);
         vec4 outv = old;
-        if ((flags & PINNED_BIT) == 0u) {
+        if ((flags & HELD_BITS) == 0u) {
             vec4 n_tex[6];
             bool awake = false;
             for (int k = 0; k < 6; k++) {
@@ -88,7 +91,9 @@ void main() {
                 precise vec3 tol = pc.h.w * pc.h.xyz;
                 if (any(greaterThan(delta, tol))) {
                     moved = true;
-                    outv = vec4(nd, uintBitsToFloat((flags & PINNED_BIT) | (pass & PASS_MASK)));
+                    precise vec3 rel = delta / pc.h.xyz;
+                    move_h = max(rel.x, max(rel.y, rel.z));
+                    outv = vec4(nd, uintBitsToFloat((flags & HELD_BITS) | (pass & PASS_MASK)));
                 }
             }
         }
@@ -97,12 +102,14 @@ void main() {
 
     if (moved) {
         atomicAdd(g_moved, 1u);
+        atomicMax(g_max_move, MOVE_BITS(move_h));
         atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
         atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
     }
     barrier();
     if (gl_LocalInvocationIndex == 0 && g_moved > 0u) {
         atomicAdd(s.moved, g_moved);
+        atomicMax(s.max_move_bits, g_max_move);
         atomicMin(s.bbox_min_x, g_min[0]); atomicMin(s.bbox_min_y, g_min[1]); atomicMin(s.bbox_min_z, g_min[2]);
         atomicMax(s.bbox_max_x, g_max[0]); atomicMax(s.bbox_max_y, g_max[1]); atomicMax(s.bbox_max_z, g_max[2]);
     }

@@ -1,8 +1,10 @@
 // Shared definitions of vkdeform's kernels. The Rust mirrors are in src/stages/ and src/grid/.
 
 // Forward-grid texel: xyz = displacement in model units, w = flags as uint bits.
-#define PINNED_BIT 0x80000000u
-#define PASS_MASK 0x7fffffffu
+#define PINNED_BIT 0x80000000u   // pinned by the active grab
+#define FIXED_BIT 0x40000000u    // its material is marked fixed = true: never moves
+#define HELD_BITS 0xc0000000u    // pinned or fixed
+#define PASS_MASK 0x3fffffffu    // global pass number of its last ChainMail move (0 = never)
 
 // The ChainMail link rule. For the link from element e to its neighbour n = e + dir * axis,
 // returns the interval that component c of d_e - d_n must lie in. `co` = (amin, amax, shear)

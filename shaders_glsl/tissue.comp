@@ -1,8 +1,11 @@
 #version 460
 // Tissue coefficients: box-filters the volume down to the grid's resolution and classifies the
 // mean through the deformation transfer function (first matching material wins; no match takes
-// the last material). Output texel: (amin, amax, shear, material index).
+// the last material). Output texel: (amin, amax, shear, material index). It also initialises
+// both forward-grid images at rest, with the FIXED flag on elements of a fixed material.
 // The CPU reference is reference::tissue::box_filter + grid::TissueCoefficients::classify.
+
+#include "common.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
@@ -11,10 +14,12 @@ layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D coeff;
 struct MaterialEntry {
     float lo, hi;          // intensity range, inclusive
     float amin, amax;
-    float shear, _p0, _p1, _p2;
+    float shear, anchored, _p1, _p2;   // anchored: 1 = a fixed material, never moves
 };
 layout(set = 0, binding = 2, std430) readonly buffer Materials { MaterialEntry materials[]; };
 layout(set = 0, binding = 3, std430) buffer Stats { uint unmatched; } stats;
+layout(set = 0, binding = 4, rgba32f) uniform writeonly image3D forward_a;
+layout(set = 0, binding = 5, rgba32f) uniform writeonly image3D forward_b;
 
 layout(push_constant) uniform Push {
     ivec4 grid;     // xyz = grid dims, w = material count
@@ -50,4 +55,7 @@ void main() {
     if (!matched) atomicAdd(stats.unmatched, 1u);
     MaterialEntry mat = materials[m];
     imageStore(coeff, g, vec4(mat.amin, mat.amax, mat.shear, float(m)));
+    vec4 rest = vec4(0.0, 0.0, 0.0, uintBitsToFloat(mat.anchored != 0.0 ? FIXED_BIT : 0u));
+    imageStore(forward_a, g, rest);
+    imageStore(forward_b, g, rest);
 }

@@ -1,17 +1,22 @@
 //! The engine: a scene's resources on one device and the stages that run on them, frame by
-//! frame. A frame is one interaction: manipulation, then ChainMail to equilibrium, then the
-//! constraint check. With `verify`, the CPU reference runs the same frame beside it.
+//! frame. A frame is one interaction: manipulation, ChainMail to equilibrium, `relax_steps`
+//! relaxation passes, the constraint and fold check, and inversion. After the last interaction,
+//! idle relaxation runs until the largest move is at most epsilon (an extra frame). With
+//! `verify`, the CPU references run every frame beside the GPU.
 
 use glam::{UVec3, Vec3};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::grid::{DisplacementField, ForwardGrid, GridGeometry, ModelBox, Region, TissueCoefficients};
-use crate::reference::{self, ChainMailReport, ViolationReport};
+use crate::grid::{DisplacementField, ForwardGrid, GridGeometry, InverseGrid, ModelBox, Region, TissueCoefficients};
+use crate::reference::invert::InverseStats;
+use crate::reference::{self, PassReport, ViolationReport};
 use crate::scene::{Interaction, InteractionKind, Scene};
 use crate::stages::chainmail::ChainMailStage;
 use crate::stages::check::ConstraintCheck;
+use crate::stages::invert::InvertStage;
 use crate::stages::manipulate::{self, Grab, GrabStage, Pins};
+use crate::stages::relax::RelaxStage;
 use crate::stages::tissue::{self, TissueImage, VolumeImage};
 use crate::vk::Context;
 use crate::volume::Volume;
@@ -22,37 +27,65 @@ pub const VIOLATION_TOL_H: f32 = 1e-4;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FrameStatus {
-    /// No element moved and every link holds.
+    /// ChainMail stopped because no element moved, and every link held.
     Equilibrium,
-    /// No element moved but links are still violated: pins that pull against each other.
+    /// No element moved but links were still violated: pins that pull against each other.
     StuckWithViolations,
     /// The pass cap was reached while elements still moved.
     PassCap,
 }
 
-/// GPU against CPU reference for one frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameKind {
+    Grab,
+    /// Relaxation after the last interaction, until the largest move is at most epsilon.
+    IdleRelaxation,
+}
+
+/// GPU against CPU references for one frame.
 #[derive(Clone, Debug, Serialize)]
 pub struct Verification {
-    /// Largest displacement difference, in units of the smallest h.
-    pub max_diff_h: f64,
-    pub cpu_passes: u32,
-    pub gpu_passes: u32,
-    pub cpu_ms: f64,
+    /// Largest forward-displacement difference after ChainMail and relaxation, in units of h.
+    pub forward_max_diff_h: f64,
+    /// Largest inverse-displacement difference over the elements both sides inverted to within
+    /// the tolerance, in units of h. (Where the iteration diverges, its iterates are chaotic and
+    /// are not compared; `inverse_converged_mismatch` counts disagreement on convergence.)
+    pub inverse_max_diff_h: f64,
+    /// Largest difference of the per-element inverse residual over the same elements, in h.
+    pub residual_max_diff_h: f64,
+    /// Elements that converged on one side only.
+    pub inverse_converged_mismatch: u32,
+    pub cpu_chainmail_passes: u32,
+    pub cpu_relax_passes: u32,
+    /// The CPU references' statistics of the same inversion.
+    pub cpu_inverse: InverseStats,
+    pub cpu_chainmail_ms: f64,
+    pub cpu_relax_ms: f64,
+    pub cpu_invert_ms: f64,
 }
 
 #[derive(Clone, Debug, Serialize)]
 pub struct FrameReport {
     pub index: usize,
+    pub kind: FrameKind,
     pub at: [f32; 3],
     #[serde(rename = "move")]
     pub mv: [f32; 3],
     pub pinned: Vec<[u32; 3]>,
     #[serde(flatten)]
-    pub chainmail: ChainMailReport,
+    pub chainmail: PassReport,
     pub status: FrameStatus,
+    /// Link violations right after ChainMail (they decide `status`).
+    pub chainmail_violation: ViolationReport,
     pub batches: u32,
     pub chainmail_gpu_ms: f64,
+    pub relax: PassReport,
+    pub relax_gpu_ms: f64,
+    /// Link violations and folds after relaxation.
     pub violation: ViolationReport,
+    pub inverse: InverseStats,
+    pub invert_gpu_ms: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub verification: Option<Verification>,
 }
@@ -64,18 +97,24 @@ pub struct Engine {
     pub volume_dims: UVec3,
     pub tissue: TissueImage,
     pub forward: ForwardGrid,
+    pub inverse: InverseGrid,
     _volume: VolumeImage,
     grab: GrabStage,
     chainmail: ChainMailStage,
+    relax: RelaxStage,
     check: ConstraintCheck,
+    invert: InvertStage,
     pins: Pins,
-    /// The CPU reference's state, when verifying.
+    /// Every element displaced so far lies inside (union of all ChainMail and relaxation regions).
+    deformed: Region,
+    /// The CPU references' state, when verifying.
     cpu: Option<CpuMirror>,
     frames: usize,
 }
 
 struct CpuMirror {
     field: DisplacementField,
+    inverse: DisplacementField,
     coeff: TissueCoefficients,
     pass_counter: u32,
 }
@@ -95,20 +134,22 @@ impl Engine {
         let model_box = volume.model_box()?;
         scene.validate_interactions(&model_box)?;
         let geometry = scene.geometry(model_box)?;
+        let inverse_geometry = scene.inverse_geometry(model_box)?;
         let volume_image = VolumeImage::upload(&ctx, &volume)?;
-        let tissue = tissue::compute(&ctx, &volume_image, volume.dims, &geometry, &scene.materials)?;
+        let forward = ForwardGrid::new(&ctx, geometry)?;
+        let tissue = tissue::compute(&ctx, &volume_image, volume.dims, &forward, &scene.materials)?;
         let cpu = if verify {
             let means = reference::tissue::box_filter(&volume.data, volume.dims, geometry.dims);
             let coeff = TissueCoefficients::classify(&means, &scene.materials);
-            Some(CpuMirror { field: DisplacementField::at_rest(geometry), coeff, pass_counter: 1 })
+            Some(CpuMirror::new(geometry, inverse_geometry, coeff))
         } else {
             None
         };
-        Self::assemble(ctx, scene, geometry, volume.dims, volume_image, tissue, cpu)
+        Self::assemble(ctx, scene, forward, inverse_geometry, volume.dims, volume_image, tissue, cpu)
     }
 
     /// An engine over given tissue coefficients (tests and synthetic materials): the volume is
-    /// a single voxel and the coefficients are uploaded directly.
+    /// a single voxel and the coefficients (with their fixed flags) are uploaded directly.
     pub fn with_coefficients(
         ctx: Context,
         scene: Scene,
@@ -116,32 +157,59 @@ impl Engine {
         coeff: TissueCoefficients,
         verify: bool,
     ) -> Result<Self> {
+        scene.validate()?;
         scene.validate_for_device(ctx.info())?;
         scene.validate_interactions(&model_box)?;
         let geometry = scene.geometry(model_box)?;
+        let inverse_geometry = scene.inverse_geometry(model_box)?;
         if coeff.coeff.len() != geometry.len() {
             return Err(Error::Check(format!("{} coefficients for {} elements", coeff.coeff.len(), geometry.len())));
         }
         let dummy = Volume::new(UVec3::ONE, glam::DVec3::ONE, vec![0.0], "synthetic")?;
         let volume_image = VolumeImage::upload(&ctx, &dummy)?;
         let tissue = TissueImage::upload(&ctx, &geometry, &coeff)?;
-        let cpu = verify.then(|| CpuMirror { field: DisplacementField::at_rest(geometry), coeff, pass_counter: 1 });
-        Self::assemble(ctx, scene, geometry, UVec3::ONE, volume_image, tissue, cpu)
+        let forward = ForwardGrid::new(&ctx, geometry)?;
+        let mut rest = DisplacementField::at_rest(geometry);
+        rest.set_fixed(&coeff.fixed);
+        forward.upload(&ctx, &rest)?;
+        let cpu = verify.then(|| CpuMirror::new(geometry, inverse_geometry, coeff));
+        Self::assemble(ctx, scene, forward, inverse_geometry, UVec3::ONE, volume_image, tissue, cpu)
     }
 
+    /// Replaces the forward grid's state (both images), e.g. with a hand-made field. Pins are
+    /// taken from the field's flags; the CPU mirror gets the same field.
+    pub fn set_forward(&mut self, field: &DisplacementField) -> Result<()> {
+        if field.geometry != self.geometry {
+            return Err(Error::Check("field geometry differs from the engine's grid".into()));
+        }
+        self.forward.upload(&self.ctx, field)?;
+        self.pins = Pins { pinned: field.pinned().into_iter().map(|e| (e, true)).collect() };
+        self.deformed = Region { min: UVec3::ZERO, max: self.geometry.dims };
+        if let Some(m) = &mut self.cpu {
+            m.field = field.clone();
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
     fn assemble(
         ctx: Context,
         scene: Scene,
-        geometry: GridGeometry,
+        forward: ForwardGrid,
+        inverse_geometry: GridGeometry,
         volume_dims: UVec3,
         volume_image: VolumeImage,
         tissue: TissueImage,
         cpu: Option<CpuMirror>,
     ) -> Result<Self> {
-        let forward = ForwardGrid::new(&ctx, geometry)?;
+        let geometry = forward.geometry;
+        let p = &scene.pipeline;
+        let inverse = InverseGrid::new(&ctx, inverse_geometry)?;
         let grab = GrabStage::new(&ctx, &forward)?;
-        let chainmail = ChainMailStage::new(&ctx, &forward, &tissue, scene.pipeline.max_passes)?;
+        let chainmail = ChainMailStage::new(&ctx, &forward, &tissue, p.max_passes)?;
+        let relax = RelaxStage::new(&ctx, &forward, &tissue, p.relax_steps.max(p.relax_idle_max_passes))?;
         let check = ConstraintCheck::new(&ctx, &forward, &tissue)?;
+        let invert = InvertStage::new(&ctx, &forward, &inverse)?;
         Ok(Self {
             ctx,
             scene,
@@ -149,20 +217,28 @@ impl Engine {
             volume_dims,
             tissue,
             forward,
+            inverse,
             _volume: volume_image,
             grab,
             chainmail,
+            relax,
             check,
+            invert,
             pins: Pins::default(),
+            deformed: Region::EMPTY,
             cpu,
             frames: 0,
         })
     }
 
-    /// Runs every interaction of the scene, one frame each.
+    /// Runs every interaction of the scene, one frame each, then idle relaxation (if enabled).
     pub fn run_scene(&mut self) -> Result<Vec<FrameReport>> {
         let interactions = self.scene.interactions.clone();
-        interactions.iter().map(|i| self.interact(i)).collect()
+        let mut frames = interactions.iter().map(|i| self.interact(i)).collect::<Result<Vec<_>>>()?;
+        if self.scene.pipeline.relax_idle_max_passes > 0 && !frames.is_empty() {
+            frames.push(self.idle_relaxation()?);
+        }
+        Ok(frames)
     }
 
     pub fn interact(&mut self, it: &Interaction) -> Result<FrameReport> {
@@ -173,7 +249,7 @@ impl Engine {
         }
     }
 
-    /// One frame: grab, ChainMail to equilibrium (or the cap), constraint check.
+    /// One frame: grab, ChainMail to equilibrium (or the cap), relaxation, check, inversion.
     pub fn grab(&mut self, g: Grab) -> Result<FrameReport> {
         let key = format!("interaction[{}]", self.frames);
         if !self.geometry.model_box.contains(g.at) {
@@ -183,8 +259,7 @@ impl Engine {
             return Err(Error::input(&format!("{key}.move"), format!("must be finite, got {}", g.mv)));
         }
         let entries = self.pins.entries_for(&self.geometry, &g);
-        let forward = &self.forward;
-        let grab = &self.grab;
+        let (forward, grab) = (&self.forward, &self.grab);
         self.ctx.submit("stage 1: grab", |rec| grab.record(rec, forward, &entries, g.mv))?;
         let pinned = self.pins.elements();
         let mut initial = Region::EMPTY;
@@ -192,12 +267,62 @@ impl Engine {
             initial.include(e);
         }
         let initial = initial.grown(self.geometry.dims);
-        let settings = self.scene.pipeline.chainmail();
-        let gpu = self.chainmail.run(&self.ctx, &mut self.forward, initial, &settings, self.scene.pipeline.batch)?;
+        let p = self.scene.pipeline.clone();
+        let cm = self.chainmail.run(&self.ctx, &mut self.forward, initial, &p.chainmail(), p.batch)?;
+        self.deformed = self.deformed.union(&region_of(&cm.report));
+        let mut cpu_cm = None;
+        if let Some(m) = &mut self.cpu {
+            manipulate::apply_cpu(&mut m.field, &entries, g.mv);
+            let t0 = std::time::Instant::now();
+            let r = reference::parallel_chainmail(&mut m.field, &m.coeff.coeff, &p.chainmail(), &mut m.pass_counter);
+            cpu_cm = Some((r.passes, t0.elapsed().as_secs_f64() * 1e3));
+        }
+        let cm_violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        let mut report =
+            self.finish_frame(FrameKind::Grab, p.relax_steps, cm.report, cm_violation, cm.batches, cm.gpu_ms, cpu_cm)?;
+        report.at = g.at.to_array();
+        report.mv = g.mv.to_array();
+        Ok(report)
+    }
+
+    /// Relaxation until the largest move is at most epsilon (or the idle cap), then check and
+    /// inversion: what happens while no interaction is pending.
+    pub fn idle_relaxation(&mut self) -> Result<FrameReport> {
+        self.relax_and_invert(self.scene.pipeline.relax_idle_max_passes)
+    }
+
+    /// A frame without interaction: up to `relax_passes` relaxation passes (0: none), then
+    /// the constraint and fold check and the inversion.
+    pub fn relax_and_invert(&mut self, relax_passes: u32) -> Result<FrameReport> {
+        let passes = relax_passes;
+        let idle = PassReport { converged: true, ..Default::default() };
+        self.finish_frame(FrameKind::IdleRelaxation, passes, idle, ViolationReport::default(), 0, 0.0, None)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn finish_frame(
+        &mut self,
+        kind: FrameKind,
+        relax_passes: u32,
+        chainmail: PassReport,
+        chainmail_violation: ViolationReport,
+        batches: u32,
+        chainmail_gpu_ms: f64,
+        cpu_chainmail: Option<(u32, f64)>,
+    ) -> Result<FrameReport> {
+        let p = self.scene.pipeline.clone();
+        let relax_initial = self.deformed.grown(self.geometry.dims);
+        let relax = if relax_passes > 0 && !relax_initial.is_empty() {
+            self.relax.run(&self.ctx, &mut self.forward, relax_initial, &p.relax(), relax_passes, p.batch)?
+        } else {
+            Default::default()
+        };
+        self.deformed = self.deformed.union(&region_of(&relax.report));
         let violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
-        let status = if !gpu.report.converged {
+        let inv = self.invert.run(&self.ctx, &self.forward, &self.inverse, &p.invert())?;
+        let status = if !chainmail.converged {
             FrameStatus::PassCap
-        } else if violation.violated_links > 0 {
+        } else if chainmail_violation.violated_links > 0 {
             FrameStatus::StuckWithViolations
         } else {
             FrameStatus::Equilibrium
@@ -205,29 +330,64 @@ impl Engine {
         let verification = match &mut self.cpu {
             None => None,
             Some(m) => {
-                manipulate::apply_cpu(&mut m.field, &entries, g.mv);
                 let t0 = std::time::Instant::now();
-                let cpu = reference::parallel_chainmail(&mut m.field, &m.coeff.coeff, &settings, &mut m.pass_counter);
-                let cpu_ms = t0.elapsed().as_secs_f64() * 1e3;
-                let gpu_field = self.forward.read(&self.ctx)?;
+                let cpu_relax = if relax_passes > 0 && !relax_initial.is_empty() {
+                    reference::relax::relax(&mut m.field, &m.coeff.coeff, relax_initial, &p.relax(), relax_passes)
+                } else {
+                    PassReport::default()
+                };
+                let cpu_relax_ms = t0.elapsed().as_secs_f64() * 1e3;
+                let t1 = std::time::Instant::now();
+                let (inverse, cpu_inverse) =
+                    reference::invert::invert(&m.field, self.inverse.geometry, Some(&m.inverse), &p.invert());
+                let cpu_invert_ms = t1.elapsed().as_secs_f64() * 1e3;
+                m.inverse = inverse;
+                let gpu_forward = self.forward.read(&self.ctx)?;
+                let gpu_inverse = self.inverse.read(&self.ctx)?;
+                let (cpu_chainmail_passes, cpu_chainmail_ms) = cpu_chainmail.unwrap_or((0, 0.0));
+                let tol = p.invert_tol;
+                let h = self.geometry.spacing().min_element() as f64;
+                let (mut inv_diff, mut res_diff, mut mismatch) = (0.0f64, 0.0f64, 0u32);
+                for (a, b) in gpu_inverse.texels.iter().zip(&m.inverse.texels) {
+                    let (ca, cb) = (a[3] <= tol, b[3] <= tol);
+                    if ca && cb {
+                        let d = (0..3).map(|c| (a[c] as f64 - b[c] as f64).abs()).fold(0.0, f64::max);
+                        inv_diff = inv_diff.max(d / h);
+                        res_diff = res_diff.max((a[3] as f64 - b[3] as f64).abs());
+                    } else if ca != cb {
+                        mismatch += 1;
+                    }
+                }
                 Some(Verification {
-                    max_diff_h: max_diff_h(&gpu_field, &m.field),
-                    cpu_passes: cpu.passes,
-                    gpu_passes: gpu.report.passes,
-                    cpu_ms,
+                    forward_max_diff_h: max_diff_h(&gpu_forward, &m.field),
+                    inverse_max_diff_h: inv_diff,
+                    residual_max_diff_h: res_diff,
+                    inverse_converged_mismatch: mismatch,
+                    cpu_chainmail_passes,
+                    cpu_relax_passes: cpu_relax.passes,
+                    cpu_inverse,
+                    cpu_chainmail_ms,
+                    cpu_relax_ms,
+                    cpu_invert_ms,
                 })
             }
         };
         let report = FrameReport {
             index: self.frames,
-            at: g.at.to_array(),
-            mv: g.mv.to_array(),
-            pinned: pinned.iter().map(|e| e.to_array()).collect(),
-            chainmail: gpu.report,
+            kind,
+            at: [0.0; 3],
+            mv: [0.0; 3],
+            pinned: self.pins.elements().iter().map(|e| e.to_array()).collect(),
+            chainmail,
             status,
-            batches: gpu.batches,
-            chainmail_gpu_ms: gpu.gpu_ms,
+            chainmail_violation,
+            batches,
+            chainmail_gpu_ms,
+            relax: relax.report,
+            relax_gpu_ms: relax.gpu_ms,
             violation,
+            inverse: inv.stats,
+            invert_gpu_ms: inv.gpu_ms,
             verification,
         };
         self.frames += 1;
@@ -238,13 +398,22 @@ impl Engine {
         self.forward.read(&self.ctx)
     }
 
-    pub fn read_tissue(&self) -> Result<TissueCoefficients> {
-        self.tissue.read(&self.ctx)
+    pub fn read_inverse(&self) -> Result<DisplacementField> {
+        self.inverse.read(&self.ctx)
     }
 
-    /// The CPU reference's field, when verifying.
+    pub fn read_tissue(&self) -> Result<TissueCoefficients> {
+        self.tissue.read(&self.ctx, &self.scene.materials)
+    }
+
+    /// The CPU reference's forward field, when verifying.
     pub fn cpu_field(&self) -> Option<&DisplacementField> {
         self.cpu.as_ref().map(|m| &m.field)
+    }
+
+    /// The CPU reference's inverse field, when verifying.
+    pub fn cpu_inverse(&self) -> Option<&DisplacementField> {
+        self.cpu.as_ref().map(|m| &m.inverse)
     }
 
     pub fn pinned(&self) -> Vec<UVec3> {
@@ -252,13 +421,29 @@ impl Engine {
     }
 }
 
+impl CpuMirror {
+    fn new(geometry: GridGeometry, inverse: GridGeometry, coeff: TissueCoefficients) -> Self {
+        let mut field = DisplacementField::at_rest(geometry);
+        field.set_fixed(&coeff.fixed);
+        Self { field, inverse: DisplacementField::at_rest(inverse), coeff, pass_counter: 1 }
+    }
+}
+
+fn region_of(r: &PassReport) -> Region {
+    Region { min: r.region[0].into(), max: r.region[1].into() }
+}
+
 /// Largest per-component displacement difference in units of the smallest rest spacing.
 pub fn max_diff_h(a: &DisplacementField, b: &DisplacementField) -> f64 {
-    let h = a.geometry.spacing().min_element() as f64;
+    max_diff_h_with(a, b, a.geometry.spacing().min_element())
+}
+
+/// Largest per-component displacement difference in units of `h`.
+pub fn max_diff_h_with(a: &DisplacementField, b: &DisplacementField, h: f32) -> f64 {
     a.texels
         .iter()
         .zip(&b.texels)
         .map(|(x, y)| (0..3).map(|c| (x[c] as f64 - y[c] as f64).abs()).fold(0.0, f64::max))
         .fold(0.0, f64::max)
-        / h
+        / h as f64
 }

@@ -1,4 +1,4 @@
-//! `--export DIR`: `grid.json`, `forward.f32` and `coeff.f32` (see docs/FORMATS.md).
+//! `--export DIR`: `grid.json`, `forward.f32`, `coeff.f32` and `inverse.f32` (see docs/FORMATS.md).
 //! Every file is written to a temporary name and renamed into place.
 
 use std::io::Write;
@@ -11,6 +11,7 @@ use crate::error::{Error, Result};
 
 pub const FORWARD_FILE: &str = "forward.f32";
 pub const COEFF_FILE: &str = "coeff.f32";
+pub const INVERSE_FILE: &str = "inverse.f32";
 pub const GRID_FILE: &str = "grid.json";
 
 #[derive(Serialize)]
@@ -18,6 +19,7 @@ pub struct GridJson<'a> {
     pub format: &'static str,
     pub version: u32,
     pub dims: [u32; 3],
+    pub inverse_dims: [u32; 3],
     #[serde(rename = "box")]
     pub model_box: [f32; 3],
     pub spacing: [f32; 3],
@@ -65,16 +67,18 @@ pub fn texels_le(texels: &[[f32; 4]]) -> Vec<u8> {
 /// Gathers everything first, then writes; nothing is written if reading back fails.
 pub fn export(dir: &Path, engine: &Engine, frames: &[FrameReport]) -> Result<Vec<PathBuf>> {
     let forward = engine.read_forward()?;
+    let inverse = engine.read_inverse()?;
     let coeff = engine.read_tissue()?;
     let g = engine.geometry;
     let json = GridJson {
         format: "vkdeform-grid",
         version: 1,
         dims: g.dims.to_array(),
+        inverse_dims: engine.inverse.geometry.dims.to_array(),
         model_box: g.model_box.extent.to_array(),
         spacing: g.spacing().to_array(),
         texel: "4 x f32 little-endian per element, x fastest, then y, then z",
-        files: serde_json::json!({ "forward": FORWARD_FILE, "coeff": COEFF_FILE }),
+        files: serde_json::json!({ "forward": FORWARD_FILE, "coeff": COEFF_FILE, "inverse": INVERSE_FILE }),
         device: engine.ctx.info().name.clone(),
         passes: frames.iter().map(|f| f.chainmail.passes).sum(),
         converged: frames.iter().all(|f| f.chainmail.converged),
@@ -85,10 +89,12 @@ pub fn export(dir: &Path, engine: &Engine, frames: &[FrameReport]) -> Result<Vec
     let text = serde_json::to_string_pretty(&json).map_err(|e| Error::Check(format!("grid.json: {e}")))?;
     let fwd = texels_le(&forward.texels);
     let co = texels_le(&coeff.texels());
+    let inv = texels_le(&inverse.texels);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     Ok(vec![
         write_atomic(dir, FORWARD_FILE, &fwd)?,
         write_atomic(dir, COEFF_FILE, &co)?,
+        write_atomic(dir, INVERSE_FILE, &inv)?,
         write_atomic(dir, GRID_FILE, text.as_bytes())?,
     ])
 }

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use vkdeform::engine::{Engine, FrameReport, FrameStatus};
+use vkdeform::engine::{Engine, FrameKind, FrameReport, FrameStatus};
 use vkdeform::scene::Scene;
 use vkdeform::vk::{self, Context, ContextOptions};
 
@@ -106,19 +106,56 @@ fn yes(b: bool) -> &'static str {
 fn print_frame(f: &FrameReport) {
     let status = match f.status {
         FrameStatus::Equilibrium => "equilibrium".to_string(),
-        FrameStatus::StuckWithViolations => format!("stuck: {} links still violated", f.violation.violated_links),
+        FrameStatus::StuckWithViolations => {
+            format!("stuck: {} links still violated", f.chainmail_violation.violated_links)
+        }
         FrameStatus::PassCap => {
             format!("NOT converged: pass cap reached, {} elements still moving", f.chainmail.last_moved)
         }
     };
+    match f.kind {
+        FrameKind::Grab => println!(
+            "  frame {}: grab at {:?} move {:?}\n    chainmail: {} passes ({} batches), {} moves, {status}, {:.2} ms GPU",
+            f.index, f.at, f.mv, f.chainmail.passes, f.batches, f.chainmail.moved_total, f.chainmail_gpu_ms
+        ),
+        FrameKind::IdleRelaxation => println!("  frame {}: idle relaxation", f.index),
+    }
+    let r = &f.relax;
     println!(
-        "  frame {}: grab at {:?} move {:?}: {} passes in {} batches, {} moves, {status}; max link violation {:.3e} h; chainmail {:.2} ms GPU",
-        f.index, f.at, f.mv, f.chainmail.passes, f.batches, f.chainmail.moved_total, f.violation.max_violation_h, f.chainmail_gpu_ms
+        "    relaxation: {} passes, {} moves, largest move {:.3e} h (last pass {:.3e} h){}, {:.2} ms GPU",
+        r.passes,
+        r.moved_total,
+        r.peak_max_move_h,
+        r.last_max_move_h,
+        if r.converged { ", settled" } else { "" },
+        f.relax_gpu_ms
+    );
+    let v = &f.violation;
+    println!(
+        "    constraints: largest link violation {:.3e} h, {} links over {:.0e} h, {} folded elements, {} non-finite",
+        v.max_violation_h,
+        v.violated_links,
+        vkdeform::engine::VIOLATION_TOL_H,
+        v.folded,
+        v.non_finite
+    );
+    let i = &f.inverse;
+    println!(
+        "    inverse: residual p50 <= {:.2e} h, p99 <= {:.2e} h, max {:.3e} h, mean {:.3e} h; {} of {} not converged; {} iterations at most; {:.2} ms GPU",
+        i.p50_residual_h, i.p99_residual_h, i.max_residual_h, i.mean_residual_h, i.not_converged, i.elements, i.iterations_max, f.invert_gpu_ms
     );
     if let Some(v) = &f.verification {
         println!(
-            "    verify: CPU reference {} passes in {:.2} ms, GPU {} passes; largest difference {:.3e} h",
-            v.cpu_passes, v.cpu_ms, v.gpu_passes, v.max_diff_h
+            "    verify: CPU reference (chainmail {} passes in {:.1} ms, relaxation {} passes in {:.1} ms, inversion {:.1} ms); \
+             largest GPU-CPU difference: forward {:.2e} h, inverse {:.2e} h, residual {:.2e} h",
+            v.cpu_chainmail_passes,
+            v.cpu_chainmail_ms,
+            v.cpu_relax_passes,
+            v.cpu_relax_ms,
+            v.cpu_invert_ms,
+            v.forward_max_diff_h,
+            v.inverse_max_diff_h,
+            v.residual_max_diff_h
         );
     }
 }

@@ -10,6 +10,8 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::grid::coefficients::validate_materials;
 use crate::grid::{GridGeometry, Material, ModelBox};
+use crate::reference::invert::{InvertMethod, InvertSettings};
+use crate::reference::relax::{RelaxRule, RelaxSettings};
 use crate::reference::ChainMailSettings;
 use crate::vk::DeviceInfo;
 use crate::volume::raw::{Endian, VoxelType};
@@ -57,6 +59,9 @@ pub struct VolumeSpec {
 #[serde(deny_unknown_fields)]
 pub struct GridSpec {
     pub dims: [u32; 3],
+    /// Resolution of the inverse grid (default: the forward grid's).
+    #[serde(default)]
+    pub inverse_dims: Option<[u32; 3]>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -87,10 +92,48 @@ pub struct PipelineSpec {
     /// ChainMail passes recorded per submission; the host reads the counters once per batch.
     #[serde(default = "default_batch")]
     pub batch: u32,
-    /// Corrections of at most `epsilon * h` are dropped.
+    /// Corrections of at most `epsilon * h` are dropped (ChainMail and relaxation).
     #[serde(default = "default_epsilon")]
     pub epsilon: f32,
+    /// `median` (the paper's) or `gibson`.
+    #[serde(default)]
+    pub relax_rule: RelaxRule,
+    /// Relaxation passes per frame (the paper uses 5; 0 switches relaxation off).
+    #[serde(default = "default_relax_steps")]
+    pub relax_steps: u32,
+    /// Gibson's equilibrium band, in units of h.
+    #[serde(default = "default_relax_band")]
+    pub relax_band: f32,
+    /// Keep relaxed elements inside the ChainMail limits of their links (default true).
+    #[serde(default = "default_true")]
+    pub relax_constrained: bool,
+    /// Relaxation drops moves of at most this (units of h); idle relaxation stops once no
+    /// element moves more.
+    #[serde(default = "default_relax_epsilon")]
+    pub relax_epsilon: f32,
+    /// Idle relaxation after the last interaction, until the largest move is at most
+    /// relax_epsilon or this many passes ran (0: none).
+    #[serde(default = "default_relax_idle")]
+    pub relax_idle_max_passes: u32,
+    /// Inversion iterations per element.
+    #[serde(default = "default_invert_iterations")]
+    pub invert_iterations: u32,
+    /// Inversion stops when |x + d(x) - y| is at most this, in units of the smallest h.
+    #[serde(default = "default_invert_tol")]
+    pub invert_tol: f32,
+    /// Step factor of the fixed-point iteration (1 = the paper's, undamped).
+    #[serde(default = "default_invert_damping")]
+    pub invert_damping: f32,
+    /// `fixed_point` (the paper's) or `newton`.
+    #[serde(default)]
+    pub invert_method: InvertMethod,
+    /// Start each inversion from the previous frame's inverse.
+    #[serde(default)]
+    pub invert_warm_start: bool,
 }
+
+/// Largest grab move per component, in model units (the box's longest axis is 1).
+pub const MAX_MOVE: f32 = 10.0;
 
 fn default_max_passes() -> u32 {
     10_000
@@ -101,16 +144,74 @@ fn default_batch() -> u32 {
 fn default_epsilon() -> f32 {
     1e-6
 }
+fn default_true() -> bool {
+    true
+}
+fn default_relax_epsilon() -> f32 {
+    1e-4
+}
+fn default_relax_steps() -> u32 {
+    5
+}
+fn default_relax_band() -> f32 {
+    0.05
+}
+fn default_relax_idle() -> u32 {
+    1000
+}
+fn default_invert_iterations() -> u32 {
+    InvertSettings::default().iterations
+}
+fn default_invert_tol() -> f32 {
+    InvertSettings::default().tol_h
+}
+fn default_invert_damping() -> f32 {
+    1.0
+}
 
 impl Default for PipelineSpec {
     fn default() -> Self {
-        Self { max_passes: default_max_passes(), batch: default_batch(), epsilon: default_epsilon() }
+        Self {
+            max_passes: default_max_passes(),
+            batch: default_batch(),
+            epsilon: default_epsilon(),
+            relax_rule: RelaxRule::default(),
+            relax_steps: default_relax_steps(),
+            relax_band: default_relax_band(),
+            relax_constrained: true,
+            relax_epsilon: default_relax_epsilon(),
+            relax_idle_max_passes: default_relax_idle(),
+            invert_iterations: default_invert_iterations(),
+            invert_tol: default_invert_tol(),
+            invert_damping: default_invert_damping(),
+            invert_method: InvertMethod::default(),
+            invert_warm_start: false,
+        }
     }
 }
 
 impl PipelineSpec {
     pub fn chainmail(&self) -> ChainMailSettings {
         ChainMailSettings { max_passes: self.max_passes, epsilon: self.epsilon }
+    }
+
+    pub fn relax(&self) -> RelaxSettings {
+        RelaxSettings {
+            rule: self.relax_rule,
+            band: self.relax_band,
+            constrained: self.relax_constrained,
+            epsilon: self.relax_epsilon,
+        }
+    }
+
+    pub fn invert(&self) -> InvertSettings {
+        InvertSettings {
+            iterations: self.invert_iterations,
+            tol_h: self.invert_tol,
+            damping: self.invert_damping,
+            method: self.invert_method,
+            warm_start: self.invert_warm_start,
+        }
     }
 }
 
@@ -159,6 +260,53 @@ impl Scene {
                 format!("must lie in [0, 0.1] (units of h), got {}", p.epsilon),
             ));
         }
+        if !p.relax_epsilon.is_finite() || p.relax_epsilon < 0.0 || p.relax_epsilon > 1.0 {
+            return Err(Error::input(
+                "pipeline.relax_epsilon",
+                format!("must lie in [0, 1] (units of h), got {}", p.relax_epsilon),
+            ));
+        }
+        if p.relax_steps > 100_000 {
+            return Err(Error::input("pipeline.relax_steps", format!("must be at most 100000, got {}", p.relax_steps)));
+        }
+        if p.relax_idle_max_passes > 1_000_000 {
+            return Err(Error::input(
+                "pipeline.relax_idle_max_passes",
+                format!("must be at most 1000000, got {}", p.relax_idle_max_passes),
+            ));
+        }
+        if !p.relax_band.is_finite() || !(0.0..=1.0).contains(&p.relax_band) {
+            return Err(Error::input(
+                "pipeline.relax_band",
+                format!("must lie in [0, 1] (units of h), got {}", p.relax_band),
+            ));
+        }
+        if p.invert_iterations > 100_000 {
+            return Err(Error::input(
+                "pipeline.invert_iterations",
+                format!("must be at most 100000, got {}", p.invert_iterations),
+            ));
+        }
+        if !p.invert_tol.is_finite() || p.invert_tol < 0.0 {
+            return Err(Error::input(
+                "pipeline.invert_tol",
+                format!("must be a finite number >= 0, got {}", p.invert_tol),
+            ));
+        }
+        if !p.invert_damping.is_finite() || !(p.invert_damping > 0.0 && p.invert_damping <= 2.0) {
+            return Err(Error::input(
+                "pipeline.invert_damping",
+                format!("must lie in (0, 2] (1 = undamped), got {}", p.invert_damping),
+            ));
+        }
+        if let Some(d) = self.grid.inverse_dims {
+            if d.contains(&0) {
+                return Err(Error::input(
+                    "grid.inverse_dims",
+                    format!("every dimension must be at least 1, got {d:?}"),
+                ));
+            }
+        }
         let v = &self.volume;
         if let Some(s) = v.spacing {
             let s = DVec3::from_array(s);
@@ -196,7 +344,15 @@ impl Scene {
         }
         for (i, it) in self.interactions.iter().enumerate() {
             finite3(it.at, &format!("interaction[{i}].at"))?;
-            finite3(it.mv, &format!("interaction[{i}].move"))?;
+            let mv = finite3(it.mv, &format!("interaction[{i}].move"))?;
+            if mv.abs().max_element() > MAX_MOVE {
+                return Err(Error::input(
+                    &format!("interaction[{i}].move"),
+                    format!(
+                        "{mv} is absurd: components must lie within ±{MAX_MOVE} model units (the box is at most 1)"
+                    ),
+                ));
+            }
         }
         Ok(())
     }
@@ -231,6 +387,15 @@ impl Scene {
                 "grid.dims",
                 format!("{g} exceeds the device's maxImageDimension3D of {max} on `{}`", info.name),
             ));
+        }
+        if let Some(d) = self.grid.inverse_dims {
+            let d = UVec3::from_array(d);
+            if d.max_element() > max {
+                return Err(Error::input(
+                    "grid.inverse_dims",
+                    format!("{d} exceeds the device's maxImageDimension3D of {max} on `{}`", info.name),
+                ));
+            }
         }
         let bytes = g.as_u64vec3().element_product() * 16;
         if info.max_memory_allocation_size > 0 && bytes > info.max_memory_allocation_size {
@@ -270,6 +435,15 @@ impl Scene {
 
     pub fn geometry(&self, model_box: ModelBox) -> Result<GridGeometry> {
         GridGeometry::new(UVec3::from_array(self.grid.dims), model_box)
+    }
+
+    pub fn inverse_geometry(&self, model_box: ModelBox) -> Result<GridGeometry> {
+        GridGeometry::new(UVec3::from_array(self.grid.inverse_dims.unwrap_or(self.grid.dims)), model_box).map_err(|e| {
+            match e {
+                Error::Input { message, .. } => Error::Input { key: "grid.inverse_dims".into(), message },
+                e => e,
+            }
+        })
     }
 }
 

@@ -40,8 +40,8 @@ fn homogeneous_case(dims: [u32; 3], at: [f32; 3], mv_h: [f32; 3]) {
     assert!(d < 1e-3, "GPU vs closed form: {d} h");
     // The same parallel rule on the CPU agrees to 1e-5 h and takes the same passes.
     let v = f.verification.as_ref().unwrap();
-    assert!(v.max_diff_h < 1e-5, "GPU vs CPU parallel rule: {} h", v.max_diff_h);
-    assert_eq!(v.cpu_passes, v.gpu_passes);
+    assert!(v.forward_max_diff_h < 1e-5, "GPU vs CPU parallel rule: {} h", v.forward_max_diff_h);
+    assert_eq!(v.cpu_chainmail_passes, f.chainmail.passes);
     // Every link satisfies its box at equilibrium, on the GPU check and on the CPU check.
     assert!(f.violation.max_violation_h < 1e-4, "{:?}", f.violation);
     let cpu_check = reference::violations(&gpu, &common::uniform(dims, c).coeff, 1e-4);
@@ -86,7 +86,7 @@ fn random_inhomogeneous_material_matches_largest_displacement_first() {
     ldf::ldf_chainmail(&mut ldf_field, &coeff.coeff, &start, 1e-6);
     let d = max_diff_h(&gpu, &ldf_field);
     assert!(d < 1e-5, "GPU vs largest-displacement-first: {d} h");
-    assert!(f.verification.unwrap().max_diff_h < 1e-5);
+    assert!(f.verification.unwrap().forward_max_diff_h < 1e-5);
     assert!(f.violation.max_violation_h < 1e-4, "{:?}", f.violation);
     common::assert_clean(&ctx);
 }
@@ -140,7 +140,7 @@ fn opposing_pins_report_their_residual_violation() {
     let cpu_check = reference::violations(&gpu, &common::uniform(dims, c).coeff, 1e-4);
     assert_eq!(cpu_check.violated_links, f.violation.violated_links);
     assert!((cpu_check.max_violation_h - f.violation.max_violation_h).abs() < 1e-5);
-    assert!(f.verification.as_ref().unwrap().max_diff_h < 1e-5);
+    assert!(f.verification.as_ref().unwrap().forward_max_diff_h < 1e-5);
     common::assert_clean(&ctx);
 }
 
@@ -168,7 +168,7 @@ fn the_pass_cap_is_reported_with_the_remaining_count() {
         assert_eq!(f.chainmail.last_moved, *f.chainmail.moved_per_pass.last().unwrap());
         // The CPU reference with the same cap stops at the same place, also in the next frame,
         // which only holds if the ping-pong images were made to agree after the cap.
-        assert!(f.verification.as_ref().unwrap().max_diff_h < 1e-5, "{:?}", f.verification);
+        assert!(f.verification.as_ref().unwrap().forward_max_diff_h < 1e-5, "{:?}", f.verification);
     }
     common::assert_clean(&ctx);
 }
@@ -193,7 +193,7 @@ fn consecutive_grabs_continue_from_the_previous_state_and_read_back_once_per_bat
         assert_eq!(f.chainmail.moved_per_pass.len() as u32, f.chainmail.passes);
         assert_eq!(*f.chainmail.moved_per_pass.last().unwrap(), 0, "the last pass moved nothing");
         assert_eq!(f.chainmail.moved_total, f.chainmail.moved_per_pass.iter().map(|&m| m as u64).sum::<u64>());
-        assert!(f.verification.as_ref().unwrap().max_diff_h < 1e-5);
+        assert!(f.verification.as_ref().unwrap().forward_max_diff_h < 1e-5);
     }
     let gpu = engine.read_forward().unwrap();
     let cpu = engine.cpu_field().unwrap();

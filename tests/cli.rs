@@ -32,6 +32,11 @@ fn run_exports_the_documented_files() {
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(stdout.contains("validation messages: 0"), "{stdout}");
+    for figure in
+        ["chainmail:", "relaxation:", "largest link violation", "residual p50", "p99", "not converged", "folded"]
+    {
+        assert!(stdout.contains(figure), "stdout lacks `{figure}`:\n{stdout}");
+    }
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out_dir.join("grid.json")).unwrap()).unwrap();
     assert_eq!(json["format"], "vkdeform-grid");
@@ -44,8 +49,30 @@ fn run_exports_the_documented_files() {
     let n = 32 * 32 * 32;
     let fwd = read_f32(&out_dir.join("forward.f32"));
     let coeff = read_f32(&out_dir.join("coeff.f32"));
+    let inv = read_f32(&out_dir.join("inverse.f32"));
     assert_eq!(fwd.len(), n * 4);
     assert_eq!(coeff.len(), n * 4);
+    assert_eq!(json["inverse_dims"], serde_json::json!([32, 32, 32]));
+    assert_eq!(json["files"]["inverse"], "inverse.f32");
+    assert_eq!(inv.len(), n * 4);
+    // Accuracy as data, per frame: the grab, then idle relaxation.
+    let frames = json["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 2);
+    assert_eq!(frames[0]["kind"], "grab");
+    assert_eq!(frames[1]["kind"], "idle_relaxation");
+    assert_eq!(frames[0]["relax"]["passes"], 5);
+    assert_eq!(frames[1]["relax"]["converged"], true);
+    let last = &frames[1]["inverse"];
+    for key in ["p50_residual_h", "p99_residual_h", "max_residual_h", "not_converged"] {
+        assert!(last[key].is_number(), "{key}");
+    }
+    assert!(frames[1]["violation"]["folded"].is_number());
+    // inverse.f32: w is the residual in units of h; the exported maximum is the reported one.
+    let max_w = inv.chunks_exact(4).map(|t| t[3]).fold(0.0f32, f32::max);
+    assert_eq!(max_w, last["max_residual_h"].as_f64().unwrap() as f32);
+    let tol = 1e-5f32;
+    let not_converged = inv.chunks_exact(4).filter(|t| !(t[3] <= tol)).count();
+    assert_eq!(not_converged as u64, last["not_converged"].as_u64().unwrap());
     // Each pinned element moved by exactly the scene's move (0, 0.06, 0) and carries the pin flag.
     let pinned = json["pinned"].as_array().unwrap();
     assert_eq!(pinned.len(), 8);
@@ -107,6 +134,11 @@ fn bad_scenes_are_refused_by_key() {
     refused("shear", &BASE.replace("shear = 0.1", "shear = -0.5"), &["material[0].shear"]);
     refused("nan", &BASE.replace("amax = 1.2", "amax = nan"), &["material[0]", "finite"]);
     refused("nan-move", &BASE.replace("move = [0.05, 0, 0]", "move = [0.05, nan, 0]"), &["interaction[0].move"]);
+    refused(
+        "absurd-move",
+        &BASE.replace("move = [0.05, 0, 0]", "move = [0.05, 1e30, 0]"),
+        &["interaction[0].move", "absurd"],
+    );
     refused("zero-dims", &BASE.replace("dims = [8, 8, 8]", "dims = [8, 0, 8]"), &["grid.dims"]);
     refused(
         "huge-dims",
@@ -160,4 +192,33 @@ fn an_unknown_device_is_named() {
     let o = vkdeform(&["run", "examples/head-grab.toml", "--device", "no-such-gpu"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no device matches `no-such-gpu`"));
+}
+
+#[test]
+fn a_missing_driver_or_layer_names_the_package_to_install() {
+    let o = Command::new(env!("CARGO_BIN_EXE_vkdeform"))
+        .args(["info"])
+        .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
+        .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("mesa-vulkan-drivers"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_vkdeform"))
+        .args(["--validation", "info"])
+        .env("VK_LAYER_PATH", "/nonexistent")
+        .env("XDG_DATA_DIRS", "/nonexistent")
+        .env("XDG_CONFIG_DIRS", "/nonexistent")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("vulkan-validationlayers"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -10,9 +10,23 @@ use vkdeform::volume::phantom;
 
 fn materials() -> Vec<Material> {
     vec![
-        Material { name: "air".into(), range: Some([-2000.0, -300.0]), amin: 0.2, amax: 3.0, shear: 1.0 },
-        Material { name: "soft".into(), range: Some([-300.0, 200.0]), amin: 0.8, amax: 1.25, shear: 0.15 },
-        Material { name: "bone".into(), range: Some([200.0, 450.0]), amin: 0.98, amax: 1.02, shear: 0.01 },
+        Material { name: "air".into(), range: Some([-2000.0, -300.0]), amin: 0.2, amax: 3.0, shear: 1.0, fixed: false },
+        Material {
+            name: "soft".into(),
+            range: Some([-300.0, 200.0]),
+            amin: 0.8,
+            amax: 1.25,
+            shear: 0.15,
+            fixed: false,
+        },
+        Material {
+            name: "bone".into(),
+            range: Some([200.0, 450.0]),
+            amin: 0.98,
+            amax: 1.02,
+            shear: 0.01,
+            fixed: false,
+        },
     ]
 }
 

@@ -83,6 +83,10 @@ pub struct Material {
     pub amin: f32,
     pub amax: f32,
     pub shear: f32,
+    /// Elements of this material never move (anchored tissue): ChainMail and relaxation
+    /// treat them like pins that do not propagate.
+    #[serde(default)]
+    pub fixed: bool,
 }
 
 impl Material {
@@ -151,27 +155,31 @@ pub fn classify(materials: &[Material], value: f32) -> (usize, bool) {
 pub struct TissueCoefficients {
     pub coeff: Vec<Coefficients>,
     pub material: Vec<u32>,
+    /// Elements of a fixed material.
+    pub fixed: Vec<bool>,
     /// Elements whose mean intensity matched no material range.
     pub unmatched: usize,
 }
 
 impl TissueCoefficients {
     pub fn uniform(len: usize, c: Coefficients) -> Self {
-        Self { coeff: vec![c; len], material: vec![0; len], unmatched: 0 }
+        Self { coeff: vec![c; len], material: vec![0; len], fixed: vec![false; len], unmatched: 0 }
     }
 
     /// Classifies box-filtered intensities through the material list.
     pub fn classify(means: &[f32], materials: &[Material]) -> Self {
         let mut coeff = Vec::with_capacity(means.len());
         let mut material = Vec::with_capacity(means.len());
+        let mut fixed = Vec::with_capacity(means.len());
         let mut unmatched = 0;
         for &v in means {
             let (m, ok) = classify(materials, v);
             unmatched += usize::from(!ok);
             coeff.push(materials[m].coefficients());
             material.push(m as u32);
+            fixed.push(materials[m].fixed);
         }
-        Self { coeff, material, unmatched }
+        Self { coeff, material, fixed, unmatched }
     }
 
     /// The 4 x f32 texels of `coeff.f32` and the GPU image: (amin, amax, shear, material index).
@@ -179,10 +187,13 @@ impl TissueCoefficients {
         self.coeff.iter().zip(&self.material).map(|(c, &m)| [c.amin, c.amax, c.shear, m as f32]).collect()
     }
 
-    pub fn from_texels(texels: &[[f32; 4]]) -> Self {
+    /// From GPU texels; `materials` says which material indices are fixed.
+    pub fn from_texels(texels: &[[f32; 4]], materials: &[Material]) -> Self {
+        let material: Vec<u32> = texels.iter().map(|t| t[3] as u32).collect();
         Self {
             coeff: texels.iter().map(|t| Coefficients { amin: t[0], amax: t[1], shear: t[2] }).collect(),
-            material: texels.iter().map(|t| t[3] as u32).collect(),
+            fixed: material.iter().map(|&m| materials.get(m as usize).map(|m| m.fixed).unwrap_or(false)).collect(),
+            material,
             unmatched: 0,
         }
     }
@@ -193,7 +204,7 @@ mod tests {
     use super::*;
 
     fn mat(range: Option<[f32; 2]>, amin: f32) -> Material {
-        Material { name: String::new(), range, amin, amax: 1.5, shear: 0.2 }
+        Material { name: String::new(), range, amin, amax: 1.5, shear: 0.2, fixed: false }
     }
 
     #[test]

@@ -1,15 +1,19 @@
 //! A displacement field on the CPU: one 4 x f32 texel per element, as the GPU stores it.
 //!
 //! `xyz` is the displacement in model units. `w` holds flags as the bits of a `u32`:
-//! bit 31 marks a pinned element, bits 0..=30 the (global) ChainMail pass in which the element
-//! last moved, plus one (0 = never moved).
+//! bit 31 marks an element pinned by the active grab, bit 30 one whose material is fixed (it
+//! never moves), bits 0..=29 the global ChainMail pass in which the element last moved
+//! (0 = never).
 
 use glam::{UVec3, Vec3};
 
 use super::GridGeometry;
 
 pub const PINNED_BIT: u32 = 1 << 31;
-pub const PASS_MASK: u32 = PINNED_BIT - 1;
+pub const FIXED_BIT: u32 = 1 << 30;
+/// Pinned or fixed: the element is held where it is.
+pub const HELD_BITS: u32 = PINNED_BIT | FIXED_BIT;
+pub const PASS_MASK: u32 = FIXED_BIT - 1;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct DisplacementField {
@@ -54,6 +58,20 @@ impl DisplacementField {
     #[inline]
     pub fn is_pinned(&self, index: usize) -> bool {
         self.flags(index) & PINNED_BIT != 0
+    }
+
+    /// Pinned or of a fixed material: never moved by ChainMail or relaxation.
+    #[inline]
+    pub fn is_held(&self, index: usize) -> bool {
+        self.flags(index) & HELD_BITS != 0
+    }
+
+    /// Sets the fixed bit of every element whose entry in `fixed` is true (and clears the rest).
+    pub fn set_fixed(&mut self, fixed: &[bool]) {
+        for (i, &f) in fixed.iter().enumerate() {
+            let flags = self.flags(i) & !FIXED_BIT;
+            self.set_flags(i, if f { flags | FIXED_BIT } else { flags });
+        }
     }
 
     /// Element positions, rest plus displacement.

@@ -7,10 +7,12 @@
 pub mod coefficients;
 pub mod field;
 pub mod forward;
+pub mod inverse;
 
 pub use coefficients::{Coefficients, Material, TissueCoefficients};
 pub use field::DisplacementField;
 pub use forward::ForwardGrid;
+pub use inverse::InverseGrid;
 
 use glam::{DVec3, UVec3, Vec3};
 

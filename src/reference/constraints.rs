@@ -13,6 +13,36 @@ pub struct ViolationReport {
     pub violated_links: u32,
     /// Elements with a NaN or infinite displacement.
     pub non_finite: u32,
+    /// Elements where the forward map `x + d(x)` folds: Jacobian determinant <= 0.
+    pub folded: u32,
+}
+
+/// Jacobian determinant of `x + d(x)` at element `e`, by central differences (one-sided at the
+/// grid's faces), as `violation.comp` computes it.
+pub fn jacobian_det(field: &DisplacementField, e: UVec3) -> f32 {
+    let g = field.geometry;
+    let h = g.spacing();
+    let mut cols = [glam::Vec3::ZERO; 3];
+    for a in 0..3 {
+        let n = g.dims[a];
+        let mut col = glam::Vec3::ZERO;
+        if n > 1 {
+            let (lo, hi, span) = if e[a] == 0 {
+                (e[a], e[a] + 1, h[a])
+            } else if e[a] == n - 1 {
+                (e[a] - 1, e[a], h[a])
+            } else {
+                (e[a] - 1, e[a] + 1, 2.0 * h[a])
+            };
+            let (mut el, mut eh) = (e, e);
+            el[a] = lo;
+            eh[a] = hi;
+            col = (field.displacement(g.index(eh)) - field.displacement(g.index(el))) / span;
+        }
+        col[a] += 1.0;
+        cols[a] = col;
+    }
+    cols[0].dot(cols[1].cross(cols[2]))
 }
 
 /// Checks every link once (from its lower element); `tol_h` is in units of h.
@@ -26,6 +56,9 @@ pub fn violations(field: &DisplacementField, coeff: &[Coefficients], tol_h: f32)
         if !de.is_finite() {
             r.non_finite += 1;
             continue;
+        }
+        if !(jacobian_det(field, e) > 0.0) {
+            r.folded += 1;
         }
         for axis in 0..3 {
             let mut n = e;

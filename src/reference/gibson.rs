@@ -25,6 +25,8 @@ pub fn gibson_chainmail(field: &mut DisplacementField, coeff: &[Coefficients], e
         if field.is_pinned(i) {
             moved[i] = true;
             list.push_back(i);
+        } else if field.is_held(i) {
+            moved[i] = true; // fixed material: never moved, never a sponsor
         }
     }
     let mut report = GibsonReport::default();

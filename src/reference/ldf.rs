@@ -67,7 +67,7 @@ pub fn ldf_chainmail(
             let ds = field.texels[i][c];
             for (axis, dir, n) in g.neighbours(e) {
                 let ni = g.index(n);
-                if done[ni] || field.is_pinned(ni) {
+                if done[ni] || field.is_held(ni) {
                     continue;
                 }
                 // Seen from n, the sponsor e lies in direction -dir.

@@ -5,14 +5,20 @@
 //! - [`ldf`]: largest-displacement-first sequential ChainMail (Schill), a per-axis Dijkstra.
 //! - [`closed_form`]: the exact equilibrium of one grab in homogeneous material.
 //! - [`constraints`]: link-constraint violations of a field.
+//! - [`relax`]: relaxation (median and Gibson's rules), pass for pass.
+//! - [`invert`]: inversion of the forward grid (fixed point, damped, Newton), with its statistics.
+//! - [`sample`]: trilinear lookups with texel centres at cell centres, clamped at the edges.
 //! - [`tissue`]: the box filter behind the tissue coefficients.
 
 pub mod closed_form;
 pub mod constraints;
 pub mod gibson;
+pub mod invert;
 pub mod ldf;
 pub mod parallel;
+pub mod relax;
+pub mod sample;
 pub mod tissue;
 
 pub use constraints::{violations, ViolationReport};
-pub use parallel::{parallel_chainmail, ChainMailReport, ChainMailSettings};
+pub use parallel::{parallel_chainmail, run_passes, ChainMailReport, ChainMailSettings, PassReport};

@@ -5,7 +5,7 @@
 use glam::{UVec3, Vec3};
 use serde::Serialize;
 
-use crate::grid::field::{PASS_MASK, PINNED_BIT};
+use crate::grid::field::{HELD_BITS, PASS_MASK, PINNED_BIT};
 use crate::grid::{Coefficients, DisplacementField, Region};
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -22,19 +22,51 @@ impl Default for ChainMailSettings {
     }
 }
 
+/// What a run of passes (ChainMail or relaxation) did; the GPU loop reports the same.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct ChainMailReport {
+pub struct PassReport {
     /// Passes that ran, including the final one that moved nothing.
     pub passes: u32,
     /// A pass moved nothing before the cap.
     pub converged: bool,
     /// Elements moved in each pass that ran.
     pub moved_per_pass: Vec<u32>,
+    /// Largest move of each pass that ran, in units of h (per axis, the largest axis).
+    pub max_move_per_pass_h: Vec<f32>,
     pub moved_total: u64,
     /// Moved count of the last pass that ran: the remaining work when the cap was hit.
     pub last_moved: u32,
+    /// Largest move of the last pass that ran, in units of h.
+    pub last_max_move_h: f32,
+    /// Largest move of any pass, in units of h.
+    pub peak_max_move_h: f32,
     /// The final active region (min inclusive, max exclusive).
     pub region: [[u32; 3]; 2],
+}
+
+pub type ChainMailReport = PassReport;
+
+impl PassReport {
+    /// Accounts one pass that ran.
+    pub fn record_pass(&mut self, moved: u32, max_move_h: f32) {
+        self.passes += 1;
+        self.moved_per_pass.push(moved);
+        self.max_move_per_pass_h.push(max_move_h);
+        self.moved_total += moved as u64;
+        self.last_moved = moved;
+        self.last_max_move_h = max_move_h;
+        self.peak_max_move_h = self.peak_max_move_h.max(max_move_h);
+        if moved == 0 {
+            self.converged = true;
+        }
+    }
+}
+
+/// Largest per-axis move in units of h, as the shaders compute it.
+#[inline]
+pub fn move_in_h(delta: Vec3, h: Vec3) -> f32 {
+    let rel = delta / h;
+    rel.x.max(rel.y.max(rel.z))
 }
 
 /// The initial active region: the pinned elements' bounding box grown by one.
@@ -48,7 +80,8 @@ pub fn initial_region(field: &DisplacementField) -> Region {
     r.grown(field.geometry.dims)
 }
 
-/// The new texel of element `e` for pass `pass`, reading `src`; `None` when it does not move.
+/// The new texel of element `e` for pass `pass`, reading `src`, with its move in units of h;
+/// `None` when it does not move.
 #[inline]
 pub fn update_element(
     src: &DisplacementField,
@@ -56,11 +89,11 @@ pub fn update_element(
     e: UVec3,
     pass: u32,
     epsilon: f32,
-) -> Option<[f32; 4]> {
+) -> Option<([f32; 4], f32)> {
     let g = src.geometry;
     let idx = g.index(e);
     let flags = src.flags(idx);
-    if flags & PINNED_BIT != 0 {
+    if flags & HELD_BITS != 0 {
         return None;
     }
     let active = g.neighbours(e).any(|(_, _, n)| {
@@ -98,7 +131,7 @@ pub fn update_element(
     let tol = h * epsilon;
     let delta = (nd - d).abs();
     if delta.cmpgt(tol).any() {
-        Some([nd.x, nd.y, nd.z, f32::from_bits((flags & PINNED_BIT) | (pass & PASS_MASK))])
+        Some(([nd.x, nd.y, nd.z, f32::from_bits((flags & HELD_BITS) | (pass & PASS_MASK))], move_in_h(delta, h)))
     } else {
         None
     }
@@ -112,27 +145,45 @@ pub fn parallel_chainmail(
     settings: &ChainMailSettings,
     pass_counter: &mut u32,
 ) -> ChainMailReport {
+    let initial = initial_region(field);
+    let eps = settings.epsilon;
+    run_passes(field, initial, settings.max_passes, pass_counter, |src, e, pass| {
+        update_element(src, coeff, e, pass, eps)
+    })
+}
+
+/// The CPU twin of the GPU pass loop: ping-pong over a growing region until a pass moves
+/// nothing or `max_passes` ran. `update(src, e, pass)` gives an element's new texel and move.
+pub fn run_passes(
+    field: &mut DisplacementField,
+    initial: Region,
+    max_passes: u32,
+    pass_counter: &mut u32,
+    update: impl Fn(&DisplacementField, UVec3, u32) -> Option<([f32; 4], f32)>,
+) -> PassReport {
     let g = field.geometry;
-    let mut region = initial_region(field);
-    let mut report = ChainMailReport::default();
+    let mut region = initial;
+    let mut report = PassReport::default();
     if region.is_empty() {
         report.converged = true;
         return report;
     }
     let mut dst = field.clone();
-    while report.passes < settings.max_passes {
+    while report.passes < max_passes {
         let pass = *pass_counter;
         let mut moved = 0u32;
+        let mut max_move = 0.0f32;
         let mut bbox = Region::EMPTY;
         for z in region.min.z..region.max.z {
             for y in region.min.y..region.max.y {
                 for x in region.min.x..region.max.x {
                     let e = UVec3::new(x, y, z);
                     let idx = g.index(e);
-                    match update_element(field, coeff, e, pass, settings.epsilon) {
-                        Some(t) => {
+                    match update(field, e, pass) {
+                        Some((t, m)) => {
                             dst.texels[idx] = t;
                             moved += 1;
+                            max_move = max_move.max(m.max(0.0));
                             bbox.include(e);
                         }
                         None => dst.texels[idx] = field.texels[idx],
@@ -141,13 +192,9 @@ pub fn parallel_chainmail(
             }
         }
         std::mem::swap(field, &mut dst);
-        report.passes += 1;
-        report.moved_per_pass.push(moved);
-        report.moved_total += moved as u64;
-        report.last_moved = moved;
+        report.record_pass(moved, max_move);
         *pass_counter = pass.wrapping_add(1);
         if moved == 0 {
-            report.converged = true;
             break;
         }
         region = region.union(&bbox.grown(g.dims));

@@ -105,6 +105,11 @@ impl ConstraintCheck {
         })?;
         self.used = true;
         let r: Vec<u32> = self.readback.read()?;
-        Ok(ViolationReport { max_violation_h: f32::from_bits(r[0]), violated_links: r[1], non_finite: r[2] })
+        Ok(ViolationReport {
+            max_violation_h: f32::from_bits(r[0]),
+            violated_links: r[1],
+            non_finite: r[2],
+            folded: r[3],
+        })
     }
 }

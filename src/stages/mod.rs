@@ -4,11 +4,17 @@
 //! - [`tissue`]: tissue coefficients (box filter + deformation transfer function), `tissue.comp`
 //! - [`manipulate`]: stage 1, grabbing grid elements, `grab.comp`
 //! - [`chainmail`]: stage 2, the parallel ChainMail rule, `chainmail.comp` + `chainmail_step.comp`
-//! - [`check`]: link-constraint residuals, `violation.comp`
+//! - [`relax`]: stage 3, relaxation (median or Gibson's rule), `relax.comp`
+//! - [`invert`]: stage 4, inversion of the forward grid, `invert.comp` + `invert_reduce.comp`
+//! - [`check`]: link-constraint residuals and folds, `violation.comp`
+//! - [`passes`]: the GPU-driven pass loop shared by ChainMail and relaxation, `pass_step.comp`
 
 pub mod chainmail;
 pub mod check;
+pub mod invert;
 pub mod manipulate;
+pub mod passes;
+pub mod relax;
 pub mod tissue;
 
 use glam::UVec3;

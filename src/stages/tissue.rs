@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 
 use super::{groups_for, LOCAL_SIZE};
 use crate::error::{Error, Result};
-use crate::grid::{GridGeometry, Material, TissueCoefficients};
+use crate::grid::{ForwardGrid, GridGeometry, Material, TissueCoefficients};
 use crate::shaders;
 use crate::vk::{vk, Access, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler};
 use crate::volume::Volume;
@@ -19,7 +19,8 @@ struct MaterialEntry {
     amin: f32,
     amax: f32,
     shear: f32,
-    _pad: [f32; 3],
+    fixed: f32,
+    _pad: [f32; 2],
 }
 
 #[repr(C)]
@@ -65,18 +66,27 @@ pub struct TissueImage {
     pub unmatched: u32,
 }
 
+/// Computes the coefficients and initialises `forward` at rest with the fixed flags.
 pub fn compute(
     ctx: &Context,
     volume: &VolumeImage,
     vol_dims: glam::UVec3,
-    geometry: &GridGeometry,
+    forward: &ForwardGrid,
     materials: &[Material],
 ) -> Result<TissueImage> {
+    let geometry = &forward.geometry;
     let pipeline = ComputePipeline::new(
         ctx,
         "tissue coefficients",
         shaders::TISSUE_COMP,
-        &[BindingKind::SampledImage, BindingKind::StorageImage, BindingKind::StorageBuffer, BindingKind::StorageBuffer],
+        &[
+            BindingKind::SampledImage,
+            BindingKind::StorageImage,
+            BindingKind::StorageBuffer,
+            BindingKind::StorageBuffer,
+            BindingKind::StorageImage,
+            BindingKind::StorageImage,
+        ],
         std::mem::size_of::<Push>() as u32,
         &LOCAL_SIZE,
     )?;
@@ -84,7 +94,15 @@ pub fn compute(
         .iter()
         .map(|m| {
             let [lo, hi] = m.range_or_all();
-            MaterialEntry { lo, hi, amin: m.amin, amax: m.amax, shear: m.shear, _pad: [0.0; 3] }
+            MaterialEntry {
+                lo,
+                hi,
+                amin: m.amin,
+                amax: m.amax,
+                shear: m.shear,
+                fixed: f32::from(u8::from(m.fixed)),
+                _pad: [0.0; 2],
+            }
         })
         .collect();
     let table = ctx.upload_buffer("material table", &table, vk::BufferUsageFlags::STORAGE_BUFFER)?;
@@ -100,6 +118,8 @@ pub fn compute(
             Bound::StorageImage(&image),
             Bound::StorageBuffer(&table),
             Bound::StorageBuffer(&stats),
+            Bound::StorageImage(forward.image(0)),
+            Bound::StorageImage(forward.image(1)),
         ],
     )?;
     let push = Push {
@@ -117,6 +137,16 @@ pub fn compute(
             },
             crate::vk::Barrier::Buffer { buffer: &table, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
             crate::vk::Barrier::Image { image: &image, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
+            crate::vk::Barrier::Image {
+                image: forward.image(0),
+                from: &[Access::ComputeWrite],
+                to: &[Access::ComputeWrite],
+            },
+            crate::vk::Barrier::Image {
+                image: forward.image(1),
+                from: &[Access::ComputeWrite],
+                to: &[Access::ComputeWrite],
+            },
         ]);
         rec.bind_compute(&pipeline, &set);
         rec.push(&pipeline, &push);
@@ -128,9 +158,9 @@ pub fn compute(
 }
 
 impl TissueImage {
-    pub fn read(&self, ctx: &Context) -> Result<TissueCoefficients> {
+    pub fn read(&self, ctx: &Context, materials: &[Material]) -> Result<TissueCoefficients> {
         let texels: Vec<[f32; 4]> = ctx.read_image(&self.image, Access::ComputeWrite)?;
-        let mut t = TissueCoefficients::from_texels(&texels);
+        let mut t = TissueCoefficients::from_texels(&texels, materials);
         t.unmatched = self.unmatched as usize;
         Ok(t)
     }

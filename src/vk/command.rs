@@ -231,9 +231,19 @@ impl Recorder<'_> {
 
     /// Copies a whole image into another of the same extent and format.
     pub fn copy_image(&mut self, src: &Image, dst: &Image) {
+        self.copy_image_region(src, dst, [0; 3], src.extent());
+    }
+
+    /// Copies the box at `offset` of `extent` texels between images of the same extent and format.
+    pub fn copy_image_region(&mut self, src: &Image, dst: &Image, offset: [u32; 3], extent: [u32; 3]) {
         assert_eq!(src.extent(), dst.extent());
         assert_eq!(src.format(), dst.format());
-        let e = src.extent();
+        assert!((0..3).all(|a| offset[a] + extent[a] <= src.extent()[a]));
+        if extent.contains(&0) {
+            return;
+        }
+        let e = extent;
+        let o = vk::Offset3D { x: offset[0] as i32, y: offset[1] as i32, z: offset[2] as i32 };
         let layers = vk::ImageSubresourceLayers {
             aspect_mask: vk::ImageAspectFlags::COLOR,
             mip_level: 0,
@@ -242,9 +252,9 @@ impl Recorder<'_> {
         };
         let region = vk::ImageCopy {
             src_subresource: layers,
-            src_offset: vk::Offset3D::default(),
+            src_offset: o,
             dst_subresource: layers,
-            dst_offset: vk::Offset3D::default(),
+            dst_offset: o,
             extent: vk::Extent3D { width: e[0], height: e[1], depth: e[2] },
         };
         // SAFETY: same extent and format; layouts set by the caller's barriers.

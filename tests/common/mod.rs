@@ -44,10 +44,17 @@ pub fn scene(dims: [u32; 3], interactions: Vec<Interaction>, max_passes: u32) ->
             voxel_type: None,
             endian: None,
         },
-        grid: GridSpec { dims },
-        materials: vec![Material { name: "all".into(), range: None, amin: 0.8, amax: 1.2, shear: 0.2 }],
+        grid: GridSpec { dims, inverse_dims: None },
+        materials: vec![Material { name: "all".into(), range: None, amin: 0.8, amax: 1.2, shear: 0.2, fixed: false }],
         interactions,
-        pipeline: PipelineSpec { max_passes, batch: 16, epsilon: 1e-6 },
+        // ChainMail only; the relaxation tests switch relaxation on.
+        pipeline: PipelineSpec {
+            max_passes,
+            batch: 16,
+            relax_steps: 0,
+            relax_idle_max_passes: 0,
+            ..PipelineSpec::default()
+        },
         base_dir: Default::default(),
     }
 }
@@ -69,7 +76,7 @@ pub fn random_coefficients(dims: [u32; 3], seed: u64) -> TissueCoefficients {
     let coeff = (0..n)
         .map(|_| Coefficients { amin: 0.5 + 0.45 * next(), amax: 1.05 + 0.55 * next(), shear: 0.05 + 0.35 * next() })
         .collect();
-    TissueCoefficients { coeff, material: vec![0; n], unmatched: 0 }
+    TissueCoefficients { coeff, material: vec![0; n], fixed: vec![false; n], unmatched: 0 }
 }
 
 pub fn unit_box() -> ModelBox {

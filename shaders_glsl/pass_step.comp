@@ -1,14 +1,16 @@
 #version 460
-// The one-thread step after each ChainMail pass: logs the pass's moved count, grows the active
-// region (union of all regions so far, grown by one element) and writes the next pass's
-// vkCmdDispatchIndirect arguments. When nothing moved, or the pass cap is reached, the next
-// pass gets zero groups. The host reads this state once per batch of passes, never per pass.
-#include "chainmail_state.glsl"
+// The one-thread step after each pass of a GPU-driven loop (ChainMail, relaxation): logs the
+// pass's moved count and largest move, grows the active region (union of all regions so far,
+// grown by one element) and writes the next pass's vkCmdDispatchIndirect arguments. When nothing
+// moved, or the pass cap is reached, the next pass gets zero groups. The host reads this state
+// once per batch of passes, never per pass.
+#include "pass_state.glsl"
 
 layout(local_size_x = 1) in;
 
-layout(set = 0, binding = 0, std430) coherent buffer State { ChainMailState s; };
-layout(set = 0, binding = 1, std430) buffer MovedLog { uint moved_log[]; };
+layout(set = 0, binding = 0, std430) coherent buffer State { PassState s; };
+// Per pass that ran: (moved count, float bits of the largest move in units of h).
+layout(set = 0, binding = 1, std430) buffer PassLog { uvec2 pass_log[]; };
 
 layout(push_constant) uniform Push {
     uvec4 dims;        // xyz = grid dims
@@ -20,8 +22,10 @@ void main() {
     if (ran) {
         uint moved = s.moved;
         if (s.passes_run < s.log_capacity) {
-            moved_log[s.passes_run] = moved;
+            pass_log[s.passes_run] = uvec2(moved, s.max_move_bits);
         }
+        s.last_max_move_bits = s.max_move_bits;
+        s.peak_max_move_bits = max(s.peak_max_move_bits, s.max_move_bits);
         s.passes_run += 1u;
         s.moved_total += moved;
         s.last_moved = moved;
@@ -46,6 +50,7 @@ void main() {
     }
     s.dispatch_x = groups.x; s.dispatch_y = groups.y; s.dispatch_z = groups.z;
     s.moved = 0u;
+    s.max_move_bits = 0u;
     s.bbox_min_x = 0xffffffffu; s.bbox_min_y = 0xffffffffu; s.bbox_min_z = 0xffffffffu;
     s.bbox_max_x = 0u; s.bbox_max_y = 0u; s.bbox_max_z = 0u;
 }

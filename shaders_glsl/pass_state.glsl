@@ -1,7 +1,7 @@
-// The GPU-side control block of a ChainMail deformation (std430, all uint; mirrored by
-// `ChainMailState` in src/stages/chainmail.rs, field for field).
-struct ChainMailState {
-    uint pass;            // number of the pass now running (global, never reset; starts at 1)
+// The GPU-side control block of a GPU-driven pass loop (ChainMail and relaxation), std430, all
+// uint. Mirrored by `PassState` in src/stages/passes.rs, field for field.
+struct PassState {
+    uint pass;            // number of the pass now running (global per loop, never reset; starts at 1)
     uint dispatch_x;      // vkCmdDispatchIndirect arguments of the next pass
     uint dispatch_y;
     uint dispatch_z;
@@ -18,11 +18,18 @@ struct ChainMailState {
     uint region_max_x;
     uint region_max_y;
     uint region_max_z;
-    uint passes_run;      // passes of this deformation that ran (had work)
+    uint passes_run;      // passes of this run that had work
     uint moved_total;     // sum of moved counts
     uint converged;       // 1 once a pass moved nothing
     uint last_moved;      // moved count of the last pass that ran
     uint max_passes;      // the pass cap: no pass runs beyond it
-    uint log_capacity;    // entries of the per-pass moved log
-    uint _pad;
+    uint log_capacity;    // entries of the per-pass log
+    uint max_move_bits;   // float bits of this pass's largest move in units of h (atomicMax)
+    uint last_max_move_bits;  // ... of the last pass that ran
+    uint peak_max_move_bits;  // ... largest over the run
+    uint _pad0;
+    uint _pad1;
 };
+
+// Folds a thread's move (units of h, non-negative) into the workgroup's shared maximum.
+#define MOVE_BITS(m) floatBitsToUint(max(m, 0.0))

@@ -1,0 +1,154 @@
+#version 460
+// Stage 4, inversion: one dispatch, the iteration inside the shader. For each inverse-grid
+// element at rest position y, find x with x + d(x) = y, iterating on u = x - y:
+//   fixed point: u <- u - w * F(u), F(u) = u + d(y + u)   (w = 1: the paper's x <- y - d(x))
+//   Newton:      u <- u - (I + grad d)^-1 F(u), damped fixed point where that is singular,
+//                halving the step (up to 4 times) while the residual grows
+// from u = 0, or from last frame's u when warm-starting. d is the forward grid, trilinear
+// (sample.glsl). Stops after `iterations` or when |F(u)| <= tol (units of the forward grid's
+// smallest h). Stores (u, residual); reduces the largest residual, a log histogram, the number
+// not converged, iteration counts, and per-workgroup residual sums (for the mean).
+// CPU reference: reference::invert.
+
+layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+
+layout(set = 0, binding = 0, rgba32f) uniform readonly image3D grid_image;   // forward grid
+layout(set = 0, binding = 1, rgba32f) uniform image3D inverse_grid;
+layout(set = 0, binding = 2, std430) buffer Stats {
+    uint max_residual_bits;
+    uint not_converged;
+    uint non_finite;
+    uint iterations_max;
+    uint iterations_total;
+    uint elements;
+    float sum_residual;      // written by invert_reduce.comp
+    float mean_residual;     // written by invert_reduce.comp
+    uint hist[176];
+} stats;
+layout(set = 0, binding = 3, std430) writeonly buffer Partials { float partial_sum[]; };
+
+layout(push_constant) uniform Push {
+    ivec4 fwd_dims;    // xyz = forward dims, w = method (0 fixed point, 1 Newton)
+    ivec4 inv_dims;    // xyz = inverse dims, w = iterations
+    vec4 inv_h;        // xyz = 1 / forward spacing, w = tolerance (units of h_min)
+    vec4 params;       // x = damping, y = warm start (1/0), z = 1 / h_min
+} pc;
+
+ivec3 grid_dims;
+#include "sample.glsl"
+
+// Quarter-octave bins from the float's bits (see reference::invert::hist_bin).
+#define BINS 176
+#define EXP_LO 93
+
+shared uint g_hist[BINS];
+shared float g_sum[64];
+shared uint g_max;
+shared uint g_nc;
+shared uint g_nan;
+shared uint g_itmax;
+shared uint g_ittot;
+
+int hist_bin(float r) {
+    if (isnan(r) || isinf(r)) return BINS - 1;
+    int key = int(floatBitsToUint(max(r, 0.0)) >> 21) - EXP_LO * 4;
+    return clamp(key, 0, BINS - 1);
+}
+
+void axis_base(int j, int ni, int nf, out int base, out float frac) {
+    precise float ratio = float(nf) / float(ni);
+    precise float q = (float(j) + 0.5) * ratio - 0.5;
+    float b = floor(q);
+    base = int(b);
+    precise float f = q - b;
+    frac = f;
+}
+
+void evaluate(ivec3 base, vec3 frac, vec3 u, out vec3 f, out float r, out mat3 grad) {
+    precise vec3 q = frac + u * pc.inv_h.xyz;
+    vec3 d = trilinear_grad(base, q, pc.inv_h.xyz, grad);
+    precise vec3 fu = u + d;
+    f = fu;
+    precise float len = sqrt(fu.x * fu.x + fu.y * fu.y + fu.z * fu.z);
+    precise float rr = len * pc.params.z;
+    r = rr;
+}
+
+void main() {
+    grid_dims = pc.fwd_dims.xyz;
+    uint lid = gl_LocalInvocationIndex;
+    for (uint b = lid; b < BINS; b += gl_WorkGroupSize.x * gl_WorkGroupSize.y * gl_WorkGroupSize.z) g_hist[b] = 0u;
+    if (lid == 0) { g_max = 0u; g_nc = 0u; g_nan = 0u; g_itmax = 0u; g_ittot = 0u; }
+    g_sum[lid] = 0.0;
+    barrier();
+
+    ivec3 j = ivec3(gl_GlobalInvocationID);
+    if (all(lessThan(j, pc.inv_dims.xyz))) {
+        ivec3 base; vec3 frac;
+        for (int a = 0; a < 3; a++) {
+            int b; float f;
+            axis_base(j[a], pc.inv_dims[a], pc.fwd_dims[a], b, f);
+            base[a] = b; frac[a] = f;
+        }
+        vec3 u = vec3(0.0);
+        if (pc.params.y != 0.0) u = imageLoad(inverse_grid, j).xyz;
+        vec3 f; float r; mat3 grad;
+        evaluate(base, frac, u, f, r, grad);
+        uint k = 0u;
+        uint iters = uint(pc.inv_dims.w);
+        bool newton = pc.fwd_dims.w == 1;
+        while (!(r <= pc.inv_h.w) && k < iters && !(isnan(r) || isinf(r))) {
+            precise vec3 step_v = f * pc.params.x;
+            if (newton) {
+                mat3 jm = mat3(1.0) + grad;
+                float det = determinant(jm);
+                if (abs(det) > 1e-6 && !(isnan(det) || isinf(det))) step_v = inverse(jm) * f;
+            }
+            precise vec3 un = u - step_v;
+            vec3 fn_; float rn; mat3 gn;
+            evaluate(base, frac, un, fn_, rn, gn);
+            k++;
+            // Newton backtracks: halve the step while the residual does not shrink (at most 4 times).
+            int halvings = 0;
+            while (newton && !(rn < r) && halvings < 4 && k < iters) {
+                step_v = step_v * 0.5;
+                precise vec3 ub = u - step_v;
+                un = ub;
+                evaluate(base, frac, un, fn_, rn, gn);
+                k++;
+                halvings++;
+            }
+            u = un; f = fn_; r = rn; grad = gn;
+        }
+        imageStore(inverse_grid, j, vec4(u, r));
+        atomicAdd(g_hist[hist_bin(r)], 1u);
+        if (isnan(r) || isinf(r)) {
+            atomicAdd(g_nan, 1u);
+            atomicAdd(g_nc, 1u);
+        } else {
+            if (r > pc.inv_h.w) atomicAdd(g_nc, 1u);
+            atomicMax(g_max, floatBitsToUint(r));
+            g_sum[lid] = r;
+            atomicMax(g_itmax, k);
+            atomicAdd(g_ittot, k);
+        }
+    }
+    barrier();
+    // Tree sum of the workgroup's residuals (64 invocations).
+    for (uint stride = 32u; stride > 0u; stride >>= 1) {
+        if (lid < stride) g_sum[lid] += g_sum[lid + stride];
+        barrier();
+    }
+    uint group = gl_WorkGroupID.x + gl_NumWorkGroups.x * (gl_WorkGroupID.y + gl_NumWorkGroups.y * gl_WorkGroupID.z);
+    if (lid == 0) {
+        partial_sum[group] = g_sum[0];
+        if (g_max > 0u) atomicMax(stats.max_residual_bits, g_max);
+        if (g_nc > 0u) atomicAdd(stats.not_converged, g_nc);
+        if (g_nan > 0u) atomicAdd(stats.non_finite, g_nan);
+        atomicMax(stats.iterations_max, g_itmax);
+        atomicAdd(stats.iterations_total, g_ittot);
+    }
+    for (uint b = lid; b < BINS; b += gl_WorkGroupSize.x * gl_WorkGroupSize.y * gl_WorkGroupSize.z) {
+        if (g_hist[b] > 0u) atomicAdd(stats.hist[b], g_hist[b]);
+    }
+}

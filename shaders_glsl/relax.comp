@@ -1,0 +1,145 @@
+#version 460
+// Stage 3, relaxation: one pass over the active region, reading `src` and writing `dst`
+// (ping-pong like ChainMail). Pinned and fixed elements stay. Every other element moves to
+//   median rule (0): the per-axis median of the positions its neighbours imply (a neighbour
+//                    implies its own displacement), the mean of the middle two for an even count;
+//   Gibson's rule (1): its displacement plus the mean of its neighbours' violations of the
+//                    equilibrium box (on-axis [1 - band, 1 + band] h, lateral band h).
+// When constrained (the default), the result is then clamped into the box the ChainMail links to
+// all six neighbours allow (an empty axis takes the bound farther from rest, as in ChainMail), so
+// relaxation smooths within the tissue's limits instead of undoing them.
+// Corrections of at most eps * h are dropped (the texel is kept bit for bit). Flags are kept.
+// CPU reference: reference::relax.
+#include "common.glsl"
+#include "pass_state.glsl"
+
+layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+
+layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
+layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
+layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
+layout(set = 0, binding = 3, rgba32f) uniform readonly image3D coeff;
+
+layout(push_constant) uniform Push {
+    ivec4 dims;   // xyz = grid dims, w = rule (0 median, 1 gibson) | 2 if constrained
+    vec4 h;       // xyz = rest spacing, w = eps (relative to h)
+    vec4 band;    // x = Gibson equilibrium band (units of h)
+} pc;
+
+shared uint g_moved;
+shared uint g_max_move;
+shared uint g_min[3];
+shared uint g_max[3];
+
+float median_of(float v[6], int n) {
+    // Insertion sort of the first n values; n is 1..6.
+    for (int i = 1; i < n; i++) {
+        float x = v[i];
+        int j = i - 1;
+        while (j >= 0 && v[j] > x) { v[j + 1] = v[j]; j--; }
+        v[j + 1] = x;
+    }
+    if ((n & 1) == 1) return v[n >> 1];
+    precise float m = (v[(n >> 1) - 1] + v[n >> 1]) * 0.5;
+    return m;
+}
+
+void main() {
+    if (gl_LocalInvocationIndex == 0) {
+        g_moved = 0; g_max_move = 0;
+        g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
+        g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
+    }
+    barrier();
+
+    uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
+    uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);
+    uvec3 eu = rmin + gl_GlobalInvocationID;
+    bool inside = all(lessThan(eu, rmax));
+    bool moved = false;
+    float move_h = 0.0;
+    if (inside) {
+        ivec3 e = ivec3(eu);
+        vec4 old = imageLoad(src, e);
+        uint flags = floatBitsToUint(old.w);
+        vec4 outv = old;
+        if ((flags & HELD_BITS) == 0u) {
+            vec3 d = old.xyz;
+            vec3 nd = d;
+            float vx[6]; float vy[6]; float vz[6];
+            int n = 0;
+            precise vec3 sum = vec3(0.0);
+            vec3 band_co = vec3(1.0 - pc.band.x, 1.0 + pc.band.x, pc.band.x);
+            int rule = pc.dims.w & 1;
+            bool constrained = (pc.dims.w & 2) != 0;
+            vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
+            vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
+            vec3 ce = constrained ? imageLoad(coeff, e).xyz : vec3(0.0);
+            for (int k = 0; k < 6; k++) {
+                int axis = k >> 1;
+                int dir = ((k & 1) == 0) ? -1 : 1;
+                ivec3 q = e + dir * AXIS_STEP[axis];
+                if (any(lessThan(q, ivec3(0))) || any(greaterThanEqual(q, pc.dims.xyz))) continue;
+                vec3 dn = imageLoad(src, q).xyz;
+                vx[n] = dn.x; vy[n] = dn.y; vz[n] = dn.z;
+                n++;
+                if (constrained) {
+                    vec3 link = link_coefficients(ce, imageLoad(coeff, q).xyz);
+                    for (int c = 0; c < 3; c++) {
+                        vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
+                        precise float l = dn[c] + b.x;
+                        precise float u = dn[c] + b.y;
+                        lo[c] = max(lo[c], l);
+                        hi[c] = min(hi[c], u);
+                    }
+                }
+                if (rule == 1) {
+                    for (int c = 0; c < 3; c++) {
+                        vec2 b = allowed_offset(band_co, axis, dir, c, pc.h[axis]);
+                        precise float off = d[c] - dn[c];
+                        precise float fix = min(max(off, b.x), b.y) - off;
+                        sum[c] += fix;
+                    }
+                }
+            }
+            if (n > 0) {
+                if (rule == 1) {
+                    precise vec3 mean = sum / float(n);
+                    precise vec3 r = d + mean;
+                    nd = r;
+                } else {
+                    nd = vec3(median_of(vx, n), median_of(vy, n), median_of(vz, n));
+                }
+                if (constrained) {
+                    for (int c = 0; c < 3; c++) {
+                        if (lo[c] <= hi[c]) nd[c] = min(max(nd[c], lo[c]), hi[c]);
+                        else nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];
+                    }
+                }
+            }
+            precise vec3 delta = abs(nd - d);
+            precise vec3 tol = pc.h.w * pc.h.xyz;
+            if (any(greaterThan(delta, tol))) {
+                moved = true;
+                precise vec3 rel = delta / pc.h.xyz;
+                move_h = max(rel.x, max(rel.y, rel.z));
+                outv = vec4(nd, old.w);
+            }
+        }
+        imageStore(dst, e, outv);
+    }
+
+    if (moved) {
+        atomicAdd(g_moved, 1u);
+        atomicMax(g_max_move, MOVE_BITS(move_h));
+        atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
+        atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
+    }
+    barrier();
+    if (gl_LocalInvocationIndex == 0 && g_moved > 0u) {
+        atomicAdd(s.moved, g_moved);
+        atomicMax(s.max_move_bits, g_max_move);
+        atomicMin(s.bbox_min_x, g_min[0]); atomicMin(s.bbox_min_y, g_min[1]); atomicMin(s.bbox_min_z, g_min[2]);
+        atomicMax(s.bbox_max_x, g_max[0]); atomicMax(s.bbox_max_y, g_max[1]); atomicMax(s.bbox_max_z, g_max[2]);
+    }
+}

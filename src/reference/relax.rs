@@ -1,0 +1,144 @@
+//! Relaxation on the CPU, pass for pass as `relax.comp` runs it.
+//!
+//! - Median rule (the paper's): each element moves to the per-axis median of the positions its
+//!   neighbours imply; a neighbour `n` implies `r_e + d_n` (its position minus its rest offset),
+//!   so per axis this is the median of the neighbours' displacements (the mean of the middle two
+//!   for an even count).
+//! - Gibson's rule: each element moves by the mean of its neighbours' violations of an
+//!   equilibrium box (on-axis `[1 - band, 1 + band] h`, lateral `band h`).
+//!
+//! When constrained (the default) the result is clamped into the ChainMail box that the links to
+//! all neighbours allow, so relaxation smooths within the tissue's limits. Pinned and fixed
+//! elements stay; corrections of at most `epsilon * h` are dropped.
+
+use glam::{UVec3, Vec3};
+use serde::{Deserialize, Serialize};
+
+use super::parallel::{move_in_h, run_passes, PassReport};
+use crate::grid::{Coefficients, DisplacementField, Region};
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RelaxRule {
+    #[default]
+    Median,
+    Gibson,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct RelaxSettings {
+    pub rule: RelaxRule,
+    /// Gibson's equilibrium band, in units of h.
+    pub band: f32,
+    /// Clamp the result into the ChainMail box of the neighbours' links.
+    pub constrained: bool,
+    pub epsilon: f32,
+}
+
+/// Median of the first `n` values (1..=6), as `relax.comp` computes it.
+pub fn median(values: &mut [f32]) -> f32 {
+    let n = values.len();
+    values.sort_by(|a, b| a.total_cmp(b));
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        (values[n / 2 - 1] + values[n / 2]) * 0.5
+    }
+}
+
+/// The new texel of element `e` and its move in units of h, or `None` when it stays.
+pub fn relax_element(
+    src: &DisplacementField,
+    coeff: &[Coefficients],
+    e: UVec3,
+    s: &RelaxSettings,
+) -> Option<([f32; 4], f32)> {
+    let g = src.geometry;
+    let idx = g.index(e);
+    if src.is_held(idx) {
+        return None;
+    }
+    let h = g.spacing();
+    let d = src.displacement(idx);
+    let band = Coefficients { amin: 1.0 - s.band, amax: 1.0 + s.band, shear: s.band };
+    let mut per_axis: [Vec<f32>; 3] = [Vec::with_capacity(6), Vec::with_capacity(6), Vec::with_capacity(6)];
+    let mut sum = Vec3::ZERO;
+    let mut n = 0u32;
+    let mut lo = Vec3::splat(f32::NEG_INFINITY);
+    let mut hi = Vec3::splat(f32::INFINITY);
+    for (axis, dir, q) in g.neighbours(e) {
+        let qi = g.index(q);
+        let dn = src.displacement(qi);
+        if s.constrained {
+            let link = Coefficients::link(&coeff[idx], &coeff[qi]);
+            for c in 0..3 {
+                let (bl, bh) = link.allowed_offset(axis, dir, c, h[axis]);
+                lo[c] = lo[c].max(dn[c] + bl);
+                hi[c] = hi[c].min(dn[c] + bh);
+            }
+        }
+        for c in 0..3 {
+            per_axis[c].push(dn[c]);
+        }
+        n += 1;
+        if s.rule == RelaxRule::Gibson {
+            for c in 0..3 {
+                let (lo, hi) = band.allowed_offset(axis, dir, c, h[axis]);
+                let off = d[c] - dn[c];
+                let fix = off.max(lo).min(hi) - off;
+                sum[c] += fix;
+            }
+        }
+    }
+    if n == 0 {
+        return None;
+    }
+    let mut nd = match s.rule {
+        RelaxRule::Gibson => d + sum / n as f32,
+        RelaxRule::Median => Vec3::new(median(&mut per_axis[0]), median(&mut per_axis[1]), median(&mut per_axis[2])),
+    };
+    if s.constrained {
+        for c in 0..3 {
+            nd[c] = if lo[c] <= hi[c] {
+                nd[c].max(lo[c]).min(hi[c])
+            } else if lo[c].abs() >= hi[c].abs() {
+                lo[c]
+            } else {
+                hi[c]
+            };
+        }
+    }
+    let delta = (nd - d).abs();
+    if delta.cmpgt(h * s.epsilon).any() {
+        let t = src.texels[idx];
+        Some(([nd.x, nd.y, nd.z, t[3]], move_in_h(delta, h)))
+    } else {
+        None
+    }
+}
+
+/// Runs up to `max_passes` relaxation passes over `initial` (growing by one per pass where
+/// elements moved), stopping early when a pass moves nothing.
+pub fn relax(
+    field: &mut DisplacementField,
+    coeff: &[Coefficients],
+    initial: Region,
+    settings: &RelaxSettings,
+    max_passes: u32,
+) -> PassReport {
+    let mut counter = 1;
+    run_passes(field, initial, max_passes, &mut counter, |src, e, _| relax_element(src, coeff, e, settings))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert_eq!(median(&mut [5.0]), 5.0);
+        assert_eq!(median(&mut [6.0, 1.0, 5.0, 2.0, 4.0, 3.0]), 3.5);
+    }
+}

@@ -1,0 +1,215 @@
+//! Stage 4, inversion on the GPU (`invert.comp`, then `invert_reduce.comp` for the mean): one
+//! dispatch over the inverse grid with the iteration inside the shader, reductions on the GPU.
+//!
+//! CPU reference: `reference::invert`.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::{groups_for, LOCAL_SIZE};
+use crate::error::Result;
+use crate::grid::{ForwardGrid, InverseGrid};
+use crate::reference::invert::{hist_quantile, InverseStats, InvertMethod, InvertSettings, HIST_BINS};
+use crate::shaders;
+use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
+
+const _: () = assert!(LOCAL_SIZE[0] * LOCAL_SIZE[1] * LOCAL_SIZE[2] == 64, "invert.comp reduces 64 invocations");
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Push {
+    fwd_dims: [i32; 4],
+    inv_dims: [i32; 4],
+    inv_h: [f32; 4],
+    params: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ReducePush {
+    counts: [u32; 4],
+}
+
+const STATS_WORDS: usize = 8 + HIST_BINS;
+
+pub struct InvertStage {
+    pipeline: ComputePipeline,
+    reduce: ComputePipeline,
+    sets: [DescriptorSet; 2],
+    reduce_set: DescriptorSet,
+    stats: Buffer,
+    partials: Buffer,
+    readback: Buffer,
+    timestamps: TimestampPool,
+    groups: [u32; 3],
+    used: bool,
+}
+
+/// One inversion's statistics and timing.
+#[derive(Clone, Debug, Default)]
+pub struct GpuInverseReport {
+    pub stats: InverseStats,
+    pub gpu_ms: f64,
+}
+
+impl InvertStage {
+    pub fn new(ctx: &Context, forward: &ForwardGrid, inverse: &InverseGrid) -> Result<Self> {
+        let pipeline = ComputePipeline::new(
+            ctx,
+            "invert",
+            shaders::INVERT_COMP,
+            &[
+                BindingKind::StorageImage,
+                BindingKind::StorageImage,
+                BindingKind::StorageBuffer,
+                BindingKind::StorageBuffer,
+            ],
+            std::mem::size_of::<Push>() as u32,
+            &LOCAL_SIZE,
+        )?;
+        let reduce = ComputePipeline::new(
+            ctx,
+            "invert reduce",
+            shaders::INVERT_REDUCE_COMP,
+            &[BindingKind::StorageBuffer, BindingKind::StorageBuffer],
+            std::mem::size_of::<ReducePush>() as u32,
+            &[],
+        )?;
+        let groups = groups_for(inverse.geometry.dims);
+        let group_count = groups.iter().map(|&g| g as u64).product::<u64>();
+        let stats = Buffer::storage(ctx, "inverse stats", (STATS_WORDS * 4) as u64)?;
+        let partials = Buffer::storage(ctx, "inverse partial sums", group_count * 4)?;
+        let readback = Buffer::readback(ctx, "inverse stats readback", (STATS_WORDS * 4) as u64)?;
+        let (a, b) = forward.images();
+        let sets = [
+            DescriptorSet::new(
+                ctx,
+                &pipeline,
+                "invert from A",
+                &[
+                    Bound::StorageImage(a),
+                    Bound::StorageImage(&inverse.image),
+                    Bound::StorageBuffer(&stats),
+                    Bound::StorageBuffer(&partials),
+                ],
+            )?,
+            DescriptorSet::new(
+                ctx,
+                &pipeline,
+                "invert from B",
+                &[
+                    Bound::StorageImage(b),
+                    Bound::StorageImage(&inverse.image),
+                    Bound::StorageBuffer(&stats),
+                    Bound::StorageBuffer(&partials),
+                ],
+            )?,
+        ];
+        let reduce_set = DescriptorSet::new(
+            ctx,
+            &reduce,
+            "invert reduce set",
+            &[Bound::StorageBuffer(&stats), Bound::StorageBuffer(&partials)],
+        )?;
+        let timestamps = TimestampPool::new(ctx, "invert timestamps", 2)?;
+        Ok(Self { pipeline, reduce, sets, reduce_set, stats, partials, readback, timestamps, groups, used: false })
+    }
+
+    pub fn run(
+        &mut self,
+        ctx: &Context,
+        forward: &ForwardGrid,
+        inverse: &InverseGrid,
+        s: &InvertSettings,
+    ) -> Result<GpuInverseReport> {
+        let fd = forward.geometry.dims;
+        let id = inverse.geometry.dims;
+        let h = forward.geometry.spacing();
+        let method = match s.method {
+            InvertMethod::FixedPoint => 0,
+            InvertMethod::Newton => 1,
+        };
+        let push = Push {
+            fwd_dims: [fd.x as i32, fd.y as i32, fd.z as i32, method],
+            inv_dims: [id.x as i32, id.y as i32, id.z as i32, s.iterations as i32],
+            inv_h: [1.0 / h.x, 1.0 / h.y, 1.0 / h.z, s.tol_h],
+            params: [s.damping, if s.warm_start { 1.0 } else { 0.0 }, 1.0 / h.min_element(), 0.0],
+        };
+        let group_count = self.groups.iter().product::<u32>();
+        let reduce_push = ReducePush { counts: [group_count, inverse.geometry.len() as u32, 0, 0] };
+        let home: &[Access] = if self.used { &[Access::ComputeWrite] } else { &[Access::Nothing] };
+        let fwd = forward.current();
+        ctx.submit("stage 4: inversion", |rec| {
+            rec.reset_queries(&self.timestamps, 0, 2);
+            rec.write_timestamp(&self.timestamps, 0);
+            rec.begin_label("stage 4: inversion");
+            rec.buffer_barrier(&self.stats, home, &[Access::TransferWrite]);
+            rec.fill_buffer(&self.stats, 0);
+            rec.barrier(&[
+                Barrier::Buffer {
+                    buffer: &self.stats,
+                    from: &[Access::TransferWrite],
+                    to: &[Access::ComputeReadWrite],
+                },
+                Barrier::Buffer { buffer: &self.partials, from: home, to: &[Access::ComputeWrite] },
+                Barrier::Image { image: fwd, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
+                Barrier::Image {
+                    image: &inverse.image,
+                    from: &[Access::ComputeWrite],
+                    to: &[Access::ComputeReadWrite],
+                },
+            ]);
+            rec.bind_compute(&self.pipeline, &self.sets[forward.current_index()]);
+            rec.push(&self.pipeline, &push);
+            rec.dispatch(self.groups);
+            rec.barrier(&[
+                Barrier::Buffer {
+                    buffer: &self.stats,
+                    from: &[Access::ComputeReadWrite],
+                    to: &[Access::ComputeReadWrite],
+                },
+                Barrier::Buffer { buffer: &self.partials, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
+            ]);
+            rec.begin_label("inverse residual mean");
+            rec.bind_compute(&self.reduce, &self.reduce_set);
+            rec.push(&self.reduce, &reduce_push);
+            rec.dispatch([1, 1, 1]);
+            rec.end_label();
+            rec.barrier(&[
+                Barrier::Buffer { buffer: &self.stats, from: &[Access::ComputeReadWrite], to: &[Access::TransferRead] },
+                Barrier::Buffer { buffer: &self.partials, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
+                Barrier::Image { image: fwd, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
+                Barrier::Image {
+                    image: &inverse.image,
+                    from: &[Access::ComputeReadWrite],
+                    to: &[Access::ComputeWrite],
+                },
+            ]);
+            rec.copy_buffer(&self.stats, &self.readback, 0, 0, (STATS_WORDS * 4) as u64);
+            rec.barrier(&[
+                Barrier::Buffer { buffer: &self.readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
+                Barrier::Buffer { buffer: &self.stats, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
+            ]);
+            rec.end_label();
+            rec.write_timestamp(&self.timestamps, 1);
+            Ok(())
+        })?;
+        self.used = true;
+        let t = self.timestamps.ticks(2)?;
+        let gpu_ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
+        let w: Vec<u32> = self.readback.read()?;
+        let hist = w[8..8 + HIST_BINS].to_vec();
+        let stats = InverseStats {
+            elements: w[5],
+            max_residual_h: f32::from_bits(w[0]),
+            mean_residual_h: f32::from_bits(w[7]) as f64,
+            p50_residual_h: hist_quantile(&hist, 0.5),
+            p99_residual_h: hist_quantile(&hist, 0.99),
+            not_converged: w[1],
+            non_finite: w[2],
+            iterations_max: w[3],
+            iterations_total: w[4] as u64,
+            histogram: hist,
+        };
+        Ok(GpuInverseReport { stats, gpu_ms })
+    }
+}

@@ -1,0 +1,311 @@
+//! The GPU-driven pass loop shared by ChainMail and relaxation.
+//!
+//! A stage supplies one pass (a dispatch that reads one forward-grid image, writes the other and
+//! counts its moves in the control block). The loop records `batch` passes per submission, each
+//! followed by the one-thread step (`pass_step.comp`) that logs the pass, grows the region and
+//! writes the next pass's indirect arguments. The ping-pong images swap after every pass, with
+//! the barrier written at the swap. The host reads the control block once per batch.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::LOCAL_SIZE;
+use crate::error::{Error, Result};
+use crate::grid::{ForwardGrid, Region};
+use crate::reference::PassReport;
+use crate::shaders;
+use crate::vk::{
+    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, MemoryLocation, Recorder,
+    TimestampPool,
+};
+
+/// Mirror of `PassState` in `shaders_glsl/pass_state.glsl`, field for field.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct PassState {
+    pub pass: u32,
+    pub dispatch: [u32; 3],
+    pub moved: u32,
+    pub bbox_min: [u32; 3],
+    pub bbox_max: [u32; 3],
+    pub region_min: [u32; 3],
+    pub region_max: [u32; 3],
+    pub passes_run: u32,
+    pub moved_total: u32,
+    pub converged: u32,
+    pub last_moved: u32,
+    pub max_passes: u32,
+    pub log_capacity: u32,
+    pub max_move_bits: u32,
+    pub last_max_move_bits: u32,
+    pub peak_max_move_bits: u32,
+    pub _pad: [u32; 2],
+}
+
+pub const STATE_WORDS: usize = std::mem::size_of::<PassState>() / 4;
+const STATE_BYTES: u64 = std::mem::size_of::<PassState>() as u64;
+const _: () = assert!(STATE_WORDS == 28);
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct StepPush {
+    dims: [u32; 4],
+    local_size: [u32; 4],
+}
+
+/// What one GPU loop did, plus its timing.
+#[derive(Clone, Debug, Default)]
+pub struct GpuPassReport {
+    pub report: PassReport,
+    /// Submissions used; the host read the control block once per batch.
+    pub batches: u32,
+    /// GPU time of all batches, from timestamps.
+    pub gpu_ms: f64,
+}
+
+pub struct PassLoop {
+    name: String,
+    step: ComputePipeline,
+    step_set: DescriptorSet,
+    state: Buffer,
+    log: Buffer,
+    readback: Buffer,
+    timestamps: TimestampPool,
+    log_capacity: u32,
+    next_pass: u32,
+    initialised: bool,
+}
+
+impl PassLoop {
+    pub fn new(ctx: &Context, name: &str, log_capacity: u32) -> Result<Self> {
+        let step = ComputePipeline::new(
+            ctx,
+            &format!("{name} step"),
+            shaders::PASS_STEP_COMP,
+            &[BindingKind::StorageBuffer, BindingKind::StorageBuffer],
+            std::mem::size_of::<StepPush>() as u32,
+            &[],
+        )?;
+        let state = Buffer::new(
+            ctx,
+            &format!("{name} state"),
+            STATE_BYTES,
+            vk::BufferUsageFlags::STORAGE_BUFFER
+                | vk::BufferUsageFlags::INDIRECT_BUFFER
+                | vk::BufferUsageFlags::TRANSFER_DST
+                | vk::BufferUsageFlags::TRANSFER_SRC,
+            MemoryLocation::GpuOnly,
+        )?;
+        let log_capacity = log_capacity.max(1);
+        let log = Buffer::storage(ctx, &format!("{name} pass log"), log_capacity as u64 * 8)?;
+        let readback = Buffer::readback(ctx, &format!("{name} readback"), STATE_BYTES + log_capacity as u64 * 8)?;
+        let step_set = DescriptorSet::new(
+            ctx,
+            &step,
+            &format!("{name} step set"),
+            &[Bound::StorageBuffer(&state), Bound::StorageBuffer(&log)],
+        )?;
+        let timestamps = TimestampPool::new(ctx, &format!("{name} timestamps"), 2)?;
+        Ok(Self {
+            name: name.to_string(),
+            step,
+            step_set,
+            state,
+            log,
+            readback,
+            timestamps,
+            log_capacity,
+            next_pass: 1,
+            initialised: false,
+        })
+    }
+
+    /// The control block, for binding into the stage's pass shader.
+    pub fn state(&self) -> &Buffer {
+        &self.state
+    }
+
+    /// The global pass number the next pass will carry.
+    pub fn next_pass(&self) -> u32 {
+        self.next_pass
+    }
+
+    /// Runs passes from `initial` to convergence or `max_passes`. `bind_pass(rec, src)` binds the
+    /// pipeline, descriptor set (reading image `src`, writing image `1 - src`, with the state) and
+    /// push constants of one pass; the loop dispatches it indirectly. The images rest in
+    /// ComputeWrite and agree on entry, and agree again on return.
+    pub fn run(
+        &mut self,
+        ctx: &Context,
+        grid: &mut ForwardGrid,
+        initial: Region,
+        max_passes: u32,
+        batch: u32,
+        mut bind_pass: impl FnMut(&mut Recorder<'_>, usize),
+    ) -> Result<GpuPassReport> {
+        let mut out = GpuPassReport::default();
+        if initial.is_empty() || max_passes == 0 {
+            out.report.converged = initial.is_empty();
+            return Ok(out);
+        }
+        let dims = grid.geometry.dims;
+        let init = PassState {
+            pass: self.next_pass,
+            dispatch: super::groups_for(initial.extent()),
+            bbox_min: [u32::MAX; 3],
+            region_min: initial.min.to_array(),
+            region_max: initial.max.to_array(),
+            max_passes,
+            log_capacity: self.log_capacity,
+            ..Default::default()
+        };
+        let step_push = StepPush {
+            dims: [dims.x, dims.y, dims.z, 0],
+            local_size: [LOCAL_SIZE[0], LOCAL_SIZE[1], LOCAL_SIZE[2], 0],
+        };
+        let period = ctx.info().timestamp_period_ns;
+        let batch = batch.max(1);
+        let mut recorded = 0u32;
+        let mut state;
+        let log_bytes = self.log_capacity as u64 * 8;
+        loop {
+            let n = batch.min(max_passes - recorded);
+            let first = recorded == 0;
+            let start = grid.current_index();
+            let label = format!("{} batch {}", self.name, out.batches);
+            let home: &[Access] = if self.initialised { &[Access::ComputeWrite] } else { &[Access::Nothing] };
+            let end = ctx.submit(&label, |rec| {
+                rec.reset_queries(&self.timestamps, 0, 2);
+                rec.write_timestamp(&self.timestamps, 0);
+                rec.begin_label(&self.name);
+                if first {
+                    rec.buffer_barrier(&self.state, home, &[Access::TransferWrite]);
+                    rec.update_buffer(&self.state, 0, bytemuck::bytes_of(&init));
+                    rec.buffer_barrier(
+                        &self.state,
+                        &[Access::TransferWrite],
+                        &[Access::IndirectRead, Access::ComputeReadWrite],
+                    );
+                } else {
+                    rec.buffer_barrier(
+                        &self.state,
+                        &[Access::ComputeWrite],
+                        &[Access::IndirectRead, Access::ComputeReadWrite],
+                    );
+                }
+                let mut src = start;
+                rec.barrier(&[
+                    Barrier::Image {
+                        image: grid.image(src),
+                        from: &[Access::ComputeWrite],
+                        to: &[Access::ComputeRead],
+                    },
+                    Barrier::Image {
+                        image: grid.image(1 - src),
+                        from: &[Access::ComputeWrite],
+                        to: &[Access::ComputeWrite],
+                    },
+                    Barrier::Buffer { buffer: &self.log, from: home, to: &[Access::ComputeWrite] },
+                ]);
+                for i in 0..n {
+                    let (read, write) = (grid.image(src), grid.image(1 - src));
+                    rec.begin_label(&format!("{} pass {}", self.name, recorded + i));
+                    bind_pass(rec, src);
+                    rec.dispatch_indirect(&self.state, 4);
+                    rec.buffer_barrier(&self.state, &[Access::ComputeReadWrite], &[Access::ComputeReadWrite]);
+                    rec.bind_compute(&self.step, &self.step_set);
+                    rec.push(&self.step, &step_push);
+                    rec.dispatch([1, 1, 1]);
+                    // Ping-pong swap: what was written is read next, what was read is written next.
+                    rec.barrier(&[
+                        Barrier::Image { image: write, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
+                        Barrier::Image { image: read, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
+                        Barrier::Buffer {
+                            buffer: &self.state,
+                            from: &[Access::ComputeReadWrite],
+                            to: &[Access::IndirectRead, Access::ComputeReadWrite],
+                        },
+                        Barrier::Buffer {
+                            buffer: &self.log,
+                            from: &[Access::ComputeWrite],
+                            to: &[Access::ComputeWrite],
+                        },
+                    ]);
+                    src = 1 - src;
+                    rec.end_label();
+                }
+                // Both images back to their resting access; control block and log to the host.
+                rec.barrier(&[
+                    Barrier::Image {
+                        image: grid.image(src),
+                        from: &[Access::ComputeRead],
+                        to: &[Access::ComputeWrite],
+                    },
+                    Barrier::Buffer {
+                        buffer: &self.state,
+                        from: &[Access::ComputeReadWrite],
+                        to: &[Access::TransferRead],
+                    },
+                    Barrier::Buffer { buffer: &self.log, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
+                ]);
+                rec.copy_buffer(&self.state, &self.readback, 0, 0, STATE_BYTES);
+                rec.copy_buffer(&self.log, &self.readback, 0, STATE_BYTES, log_bytes);
+                rec.barrier(&[
+                    Barrier::Buffer { buffer: &self.readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
+                    Barrier::Buffer { buffer: &self.state, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
+                    Barrier::Buffer { buffer: &self.log, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
+                ]);
+                rec.end_label();
+                rec.write_timestamp(&self.timestamps, 1);
+                Ok(src)
+            })?;
+            self.initialised = true;
+            grid.set_current(end);
+            recorded += n;
+            out.batches += 1;
+            let t = self.timestamps.ticks(2)?;
+            out.gpu_ms += TimestampPool::ms_between(&t, 0, 1, period);
+            let words: Vec<u32> = self.readback.read()?;
+            state = *bytemuck::from_bytes::<PassState>(bytemuck::cast_slice(&words[..STATE_WORDS]));
+            if state.converged != 0 || state.passes_run >= max_passes || recorded >= max_passes {
+                let logged = state.passes_run.min(self.log_capacity) as usize;
+                let log = &words[STATE_WORDS..STATE_WORDS + 2 * logged];
+                out.report.moved_per_pass = log.chunks(2).map(|p| p[0]).collect();
+                out.report.max_move_per_pass_h = log.chunks(2).map(|p| f32::from_bits(p[1])).collect();
+                break;
+            }
+        }
+        if state.passes_run > recorded {
+            return Err(Error::Check(format!(
+                "{}: GPU ran {} passes but {recorded} were recorded",
+                self.name, state.passes_run
+            )));
+        }
+        self.next_pass = state.pass;
+        let r = &mut out.report;
+        r.passes = state.passes_run;
+        r.converged = state.converged != 0;
+        r.moved_total = state.moved_total as u64;
+        r.last_moved = state.last_moved;
+        r.last_max_move_h = f32::from_bits(state.last_max_move_bits);
+        r.peak_max_move_h = f32::from_bits(state.peak_max_move_bits);
+        r.region = [state.region_min, state.region_max];
+        if !r.converged {
+            // Stopped by the cap: the images differ inside the region; make them agree again.
+            let region = Region { min: state.region_min.into(), max: state.region_max.into() };
+            let (cur, other) = (grid.current(), grid.other());
+            ctx.submit(&format!("{} sync ping-pong images", self.name), |rec| {
+                rec.barrier(&[
+                    Barrier::Image { image: cur, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
+                    Barrier::Image { image: other, from: &[Access::ComputeWrite], to: &[Access::TransferWrite] },
+                ]);
+                rec.copy_image_region(cur, other, region.min.to_array(), region.extent().to_array());
+                rec.barrier(&[
+                    Barrier::Image { image: cur, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
+                    Barrier::Image { image: other, from: &[Access::TransferWrite], to: &[Access::ComputeWrite] },
+                ]);
+                Ok(())
+            })?;
+        }
+        Ok(out)
+    }
+}
