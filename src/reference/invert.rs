@@ -44,7 +44,7 @@ pub struct InvertSettings {
 
 impl Default for InvertSettings {
     fn default() -> Self {
-        Self { iterations: 64, tol_h: 1e-5, damping: 1.0, method: InvertMethod::FixedPoint, warm_start: false }
+        Self { iterations: 64, tol_h: 1e-5, damping: 1.0, method: InvertMethod::Newton, warm_start: false }
     }
 }
 
