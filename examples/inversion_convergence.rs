@@ -23,7 +23,10 @@ fn main() {
         let w_opt = deg.to_radians().cos();
         let methods: [(String, InvertSettings); 4] = [
             ("fixed point (paper)".into(), InvertSettings { method: InvertMethod::FixedPoint, ..Default::default() }),
-            ("damped, w = 0.5".into(), InvertSettings { method: InvertMethod::FixedPoint, damping: 0.5, ..Default::default() }),
+            (
+                "damped, w = 0.5".into(),
+                InvertSettings { method: InvertMethod::FixedPoint, damping: 0.5, ..Default::default() },
+            ),
             (
                 format!("damped, w = cos θ = {w_opt:.2}"),
                 InvertSettings { method: InvertMethod::FixedPoint, damping: w_opt, ..Default::default() },

@@ -24,6 +24,7 @@ layout(set = 0, binding = 5, rgba32f) uniform writeonly image3D forward_b;
 layout(push_constant) uniform Push {
     ivec4 grid;     // xyz = grid dims, w = material count
     ivec4 vol;      // xyz = volume dims
+    vec4 map;       // x = scale, y = offset: a texel t means the intensity t * scale + offset
 } pc;
 
 // Voxel range [lo, hi) covered by grid cell i along one axis (see reference::tissue).
@@ -44,7 +45,7 @@ void main() {
     for (int z = rz.x; z < rz.y; z++)
         for (int y = ry.x; y < ry.y; y++)
             for (int x = rx.x; x < rx.y; x++)
-                sum += texelFetch(volume, ivec3(x, y, z), 0).r;
+                sum += texelFetch(volume, ivec3(x, y, z), 0).r * pc.map.x + pc.map.y;
     precise float count = float((rx.y - rx.x) * (ry.y - ry.x) * (rz.y - rz.x));
     precise float mean = sum / count;
     int m = pc.grid.w - 1;

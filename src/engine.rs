@@ -8,17 +8,23 @@ use glam::{UVec3, Vec3};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
+use crate::grid::Material;
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry, InverseGrid, ModelBox, Region, TissueCoefficients};
 use crate::reference::invert::InverseStats;
+use crate::reference::raymarch::PickHit;
 use crate::reference::{self, PassReport, ViolationReport};
-use crate::scene::{Interaction, InteractionKind, Scene};
+use crate::render::png::RgbaImage;
+use crate::render::Camera;
+use crate::scene::{Interaction, Scene};
 use crate::stages::chainmail::ChainMailStage;
 use crate::stages::check::ConstraintCheck;
 use crate::stages::invert::InvertStage;
 use crate::stages::manipulate::{self, Grab, GrabStage, Pins};
 use crate::stages::relax::RelaxStage;
+use crate::stages::render::{RenderSettings, Renderer};
 use crate::stages::tissue::{self, TissueImage, VolumeImage};
-use crate::vk::Context;
+use crate::vk::{Context, TimestampPool};
+use crate::volume::transfer::OpticalTf;
 use crate::volume::Volume;
 
 /// Links violated by more than this (in units of h) mean the constraints do not all hold.
@@ -39,6 +45,8 @@ pub enum FrameStatus {
 #[serde(rename_all = "snake_case")]
 pub enum FrameKind {
     Grab,
+    /// A mouse drag: collision pick, then a grab at the hit (or "no collision").
+    Drag,
     /// Relaxation after the last interaction, until the largest move is at most epsilon.
     IdleRelaxation,
 }
@@ -65,10 +73,29 @@ pub struct Verification {
     pub cpu_invert_ms: f64,
 }
 
+/// What a drag's collision pick found.
+#[derive(Clone, Debug, Serialize)]
+pub struct PickReport {
+    pub from: [f32; 2],
+    pub to: [f32; 2],
+    /// False: the ray met no tissue (TF opacity above zero); nothing was grabbed.
+    pub hit: bool,
+    /// Distance from the eye to the hit, model units.
+    pub t: f32,
+    /// The hit in deformed (displayed) model space, and where that tissue rests.
+    pub deformed: [f32; 3],
+    pub rest: [f32; 3],
+    pub gpu_ms: f64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct FrameReport {
     pub index: usize,
     pub kind: FrameKind,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pick: Option<PickReport>,
+    /// GPU time of stage 1: the collision pick (drags) and the grab.
+    pub manipulation_gpu_ms: f64,
     pub at: [f32; 3],
     #[serde(rename = "move")]
     pub mv: [f32; 3],
@@ -93,12 +120,18 @@ pub struct FrameReport {
 pub struct Engine {
     pub ctx: Context,
     pub scene: Scene,
+    pub materials: Vec<Material>,
+    pub tf: OpticalTf,
     pub geometry: GridGeometry,
     pub volume_dims: UVec3,
+    /// Voxel size of the volume in millimetres.
+    pub volume_spacing: glam::DVec3,
     pub tissue: TissueImage,
     pub forward: ForwardGrid,
     pub inverse: InverseGrid,
-    _volume: VolumeImage,
+    pub volume_image: VolumeImage,
+    renderer: Renderer,
+    timer: TimestampPool,
     grab: GrabStage,
     chainmail: ChainMailStage,
     relax: RelaxStage,
@@ -137,15 +170,18 @@ impl Engine {
         let inverse_geometry = scene.inverse_geometry(model_box)?;
         let volume_image = VolumeImage::upload(&ctx, &volume)?;
         let forward = ForwardGrid::new(&ctx, geometry)?;
-        let tissue = tissue::compute(&ctx, &volume_image, volume.dims, &forward, &scene.materials)?;
+        let (_, materials) = scene.transfer_functions()?;
+        let tissue = tissue::compute(&ctx, &volume_image, volume.dims, &forward, &materials)?;
         let cpu = if verify {
             let means = reference::tissue::box_filter(&volume.data, volume.dims, geometry.dims);
-            let coeff = TissueCoefficients::classify(&means, &scene.materials);
+            let coeff = TissueCoefficients::classify(&means, &materials);
             Some(CpuMirror::new(geometry, inverse_geometry, coeff))
         } else {
             None
         };
-        Self::assemble(ctx, scene, forward, inverse_geometry, volume.dims, volume_image, tissue, cpu)
+        let mut e = Self::assemble(ctx, scene, forward, inverse_geometry, volume.dims, volume_image, tissue, cpu)?;
+        e.volume_spacing = volume.spacing;
+        Ok(e)
     }
 
     /// An engine over given tissue coefficients (tests and synthetic materials): the volume is
@@ -203,8 +239,11 @@ impl Engine {
         cpu: Option<CpuMirror>,
     ) -> Result<Self> {
         let geometry = forward.geometry;
+        let (tf, materials) = scene.transfer_functions()?;
         let p = &scene.pipeline;
         let inverse = InverseGrid::new(&ctx, inverse_geometry)?;
+        let renderer = Renderer::new(&ctx, &tf)?;
+        let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;
         let grab = GrabStage::new(&ctx, &forward)?;
         let chainmail = ChainMailStage::new(&ctx, &forward, &tissue, p.max_passes)?;
         let relax = RelaxStage::new(&ctx, &forward, &tissue, p.relax_steps.max(p.relax_idle_max_passes))?;
@@ -213,12 +252,17 @@ impl Engine {
         Ok(Self {
             ctx,
             scene,
+            materials,
+            tf,
             geometry,
             volume_dims,
+            volume_spacing: glam::DVec3::ONE,
             tissue,
             forward,
             inverse,
-            _volume: volume_image,
+            volume_image,
+            renderer,
+            timer,
             grab,
             chainmail,
             relax,
@@ -242,11 +286,84 @@ impl Engine {
     }
 
     pub fn interact(&mut self, it: &Interaction) -> Result<FrameReport> {
-        match it.kind {
-            InteractionKind::Grab => {
-                self.grab(Grab { at: Vec3::from_array(it.at), mv: Vec3::from_array(it.mv), hold: it.hold })
+        match *it {
+            Interaction::Grab { at, mv, hold } => {
+                self.grab(Grab { at: Vec3::from_array(at), mv: Vec3::from_array(mv), hold })
+            }
+            Interaction::Drag { from, to, hold } => {
+                self.drag(glam::Vec2::from_array(from), glam::Vec2::from_array(to), hold)
             }
         }
+    }
+
+    /// The paper's manipulation: a ray from pixel `from` through the deformed volume (the
+    /// scene's camera and viewport) finds the first tissue; the move to pixel `to` at that
+    /// depth becomes a grab of the elements nearest where that tissue rests.
+    pub fn drag(&mut self, from: glam::Vec2, to: glam::Vec2, hold: bool) -> Result<FrameReport> {
+        let settings = self.scene.render.settings();
+        let view = self.scene.camera.view(self.geometry.model_box.extent, settings.width, settings.height);
+        let (hit, pick_ms) = self.pick(&view, &settings, from)?;
+        let mut pick = PickReport {
+            from: from.to_array(),
+            to: to.to_array(),
+            hit: hit.is_some(),
+            t: 0.0,
+            deformed: [0.0; 3],
+            rest: [0.0; 3],
+            gpu_ms: pick_ms,
+        };
+        let Some(hit) = hit else {
+            let mut report = self.relax_and_invert(0)?;
+            report.kind = FrameKind::Drag;
+            report.pick = Some(pick);
+            report.manipulation_gpu_ms = pick_ms;
+            return Ok(report);
+        };
+        pick.t = hit.t;
+        pick.deformed = hit.deformed.to_array();
+        pick.rest = hit.rest.to_array();
+        let target = view.at_depth(to, hit.deformed);
+        let at = hit.rest.clamp(Vec3::ZERO, self.geometry.model_box.extent);
+        let mut report = self.grab(Grab { at, mv: target - hit.deformed, hold })?;
+        report.kind = FrameKind::Drag;
+        report.manipulation_gpu_ms += pick_ms;
+        report.pick = Some(pick);
+        Ok(report)
+    }
+
+    /// The collision pick at `pixel` (the drag's start), marching at half the slab.
+    pub fn pick(
+        &mut self,
+        view: &crate::render::camera::View,
+        settings: &RenderSettings,
+        pixel: glam::Vec2,
+    ) -> Result<(Option<PickHit>, f64)> {
+        self.renderer.pick(&self.ctx, &self.volume_image, &self.inverse, view, settings, pixel, settings.slab * 0.5)
+    }
+
+    /// Renders the deformed volume (stage 5) with `camera`; returns the image and GPU ms.
+    pub fn render(&mut self, camera: &Camera, settings: &RenderSettings) -> Result<(RgbaImage, f64)> {
+        let view = camera.view(self.geometry.model_box.extent, settings.width, settings.height);
+        self.renderer.render(&self.ctx, &self.volume_image, &self.inverse, &view, settings)
+    }
+
+    /// Builds the pre-integration table for `slab` if needed; returns its GPU ms.
+    pub fn prepare_render(&mut self, slab: f32) -> Result<f64> {
+        self.renderer.ensure_table(&self.ctx, slab)
+    }
+
+    pub fn renderer(&self) -> &Renderer {
+        &self.renderer
+    }
+
+    /// The deformed volume resampled on the volume's own grid (for export).
+    pub fn resample_deformed(&mut self) -> Result<Vec<f32>> {
+        self.renderer.resample(&self.ctx, &self.volume_image, &self.inverse)
+    }
+
+    /// Millimetres per model unit: the volume's longest physical axis.
+    pub fn mm_per_model_unit(&self) -> f64 {
+        (self.volume_dims.as_dvec3() * self.volume_spacing).max_element()
     }
 
     /// One frame: grab, ChainMail to equilibrium (or the cap), relaxation, check, inversion.
@@ -259,8 +376,16 @@ impl Engine {
             return Err(Error::input(&format!("{key}.move"), format!("must be finite, got {}", g.mv)));
         }
         let entries = self.pins.entries_for(&self.geometry, &g);
-        let (forward, grab) = (&self.forward, &self.grab);
-        self.ctx.submit("stage 1: grab", |rec| grab.record(rec, forward, &entries, g.mv))?;
+        let (forward, grab, timer) = (&self.forward, &self.grab, &self.timer);
+        self.ctx.submit("stage 1: grab", |rec| {
+            rec.reset_queries(timer, 0, 2);
+            rec.write_timestamp(timer, 0);
+            grab.record(rec, forward, &entries, g.mv)?;
+            rec.write_timestamp(timer, 1);
+            Ok(())
+        })?;
+        let t = self.timer.ticks(2)?;
+        let grab_ms = TimestampPool::ms_between(&t, 0, 1, self.ctx.info().timestamp_period_ns);
         let pinned = self.pins.elements();
         let mut initial = Region::EMPTY;
         for &e in &pinned {
@@ -282,6 +407,7 @@ impl Engine {
             self.finish_frame(FrameKind::Grab, p.relax_steps, cm.report, cm_violation, cm.batches, cm.gpu_ms, cpu_cm)?;
         report.at = g.at.to_array();
         report.mv = g.mv.to_array();
+        report.manipulation_gpu_ms = grab_ms;
         Ok(report)
     }
 
@@ -375,6 +501,8 @@ impl Engine {
         let report = FrameReport {
             index: self.frames,
             kind,
+            pick: None,
+            manipulation_gpu_ms: 0.0,
             at: [0.0; 3],
             mv: [0.0; 3],
             pinned: self.pins.elements().iter().map(|e| e.to_array()).collect(),
@@ -403,7 +531,7 @@ impl Engine {
     }
 
     pub fn read_tissue(&self) -> Result<TissueCoefficients> {
-        self.tissue.read(&self.ctx, &self.scene.materials)
+        self.tissue.read(&self.ctx, &self.materials)
     }
 
     /// The CPU reference's forward field, when verifying.

@@ -12,6 +12,8 @@ use crate::error::{Error, Result};
 pub const FORWARD_FILE: &str = "forward.f32";
 pub const COEFF_FILE: &str = "coeff.f32";
 pub const INVERSE_FILE: &str = "inverse.f32";
+pub const DEFORMED_FILE: &str = "deformed.nii.gz";
+pub const DISPLACEMENT_FILE: &str = "displacement.nii.gz";
 pub const GRID_FILE: &str = "grid.json";
 
 #[derive(Serialize)]
@@ -65,7 +67,7 @@ pub fn texels_le(texels: &[[f32; 4]]) -> Vec<u8> {
 }
 
 /// Gathers everything first, then writes; nothing is written if reading back fails.
-pub fn export(dir: &Path, engine: &Engine, frames: &[FrameReport]) -> Result<Vec<PathBuf>> {
+pub fn export(dir: &Path, engine: &mut Engine, frames: &[FrameReport]) -> Result<Vec<PathBuf>> {
     let forward = engine.read_forward()?;
     let inverse = engine.read_inverse()?;
     let coeff = engine.read_tissue()?;
@@ -78,7 +80,13 @@ pub fn export(dir: &Path, engine: &Engine, frames: &[FrameReport]) -> Result<Vec
         model_box: g.model_box.extent.to_array(),
         spacing: g.spacing().to_array(),
         texel: "4 x f32 little-endian per element, x fastest, then y, then z",
-        files: serde_json::json!({ "forward": FORWARD_FILE, "coeff": COEFF_FILE, "inverse": INVERSE_FILE }),
+        files: serde_json::json!({
+            "forward": FORWARD_FILE,
+            "coeff": COEFF_FILE,
+            "inverse": INVERSE_FILE,
+            "deformed_volume": DEFORMED_FILE,
+            "displacement_field": DISPLACEMENT_FILE,
+        }),
         device: engine.ctx.info().name.clone(),
         passes: frames.iter().map(|f| f.chainmail.passes).sum(),
         converged: frames.iter().all(|f| f.chainmail.converged),
@@ -90,11 +98,23 @@ pub fn export(dir: &Path, engine: &Engine, frames: &[FrameReport]) -> Result<Vec
     let fwd = texels_le(&forward.texels);
     let co = texels_le(&coeff.texels());
     let inv = texels_le(&inverse.texels);
+    let deformed = engine.resample_deformed()?;
+    // The displacement field in mm, in the volume's frame: voxel (0, 0, 0)'s centre at the origin,
+    // grid element j's centre at (j + 0.5) h - 0.5 voxel.
+    let mm = engine.mm_per_model_unit();
+    let h_mm = g.spacing().as_dvec3() * mm;
+    let origin = h_mm * 0.5 - engine.volume_spacing * 0.5;
+    let vectors: Vec<[f32; 3]> =
+        (0..forward.texels.len()).map(|i| (forward.displacement(i) * mm as f32).to_array()).collect();
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    crate::volume::nifti::write_scalar(&dir.join(DEFORMED_FILE), engine.volume_dims, engine.volume_spacing, &deformed)?;
+    crate::volume::nifti::write_vector_at(&dir.join(DISPLACEMENT_FILE), g.dims, h_mm, origin, &vectors)?;
     Ok(vec![
         write_atomic(dir, FORWARD_FILE, &fwd)?,
         write_atomic(dir, COEFF_FILE, &co)?,
         write_atomic(dir, INVERSE_FILE, &inv)?,
         write_atomic(dir, GRID_FILE, text.as_bytes())?,
+        dir.join(DEFORMED_FILE),
+        dir.join(DISPLACEMENT_FILE),
     ])
 }

@@ -3,11 +3,13 @@
 //! The pipeline's stages live in [`stages`]; their CPU references in [`reference`]; the grid's
 //! geometry and storage in [`grid`]; the Vulkan layer, which holds all `unsafe`, in [`vk`].
 
+pub mod demo;
 pub mod engine;
 pub mod error;
 pub mod export;
 pub mod grid;
 pub mod reference;
+pub mod render;
 pub mod scene;
 pub mod stages;
 pub mod vk;

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 use vkdeform::engine::{Engine, FrameKind, FrameReport, FrameStatus};
 use vkdeform::scene::Scene;
+use vkdeform::stages::render::RenderMode;
 use vkdeform::vk::{self, Context, ContextOptions};
 
 #[derive(Parser)]
@@ -24,6 +25,34 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The main job: scripted drags on the head phantom (or a CT) through the whole pipeline;
+    /// writes before.png, after.png and side_by_side.png and prints GPU times and accuracy.
+    Demo {
+        /// A CT volume (NIfTI .nii/.nii.gz, MetaImage .mha/.mhd, NRRD .nrrd/.nhdr) instead of the phantom.
+        #[arg(long)]
+        volume: Option<PathBuf>,
+        /// Output folder.
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+        /// Deformation-grid elements per axis.
+        #[arg(long, default_value_t = 32)]
+        grid: u32,
+        /// Phantom voxels per axis.
+        #[arg(long, default_value_t = 128)]
+        phantom_size: u32,
+        /// Viewport width and height in pixels.
+        #[arg(long, default_value_t = 512)]
+        size: u32,
+        /// Switch off gradient illumination (computed on the fly on the deformed volume).
+        #[arg(long)]
+        no_illumination: bool,
+        /// slices (pre-integrated, the paper's) or raycast.
+        #[arg(long, default_value = "slices")]
+        mode: String,
+        /// Also run the CPU references beside the GPU.
+        #[arg(long)]
+        verify: bool,
+    },
     /// List devices, the features and limits vkdeform relies on, and what is missing.
     Info {
         /// Print JSON instead of text.
@@ -45,6 +74,10 @@ enum Command {
         /// Print the frame reports as JSON.
         #[arg(long)]
         json: bool,
+        /// Render the final state with the scene's [camera] and [render] settings into this PNG
+        /// (several scenes: one PNG each, named after the scene).
+        #[arg(long)]
+        png: Option<PathBuf>,
     },
 }
 
@@ -119,6 +152,17 @@ fn print_frame(f: &FrameReport) {
             f.index, f.at, f.mv, f.chainmail.passes, f.batches, f.chainmail.moved_total, f.chainmail_gpu_ms
         ),
         FrameKind::IdleRelaxation => println!("  frame {}: idle relaxation", f.index),
+        FrameKind::Drag => {
+            let p = f.pick.as_ref().expect("a drag has a pick");
+            if p.hit {
+                println!(
+                    "  frame {}: drag {:?} -> {:?}: hit tissue at depth {:.4} (rest {:.3?}), grab move {:.4?}\n    chainmail: {} passes ({} batches), {} moves, {status}, {:.2} ms GPU",
+                    f.index, p.from, p.to, p.t, p.rest, f.mv, f.chainmail.passes, f.batches, f.chainmail.moved_total, f.chainmail_gpu_ms
+                );
+            } else {
+                println!("  frame {}: drag {:?} -> {:?}: no collision (the ray met no tissue); nothing moved", f.index, p.from, p.to);
+            }
+        }
     }
     let r = &f.relax;
     println!(
@@ -160,7 +204,14 @@ fn print_frame(f: &FrameReport) {
     }
 }
 
-fn run(cli: &Cli, paths: &[PathBuf], export: Option<&PathBuf>, verify: bool, json: bool) -> anyhow::Result<()> {
+fn run(
+    cli: &Cli,
+    paths: &[PathBuf],
+    export: Option<&PathBuf>,
+    verify: bool,
+    json: bool,
+    png: Option<&PathBuf>,
+) -> anyhow::Result<()> {
     // Every scene is parsed and checked before anything runs or is written.
     let mut scenes = Vec::new();
     for p in paths {
@@ -191,6 +242,19 @@ fn run(cli: &Cli, paths: &[PathBuf], export: Option<&PathBuf>, verify: bool, jso
         for f in &frames {
             print_frame(f);
         }
+        if let Some(png) = png {
+            let target = if paths.len() > 1 {
+                let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+                png.with_file_name(format!("{stem}.png"))
+            } else {
+                png.clone()
+            };
+            let settings = engine.scene.render.settings();
+            let camera = engine.scene.camera;
+            let (img, ms) = engine.render(&camera, &settings)?;
+            img.write_png(&target)?;
+            println!("  rendered {}x{} in {ms:.2} ms GPU: wrote {}", img.width, img.height, target.display());
+        }
         if json {
             println!("{}", serde_json::to_string_pretty(&frames)?);
         }
@@ -198,7 +262,7 @@ fn run(cli: &Cli, paths: &[PathBuf], export: Option<&PathBuf>, verify: bool, jso
     }
     if let Some(dir) = export {
         let several = results.len() > 1;
-        for (path, engine, frames) in &results {
+        for (path, engine, frames) in &mut results {
             let target = if several {
                 dir.join(path.file_stem().map(|s| s.to_os_string()).unwrap_or_else(|| "scene".into()))
             } else {
@@ -220,11 +284,73 @@ fn run(cli: &Cli, paths: &[PathBuf], export: Option<&PathBuf>, verify: bool, jso
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
+fn demo(
+    cli: &Cli,
+    volume: Option<&PathBuf>,
+    out: &PathBuf,
+    grid: u32,
+    phantom_size: u32,
+    size: u32,
+    illumination: bool,
+    mode: &str,
+    verify: bool,
+) -> anyhow::Result<()> {
+    let mode = match mode {
+        "slices" => RenderMode::Slices,
+        "raycast" => RenderMode::Raycast,
+        m => return Err(vkdeform::Error::input("--mode", format!("`{m}` is not slices or raycast")).into()),
+    };
+    for (k, v, lo, hi) in
+        [("--grid", grid, 2, 512), ("--phantom-size", phantom_size, 8, 1024), ("--size", size, 16, 4096)]
+    {
+        if !(lo..=hi).contains(&v) {
+            return Err(vkdeform::Error::input(k, format!("must lie in {lo}..={hi}, got {v}")).into());
+        }
+    }
+    let ctx = Context::new(&options(cli))?;
+    let o = vkdeform::demo::DemoOptions {
+        volume: volume.cloned(),
+        phantom_size,
+        grid,
+        width: size,
+        height: size,
+        illumination,
+        mode,
+        out: out.clone(),
+        verify,
+        progress: true,
+    };
+    let report = vkdeform::demo::run(ctx.clone(), &o)?;
+    for f in &report.frames {
+        print_frame(f);
+    }
+    println!();
+    print!("{}", vkdeform::demo::table(&report));
+    for p in &report.written {
+        println!("wrote {}", p.display());
+    }
+    drop(report);
+    if ctx.validation_enabled() {
+        let n = ctx.validation_messages().len();
+        println!("validation messages: {n}");
+        if n > 0 {
+            anyhow::bail!("{n} validation messages (see stderr)");
+        }
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Demo { volume, out, grid, phantom_size, size, no_illumination, mode, verify } => {
+            demo(&cli, volume.as_ref(), out, *grid, *phantom_size, *size, !*no_illumination, mode, *verify)
+        }
         Command::Info { json } => info(&cli, *json),
-        Command::Run { scenes, export, verify, json } => run(&cli, scenes, export.as_ref(), *verify, *json),
+        Command::Run { scenes, export, verify, json, png } => {
+            run(&cli, scenes, export.as_ref(), *verify, *json, png.as_ref())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

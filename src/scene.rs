@@ -13,8 +13,11 @@ use crate::grid::{GridGeometry, Material, ModelBox};
 use crate::reference::invert::{InvertMethod, InvertSettings};
 use crate::reference::relax::{RelaxRule, RelaxSettings};
 use crate::reference::ChainMailSettings;
+use crate::render::Camera;
+use crate::stages::render::{InverseFilter, RenderMode, RenderSettings};
 use crate::vk::DeviceInfo;
 use crate::volume::raw::{Endian, VoxelType};
+use crate::volume::transfer::OpticalTf;
 use crate::volume::{phantom, raw, Volume};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -28,6 +31,12 @@ pub struct Scene {
     pub interactions: Vec<Interaction>,
     #[serde(default)]
     pub pipeline: PipelineSpec,
+    #[serde(default)]
+    pub transfer_function: TransferFunctionSpec,
+    #[serde(default)]
+    pub camera: Camera,
+    #[serde(default)]
+    pub render: RenderSpec,
     /// The scene file's directory; relative volume paths resolve against it.
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -64,24 +73,101 @@ pub struct GridSpec {
     pub inverse_dims: Option<[u32; 3]>,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum InteractionKind {
-    Grab,
+/// One frame's interaction.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Interaction {
+    /// Grab the eight elements nearest a model-space point and move them.
+    Grab {
+        /// Model-space point (rest coordinates).
+        at: [f32; 3],
+        /// Displacement in model units added to the grabbed elements.
+        #[serde(rename = "move")]
+        mv: [f32; 3],
+        /// Keep these elements pinned in later interactions (default: released after this one).
+        #[serde(default)]
+        hold: bool,
+    },
+    /// The paper's mouse drag: a ray from the `from` pixel through the deformed volume finds the
+    /// first tissue (TF opacity above zero); the move to the `to` pixel at that depth becomes a
+    /// grab there.
+    Drag {
+        /// Pixels in the viewport, origin top left.
+        from: [f32; 2],
+        to: [f32; 2],
+        #[serde(default)]
+        hold: bool,
+    },
+}
+
+impl Interaction {
+    pub fn grab(at: [f32; 3], mv: [f32; 3], hold: bool) -> Self {
+        Interaction::Grab { at, mv, hold }
+    }
+}
+
+/// `preset` or explicit `points`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransferFunctionSpec {
+    /// `ct-head`: optical TF and materials for CT heads in Hounsfield units.
+    #[serde(default)]
+    pub preset: Option<String>,
+    /// `[value, r, g, b, alpha]` rows in increasing order of value.
+    #[serde(default)]
+    pub points: Option<Vec<[f32; 5]>>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Interaction {
-    pub kind: InteractionKind,
-    /// Model-space point (rest coordinates) whose eight nearest elements are grabbed.
-    pub at: [f32; 3],
-    /// Displacement in model units added to the grabbed elements.
-    #[serde(rename = "move")]
-    pub mv: [f32; 3],
-    /// Keep these elements pinned in later interactions (default: released after this one).
+pub struct RenderSpec {
+    #[serde(default = "default_viewport")]
+    pub width: u32,
+    #[serde(default = "default_viewport")]
+    pub height: u32,
+    /// Sample spacing in model units (the slices' distance, the ray step).
+    #[serde(default = "default_slab")]
+    pub slab: f32,
     #[serde(default)]
-    pub hold: bool,
+    pub illumination: bool,
+    #[serde(default)]
+    pub mode: RenderMode,
+    #[serde(default)]
+    pub inverse_filter: InverseFilter,
+}
+
+fn default_viewport() -> u32 {
+    512
+}
+fn default_slab() -> f32 {
+    1.0 / 256.0
+}
+
+impl Default for RenderSpec {
+    fn default() -> Self {
+        Self {
+            width: 512,
+            height: 512,
+            slab: default_slab(),
+            illumination: false,
+            mode: RenderMode::default(),
+            inverse_filter: InverseFilter::default(),
+        }
+    }
+}
+
+impl RenderSpec {
+    pub fn settings(&self) -> RenderSettings {
+        RenderSettings {
+            width: self.width,
+            height: self.height,
+            slab: self.slab,
+            illumination: self.illumination,
+            mode: self.mode,
+            inverse_filter: self.inverse_filter,
+            deform: true,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -215,6 +301,19 @@ impl PipelineSpec {
     }
 }
 
+fn check_move(mv: Vec3, key: &str) -> Result<()> {
+    if !mv.is_finite() {
+        return Err(Error::input(key, format!("must be finite numbers, got {mv}")));
+    }
+    if mv.abs().max_element() > MAX_MOVE {
+        return Err(Error::input(
+            key,
+            format!("{mv} is absurd: components must lie within ±{MAX_MOVE} model units (the box is at most 1)"),
+        ));
+    }
+    Ok(())
+}
+
 fn finite3(v: [f32; 3], key: &str) -> Result<Vec3> {
     let v = Vec3::from_array(v);
     if !v.is_finite() {
@@ -243,7 +342,19 @@ impl Scene {
         if g.min_element() == 0 {
             return Err(Error::input("grid.dims", format!("every dimension must be at least 1, got {g}")));
         }
-        validate_materials(&self.materials)?;
+        let (_, materials) = self.transfer_functions()?;
+        validate_materials(&materials)?;
+        self.camera.validate("camera")?;
+        let r = &self.render;
+        if r.width == 0 || r.height == 0 || r.width > 8192 || r.height > 8192 {
+            return Err(Error::input(
+                "render.width",
+                format!("the viewport must be 1..=8192 pixels a side, got {}x{}", r.width, r.height),
+            ));
+        }
+        if !(r.slab.is_finite() && r.slab >= 1e-4 && r.slab <= 0.25) {
+            return Err(Error::input("render.slab", format!("must lie in [1e-4, 0.25] model units, got {}", r.slab)));
+        }
         let p = &self.pipeline;
         if p.max_passes == 0 || p.max_passes > 1_000_000 {
             return Err(Error::input(
@@ -326,6 +437,17 @@ impl Scene {
                     return Err(Error::input(k, "only raw files take this key; phantoms use size"));
                 }
             }
+        } else if crate::volume::is_known_format(Path::new(&v.source)) {
+            for (k, set) in [
+                ("volume.dims", v.dims.is_some()),
+                ("volume.type", v.voxel_type.is_some()),
+                ("volume.size", v.size.is_some()),
+                ("volume.spacing", v.spacing.is_some()),
+            ] {
+                if set {
+                    return Err(Error::input(k, format!("`{}` carries its own header; remove this key", v.source)));
+                }
+            }
         } else {
             for (k, missing) in [
                 ("volume.dims", v.dims.is_none()),
@@ -342,16 +464,26 @@ impl Scene {
             crate::volume::check_dims(UVec3::from_array(size), key)?;
             crate::volume::voxel_count(UVec3::from_array(size), key)?;
         }
+        let r = &self.render;
         for (i, it) in self.interactions.iter().enumerate() {
-            finite3(it.at, &format!("interaction[{i}].at"))?;
-            let mv = finite3(it.mv, &format!("interaction[{i}].move"))?;
-            if mv.abs().max_element() > MAX_MOVE {
-                return Err(Error::input(
-                    &format!("interaction[{i}].move"),
-                    format!(
-                        "{mv} is absurd: components must lie within ±{MAX_MOVE} model units (the box is at most 1)"
-                    ),
-                ));
+            match it {
+                Interaction::Grab { at, mv, .. } => {
+                    finite3(*at, &format!("interaction[{i}].at"))?;
+                    check_move(Vec3::from_array(*mv), &format!("interaction[{i}].move"))?;
+                }
+                Interaction::Drag { from, to, .. } => {
+                    for (k, p) in [("from", from), ("to", to)] {
+                        let inside = p.iter().all(|v| v.is_finite())
+                            && (0.0..=r.width as f32).contains(&p[0])
+                            && (0.0..=r.height as f32).contains(&p[1]);
+                        if !inside {
+                            return Err(Error::input(
+                                &format!("interaction[{i}].{k}"),
+                                format!("{p:?} must be a pixel inside the {}x{} viewport", r.width, r.height),
+                            ));
+                        }
+                    }
+                }
             }
         }
         Ok(())
@@ -364,10 +496,26 @@ impl Scene {
         Some(UVec3::from_array(dims).as_dvec3() * DVec3::from_array(spacing))
     }
 
+    /// The optical TF and the materials: a preset gives both; explicit `points` replace the
+    /// preset's optical TF and `[[material]]` entries its materials. Without a preset, the
+    /// optical TF is the `ct-head` one and the materials are the scene's.
+    pub fn transfer_functions(&self) -> Result<(OpticalTf, Vec<crate::grid::Material>)> {
+        let tfs = &self.transfer_function;
+        let (mut tf, mut materials) = OpticalTf::preset(tfs.preset.as_deref().unwrap_or("ct-head"))?;
+        if let Some(points) = &tfs.points {
+            tf = OpticalTf::from_rows(points, "transfer_function.points")?;
+        }
+        if !self.materials.is_empty() || tfs.preset.is_none() {
+            materials = self.materials.clone();
+        }
+        Ok((tf, materials))
+    }
+
     /// Checks grabs against the model box.
     pub fn validate_interactions(&self, model_box: &ModelBox) -> Result<()> {
         for (i, it) in self.interactions.iter().enumerate() {
-            let at = finite3(it.at, &format!("interaction[{i}].at"))?;
+            let Interaction::Grab { at, .. } = it else { continue };
+            let at = finite3(*at, &format!("interaction[{i}].at"))?;
             if !model_box.contains(at) {
                 return Err(Error::input(
                     &format!("interaction[{i}].at"),
@@ -428,6 +576,9 @@ impl Scene {
             return phantom::generate(name, UVec3::from_array(size), spacing);
         }
         let path = self.base_dir.join(&v.source);
+        if crate::volume::is_known_format(&path) {
+            return crate::volume::load_file(&path);
+        }
         let dims = v.dims.ok_or_else(|| Error::input("volume.dims", "a raw volume needs dims"))?;
         let ty = v.voxel_type.ok_or_else(|| Error::input("volume.type", "a raw volume needs type"))?;
         raw::load(&path, UVec3::from_array(dims), ty, spacing, v.endian.unwrap_or_default())
@@ -486,7 +637,7 @@ move = [0.05, 0, 0]
         let s = Scene::parse(GOOD, "t").unwrap();
         s.validate().unwrap();
         assert_eq!(s.pipeline.max_passes, 10_000);
-        assert_eq!(s.interactions[0].mv, [0.05, 0.0, 0.0]);
+        assert_eq!(s.interactions[0], Interaction::grab([0.5, 0.5, 0.5], [0.05, 0.0, 0.0], false));
     }
 
     #[test]

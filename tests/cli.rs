@@ -73,13 +73,13 @@ fn run_exports_the_documented_files() {
     let tol = 1e-5f32;
     let not_converged = inv.chunks_exact(4).filter(|t| !(t[3] <= tol)).count();
     assert_eq!(not_converged as u64, last["not_converged"].as_u64().unwrap());
-    // Each pinned element moved by exactly the scene's move (0, 0.06, 0) and carries the pin flag.
+    // Each pinned element moved by exactly the scene's move (0, -0.06, 0) and carries the pin flag.
     let pinned = json["pinned"].as_array().unwrap();
     assert_eq!(pinned.len(), 8);
     for p in pinned {
         let [x, y, z] = [0, 1, 2].map(|i| p[i].as_u64().unwrap() as usize);
         let i = (z * 32 + y) * 32 + x;
-        assert_eq!(&fwd[i * 4..i * 4 + 3], &[0.0, 0.06, 0.0]);
+        assert_eq!(&fwd[i * 4..i * 4 + 3], &[0.0, -0.06, 0.0]);
         assert_ne!(fwd[i * 4 + 3].to_bits() & 0x8000_0000, 0);
     }
     // Coefficients are one of the three materials, with the index in w.
@@ -87,7 +87,27 @@ fn run_exports_the_documented_files() {
         assert!([0.0, 1.0, 2.0].contains(&t[3]));
         assert!(t[0] <= 1.0 && t[1] >= 1.0 && t[2] >= 0.0);
     }
-    assert!(fwd.chunks_exact(4).filter(|t| t[1] > 0.0).count() > 100, "the grab spread");
+    assert!(fwd.chunks_exact(4).filter(|t| t[1] < 0.0).count() > 100, "the grab spread");
+    // Interchange: the deformed volume on the volume's grid, and the displacement in mm as a
+    // NIfTI vector image that 3D Slicer and ITK read.
+    let deformed = vkdeform::volume::nifti::load(&out_dir.join("deformed.nii.gz")).unwrap();
+    assert_eq!(deformed.dims, glam::UVec3::splat(64));
+    assert_eq!(deformed.spacing, glam::DVec3::ONE);
+    let original = vkdeform::volume::phantom::generate("head", glam::UVec3::splat(64), glam::DVec3::ONE).unwrap();
+    let changed = deformed.data.iter().zip(&original.data).filter(|(a, b)| (*a - *b).abs() > 1.0).count();
+    assert!(changed > 100, "the deformed volume differs from the original in {changed} voxels");
+    let head = nifti::ReaderOptions::new().read_file(out_dir.join("displacement.nii.gz")).unwrap();
+    let h = nifti::NiftiObject::header(&head);
+    assert_eq!(h.intent_code, 1007, "NIFTI_INTENT_VECTOR");
+    assert_eq!(&h.dim[..6], &[5, 32, 32, 32, 1, 3]);
+    assert_eq!(h.pixdim[1], 2.0, "32 elements over 64 mm");
+    let bytes = nifti::NiftiObject::volume(&head).raw_data().to_vec();
+    let comps: Vec<f32> = bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    // Component-major: all x, then all y (mm), then all z; the pinned elements moved -0.06 * 64 mm in y.
+    let (p0, n) = (&pinned[0], 32 * 32 * 32);
+    let i = (p0[2].as_u64().unwrap() as usize * 32 + p0[1].as_u64().unwrap() as usize) * 32
+        + p0[0].as_u64().unwrap() as usize;
+    assert!((comps[n + i] + 0.06 * 64.0).abs() < 1e-4, "{}", comps[n + i]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -221,4 +241,61 @@ fn a_missing_driver_or_layer_names_the_package_to_install() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+}
+
+#[test]
+fn demo_writes_before_and_after_images_and_the_stage_table() {
+    let dir = tmp("demo");
+    let out = dir.join("demo");
+    let o = vkdeform(&["demo", "--out", out.to_str().unwrap(), "--size", "64", "--phantom-size", "48", "--grid", "12"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    for stage in [
+        "1 manipulation",
+        "2 ChainMail",
+        "3 relaxation",
+        "4 inversion",
+        "5 rendering",
+        "inverse residual",
+        "validation messages: 0",
+    ] {
+        assert!(stdout.contains(stage), "`{stage}` missing:\n{stdout}");
+    }
+    assert!(stdout.contains("3 drags (3 hit tissue)"), "{stdout}");
+    for f in ["before.png", "after.png", "side_by_side.png"] {
+        let bytes = std::fs::read(out.join(f)).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{f}");
+    }
+    let read = |f: &str| {
+        let d = png::Decoder::new(std::fs::File::open(out.join(f)).unwrap());
+        let mut r = d.read_info().unwrap();
+        let mut buf = vec![0; r.output_buffer_size()];
+        let info = r.next_frame(&mut buf).unwrap();
+        (info.width, info.height, buf)
+    };
+    let (w, h, before) = read("before.png");
+    let (_, _, after) = read("after.png");
+    assert_eq!((w, h), (64, 64));
+    assert_eq!(read("side_by_side.png").0, 128);
+    let differing = before.chunks(3).zip(after.chunks(3)).filter(|(a, b)| a != b).count();
+    assert!(differing > 50, "the drags changed {differing} pixels");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn demo_refuses_a_broken_volume_with_exit_code_2() {
+    let dir = tmp("demo-broken");
+    let bad = dir.join("broken.mha");
+    std::fs::write(
+        &bad,
+        "ObjectType = Image\nNDims = 3\nDimSize = 4 4 4\nElementType = MET_SHORT\nElementDataFile = LOCAL\nabc",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let o = vkdeform(&["demo", "--volume", bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("broken.mha"), "{stderr}");
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&dir);
 }

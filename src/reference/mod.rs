@@ -7,6 +7,8 @@
 //! - [`constraints`]: link-constraint violations of a field.
 //! - [`relax`]: relaxation (median and Gibson's rules), pass for pass.
 //! - [`invert`]: inversion of the forward grid (fixed point, damped, Newton), with its statistics.
+//! - [`preintegrate`]: the pre-integration table of the optical transfer function.
+//! - [`raymarch`]: a ray-marching renderer and the drag's collision pick.
 //! - [`sample`]: trilinear lookups with texel centres at cell centres, clamped at the edges.
 //! - [`tissue`]: the box filter behind the tissue coefficients.
 
@@ -16,6 +18,8 @@ pub mod gibson;
 pub mod invert;
 pub mod ldf;
 pub mod parallel;
+pub mod preintegrate;
+pub mod raymarch;
 pub mod relax;
 pub mod sample;
 pub mod tissue;

@@ -82,3 +82,33 @@ pub fn trilinear(field: &DisplacementField, base: IVec3, frac: Vec3) -> (Vec3, M
     }
     (d, j)
 }
+
+/// A texture sampler's linear filtering at normalised coordinates `c` (texel centres at
+/// `(i + 0.5) / n`, clamp to edge), on scalar data, x fastest: what `texture()` on a 3D image
+/// computes, in full precision.
+pub fn linear_3d(data: &[f32], dims: glam::UVec3, c: Vec3) -> f32 {
+    let q = c * dims.as_vec3() - 0.5;
+    let i0 = q.floor();
+    let f = q - i0;
+    let clampi = |v: f32, n: u32| (v as i64).clamp(0, n as i64 - 1) as usize;
+    let (nx, ny, nz) = (dims.x, dims.y, dims.z);
+    let xs = [clampi(i0.x, nx), clampi(i0.x + 1.0, nx)];
+    let ys = [clampi(i0.y, ny), clampi(i0.y + 1.0, ny)];
+    let zs = [clampi(i0.z, nz), clampi(i0.z + 1.0, nz)];
+    let at = |x: usize, y: usize, z: usize| data[x + nx as usize * (y + ny as usize * z)];
+    let l = |a: f32, b: f32, t: f32| a + (b - a) * t;
+    let c00 = l(at(xs[0], ys[0], zs[0]), at(xs[1], ys[0], zs[0]), f.x);
+    let c10 = l(at(xs[0], ys[1], zs[0]), at(xs[1], ys[1], zs[0]), f.x);
+    let c01 = l(at(xs[0], ys[0], zs[1]), at(xs[1], ys[0], zs[1]), f.x);
+    let c11 = l(at(xs[0], ys[1], zs[1]), at(xs[1], ys[1], zs[1]), f.x);
+    l(l(c00, c10, f.y), l(c01, c11, f.y), f.z)
+}
+
+/// The same for the xyz of a displacement field (the inverse grid sampled by the renderer).
+pub fn linear_3d_vec(field: &DisplacementField, c: Vec3) -> Vec3 {
+    let g = field.geometry;
+    let q = c * g.dims.as_vec3() - 0.5;
+    let base = q.floor();
+    let (d, _) = trilinear(field, base.as_ivec3(), q - base);
+    d
+}

@@ -15,6 +15,7 @@ pub mod invert;
 pub mod manipulate;
 pub mod passes;
 pub mod relax;
+pub mod render;
 pub mod tissue;
 
 use glam::UVec3;

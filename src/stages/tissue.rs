@@ -28,13 +28,26 @@ struct MaterialEntry {
 struct Push {
     grid: [i32; 4],
     vol: [i32; 4],
+    /// x = scale, y = offset: a texel t means the intensity t * scale + offset.
+    map: [f32; 4],
 }
 
-/// The volume as a sampled R32F 3D image.
+/// The volume as a sampled 3D image: R16_UNORM when every intensity is an integer and they span
+/// at most 65535 (CT data, the phantoms), else R32_SFLOAT. A texel `t` means the intensity
+/// `t * scale + offset`.
 pub struct VolumeImage {
     pub image: Image,
+    /// Nearest, for the tissue pass's texelFetch.
     pub sampler: Sampler,
+    /// Linear, clamped: the renderer's trilinear lookups.
+    pub linear: Sampler,
+    pub scale: f32,
+    pub offset: f32,
+    pub dims: glam::UVec3,
 }
+
+/// Rests in these accesses: sampled by compute (tissue, ray casting, picking) and fragment shaders.
+pub const VOLUME_REST: [Access; 2] = [Access::ComputeSampled, Access::FragmentSampled];
 
 impl VolumeImage {
     pub fn upload(ctx: &Context, volume: &Volume) -> Result<Self> {
@@ -45,17 +58,29 @@ impl VolumeImage {
                 format!("dims {} exceed the device's maxImageDimension3D of {max}", volume.dims),
             ));
         }
+        let (lo, hi) = volume.range();
+        let integral = volume.data.iter().all(|v| v.fract() == 0.0);
+        let r16 = integral && hi - lo <= 65535.0;
+        let format = if r16 { vk::Format::R16_UNORM } else { vk::Format::R32_SFLOAT };
         let image = Image::new(
             ctx,
             &format!("volume {}", volume.source),
             crate::vk::Dim::D3,
             volume.dims.to_array(),
-            vk::Format::R32_SFLOAT,
+            format,
             vk::ImageUsageFlags::SAMPLED | vk::ImageUsageFlags::TRANSFER_DST,
         )?;
-        ctx.upload_image(&image, &volume.data, Access::ComputeSampled)?;
+        let (scale, offset) = if r16 {
+            let texels: Vec<u16> = volume.data.iter().map(|&v| (v - lo) as u16).collect();
+            ctx.upload_image_for(&image, &texels, &VOLUME_REST)?;
+            (65535.0, lo)
+        } else {
+            ctx.upload_image_for(&image, &volume.data, &VOLUME_REST)?;
+            (1.0, 0.0)
+        };
         let sampler = Sampler::new(ctx, "volume sampler (nearest)", false)?;
-        Ok(Self { image, sampler })
+        let linear = Sampler::new(ctx, "volume sampler (linear)", true)?;
+        Ok(Self { image, sampler, linear, scale, offset, dims: volume.dims })
     }
 }
 
@@ -125,6 +150,7 @@ pub fn compute(
     let push = Push {
         grid: [geometry.dims.x as i32, geometry.dims.y as i32, geometry.dims.z as i32, materials.len() as i32],
         vol: [vol_dims.x as i32, vol_dims.y as i32, vol_dims.z as i32, 0],
+        map: [volume.scale, volume.offset, 0.0, 0.0],
     };
     ctx.submit("tissue coefficients", |rec| {
         rec.buffer_barrier(&stats, &[Access::Nothing], &[Access::TransferWrite]);

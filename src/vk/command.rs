@@ -9,7 +9,7 @@ use ash::vk;
 use super::buffer::Buffer;
 use super::context::Context;
 use super::image::{color_range, Image};
-use super::pipeline::{ComputePipeline, DescriptorSet};
+use super::pipeline::{ComputePipeline, DescriptorSet, GraphicsPipeline};
 use super::query::TimestampPool;
 use super::sync::{plan, Access};
 use crate::error::{Error, Result, VkResultExt};
@@ -406,6 +406,11 @@ impl Context {
 
     /// Uploads tightly packed texels into a whole image, leaving it in `then`.
     pub fn upload_image<T: bytemuck::Pod>(&self, image: &Image, data: &[T], then: Access) -> Result<()> {
+        self.upload_image_for(image, data, &[then])
+    }
+
+    /// Uploads tightly packed texels into a whole image, visible to every access in `then`.
+    pub fn upload_image_for<T: bytemuck::Pod>(&self, image: &Image, data: &[T], then: &[Access]) -> Result<()> {
         let staging = Buffer::staging_with(self, &format!("{} staging", image.name()), data)?;
         if staging.size() < image.byte_size() {
             return Err(Error::Check(format!("{} bytes do not fill image `{}`", staging.size(), image.name())));
@@ -413,7 +418,7 @@ impl Context {
         self.submit(&format!("upload {}", image.name()), |rec| {
             rec.image_barrier(image, &[Access::Nothing], &[Access::TransferWrite]);
             rec.copy_buffer_to_image(&staging, image);
-            rec.image_barrier(image, &[Access::TransferWrite], &[then]);
+            rec.image_barrier(image, &[Access::TransferWrite], then);
             Ok(())
         })
     }
@@ -441,5 +446,66 @@ impl Context {
             Ok(())
         })?;
         readback.read()
+    }
+}
+
+impl Recorder<'_> {
+    /// Starts dynamic rendering into `target` (in ColorAttachmentWrite), cleared to `clear`,
+    /// with a full-target viewport and scissor.
+    pub fn begin_rendering(&mut self, target: &Image, clear: [f32; 4]) {
+        let [w, h, _] = target.extent();
+        let attachment = [vk::RenderingAttachmentInfo::default()
+            .image_view(target.view)
+            .image_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
+            .load_op(vk::AttachmentLoadOp::CLEAR)
+            .store_op(vk::AttachmentStoreOp::STORE)
+            .clear_value(vk::ClearValue { color: vk::ClearColorValue { float32: clear } })];
+        let area = vk::Rect2D { offset: vk::Offset2D::default(), extent: vk::Extent2D { width: w, height: h } };
+        let info = vk::RenderingInfo::default().render_area(area).layer_count(1).color_attachments(&attachment);
+        let viewport =
+            vk::Viewport { x: 0.0, y: 0.0, width: w as f32, height: h as f32, min_depth: 0.0, max_depth: 1.0 };
+        // SAFETY: the target is a colour attachment image in COLOR_ATTACHMENT_OPTIMAL (caller's barrier).
+        unsafe {
+            self.dev().cmd_begin_rendering(self.cmd, &info);
+            self.dev().cmd_set_viewport(self.cmd, 0, &[viewport]);
+            self.dev().cmd_set_scissor(self.cmd, 0, &[area]);
+        }
+    }
+
+    pub fn end_rendering(&mut self) {
+        // SAFETY: paired with begin_rendering.
+        unsafe { self.dev().cmd_end_rendering(self.cmd) };
+    }
+
+    pub fn bind_graphics(&mut self, pipeline: &GraphicsPipeline, set: &DescriptorSet) {
+        // SAFETY: pipeline and set are live and made for each other.
+        unsafe {
+            self.dev().cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::GRAPHICS, pipeline.raw);
+            self.dev().cmd_bind_descriptor_sets(
+                self.cmd,
+                vk::PipelineBindPoint::GRAPHICS,
+                pipeline.layout.layout,
+                0,
+                &[set.raw],
+                &[],
+            );
+        }
+    }
+
+    pub fn push_graphics<T: bytemuck::Pod>(&mut self, pipeline: &GraphicsPipeline, data: &T) {
+        let bytes = bytemuck::bytes_of(data);
+        assert_eq!(bytes.len() as u32, pipeline.layout.push_size, "push constant size of {}", pipeline.name());
+        // SAFETY: the range matches the layout's push-constant range.
+        unsafe { self.dev().cmd_push_constants(self.cmd, pipeline.layout.layout, pipeline.layout.stages, 0, bytes) };
+    }
+
+    pub fn bind_vertex_buffer(&mut self, buffer: &Buffer) {
+        // SAFETY: the buffer has VERTEX_BUFFER usage (checked by validation).
+        unsafe { self.dev().cmd_bind_vertex_buffers(self.cmd, 0, &[buffer.raw], &[0]) };
+    }
+
+    pub fn draw(&mut self, vertices: u32, first: u32) {
+        // SAFETY: a graphics pipeline and vertex buffer are bound, inside begin/end rendering.
+        unsafe { self.dev().cmd_draw(self.cmd, vertices, 1, first, 0) };
     }
 }

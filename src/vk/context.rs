@@ -57,6 +57,7 @@ pub struct DeviceInfo {
     pub device_local_bytes: u64,
     pub sparse_residency_image_3d: bool,
     pub synchronization2: bool,
+    pub dynamic_rendering: bool,
     pub rgba32f_storage: bool,
     pub rgba32f_linear_filter: bool,
     pub rgba16f_storage: bool,
@@ -72,6 +73,9 @@ impl DeviceInfo {
         }
         if !self.synchronization2 {
             m.push("Vulkan 1.3 synchronization2 (vkCmdPipelineBarrier2)".to_string());
+        }
+        if !self.dynamic_rendering {
+            m.push("Vulkan 1.3 dynamic rendering (the renderer draws without render-pass objects)".to_string());
         }
         if !self.rgba32f_storage {
             m.push("R32G32B32A32_SFLOAT 3D storage images".to_string());
@@ -262,6 +266,7 @@ fn describe(instance: &ash::Instance, index: usize, pd: vk::PhysicalDevice) -> D
             device_local_bytes,
             sparse_residency_image_3d: feats.sparse_residency_image3_d == vk::TRUE,
             synchronization2: f13.synchronization2 == vk::TRUE && vk::api_version_minor(v) >= 3,
+            dynamic_rendering: f13.dynamic_rendering == vk::TRUE,
             rgba32f_storage: rgba32.contains(vk::FormatFeatureFlags::STORAGE_IMAGE),
             rgba32f_linear_filter: rgba32.contains(vk::FormatFeatureFlags::SAMPLED_IMAGE_FILTER_LINEAR),
             rgba16f_storage: rgba16.contains(vk::FormatFeatureFlags::STORAGE_IMAGE),
@@ -374,7 +379,7 @@ impl Context {
         let family = info.queue_family.expect("checked by missing()");
         let priorities = [1.0f32];
         let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
-        let mut f13 = vk::PhysicalDeviceVulkan13Features::default().synchronization2(true);
+        let mut f13 = vk::PhysicalDeviceVulkan13Features::default().synchronization2(true).dynamic_rendering(true);
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
         let base = vk::PhysicalDeviceFeatures::default();
         let dev_ext = cstr_list(device_extensions);

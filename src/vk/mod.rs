@@ -15,6 +15,6 @@ pub use buffer::{Buffer, MemoryLocation};
 pub use command::{Barrier, Recorder};
 pub use context::{list_devices, validation_from_env, Context, ContextOptions, DeviceInfo};
 pub use image::{Dim, Image, Sampler};
-pub use pipeline::{BindingKind, Bound, ComputePipeline, DescriptorSet};
+pub use pipeline::{BindingKind, Blend, Bound, ComputePipeline, DescriptorSet, GraphicsPipeline};
 pub use query::TimestampPool;
 pub use sync::Access;

@@ -1,7 +1,13 @@
 //! Volumes: intensities on a regular grid with a physical spacing, from files or phantoms.
 
+pub mod metaimage;
+pub mod nifti;
+pub mod nrrd;
 pub mod phantom;
 pub mod raw;
+pub mod transfer;
+
+use std::path::Path;
 
 use glam::{DVec3, UVec3};
 
@@ -68,4 +74,33 @@ pub fn voxel_count(dims: UVec3, key: &str) -> Result<u64> {
         .and_then(|v| v.checked_mul(dims.z as u64))
         .filter(|&v| v <= (1u64 << 34))
         .ok_or_else(|| Error::input(key, format!("dims {dims} have too many voxels")))
+}
+
+/// Loads a volume file by its extension: `.nii`/`.nii.gz` (NIfTI-1), `.mha`/`.mhd` (MetaImage),
+/// `.nrrd`/`.nhdr` (NRRD).
+/// Whether `load_file` reads this file by its extension (no raw keys needed).
+pub fn is_known_format(path: &Path) -> bool {
+    let name = path.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+    [".nii", ".nii.gz", ".mha", ".mhd", ".nrrd", ".nhdr"].iter().any(|e| name.ends_with(e))
+}
+
+pub fn load_file(path: &Path) -> Result<Volume> {
+    let name = path.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+    let ends = |ext: &str| name.ends_with(ext);
+    if ends(".nii") || ends(".nii.gz") {
+        nifti::load(path)
+    } else if ends(".mha") || ends(".mhd") {
+        metaimage::load(path)
+    } else if ends(".nrrd") || ends(".nhdr") {
+        nrrd::load(path)
+    } else {
+        Err(Error::input(
+            "volume.source",
+            format!(
+                "{}: unknown extension (expected .nii, .nii.gz, .mha, .mhd, .nrrd or .nhdr); raw files need dims, \
+                 type and spacing in the scene",
+                path.display()
+            ),
+        ))
+    }
 }

@@ -3,7 +3,7 @@
 
 use glam::UVec3;
 use vkdeform::grid::{Coefficients, Material, ModelBox, TissueCoefficients};
-use vkdeform::scene::{GridSpec, Interaction, InteractionKind, PipelineSpec, Scene, VolumeSpec};
+use vkdeform::scene::{GridSpec, Interaction, PipelineSpec, Scene, VolumeSpec};
 use vkdeform::vk::{Context, ContextOptions};
 
 /// A context with the validation layer and synchronization validation on. Without a Vulkan
@@ -30,7 +30,7 @@ pub fn assert_clean(ctx: &Context) {
 }
 
 pub fn grab(at: [f32; 3], mv: [f32; 3], hold: bool) -> Interaction {
-    Interaction { kind: InteractionKind::Grab, at, mv, hold }
+    Interaction::grab(at, mv, hold)
 }
 
 /// A scene over synthetic coefficients (the volume is not used).
@@ -48,6 +48,9 @@ pub fn scene(dims: [u32; 3], interactions: Vec<Interaction>, max_passes: u32) ->
         materials: vec![Material { name: "all".into(), range: None, amin: 0.8, amax: 1.2, shear: 0.2, fixed: false }],
         interactions,
         // ChainMail only; the relaxation tests switch relaxation on.
+        transfer_function: Default::default(),
+        camera: Default::default(),
+        render: Default::default(),
         pipeline: PipelineSpec {
             max_passes,
             batch: 16,

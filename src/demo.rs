@@ -1,0 +1,246 @@
+//! `vkdeform demo`: the head phantom (or a CT), a few scripted drags through the whole pipeline,
+//! before and after images, and a per-stage table of GPU times and accuracy figures.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use glam::Vec2;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::engine::{Engine, FrameKind, FrameReport};
+use crate::error::{Error, Result};
+use crate::render::png::RgbaImage;
+use crate::scene::{GridSpec, Interaction, PipelineSpec, RenderSpec, Scene, TransferFunctionSpec, VolumeSpec};
+use crate::stages::render::RenderMode;
+use crate::vk::Context;
+
+#[derive(Clone, Debug)]
+pub struct DemoOptions {
+    /// A volume file (NIfTI, MetaImage, NRRD); `None`: the head phantom.
+    pub volume: Option<PathBuf>,
+    pub phantom_size: u32,
+    pub grid: u32,
+    pub width: u32,
+    pub height: u32,
+    pub illumination: bool,
+    pub mode: RenderMode,
+    pub out: PathBuf,
+    pub verify: bool,
+    /// Show progress on stderr.
+    pub progress: bool,
+}
+
+impl Default for DemoOptions {
+    fn default() -> Self {
+        Self {
+            volume: None,
+            phantom_size: 128,
+            grid: 32,
+            width: 512,
+            height: 512,
+            illumination: false,
+            mode: RenderMode::Slices,
+            out: PathBuf::from("out/demo"),
+            verify: false,
+            progress: true,
+        }
+    }
+}
+
+/// The scripted drags, as fractions of the viewport: the nose to the right, a cheek down, the
+/// forehead up.
+pub const DRAGS: [([f32; 2], [f32; 2]); 3] =
+    [([0.5, 0.53], [0.56, 0.53]), ([0.36, 0.58], [0.36, 0.64]), ([0.5, 0.30], [0.5, 0.25])];
+
+pub struct DemoReport {
+    pub frames: Vec<FrameReport>,
+    pub before: RgbaImage,
+    pub after: RgbaImage,
+    pub render_ms: Vec<f64>,
+    pub preintegration_ms: f64,
+    pub written: Vec<PathBuf>,
+    pub engine: Engine,
+}
+
+pub fn scene_for(o: &DemoOptions) -> Scene {
+    let volume = match &o.volume {
+        None => VolumeSpec {
+            source: "phantom:head".into(),
+            size: Some([o.phantom_size; 3]),
+            spacing: Some([1.0; 3]),
+            dims: None,
+            voxel_type: None,
+            endian: None,
+        },
+        Some(p) => VolumeSpec {
+            source: p.display().to_string(),
+            size: None,
+            spacing: None,
+            dims: None,
+            voxel_type: None,
+            endian: None,
+        },
+    };
+    let drags = DRAGS
+        .iter()
+        .map(|&(f, t)| Interaction::Drag {
+            from: [f[0] * o.width as f32, f[1] * o.height as f32],
+            to: [t[0] * o.width as f32, t[1] * o.height as f32],
+            hold: false,
+        })
+        .collect();
+    Scene {
+        volume,
+        grid: GridSpec { dims: [o.grid; 3], inverse_dims: None },
+        materials: vec![],
+        interactions: drags,
+        pipeline: PipelineSpec { relax_idle_max_passes: 200, ..PipelineSpec::default() },
+        transfer_function: TransferFunctionSpec { preset: Some("ct-head".into()), points: None },
+        camera: Default::default(),
+        render: RenderSpec {
+            width: o.width,
+            height: o.height,
+            illumination: o.illumination,
+            mode: o.mode,
+            ..RenderSpec::default()
+        },
+        base_dir: PathBuf::new(),
+    }
+}
+
+fn spinner(enabled: bool, total: u64) -> ProgressBar {
+    if !enabled {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(total);
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:20} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.enable_steady_tick(Duration::from_millis(200));
+    pb
+}
+
+pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
+    let scene = scene_for(o);
+    scene.validate()?;
+    scene.validate_for_device(ctx.info())?;
+    let volume = match &o.volume {
+        None => scene.load_volume()?,
+        Some(p) => crate::volume::load_file(p)?,
+    };
+    let pb = spinner(o.progress, 4 + DRAGS.len() as u64);
+    pb.set_message(format!("uploading {} and building the grids", volume.source));
+    let mut engine = Engine::with_volume(ctx, scene, volume, o.verify)?;
+    pb.inc(1);
+    let settings = engine.scene.render.settings();
+    let camera = engine.scene.camera;
+    pb.set_message("pre-integration table");
+    let preintegration_ms = engine.prepare_render(settings.slab)?;
+    pb.set_message("rendering the undeformed volume");
+    let (before, ms0) = engine.render(&camera, &settings)?;
+    pb.inc(1);
+    let mut render_ms = vec![ms0];
+    let mut frames = Vec::new();
+    for (i, it) in engine.scene.interactions.clone().iter().enumerate() {
+        pb.set_message(format!("drag {} of {}: pick, ChainMail, relaxation, inversion", i + 1, DRAGS.len()));
+        frames.push(engine.interact(it)?);
+        pb.inc(1);
+    }
+    pb.set_message("idle relaxation");
+    frames.push(engine.idle_relaxation()?);
+    pb.inc(1);
+    pb.set_message("rendering the deformed volume");
+    let (after, ms1) = engine.render(&camera, &settings)?;
+    render_ms.push(ms1);
+    pb.inc(1);
+    pb.finish_and_clear();
+    std::fs::create_dir_all(&o.out).map_err(|e| Error::io(&o.out, e))?;
+    let mut written = Vec::new();
+    for (name, img) in [("before.png", &before), ("after.png", &after), ("side_by_side.png", &before.beside(&after))] {
+        let p = o.out.join(name);
+        img.write_png(&p)?;
+        written.push(p);
+    }
+    Ok(DemoReport { frames, before, after, render_ms, preintegration_ms, written, engine })
+}
+
+/// The per-stage table: GPU milliseconds (timestamps) and the work done, then accuracy.
+pub fn table(r: &DemoReport) -> String {
+    let f = &r.frames;
+    let drags: Vec<&FrameReport> = f.iter().filter(|x| x.kind == FrameKind::Drag).collect();
+    let sum = |g: &dyn Fn(&FrameReport) -> f64| f.iter().map(g).sum::<f64>();
+    let mut s = String::new();
+    let dev = r.engine.ctx.info();
+    s += &format!("device: {} ({})\n", dev.name, dev.driver_info);
+    s += &format!(
+        "volume {} ({}x{}x{}), grid {}^3, viewport {}x{}, {} drags ({} hit tissue)\n\n",
+        r.engine.scene.volume.source,
+        r.engine.volume_dims.x,
+        r.engine.volume_dims.y,
+        r.engine.volume_dims.z,
+        r.engine.geometry.dims.x,
+        r.before.width,
+        r.before.height,
+        drags.len(),
+        drags.iter().filter(|d| d.pick.as_ref().map(|p| p.hit).unwrap_or(false)).count()
+    );
+    s += "| stage | GPU ms (all frames) | work |\n| --- | ---: | --- |\n";
+    s +=
+        &format!("| 1 manipulation (pick + grab) | {:.2} | {} drags |\n", sum(&|x| x.manipulation_gpu_ms), drags.len());
+    s += &format!(
+        "| 2 ChainMail | {:.2} | {} passes, {} moves |\n",
+        sum(&|x| x.chainmail_gpu_ms),
+        f.iter().map(|x| x.chainmail.passes).sum::<u32>(),
+        f.iter().map(|x| x.chainmail.moved_total).sum::<u64>()
+    );
+    s += &format!(
+        "| 3 relaxation | {:.2} | {} passes ({} idle), largest move {:.2e} h |\n",
+        sum(&|x| x.relax_gpu_ms),
+        f.iter().map(|x| x.relax.passes).sum::<u32>(),
+        f.last().map(|x| x.relax.passes).unwrap_or(0),
+        f.iter().map(|x| x.relax.peak_max_move_h).fold(0.0, f32::max)
+    );
+    s += &format!(
+        "| 4 inversion | {:.2} | {} frames, at most {} iterations |\n",
+        sum(&|x| x.invert_gpu_ms),
+        f.len(),
+        f.iter().map(|x| x.inverse.iterations_max).max().unwrap_or(0)
+    );
+    s += &format!(
+        "| 5 rendering | {:.2} | 2 frames ({:.2} + {:.2}); pre-integration table {:.2} |\n",
+        r.render_ms.iter().sum::<f64>(),
+        r.render_ms[0],
+        r.render_ms[1],
+        r.preintegration_ms
+    );
+    if let Some(last) = f.last() {
+        let (v, i) = (&last.violation, &last.inverse);
+        s += "\naccuracy after the last frame:\n";
+        s += &format!(
+            "  links: largest violation {:.3e} h, {} over 1e-4 h; folded elements {}; non-finite {}\n",
+            v.max_violation_h, v.violated_links, v.folded, v.non_finite
+        );
+        s += &format!(
+            "  inverse residual: p50 <= {:.2e} h, p99 <= {:.2e} h, max {:.3e} h; {} of {} not converged\n",
+            i.p50_residual_h, i.p99_residual_h, i.max_residual_h, i.not_converged, i.elements
+        );
+    }
+    s
+}
+
+/// Where the demo writes by default.
+pub fn default_out() -> &'static Path {
+    Path::new("out/demo")
+}
+
+/// Pixel positions of the scripted drags in a viewport.
+pub fn drag_pixels(width: u32, height: u32) -> Vec<(Vec2, Vec2)> {
+    DRAGS
+        .iter()
+        .map(|&(f, t)| {
+            let s = Vec2::new(width as f32, height as f32);
+            (Vec2::from_array(f) * s, Vec2::from_array(t) * s)
+        })
+        .collect()
+}

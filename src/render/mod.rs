@@ -1,0 +1,8 @@
+//! The renderer's host side: camera, proxy slices, render settings. The GPU passes live in
+//! `stages::render` (slices), `stages::raycast`, `stages::preintegrate` and `stages::pick`.
+
+pub mod camera;
+pub mod png;
+pub mod slices;
+
+pub use camera::Camera;
