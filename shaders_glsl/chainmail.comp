@@ -2,10 +2,12 @@
 // One pass of the parallel, inverted ChainMail rule (stage 2). Reads image `src` (the previous
 // pass) and writes image `dst`; the images swap after each pass with a barrier (chainmail.rs).
 //
-// An element that is neither pinned nor fixed and has a neighbour that moved in the previous pass (pinned
-// neighbours count as just moved) intersects the boxes all six neighbours allow, clamps into
-// that box per axis, and on an empty axis takes the bound farther from rest. Corrections of at
-// most eps * h are dropped: the element keeps its old texel bit for bit and does not count.
+// An element that is neither pinned nor fixed and has a neighbour that moved in the previous pass
+// (pinned neighbours count as just moved) intersects the boxes all six neighbours allow, clamps
+// into that box per axis, and on an empty axis takes the bound farther from where it was when this
+// deformation began (its rest position, for a first deformation): the larger displacement wins.
+// The first time an element moves in a deformation it saves that start into `start`. Corrections
+// of at most eps * h are dropped: the element keeps its old texel bit for bit and does not count.
 #include "common.glsl"
 #include "pass_state.glsl"
 
@@ -15,6 +17,7 @@ layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
 layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
 layout(set = 0, binding = 2, rgba32f) uniform readonly image3D coeff;
 layout(set = 0, binding = 3, std430) coherent buffer State { PassState s; };
+layout(set = 0, binding = 4, rgba32f) uniform image3D start;
 
 layout(push_constant) uniform Push {
     ivec4 dims;   // xyz = grid dims
@@ -79,18 +82,24 @@ void main() {
                     }
                 }
                 vec3 d = old.xyz;
+                uint own = flags & PASS_MASK;
+                bool moved_before = own != 0u && own >= s.first_pass;
+                vec3 d0 = moved_before ? imageLoad(start, e).xyz : d;
                 vec3 nd;
                 for (int c = 0; c < 3; c++) {
                     if (lo[c] <= hi[c]) {
                         nd[c] = min(max(d[c], lo[c]), hi[c]);
                     } else {
-                        nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];
+                        precise float dl = abs(lo[c] - d0[c]);
+                        precise float dh = abs(hi[c] - d0[c]);
+                        nd[c] = dl >= dh ? lo[c] : hi[c];
                     }
                 }
                 precise vec3 delta = abs(nd - d);
                 precise vec3 tol = pc.h.w * pc.h.xyz;
                 if (any(greaterThan(delta, tol))) {
                     moved = true;
+                    if (!moved_before) imageStore(start, e, vec4(d, 0.0));
                     precise vec3 rel = delta / pc.h.xyz;
                     move_h = max(rel.x, max(rel.y, rel.z));
                     outv = vec4(nd, uintBitsToFloat((flags & HELD_BITS) | (pass & PASS_MASK)));

@@ -3,7 +3,8 @@
 // element at rest position y, find x with x + d(x) = y, iterating on u = x - y:
 //   fixed point: u <- u - w * F(u), F(u) = u + d(y + u)   (w = 1: the paper's x <- y - d(x))
 //   Newton:      u <- u - (I + grad d)^-1 F(u), damped fixed point where that is singular,
-//                halving the step (up to 4 times) while the residual grows
+//                halving the step (up to 4 times) while the residual does not shrink, then
+//                taking a half fixed-point step
 // from u = 0, or from last frame's u when warm-starting. d is the forward grid, trilinear
 // (sample.glsl). Stops after `iterations` or when |F(u)| <= tol (units of the forward grid's
 // smallest h). Stores (u, residual); reduces the largest residual, a log histogram, the number
@@ -74,6 +75,33 @@ void evaluate(ivec3 base, vec3 frac, vec3 u, out vec3 f, out float r, out mat3 g
     r = rr;
 }
 
+// Solves (I + grad) x = f by cofactors, in the same order of operations as the CPU reference
+// (reference::invert::newton_step); false where the determinant is below 1e-6 or not finite.
+bool newton_step(mat3 g, vec3 f, out vec3 x) {
+    // a_rc = d(x + d(x))_r / dx_c; g[c][r] holds d d_r / d x_c.
+    precise float a00 = g[0][0] + 1.0, a01 = g[1][0], a02 = g[2][0];
+    precise float a10 = g[0][1], a11 = g[1][1] + 1.0, a12 = g[2][1];
+    precise float a20 = g[0][2], a21 = g[1][2], a22 = g[2][2] + 1.0;
+    precise float c00 = a11 * a22 - a12 * a21;
+    precise float c01 = a12 * a20 - a10 * a22;
+    precise float c02 = a10 * a21 - a11 * a20;
+    precise float c10 = a02 * a21 - a01 * a22;
+    precise float c11 = a00 * a22 - a02 * a20;
+    precise float c12 = a01 * a20 - a00 * a21;
+    precise float c20 = a01 * a12 - a02 * a11;
+    precise float c21 = a02 * a10 - a00 * a12;
+    precise float c22 = a00 * a11 - a01 * a10;
+    precise float det = a00 * c00 + a01 * c01 + a02 * c02;
+    x = vec3(0.0);
+    if (!(abs(det) > 1e-6) || isnan(det) || isinf(det)) return false;
+    precise float inv = 1.0 / det;
+    precise vec3 r = vec3((c00 * f.x + c10 * f.y + c20 * f.z) * inv,
+                          (c01 * f.x + c11 * f.y + c21 * f.z) * inv,
+                          (c02 * f.x + c12 * f.y + c22 * f.z) * inv);
+    x = r;
+    return true;
+}
+
 void main() {
     grid_dims = pc.fwd_dims.xyz;
     uint lid = gl_LocalInvocationIndex;
@@ -100,18 +128,18 @@ void main() {
         while (!(r <= pc.inv_h.w) && k < iters && !(isnan(r) || isinf(r))) {
             precise vec3 step_v = f * pc.params.x;
             if (newton) {
-                mat3 jm = mat3(1.0) + grad;
-                float det = determinant(jm);
-                if (abs(det) > 1e-6 && !(isnan(det) || isinf(det))) step_v = inverse(jm) * f;
+                vec3 d;
+                if (newton_step(grad, f, d)) step_v = d;
             }
             precise vec3 un = u - step_v;
             vec3 fn_; float rn; mat3 gn;
             evaluate(base, frac, un, fn_, rn, gn);
             k++;
-            // Newton backtracks: halve the step while the residual does not shrink (at most 4 times).
+            // Newton backtracks: halve the step while the residual does not shrink (at most 4
+            // times), then falls back to a half fixed-point step (kinks defeat Newton).
             int halvings = 0;
-            while (newton && !(rn < r) && halvings < 4 && k < iters) {
-                step_v = step_v * 0.5;
+            while (newton && !(rn < r) && halvings < 5 && k < iters) {
+                step_v = halvings < 4 ? step_v * 0.5 : f * 0.5;
                 precise vec3 ub = u - step_v;
                 un = ub;
                 evaluate(base, frac, un, fn_, rn, gn);

@@ -27,7 +27,7 @@ struct PassState {
     uint max_move_bits;   // float bits of this pass's largest move in units of h (atomicMax)
     uint last_max_move_bits;  // ... of the last pass that ran
     uint peak_max_move_bits;  // ... largest over the run
-    uint _pad0;
+    uint first_pass;      // number of this run's first pass: flags >= it mean "moved in this run"
     uint _pad1;
 };
 

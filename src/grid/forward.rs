@@ -12,6 +12,9 @@ pub const FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
 pub struct ForwardGrid {
     pub geometry: GridGeometry,
     images: [Image; 2],
+    /// Each element's displacement when the current ChainMail deformation began, written the
+    /// first time it moves in that deformation (ChainMail's conflict rule measures from it).
+    start: Image,
     current: usize,
 }
 
@@ -23,15 +26,16 @@ impl ForwardGrid {
             Image::storage_3d(ctx, "forward grid A", e, FORMAT)?,
             Image::storage_3d(ctx, "forward grid B", e, FORMAT)?,
         ];
+        let start = Image::storage_3d(ctx, "forward grid deformation start", e, FORMAT)?;
         ctx.submit("clear forward grid", |rec| {
-            for img in &images {
+            for img in images.iter().chain([&start]) {
                 rec.image_barrier(img, &[Access::Nothing], &[Access::TransferWrite]);
                 rec.clear_image(img, [0.0; 4]);
                 rec.image_barrier(img, &[Access::TransferWrite], &[Access::ComputeWrite]);
             }
             Ok(())
         })?;
-        Ok(Self { geometry, images, current: 0 })
+        Ok(Self { geometry, images, start, current: 0 })
     }
 
     /// The image holding the latest state.
@@ -57,6 +61,11 @@ impl ForwardGrid {
         &self.images[index]
     }
 
+    /// The deformation-start image (see the field).
+    pub fn start(&self) -> &Image {
+        &self.start
+    }
+
     /// Records that the image `index` now holds the latest state.
     pub fn set_current(&mut self, index: usize) {
         self.current = index;
@@ -75,8 +84,8 @@ impl ForwardGrid {
         Ok(DisplacementField::from_texels(self.geometry, texels))
     }
 
-    /// Bytes of GPU memory the two images take.
+    /// Bytes of GPU memory the three images take.
     pub fn bytes(&self) -> u64 {
-        self.images.iter().map(|i| i.byte_size()).sum()
+        self.images.iter().map(|i| i.byte_size()).sum::<u64>() + self.start.byte_size()
     }
 }

@@ -7,7 +7,8 @@
 //! - fixed point (the paper's): `u <- u - w * F(u)` with `F(u) = u + d(y + u)`; `w = 1` is
 //!   `x <- y - d(x)`, other `w` is damping;
 //! - Newton: `u <- u - J^-1 F(u)` with `J = I + grad d`, falling back to the damped step where
-//!   `J` is (nearly) singular, and halving the step (up to 4 times) while the residual grows.
+//!   `J` is (nearly) singular, halving the step (up to 4 times) while the residual does not
+//!   shrink, and then taking a half fixed-point step.
 //!
 //! It stops after `iterations` steps or when `|F(u)| <= tol` (units of the forward grid's
 //! smallest spacing). Output texel: `(u, residual)`.
@@ -144,6 +145,35 @@ pub fn inverse_to_forward_index(j: u32, n_inv: u32, n_fwd: u32) -> (i32, f32) {
     (base as i32, q - base)
 }
 
+/// Solves `(I + grad) x = f` by cofactors, in the same order of operations as `invert.comp`
+/// (so GPU and CPU iterate bit for bit); `None` where the determinant is below 1e-6 or not finite.
+pub fn newton_step(grad: &glam::Mat3, f: Vec3) -> Option<Vec3> {
+    // a[r][c] = d(x + d(x))_r / dx_c; glam's columns hold d/dx_c.
+    let a = |r: usize, c: usize| grad.col(c)[r] + if r == c { 1.0 } else { 0.0 };
+    let (a00, a01, a02) = (a(0, 0), a(0, 1), a(0, 2));
+    let (a10, a11, a12) = (a(1, 0), a(1, 1), a(1, 2));
+    let (a20, a21, a22) = (a(2, 0), a(2, 1), a(2, 2));
+    let c00 = a11 * a22 - a12 * a21;
+    let c01 = a12 * a20 - a10 * a22;
+    let c02 = a10 * a21 - a11 * a20;
+    let c10 = a02 * a21 - a01 * a22;
+    let c11 = a00 * a22 - a02 * a20;
+    let c12 = a01 * a20 - a00 * a21;
+    let c20 = a01 * a12 - a02 * a11;
+    let c21 = a02 * a10 - a00 * a12;
+    let c22 = a00 * a11 - a01 * a10;
+    let det = a00 * c00 + a01 * c01 + a02 * c02;
+    if !(det.abs() > 1e-6) || !det.is_finite() {
+        return None;
+    }
+    let inv = 1.0 / det;
+    Some(Vec3::new(
+        (c00 * f.x + c10 * f.y + c20 * f.z) * inv,
+        (c01 * f.x + c11 * f.y + c21 * f.z) * inv,
+        (c02 * f.x + c12 * f.y + c22 * f.z) * inv,
+    ))
+}
+
 /// Inverts one element; returns `(u, residual in h, iterations)`.
 pub fn invert_element(
     forward: &DisplacementField,
@@ -170,19 +200,18 @@ pub fn invert_element(
         let newton = s.method == InvertMethod::Newton;
         let mut step = f * s.damping;
         if newton {
-            let jm = glam::Mat3::IDENTITY + jac;
-            let det = jm.determinant();
-            if det.abs() > 1e-6 && det.is_finite() {
-                step = jm.inverse() * f;
+            if let Some(d) = newton_step(&jac, f) {
+                step = d;
             }
         }
         let mut un = u - step;
         let (mut fn_, mut rn, mut jn) = eval(un);
         k += 1;
-        // Newton backtracks: halve the step while the residual does not shrink (at most 4 times).
+        // Newton backtracks: halve the step while the residual does not shrink (at most 4 times),
+        // then falls back to a half fixed-point step (kinks of the trilinear map defeat Newton).
         let mut halvings = 0;
-        while newton && !(rn < r) && halvings < 4 && k < s.iterations {
-            step *= 0.5;
+        while newton && !(rn < r) && halvings < 5 && k < s.iterations {
+            step = if halvings < 4 { step * 0.5 } else { f * 0.5 };
             un = u - step;
             (fn_, rn, jn) = eval(un);
             k += 1;

@@ -85,6 +85,7 @@ pub fn initial_region(field: &DisplacementField) -> Region {
 #[inline]
 pub fn update_element(
     src: &DisplacementField,
+    start: &DisplacementField,
     coeff: &[Coefficients],
     e: UVec3,
     pass: u32,
@@ -118,11 +119,13 @@ pub fn update_element(
         }
     }
     let d = src.displacement(idx);
+    // The conflict rule measures from where the element was when this deformation began.
+    let d0 = start.displacement(idx);
     let mut nd = d;
     for c in 0..3 {
         nd[c] = if lo[c] <= hi[c] {
             d[c].max(lo[c]).min(hi[c])
-        } else if lo[c].abs() >= hi[c].abs() {
+        } else if (lo[c] - d0[c]).abs() >= (hi[c] - d0[c]).abs() {
             lo[c]
         } else {
             hi[c]
@@ -147,8 +150,9 @@ pub fn parallel_chainmail(
 ) -> ChainMailReport {
     let initial = initial_region(field);
     let eps = settings.epsilon;
+    let start = field.clone();
     run_passes(field, initial, settings.max_passes, pass_counter, |src, e, pass| {
-        update_element(src, coeff, e, pass, eps)
+        update_element(src, &start, coeff, e, pass, eps)
     })
 }
 

@@ -40,12 +40,14 @@ impl ChainMailStage {
                 BindingKind::StorageImage,
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
+                BindingKind::StorageImage,
             ],
             std::mem::size_of::<PassPush>() as u32,
             &LOCAL_SIZE,
         )?;
         let passes = PassLoop::new(ctx, "stage 2: chainmail", log_capacity)?;
         let (a, b) = grid.images();
+        let start = grid.start();
         let state = passes.state();
         let sets = [
             DescriptorSet::new(
@@ -57,6 +59,7 @@ impl ChainMailStage {
                     Bound::StorageImage(b),
                     Bound::StorageImage(&tissue.image),
                     Bound::StorageBuffer(state),
+                    Bound::StorageImage(start),
                 ],
             )?,
             DescriptorSet::new(
@@ -68,6 +71,7 @@ impl ChainMailStage {
                     Bound::StorageImage(a),
                     Bound::StorageImage(&tissue.image),
                     Bound::StorageBuffer(state),
+                    Bound::StorageImage(start),
                 ],
             )?,
         ];
@@ -94,7 +98,7 @@ impl ChainMailStage {
         let push =
             PassPush { dims: [dims.x as i32, dims.y as i32, dims.z as i32, 0], h: [h.x, h.y, h.z, settings.epsilon] };
         let (pipeline, sets) = (&self.pass, &self.sets);
-        self.passes.run(ctx, grid, initial, settings.max_passes, batch, |rec, src| {
+        self.passes.run(ctx, grid, initial, settings.max_passes, batch, true, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })

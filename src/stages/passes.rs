@@ -14,8 +14,8 @@ use crate::grid::{ForwardGrid, Region};
 use crate::reference::PassReport;
 use crate::shaders;
 use crate::vk::{
-    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, MemoryLocation, Recorder,
-    TimestampPool,
+    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, MemoryLocation,
+    Recorder, TimestampPool,
 };
 
 /// Mirror of `PassState` in `shaders_glsl/pass_state.glsl`, field for field.
@@ -38,7 +38,8 @@ pub struct PassState {
     pub max_move_bits: u32,
     pub last_max_move_bits: u32,
     pub peak_max_move_bits: u32,
-    pub _pad: [u32; 2],
+    pub first_pass: u32,
+    pub _pad: u32,
 }
 
 pub const STATE_WORDS: usize = std::mem::size_of::<PassState>() / 4;
@@ -132,7 +133,9 @@ impl PassLoop {
     /// Runs passes from `initial` to convergence or `max_passes`. `bind_pass(rec, src)` binds the
     /// pipeline, descriptor set (reading image `src`, writing image `1 - src`, with the state) and
     /// push constants of one pass; the loop dispatches it indirectly. The images rest in
-    /// ComputeWrite and agree on entry, and agree again on return.
+    /// ComputeWrite and agree on entry, and agree again on return. With `uses_start` every pass
+    /// also reads and writes the grid's deformation-start image (ChainMail), which rests in
+    /// ComputeWrite too.
     pub fn run(
         &mut self,
         ctx: &Context,
@@ -140,6 +143,7 @@ impl PassLoop {
         initial: Region,
         max_passes: u32,
         batch: u32,
+        uses_start: bool,
         mut bind_pass: impl FnMut(&mut Recorder<'_>, usize),
     ) -> Result<GpuPassReport> {
         let mut out = GpuPassReport::default();
@@ -150,6 +154,7 @@ impl PassLoop {
         let dims = grid.geometry.dims;
         let init = PassState {
             pass: self.next_pass,
+            first_pass: self.next_pass,
             dispatch: super::groups_for(initial.extent()),
             bbox_min: [u32::MAX; 3],
             region_min: initial.min.to_array(),
@@ -173,6 +178,7 @@ impl PassLoop {
             let start = grid.current_index();
             let label = format!("{} batch {}", self.name, out.batches);
             let home: &[Access] = if self.initialised { &[Access::ComputeWrite] } else { &[Access::Nothing] };
+            let extra: Vec<&Image> = if uses_start { vec![grid.start()] } else { vec![] };
             let end = ctx.submit(&label, |rec| {
                 rec.reset_queries(&self.timestamps, 0, 2);
                 rec.write_timestamp(&self.timestamps, 0);
@@ -206,6 +212,9 @@ impl PassLoop {
                     },
                     Barrier::Buffer { buffer: &self.log, from: home, to: &[Access::ComputeWrite] },
                 ]);
+                for img in &extra {
+                    rec.image_barrier(img, &[Access::ComputeWrite], &[Access::ComputeReadWrite]);
+                }
                 for i in 0..n {
                     let (read, write) = (grid.image(src), grid.image(1 - src));
                     rec.begin_label(&format!("{} pass {}", self.name, recorded + i));
@@ -230,8 +239,14 @@ impl PassLoop {
                             to: &[Access::ComputeWrite],
                         },
                     ]);
+                    for img in &extra {
+                        rec.image_barrier(img, &[Access::ComputeReadWrite], &[Access::ComputeReadWrite]);
+                    }
                     src = 1 - src;
                     rec.end_label();
+                }
+                for img in &extra {
+                    rec.image_barrier(img, &[Access::ComputeReadWrite], &[Access::ComputeWrite]);
                 }
                 // Both images back to their resting access; control block and log to the host.
                 rec.barrier(&[

@@ -96,7 +96,7 @@ impl RelaxStage {
             band: [settings.band, 0.0, 0.0, 0.0],
         };
         let (pipeline, sets) = (&self.pass, &self.sets);
-        self.passes.run(ctx, grid, initial, max_passes, batch, |rec, src| {
+        self.passes.run(ctx, grid, initial, max_passes, batch, false, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })
