@@ -201,3 +201,27 @@ fn consecutive_grabs_continue_from_the_previous_state_and_read_back_once_per_bat
     assert_eq!(gpu.pinned().len(), 8);
     common::assert_clean(&ctx);
 }
+
+#[test]
+fn a_grab_into_tissue_displaced_by_an_earlier_grab_still_reaches_equilibrium() {
+    // The conflict rule must measure "the larger displacement" from where each element was when
+    // this deformation began, not from rest: otherwise the second grab, pushing up into tissue
+    // the first one pulled down, loses against the earlier displacement and stalls.
+    let ctx = common::gpu();
+    let dims = [24, 24, 24];
+    let c = Coefficients { amin: 0.7, amax: 1.4, shear: 0.3 };
+    let interactions = vec![
+        common::grab([0.5, 0.5, 0.55], [0.0, 0.0, -0.15], false),
+        common::grab([0.5, 0.5, 0.3], [0.0, 0.02, 0.1], false),
+        common::grab([0.55, 0.45, 0.45], [-0.08, 0.05, -0.05], false),
+    ];
+    let scene = common::scene(dims, interactions, 2000);
+    let mut engine =
+        Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform(dims, c), true).unwrap();
+    for f in engine.run_scene().unwrap() {
+        assert_eq!(f.status, FrameStatus::Equilibrium, "frame {}: {:?}", f.index, f.chainmail_violation);
+        assert_eq!(f.chainmail_violation.violated_links, 0);
+        assert!(f.verification.as_ref().unwrap().forward_max_diff_h < 1e-5);
+    }
+    common::assert_clean(&ctx);
+}
