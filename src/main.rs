@@ -274,14 +274,7 @@ fn run(
         }
     }
     drop(results);
-    if ctx.validation_enabled() {
-        let n = ctx.validation_messages().len();
-        println!("validation messages: {n}");
-        if n > 0 {
-            anyhow::bail!("{n} validation messages (see stderr)");
-        }
-    }
-    Ok(())
+    validation_verdict(&ctx)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -331,6 +324,11 @@ fn demo(
         println!("wrote {}", p.display());
     }
     drop(report);
+    validation_verdict(&ctx)
+}
+
+/// With validation on: prints the message count and fails on any message.
+fn validation_verdict(ctx: &Context) -> anyhow::Result<()> {
     if ctx.validation_enabled() {
         let n = ctx.validation_messages().len();
         println!("validation messages: {n}");

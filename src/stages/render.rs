@@ -367,17 +367,8 @@ impl Renderer {
             }
             target.vertices.as_mut().expect("created above").write(0, bytemuck::cast_slice(&tris))?;
             let n = tris.len() as u32;
-            let set = DescriptorSet::for_graphics(
-                ctx,
-                &self.slices,
-                "render slices set",
-                &[
-                    Bound::UniformBuffer(&self.params),
-                    Bound::SampledImage(&volume.image, &volume.linear),
-                    Bound::SampledImage(&inverse.image, &self.linear),
-                    Bound::SampledImage(&self.preint, &self.linear),
-                ],
-            )?;
+            let shared = shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint);
+            let set = DescriptorSet::for_graphics(ctx, &self.slices, "render slices set", &shared)?;
             let (color, readback, vertices) =
                 (&target.color, &target.readback, target.vertices.as_ref().expect("created above"));
             let color_from: &[Access] = if target.color_used { &[Access::TransferRead] } else { &[Access::Nothing] };
@@ -387,8 +378,7 @@ impl Renderer {
             ctx.submit("stage 5: render slices", |rec| {
                 rec.reset_queries(ts, 0, 2);
                 rec.begin_label("stage 5: rendering (slices)");
-                rec.buffer_barrier(params_buf, &[Access::UniformRead], &[Access::TransferWrite]);
-                rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+                upload_params(rec, params_buf, &params);
                 rec.barrier(&[
                     Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
                     Barrier::Image {
@@ -429,17 +419,12 @@ impl Renderer {
             let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
             return Ok((RgbaImage { width: s.width, height: s.height, pixels }, ms));
         }
-        let set = DescriptorSet::new(
+        let set = compute_set(
             ctx,
             &self.raycast,
+            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             "render raycast set",
-            &[
-                Bound::UniformBuffer(&self.params),
-                Bound::SampledImage(&volume.image, &volume.linear),
-                Bound::SampledImage(&inverse.image, &self.linear),
-                Bound::SampledImage(&self.preint, &self.linear),
-                Bound::StorageImage(&target.storage),
-            ],
+            &[Bound::StorageImage(&target.storage)],
         )?;
         let (storage, readback) = (&target.storage, &target.readback);
         let from: &[Access] = if target.storage_used { &[Access::TransferRead] } else { &[Access::Nothing] };
@@ -447,8 +432,7 @@ impl Renderer {
         ctx.submit("stage 5: render raycast", |rec| {
             rec.reset_queries(ts, 0, 2);
             rec.begin_label("stage 5: rendering (ray casting)");
-            rec.buffer_barrier(params_buf, &[Access::UniformRead], &[Access::TransferWrite]);
-            rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+            upload_params(rec, params_buf, &params);
             rec.barrier(&[
                 Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
                 Barrier::Image { image: &inverse.image, from: &[Access::ComputeWrite], to: &[Access::ComputeSampled] },
@@ -499,23 +483,17 @@ impl Renderer {
             vk::Format::R32_SFLOAT,
             vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC,
         )?;
-        let set = DescriptorSet::new(
+        let set = compute_set(
             ctx,
             &self.resample,
+            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             "resample set",
-            &[
-                Bound::UniformBuffer(&self.params),
-                Bound::SampledImage(&volume.image, &volume.linear),
-                Bound::SampledImage(&inverse.image, &self.linear),
-                Bound::SampledImage(&self.preint, &self.linear),
-                Bound::StorageImage(&out),
-            ],
+            &[Bound::StorageImage(&out)],
         )?;
         let (params_buf, pipeline) = (&self.params, &self.resample);
         ctx.submit("resample deformed volume", |rec| {
             rec.begin_label("resample deformed volume");
-            rec.buffer_barrier(params_buf, &[Access::UniformRead], &[Access::TransferWrite]);
-            rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+            upload_params(rec, params_buf, &params);
             rec.barrier(&[
                 Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
                 Barrier::Image { image: &inverse.image, from: &[Access::ComputeWrite], to: &[Access::ComputeSampled] },
@@ -545,26 +523,19 @@ impl Renderer {
         self.ensure_table(ctx, s.slab)?;
         let box_extent = inverse.geometry.model_box.extent;
         let params = self.params(volume, view, s, box_extent, [pixel.x, pixel.y, step, 0.0]);
-        let set = DescriptorSet::new(
+        let set = compute_set(
             ctx,
             &self.pick,
+            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             "pick set",
-            &[
-                Bound::UniformBuffer(&self.params),
-                Bound::SampledImage(&volume.image, &volume.linear),
-                Bound::SampledImage(&inverse.image, &self.linear),
-                Bound::SampledImage(&self.preint, &self.linear),
-                Bound::StorageBuffer(&self.tf_buffer),
-                Bound::StorageBuffer(&self.pick_result),
-            ],
+            &[Bound::StorageBuffer(&self.tf_buffer), Bound::StorageBuffer(&self.pick_result)],
         )?;
         let (params_buf, pipeline, ts, result, readback, tf) =
             (&self.params, &self.pick, &self.timestamps, &self.pick_result, &self.pick_readback, &self.tf_buffer);
         ctx.submit("stage 1: collision pick", |rec| {
             rec.reset_queries(ts, 0, 2);
             rec.begin_label("stage 1: manipulation (collision pick)");
-            rec.buffer_barrier(params_buf, &[Access::UniformRead], &[Access::TransferWrite]);
-            rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+            upload_params(rec, params_buf, &params);
             rec.barrier(&[
                 Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
                 Barrier::Buffer { buffer: result, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
@@ -632,4 +603,41 @@ mod tests {
         assert_eq!(f16_to_f32(0x0001), 5.960_464_5e-8);
         assert!(f16_to_f32(0x7c00).is_infinite());
     }
+}
+
+/// Writes the frame's parameters (the uniform buffer rests in UniformRead; the caller's next
+/// barrier makes the write visible as UniformRead again).
+fn upload_params(rec: &mut crate::vk::Recorder<'_>, params_buf: &Buffer, params: &Params) {
+    rec.buffer_barrier(params_buf, &[Access::UniformRead], &[Access::TransferWrite]);
+    rec.update_buffer(params_buf, 0, bytemuck::bytes_of(params));
+}
+
+/// A compute pass's descriptor set: the shared bindings, then `extra`.
+fn compute_set(
+    ctx: &Context,
+    pipeline: &ComputePipeline,
+    shared: &[Bound<'_>; 4],
+    name: &str,
+    extra: &[Bound<'_>],
+) -> Result<DescriptorSet> {
+    let mut bound: Vec<Bound<'_>> = shared.iter().map(Bound::reborrow).collect();
+    bound.extend(extra.iter().map(Bound::reborrow));
+    DescriptorSet::new(ctx, pipeline, name, &bound)
+}
+
+/// The bindings every render shader starts with: parameters, volume, inverse grid,
+/// pre-integration table (render_common.glsl's order).
+fn shared_bindings<'a>(
+    params: &'a Buffer,
+    volume: &'a VolumeImage,
+    inverse: &'a InverseGrid,
+    linear: &'a Sampler,
+    preint: &'a Image,
+) -> [Bound<'a>; 4] {
+    [
+        Bound::UniformBuffer(params),
+        Bound::SampledImage(&volume.image, &volume.linear),
+        Bound::SampledImage(&inverse.image, linear),
+        Bound::SampledImage(preint, linear),
+    ]
 }

@@ -39,7 +39,17 @@ pub enum Bound<'a> {
     UniformBuffer(&'a Buffer),
 }
 
-impl Bound<'_> {
+impl<'a> Bound<'a> {
+    /// The same binding again (bindings only borrow).
+    pub fn reborrow(&self) -> Bound<'a> {
+        match *self {
+            Bound::StorageImage(i) => Bound::StorageImage(i),
+            Bound::SampledImage(i, s) => Bound::SampledImage(i, s),
+            Bound::StorageBuffer(b) => Bound::StorageBuffer(b),
+            Bound::UniformBuffer(b) => Bound::UniformBuffer(b),
+        }
+    }
+
     fn kind(&self) -> BindingKind {
         match self {
             Bound::StorageImage(_) => BindingKind::StorageImage,
