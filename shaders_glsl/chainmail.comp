@@ -15,7 +15,9 @@ layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
 layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
-layout(set = 0, binding = 2, rgba32f) uniform readonly image3D coeff;
+#define MATERIAL_INDEX_BINDING 2
+#define MATERIAL_TABLE_BINDING 5
+#include "tissue.glsl"
 layout(set = 0, binding = 3, std430) coherent buffer State { PassState s; };
 layout(set = 0, binding = 4, rgba32f) uniform image3D start;
 
@@ -64,7 +66,7 @@ void main() {
                 }
             }
             if (awake) {
-                vec3 ce = imageLoad(coeff, e).xyz;
+                vec3 ce = coeff_at(e);
                 vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
                 vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
                 for (int k = 0; k < 6; k++) {
@@ -72,7 +74,7 @@ void main() {
                     int dir = ((k & 1) == 0) ? -1 : 1;
                     ivec3 n = e + dir * AXIS_STEP[axis];
                     if (any(lessThan(n, ivec3(0))) || any(greaterThanEqual(n, pc.dims.xyz))) continue;
-                    vec3 link = link_coefficients(ce, imageLoad(coeff, n).xyz);
+                    vec3 link = link_coefficients(ce, coeff_at(n));
                     for (int c = 0; c < 3; c++) {
                         vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
                         precise float l = n_tex[k][c] + b.x;

@@ -18,7 +18,9 @@ layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
 layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
 layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
-layout(set = 0, binding = 3, rgba32f) uniform readonly image3D coeff;
+#define MATERIAL_INDEX_BINDING 3
+#define MATERIAL_TABLE_BINDING 4
+#include "tissue.glsl"
 
 layout(push_constant) uniform Push {
     ivec4 dims;   // xyz = grid dims, w = rule (0 median, 1 gibson) | 2 if constrained
@@ -74,7 +76,7 @@ void main() {
             bool constrained = (pc.dims.w & 2) != 0;
             vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
             vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
-            vec3 ce = constrained ? imageLoad(coeff, e).xyz : vec3(0.0);
+            vec3 ce = constrained ? coeff_at(e) : vec3(0.0);
             for (int k = 0; k < 6; k++) {
                 int axis = k >> 1;
                 int dir = ((k & 1) == 0) ? -1 : 1;
@@ -84,7 +86,7 @@ void main() {
                 vx[n] = dn.x; vy[n] = dn.y; vz[n] = dn.z;
                 n++;
                 if (constrained) {
-                    vec3 link = link_coefficients(ce, imageLoad(coeff, q).xyz);
+                    vec3 link = link_coefficients(ce, coeff_at(q));
                     for (int c = 0; c < 3; c++) {
                         vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
                         precise float l = dn[c] + b.x;

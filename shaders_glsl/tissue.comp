@@ -1,7 +1,7 @@
 #version 460
 // Tissue coefficients: box-filters the volume down to the grid's resolution and classifies the
 // mean through the deformation transfer function (first matching material wins; no match takes
-// the last material). Output texel: (amin, amax, shear, material index). It also initialises
+// the last material). Output: the per-element material index (r8ui). It also initialises
 // both forward-grid images at rest, with the FIXED flag on elements of a fixed material.
 // The CPU reference is reference::tissue::box_filter + grid::TissueCoefficients::classify.
 
@@ -10,7 +10,7 @@
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
 layout(set = 0, binding = 0) uniform sampler3D volume;
-layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D coeff;
+layout(set = 0, binding = 1, r8ui) uniform writeonly uimage3D material_out;
 struct MaterialEntry {
     float lo, hi;          // intensity range, inclusive
     float amin, amax;
@@ -55,7 +55,7 @@ void main() {
     }
     if (!matched) atomicAdd(stats.unmatched, 1u);
     MaterialEntry mat = materials[m];
-    imageStore(coeff, g, vec4(mat.amin, mat.amax, mat.shear, float(m)));
+    imageStore(material_out, g, uvec4(uint(m)));
     vec4 rest = vec4(0.0, 0.0, 0.0, uintBitsToFloat(mat.anchored != 0.0 ? FIXED_BIT : 0u));
     imageStore(forward_a, g, rest);
     imageStore(forward_b, g, rest);

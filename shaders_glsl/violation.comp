@@ -8,7 +8,9 @@
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D grid;
-layout(set = 0, binding = 1, rgba32f) uniform readonly image3D coeff;
+#define MATERIAL_INDEX_BINDING 1
+#define MATERIAL_TABLE_BINDING 3
+#include "tissue.glsl"
 layout(set = 0, binding = 2, std430) buffer Result {
     uint max_violation_bits;   // float bits of the largest violation (non-negative, so uint order works)
     uint violated_links;
@@ -59,12 +61,12 @@ void main() {
             atomicAdd(g_nan, 1u);
         } else {
             if (!(jacobian_det(e) > 0.0)) atomicAdd(g_folded, 1u);
-            vec3 ce = imageLoad(coeff, e).xyz;
+            vec3 ce = coeff_at(e);
             for (int axis = 0; axis < 3; axis++) {
                 ivec3 n = e + AXIS_STEP[axis];
                 if (n[axis] >= pc.dims[axis]) continue;
                 vec4 tn = imageLoad(grid, n);
-                vec3 link = link_coefficients(ce, imageLoad(coeff, n).xyz);
+                vec3 link = link_coefficients(ce, coeff_at(n));
                 float worst = 0.0;
                 for (int c = 0; c < 3; c++) {
                     vec2 b = allowed_offset(link, axis, 1, c, pc.h[axis]);

@@ -531,7 +531,7 @@ impl Engine {
     }
 
     pub fn read_tissue(&self) -> Result<TissueCoefficients> {
-        self.tissue.read(&self.ctx, &self.materials)
+        self.tissue.read(&self.ctx)
     }
 
     /// The CPU reference's forward field, when verifying.

@@ -41,6 +41,7 @@ impl ChainMailStage {
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
                 BindingKind::StorageImage,
+                BindingKind::StorageBuffer,
             ],
             std::mem::size_of::<PassPush>() as u32,
             &LOCAL_SIZE,
@@ -57,9 +58,10 @@ impl ChainMailStage {
                 &[
                     Bound::StorageImage(a),
                     Bound::StorageImage(b),
-                    Bound::StorageImage(&tissue.image),
+                    Bound::StorageImage(&tissue.index),
                     Bound::StorageBuffer(state),
                     Bound::StorageImage(start),
+                    Bound::StorageBuffer(&tissue.table),
                 ],
             )?,
             DescriptorSet::new(
@@ -69,9 +71,10 @@ impl ChainMailStage {
                 &[
                     Bound::StorageImage(b),
                     Bound::StorageImage(a),
-                    Bound::StorageImage(&tissue.image),
+                    Bound::StorageImage(&tissue.index),
                     Bound::StorageBuffer(state),
                     Bound::StorageImage(start),
+                    Bound::StorageBuffer(&tissue.table),
                 ],
             )?,
         ];

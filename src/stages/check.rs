@@ -33,7 +33,12 @@ impl ConstraintCheck {
             ctx,
             "constraint check",
             shaders::VIOLATION_COMP,
-            &[BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer],
+            &[
+                BindingKind::StorageImage,
+                BindingKind::StorageImage,
+                BindingKind::StorageBuffer,
+                BindingKind::StorageBuffer,
+            ],
             std::mem::size_of::<Push>() as u32,
             &LOCAL_SIZE,
         )?;
@@ -45,13 +50,23 @@ impl ConstraintCheck {
                 ctx,
                 &pipeline,
                 "check A",
-                &[Bound::StorageImage(a), Bound::StorageImage(&tissue.image), Bound::StorageBuffer(&result)],
+                &[
+                    Bound::StorageImage(a),
+                    Bound::StorageImage(&tissue.index),
+                    Bound::StorageBuffer(&result),
+                    Bound::StorageBuffer(&tissue.table),
+                ],
             )?,
             DescriptorSet::new(
                 ctx,
                 &pipeline,
                 "check B",
-                &[Bound::StorageImage(b), Bound::StorageImage(&tissue.image), Bound::StorageBuffer(&result)],
+                &[
+                    Bound::StorageImage(b),
+                    Bound::StorageImage(&tissue.index),
+                    Bound::StorageBuffer(&result),
+                    Bound::StorageBuffer(&tissue.table),
+                ],
             )?,
         ];
         Ok(Self { pipeline, sets, result, readback, used: false })
@@ -81,7 +96,7 @@ impl ConstraintCheck {
                     to: &[Access::ComputeReadWrite],
                 },
                 Barrier::Image { image: img, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-                Barrier::Image { image: &tissue.image, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
+                Barrier::Image { image: &tissue.index, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
             ]);
             rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
             rec.push(&self.pipeline, &push);
@@ -93,7 +108,7 @@ impl ConstraintCheck {
                     to: &[Access::TransferRead],
                 },
                 Barrier::Image { image: img, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-                Barrier::Image { image: &tissue.image, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
+                Barrier::Image { image: &tissue.index, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
             ]);
             rec.copy_buffer(&self.result, &self.readback, 0, 0, 16);
             rec.barrier(&[

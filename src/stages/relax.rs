@@ -40,6 +40,7 @@ impl RelaxStage {
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
                 BindingKind::StorageImage,
+                BindingKind::StorageBuffer,
             ],
             std::mem::size_of::<Push>() as u32,
             &LOCAL_SIZE,
@@ -56,7 +57,8 @@ impl RelaxStage {
                     Bound::StorageImage(a),
                     Bound::StorageImage(b),
                     Bound::StorageBuffer(state),
-                    Bound::StorageImage(&tissue.image),
+                    Bound::StorageImage(&tissue.index),
+                    Bound::StorageBuffer(&tissue.table),
                 ],
             )?,
             DescriptorSet::new(
@@ -67,7 +69,8 @@ impl RelaxStage {
                     Bound::StorageImage(b),
                     Bound::StorageImage(a),
                     Bound::StorageBuffer(state),
-                    Bound::StorageImage(&tissue.image),
+                    Bound::StorageImage(&tissue.index),
+                    Bound::StorageBuffer(&tissue.table),
                 ],
             )?,
         ];

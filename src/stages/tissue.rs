@@ -1,5 +1,5 @@
 //! Tissue coefficients on the GPU (`tissue.comp`): the volume box-filtered to the grid's
-//! resolution, classified through the material list. CPU reference:
+//! resolution, classified through the material list into a per-element material index. CPU reference:
 //! `reference::tissue::box_filter` followed by `TissueCoefficients::classify`.
 
 use bytemuck::{Pod, Zeroable};
@@ -8,7 +8,9 @@ use super::{groups_for, LOCAL_SIZE};
 use crate::error::{Error, Result};
 use crate::grid::{ForwardGrid, GridGeometry, Material, TissueCoefficients};
 use crate::shaders;
-use crate::vk::{vk, Access, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler};
+use crate::vk::{
+    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler,
+};
 use crate::volume::Volume;
 
 #[repr(C)]
@@ -84,11 +86,47 @@ impl VolumeImage {
     }
 }
 
-/// The per-element coefficients as an RGBA32F 3D image: (amin, amax, shear, material index).
+/// The tissue coefficients on the GPU: a per-element material index (R8_UINT 3D image, one
+/// byte per element: a 256³ grid takes 16 MiB) and the material table (`tissue.glsl`).
 pub struct TissueImage {
-    pub image: Image,
+    pub index: Image,
+    pub table: Buffer,
+    /// The table's materials, in order.
+    pub materials: Vec<Material>,
     /// Elements whose mean matched no material (they took the last one).
     pub unmatched: u32,
+}
+
+/// At most this many materials fit the one-byte index.
+pub const MAX_TABLE: usize = 256;
+
+fn table_entries(materials: &[Material]) -> Vec<MaterialEntry> {
+    materials
+        .iter()
+        .map(|m| {
+            let [lo, hi] = m.range_or_all();
+            MaterialEntry {
+                lo,
+                hi,
+                amin: m.amin,
+                amax: m.amax,
+                shear: m.shear,
+                fixed: f32::from(u8::from(m.fixed)),
+                _pad: [0.0; 2],
+            }
+        })
+        .collect()
+}
+
+fn index_image(ctx: &Context, geometry: &GridGeometry) -> Result<Image> {
+    Image::new(
+        ctx,
+        "tissue material index",
+        crate::vk::Dim::D3,
+        geometry.dims.to_array(),
+        vk::Format::R8_UINT,
+        vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC | vk::ImageUsageFlags::TRANSFER_DST,
+    )
 }
 
 /// Computes the coefficients and initialises `forward` at rest with the fixed flags.
@@ -115,32 +153,16 @@ pub fn compute(
         std::mem::size_of::<Push>() as u32,
         &LOCAL_SIZE,
     )?;
-    let table: Vec<MaterialEntry> = materials
-        .iter()
-        .map(|m| {
-            let [lo, hi] = m.range_or_all();
-            MaterialEntry {
-                lo,
-                hi,
-                amin: m.amin,
-                amax: m.amax,
-                shear: m.shear,
-                fixed: f32::from(u8::from(m.fixed)),
-                _pad: [0.0; 2],
-            }
-        })
-        .collect();
-    let table = ctx.upload_buffer("material table", &table, vk::BufferUsageFlags::STORAGE_BUFFER)?;
+    let table = ctx.upload_buffer("material table", &table_entries(materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
     let stats = Buffer::storage(ctx, "tissue stats", 16)?;
-    let image =
-        Image::storage_3d(ctx, "tissue coefficients", geometry.dims.to_array(), vk::Format::R32G32B32A32_SFLOAT)?;
+    let index = index_image(ctx, geometry)?;
     let set = DescriptorSet::new(
         ctx,
         &pipeline,
         "tissue coefficients set",
         &[
             Bound::SampledImage(&volume.image, &volume.sampler),
-            Bound::StorageImage(&image),
+            Bound::StorageImage(&index),
             Bound::StorageBuffer(&table),
             Bound::StorageBuffer(&stats),
             Bound::StorageImage(forward.image(0)),
@@ -156,23 +178,11 @@ pub fn compute(
         rec.buffer_barrier(&stats, &[Access::Nothing], &[Access::TransferWrite]);
         rec.fill_buffer(&stats, 0);
         rec.barrier(&[
-            crate::vk::Barrier::Buffer {
-                buffer: &stats,
-                from: &[Access::TransferWrite],
-                to: &[Access::ComputeReadWrite],
-            },
-            crate::vk::Barrier::Buffer { buffer: &table, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
-            crate::vk::Barrier::Image { image: &image, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
-            crate::vk::Barrier::Image {
-                image: forward.image(0),
-                from: &[Access::ComputeWrite],
-                to: &[Access::ComputeWrite],
-            },
-            crate::vk::Barrier::Image {
-                image: forward.image(1),
-                from: &[Access::ComputeWrite],
-                to: &[Access::ComputeWrite],
-            },
+            Barrier::Buffer { buffer: &stats, from: &[Access::TransferWrite], to: &[Access::ComputeReadWrite] },
+            Barrier::Buffer { buffer: &table, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
+            Barrier::Image { image: &index, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
+            Barrier::Image { image: forward.image(0), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+            Barrier::Image { image: forward.image(1), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
         ]);
         rec.bind_compute(&pipeline, &set);
         rec.push(&pipeline, &push);
@@ -180,26 +190,75 @@ pub fn compute(
         Ok(())
     })?;
     let unmatched = ctx.read_buffer::<u32>(&stats, Access::ComputeWrite)?[0];
-    Ok(TissueImage { image, unmatched })
+    Ok(TissueImage { index, table, materials: materials.to_vec(), unmatched })
 }
 
 impl TissueImage {
-    pub fn read(&self, ctx: &Context, materials: &[Material]) -> Result<TissueCoefficients> {
-        let texels: Vec<[f32; 4]> = ctx.read_image(&self.image, Access::ComputeWrite)?;
-        let mut t = TissueCoefficients::from_texels(&texels, materials);
-        t.unmatched = self.unmatched as usize;
+    /// The coefficients per element, expanded from the index and the table.
+    pub fn read(&self, ctx: &Context) -> Result<TissueCoefficients> {
+        let index: Vec<u8> = ctx.read_image(&self.index, Access::ComputeWrite)?;
+        let n = self.index.texel_count() as usize;
+        let mut t = TissueCoefficients {
+            coeff: Vec::with_capacity(n),
+            material: Vec::with_capacity(n),
+            fixed: Vec::with_capacity(n),
+            unmatched: self.unmatched as usize,
+        };
+        for &m in &index[..n] {
+            let mat = self.materials.get(m as usize).ok_or_else(|| {
+                Error::Check(format!("material index {m} beyond the table of {}", self.materials.len()))
+            })?;
+            t.coeff.push(mat.coefficients());
+            t.material.push(m as u32);
+            t.fixed.push(mat.fixed);
+        }
         Ok(t)
     }
 
-    /// Replaces the coefficients (for tests and synthetic materials).
+    /// Uploads given per-element coefficients (tests and synthetic materials): the distinct
+    /// (coefficients, fixed) pairs become the table, at most 256 of them.
     pub fn upload(ctx: &Context, geometry: &GridGeometry, tissue: &TissueCoefficients) -> Result<Self> {
-        let image =
-            Image::storage_3d(ctx, "tissue coefficients", geometry.dims.to_array(), vk::Format::R32G32B32A32_SFLOAT)?;
-        ctx.upload_image(&image, &tissue.texels(), Access::ComputeWrite)?;
-        Ok(Self { image, unmatched: tissue.unmatched as u32 })
+        let mut materials: Vec<Material> = Vec::new();
+        let mut index = Vec::with_capacity(tissue.coeff.len());
+        for (c, &fixed) in tissue.coeff.iter().zip(&tissue.fixed) {
+            let found = materials
+                .iter()
+                .position(|m| m.amin == c.amin && m.amax == c.amax && m.shear == c.shear && m.fixed == fixed);
+            let i = match found {
+                Some(i) => i,
+                None => {
+                    if materials.len() == MAX_TABLE {
+                        return Err(Error::input(
+                            "material",
+                            format!("more than {MAX_TABLE} distinct materials do not fit the one-byte material index"),
+                        ));
+                    }
+                    materials.push(Material {
+                        name: format!("synthetic {}", materials.len()),
+                        range: None,
+                        amin: c.amin,
+                        amax: c.amax,
+                        shear: c.shear,
+                        fixed,
+                    });
+                    materials.len() - 1
+                }
+            };
+            index.push(i as u8);
+        }
+        let image = index_image(ctx, geometry)?;
+        ctx.upload_image(&image, &index, Access::ComputeWrite)?;
+        let table =
+            ctx.upload_buffer("material table", &table_entries(&materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
+        ctx.submit("material table visible", |rec| {
+            rec.buffer_barrier(&table, &[Access::TransferWrite], &[Access::ComputeRead]);
+            Ok(())
+        })?;
+        Ok(Self { index: image, table, materials, unmatched: tissue.unmatched as u32 })
     }
 
+    /// GPU bytes: the index image and the table.
     pub fn bytes(&self) -> u64 {
-        self.image.byte_size()
+        self.index.byte_size() + self.table.size()
     }
 }

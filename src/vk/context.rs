@@ -58,6 +58,7 @@ pub struct DeviceInfo {
     pub sparse_residency_image_3d: bool,
     pub synchronization2: bool,
     pub dynamic_rendering: bool,
+    pub storage_image_extended_formats: bool,
     pub rgba32f_storage: bool,
     pub rgba32f_linear_filter: bool,
     pub rgba16f_storage: bool,
@@ -73,6 +74,9 @@ impl DeviceInfo {
         }
         if !self.synchronization2 {
             m.push("Vulkan 1.3 synchronization2 (vkCmdPipelineBarrier2)".to_string());
+        }
+        if !self.storage_image_extended_formats {
+            m.push("shaderStorageImageExtendedFormats (the r8ui material index)".to_string());
         }
         if !self.dynamic_rendering {
             m.push("Vulkan 1.3 dynamic rendering (the renderer draws without render-pass objects)".to_string());
@@ -267,6 +271,7 @@ fn describe(instance: &ash::Instance, index: usize, pd: vk::PhysicalDevice) -> D
             sparse_residency_image_3d: feats.sparse_residency_image3_d == vk::TRUE,
             synchronization2: f13.synchronization2 == vk::TRUE && vk::api_version_minor(v) >= 3,
             dynamic_rendering: f13.dynamic_rendering == vk::TRUE,
+            storage_image_extended_formats: feats.shader_storage_image_extended_formats == vk::TRUE,
             rgba32f_storage: rgba32.contains(vk::FormatFeatureFlags::STORAGE_IMAGE),
             rgba32f_linear_filter: rgba32.contains(vk::FormatFeatureFlags::SAMPLED_IMAGE_FILTER_LINEAR),
             rgba16f_storage: rgba16.contains(vk::FormatFeatureFlags::STORAGE_IMAGE),
@@ -381,7 +386,7 @@ impl Context {
         let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
         let mut f13 = vk::PhysicalDeviceVulkan13Features::default().synchronization2(true).dynamic_rendering(true);
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
-        let base = vk::PhysicalDeviceFeatures::default();
+        let base = vk::PhysicalDeviceFeatures::default().shader_storage_image_extended_formats(true);
         let dev_ext = cstr_list(device_extensions);
         let dinfo = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)

@@ -66,7 +66,8 @@ pub fn uniform(dims: [u32; 3], c: Coefficients) -> TissueCoefficients {
     TissueCoefficients::uniform(UVec3::from_array(dims).element_product() as usize, c)
 }
 
-/// Random per-element coefficients from a fixed seed (xorshift).
+/// Random inhomogeneous material from a fixed seed (xorshift): 64 random materials, each element
+/// one of them at random (the GPU stores a one-byte material index per element).
 pub fn random_coefficients(dims: [u32; 3], seed: u64) -> TissueCoefficients {
     let mut s = seed.max(1);
     let mut next = move || {
@@ -76,9 +77,10 @@ pub fn random_coefficients(dims: [u32; 3], seed: u64) -> TissueCoefficients {
         (s >> 11) as f32 / (1u64 << 53) as f32
     };
     let n = UVec3::from_array(dims).element_product() as usize;
-    let coeff = (0..n)
+    let table: Vec<Coefficients> = (0..64)
         .map(|_| Coefficients { amin: 0.5 + 0.45 * next(), amax: 1.05 + 0.55 * next(), shear: 0.05 + 0.35 * next() })
         .collect();
+    let coeff = (0..n).map(|_| table[((next() * 64.0) as usize).min(63)]).collect();
     TissueCoefficients { coeff, material: vec![0; n], fixed: vec![false; n], unmatched: 0 }
 }
 
