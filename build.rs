@@ -1,6 +1,10 @@
 //! Compiles every `shaders_glsl/*.comp|*.vert|*.frag` to SPIR-V in `OUT_DIR` and writes
 //! `shaders.rs`, which embeds them. `#include "x.glsl"` resolves inside `shaders_glsl/`.
 //! Warnings are errors; a GLSL error fails the build with `file:line: message`.
+//! A shader whose source contains a line `// variants: NAME ...` is compiled once more per
+//! NAME with `#define NAME 1`, embedded as `FILE_NAME_EXT` (e.g. `CHAINMAIL_BRICKED_COMP`).
+//! A shader whose source contains a line `// variants: NAME ...` is compiled once more per
+//! NAME with `#define NAME 1`, embedded as `FILE_NAME_EXT` (e.g. `CHAINMAIL_BRICKED_COMP`).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -31,28 +35,47 @@ fn main() {
         };
         let source = std::fs::read_to_string(path).unwrap();
         let shown = path.strip_prefix(&root).unwrap_or(path).display().to_string();
-        let mut options = shaderc::CompileOptions::new().unwrap();
-        options.set_target_env(shaderc::TargetEnv::Vulkan, shaderc::EnvVersion::Vulkan1_2 as u32);
-        options.set_warnings_as_errors();
-        options.set_optimization_level(shaderc::OptimizationLevel::Performance);
-        let include_dir = dir.clone();
-        let root_for_names = root.clone();
-        options.set_include_callback(move |name, _ty, _from, _depth| {
-            let p = include_dir.join(name);
-            let content = std::fs::read_to_string(&p).map_err(|e| format!("cannot include {}: {e}", p.display()))?;
-            let shown = p.strip_prefix(&root_for_names).unwrap_or(&p).display().to_string();
-            Ok(shaderc::ResolvedInclude { resolved_name: shown, content })
-        });
-        match compiler.compile_into_spirv(&source, kind, &shown, "main", Some(&options)) {
-            Ok(artifact) => {
-                let file = path.file_name().unwrap().to_str().unwrap();
-                let spv = out.join(format!("{file}.spv"));
-                std::fs::write(&spv, artifact.as_binary_u8()).unwrap();
-                let ident = file.replace('.', "_").to_uppercase();
-                writeln!(generated, "pub const {ident}: &[u8] = include_bytes!({:?});", spv.display().to_string())
-                    .unwrap();
+        let variants: Vec<String> = source
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("// variants:"))
+            .flat_map(|v| v.split_whitespace().map(str::to_string).collect::<Vec<_>>())
+            .collect();
+        let file = path.file_name().unwrap().to_str().unwrap().to_string();
+        let (stem, ext) = file.rsplit_once('.').unwrap();
+        for define in std::iter::once(None).chain(variants.iter().map(Some)) {
+            let mut options = shaderc::CompileOptions::new().unwrap();
+            options.set_target_env(shaderc::TargetEnv::Vulkan, shaderc::EnvVersion::Vulkan1_2 as u32);
+            options.set_warnings_as_errors();
+            options.set_optimization_level(shaderc::OptimizationLevel::Performance);
+            if let Some(d) = define {
+                options.add_macro_definition(d, Some("1"));
             }
-            Err(e) => failures.push(format!("{e}")),
+            let include_dir = dir.clone();
+            let root_for_names = root.clone();
+            options.set_include_callback(move |name, _ty, _from, _depth| {
+                let p = include_dir.join(name);
+                let content =
+                    std::fs::read_to_string(&p).map_err(|e| format!("cannot include {}: {e}", p.display()))?;
+                let shown = p.strip_prefix(&root_for_names).unwrap_or(&p).display().to_string();
+                Ok(shaderc::ResolvedInclude { resolved_name: shown, content })
+            });
+            let name = match define {
+                None => format!("{stem}.{ext}"),
+                Some(d) => format!("{stem}_{}.{ext}", d.to_lowercase()),
+            };
+            match compiler.compile_into_spirv(&source, kind, &shown, "main", Some(&options)) {
+                Ok(artifact) => {
+                    let spv = out.join(format!("{name}.spv"));
+                    std::fs::write(&spv, artifact.as_binary_u8()).unwrap();
+                    let ident = name.replace('.', "_").to_uppercase();
+                    writeln!(generated, "pub const {ident}: &[u8] = include_bytes!({:?});", spv.display().to_string())
+                        .unwrap();
+                }
+                Err(e) => failures.push(match define {
+                    None => format!("{e}"),
+                    Some(d) => format!("(with {d}) {e}"),
+                }),
+            }
         }
     }
     for f in std::fs::read_dir(&dir).unwrap().flatten() {

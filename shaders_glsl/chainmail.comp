@@ -1,6 +1,7 @@
 #version 460
-// One pass of the parallel, inverted ChainMail rule (stage 2). Reads image `src` (the previous
-// pass) and writes image `dst`; the images swap after each pass with a barrier (chainmail.rs).
+// variants: BRICKED
+// One pass of the parallel, inverted ChainMail rule (stage 2). Reads `src` (the previous pass)
+// and writes `dst`; the images swap after each pass with a barrier (stages/passes.rs).
 //
 // An element that is neither pinned nor fixed and has a neighbour that moved in the previous pass
 // (pinned neighbours count as just moved) intersects the boxes all six neighbours allow, clamps
@@ -8,6 +9,10 @@
 // deformation began (its rest position, for a first deformation): the larger displacement wins.
 // The first time an element moves in a deformation it saves that start into `start`. Corrections
 // of at most eps * h are dropped: the element keeps its old texel bit for bit and does not count.
+//
+// Dense: one invocation per element of the active region. BRICKED: one workgroup per resident
+// brick, neighbours across brick faces through the page table, and a moved (or pinned) element
+// on a brick face requests the brick across it for the next pass.
 #include "common.glsl"
 #include "pass_state.glsl"
 
@@ -20,6 +25,13 @@ layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
 #include "tissue.glsl"
 layout(set = 0, binding = 3, std430) coherent buffer State { PassState s; };
 layout(set = 0, binding = 4, rgba32f) uniform image3D start;
+#ifdef BRICKED
+#define PAGE_BINDING 6
+#define BRICKS_BINDING 7
+#include "bricks.glsl"
+#endif
+#include "grid_io.glsl"
+GRID_LOADER(load_src, src)
 
 layout(push_constant) uniform Push {
     ivec4 dims;   // xyz = grid dims
@@ -31,6 +43,92 @@ shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
 
+// Updates element e (stored in slot `sl` when bricked); returns its move in units of h, or a
+// negative number when it did not move.
+float process(ivec3 e, uint sl, uint pass) {
+    vec4 old = GRID_LOAD_IN(src, sl, e);
+    uint flags = floatBitsToUint(old.w);
+    vec4 outv = old;
+    float move_h = -1.0;
+    if ((flags & HELD_BITS) == 0u) {
+        vec4 n_tex[6];
+        bool awake = false;
+        for (int k = 0; k < 6; k++) {
+            ivec3 n = e + (((k & 1) == 0) ? -AXIS_STEP[k >> 1] : AXIS_STEP[k >> 1]);
+            bool exists = all(greaterThanEqual(n, ivec3(0))) && all(lessThan(n, pc.dims.xyz));
+            n_tex[k] = exists ? load_src(n) : vec4(0.0, 0.0, 0.0, uintBitsToFloat(0xffffffffu));
+            uint nf = floatBitsToUint(n_tex[k].w);
+            if (exists) {
+                uint np = nf & PASS_MASK;
+                awake = awake || ((nf & PINNED_BIT) != 0u) || (np != 0u && np + 1u == pass);
+            }
+        }
+        if (awake) {
+            vec3 ce = coeff_at(e);
+            vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
+            vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
+            for (int k = 0; k < 6; k++) {
+                int axis = k >> 1;
+                int dir = ((k & 1) == 0) ? -1 : 1;
+                ivec3 n = e + dir * AXIS_STEP[axis];
+                if (any(lessThan(n, ivec3(0))) || any(greaterThanEqual(n, pc.dims.xyz))) continue;
+                vec3 link = link_coefficients(ce, coeff_at(n));
+                for (int c = 0; c < 3; c++) {
+                    vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
+                    precise float l = n_tex[k][c] + b.x;
+                    precise float u = n_tex[k][c] + b.y;
+                    lo[c] = max(lo[c], l);
+                    hi[c] = min(hi[c], u);
+                }
+            }
+            vec3 d = old.xyz;
+            uint own = flags & PASS_MASK;
+            bool moved_before = own != 0u && own >= s.first_pass;
+            vec3 d0 = moved_before ? GRID_LOAD_IN(start, sl, e).xyz : d;
+            vec3 nd;
+            for (int c = 0; c < 3; c++) {
+                if (lo[c] <= hi[c]) {
+                    nd[c] = min(max(d[c], lo[c]), hi[c]);
+                } else {
+                    precise float dl = abs(lo[c] - d0[c]);
+                    precise float dh = abs(hi[c] - d0[c]);
+                    nd[c] = dl >= dh ? lo[c] : hi[c];
+                }
+            }
+            precise vec3 delta = abs(nd - d);
+            precise vec3 tol = pc.h.w * pc.h.xyz;
+            if (any(greaterThan(delta, tol))) {
+                // The start texel carries this deformation's marker (its first pass) and the
+                // held flags, so that brick_restore.comp can undo the deformation. A grabbed
+                // element saved its start in grab.comp already.
+                vec4 saved = vec4(d, uintBitsToFloat((flags & HELD_BITS) | (s.first_pass & PASS_MASK)));
+#ifdef BRICKED
+                if (!moved_before && (floatBitsToUint(GRID_LOAD_IN(start, sl, e).w) & PASS_MASK) != (s.first_pass & PASS_MASK))
+                    GRID_STORE_IN(start, sl, e, saved);
+#else
+                if (!moved_before) GRID_STORE_IN(start, sl, e, saved);
+#endif
+                precise vec3 rel = delta / pc.h.xyz;
+                move_h = max(rel.x, max(rel.y, rel.z));
+                outv = vec4(nd, uintBitsToFloat((flags & HELD_BITS) | (pass & PASS_MASK)));
+            }
+        }
+    }
+    GRID_STORE_IN(dst, sl, e, outv);
+#ifdef BRICKED
+    if (move_h >= 0.0 || (flags & PINNED_BIT) != 0u) request_across_faces(e, brick_dims(pc.dims.xyz));
+#endif
+    return move_h;
+}
+
+void count(ivec3 e, float move_h) {
+    atomicAdd(g_moved, 1u);
+    atomicMax(g_max_move, MOVE_BITS(move_h));
+    uvec3 eu = uvec3(e);
+    atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
+    atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
+}
+
 void main() {
     if (gl_LocalInvocationIndex == 0) {
         g_moved = 0;
@@ -39,84 +137,37 @@ void main() {
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
     barrier();
-
     uint pass = s.pass;
+#ifdef BRICKED
+    ivec3 bdims = brick_dims(pc.dims.xyz);
+    uint b = data[bs.off_resident + gl_WorkGroupID.x];
+    ivec3 base = brick_coord(b, bdims) * BRICK;
+    uint sl = imageLoad(page_table, base / BRICK).r;
+    // Only the active region is processed, as when dense (outside it both images agree, so
+    // nothing is copied): a brick outside it has nothing to do.
+    ivec3 rmin = ivec3(s.region_min_x, s.region_min_y, s.region_min_z);
+    ivec3 rmax = ivec3(s.region_max_x, s.region_max_y, s.region_max_z);
+    bool brick_active = all(lessThan(base, rmax)) && all(greaterThan(base + BRICK, rmin));
+    ivec3 local_size = ivec3(gl_WorkGroupSize);
+    for (int z = 0; z < BRICK; z += local_size.z)
+        for (int y = 0; y < BRICK; y += local_size.y)
+            for (int x = 0; x < BRICK; x += local_size.x) {
+                ivec3 e = base + ivec3(x, y, z) + ivec3(gl_LocalInvocationID);
+                if (!brick_active || any(greaterThanEqual(e, pc.dims.xyz))) continue;
+                if (any(lessThan(e, rmin)) || any(greaterThanEqual(e, rmax))) continue;
+                float m = process(e, sl, pass);
+                if (m >= 0.0) count(e, m);
+            }
+#else
     uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
     uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);
     uvec3 eu = rmin + gl_GlobalInvocationID;
-    bool inside = all(lessThan(eu, rmax));
-    bool moved = false;
-    float move_h = 0.0;
-    if (inside) {
+    if (all(lessThan(eu, rmax))) {
         ivec3 e = ivec3(eu);
-        vec4 old = imageLoad(src, e);
-        uint flags = floatBitsToUint(old.w);
-        vec4 outv = old;
-        if ((flags & HELD_BITS) == 0u) {
-            vec4 n_tex[6];
-            bool awake = false;
-            for (int k = 0; k < 6; k++) {
-                ivec3 n = e + (((k & 1) == 0) ? -AXIS_STEP[k >> 1] : AXIS_STEP[k >> 1]);
-                bool exists = all(greaterThanEqual(n, ivec3(0))) && all(lessThan(n, pc.dims.xyz));
-                n_tex[k] = exists ? imageLoad(src, n) : vec4(0.0, 0.0, 0.0, uintBitsToFloat(0xffffffffu));
-                uint nf = floatBitsToUint(n_tex[k].w);
-                if (exists) {
-                    uint np = nf & PASS_MASK;
-                    awake = awake || ((nf & PINNED_BIT) != 0u) || (np != 0u && np + 1u == pass);
-                }
-            }
-            if (awake) {
-                vec3 ce = coeff_at(e);
-                vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
-                vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
-                for (int k = 0; k < 6; k++) {
-                    int axis = k >> 1;
-                    int dir = ((k & 1) == 0) ? -1 : 1;
-                    ivec3 n = e + dir * AXIS_STEP[axis];
-                    if (any(lessThan(n, ivec3(0))) || any(greaterThanEqual(n, pc.dims.xyz))) continue;
-                    vec3 link = link_coefficients(ce, coeff_at(n));
-                    for (int c = 0; c < 3; c++) {
-                        vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
-                        precise float l = n_tex[k][c] + b.x;
-                        precise float u = n_tex[k][c] + b.y;
-                        lo[c] = max(lo[c], l);
-                        hi[c] = min(hi[c], u);
-                    }
-                }
-                vec3 d = old.xyz;
-                uint own = flags & PASS_MASK;
-                bool moved_before = own != 0u && own >= s.first_pass;
-                vec3 d0 = moved_before ? imageLoad(start, e).xyz : d;
-                vec3 nd;
-                for (int c = 0; c < 3; c++) {
-                    if (lo[c] <= hi[c]) {
-                        nd[c] = min(max(d[c], lo[c]), hi[c]);
-                    } else {
-                        precise float dl = abs(lo[c] - d0[c]);
-                        precise float dh = abs(hi[c] - d0[c]);
-                        nd[c] = dl >= dh ? lo[c] : hi[c];
-                    }
-                }
-                precise vec3 delta = abs(nd - d);
-                precise vec3 tol = pc.h.w * pc.h.xyz;
-                if (any(greaterThan(delta, tol))) {
-                    moved = true;
-                    if (!moved_before) imageStore(start, e, vec4(d, 0.0));
-                    precise vec3 rel = delta / pc.h.xyz;
-                    move_h = max(rel.x, max(rel.y, rel.z));
-                    outv = vec4(nd, uintBitsToFloat((flags & HELD_BITS) | (pass & PASS_MASK)));
-                }
-            }
-        }
-        imageStore(dst, e, outv);
+        float m = process(e, 0u, pass);
+        if (m >= 0.0) count(e, m);
     }
-
-    if (moved) {
-        atomicAdd(g_moved, 1u);
-        atomicMax(g_max_move, MOVE_BITS(move_h));
-        atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
-        atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
-    }
+#endif
     barrier();
     if (gl_LocalInvocationIndex == 0 && g_moved > 0u) {
         atomicAdd(s.moved, g_moved);

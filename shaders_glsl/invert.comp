@@ -1,4 +1,5 @@
 #version 460
+// variants: BRICKED
 // Stage 4, inversion: one dispatch, the iteration inside the shader. For each inverse-grid
 // element at rest position y, find x with x + d(x) = y, iterating on u = x - y:
 //   fixed point: u <- u - w * F(u), F(u) = u + d(y + u)   (w = 1: the paper's x <- y - d(x))
@@ -9,6 +10,9 @@
 // (sample.glsl). Stops after `iterations` or when |F(u)| <= tol (units of the forward grid's
 // smallest h). Stores (u, residual); reduces the largest residual, a log histogram, the number
 // not converged, iteration counts, and per-workgroup residual sums (for the mean).
+// BRICKED: the forward grid is read through its page table (a brick that is not resident is at
+// rest), and one workgroup runs per resident inverse brick, writing into the inverse atlas;
+// elements of inverse bricks that are not resident have u = 0 exactly (the host counts them).
 // CPU reference: reference::invert.
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -24,6 +28,8 @@ layout(set = 0, binding = 2, std430) buffer Stats {
     uint elements;
     float sum_residual;      // written by invert_reduce.comp
     float mean_residual;     // written by invert_reduce.comp
+    uint evaluated;          // elements this dispatch inverted
+    uint _p0, _p1, _p2;
     uint hist[176];
 } stats;
 layout(set = 0, binding = 3, std430) writeonly buffer Partials { float partial_sum[]; };
@@ -36,6 +42,26 @@ layout(push_constant) uniform Push {
 } pc;
 
 ivec3 grid_dims;
+#ifdef BRICKED
+#define PAGE_BINDING 4
+#define PAGE_QUALIFIER readonly
+#include "bricks_page.glsl"
+vec4 fetch_forward(ivec3 e) {
+    uint s_ = slot_of(e);
+    return s_ == NOT_RESIDENT ? vec4(0.0) : imageLoad(grid_image, texel_in(s_, e));
+}
+#define GRID_FETCH(e) fetch_forward(e)
+// The inverse pool: its page table, bookkeeping (BrickState header of 20 words, then data) and
+// atlas layout (same brick size as the forward pool).
+layout(constant_id = 6) const int INV_ATLAS_X = 16;
+layout(constant_id = 7) const int INV_ATLAS_Y = 16;
+layout(set = 0, binding = 5, r32ui) uniform readonly uimage3D inverse_page;
+layout(set = 0, binding = 6, std430) readonly buffer InverseBricks { uint inv_words[]; };
+ivec3 inv_texel(uint s, ivec3 j) {
+    ivec3 o = ivec3(int(s % uint(INV_ATLAS_X)), int((s / uint(INV_ATLAS_X)) % uint(INV_ATLAS_Y)), int(s / uint(INV_ATLAS_X * INV_ATLAS_Y))) * BRICK;
+    return o + (j - (j / BRICK) * BRICK);
+}
+#endif
 #include "sample.glsl"
 
 // Quarter-octave bins from the float's bits (see reference::invert::hist_bin).
@@ -102,6 +128,59 @@ bool newton_step(mat3 g, vec3 f, out vec3 x) {
     return true;
 }
 
+// Inverts element j, stored at texel t of the inverse image (or atlas).
+void process(ivec3 j, ivec3 t) {
+    atomicAdd(stats.evaluated, 1u);
+    ivec3 base; vec3 frac;
+    for (int a = 0; a < 3; a++) {
+        int b; float f;
+        axis_base(j[a], pc.inv_dims[a], pc.fwd_dims[a], b, f);
+        base[a] = b; frac[a] = f;
+    }
+    vec3 u = vec3(0.0);
+    if (pc.params.y != 0.0) u = imageLoad(inverse_grid, t).xyz;
+    vec3 f; float r; mat3 grad;
+    evaluate(base, frac, u, f, r, grad);
+    uint k = 0u;
+    uint iters = uint(pc.inv_dims.w);
+    bool newton = pc.fwd_dims.w == 1;
+    while (!(r <= pc.inv_h.w) && k < iters && !(isnan(r) || isinf(r))) {
+        precise vec3 step_v = f * pc.params.x;
+        if (newton) {
+            vec3 d;
+            if (newton_step(grad, f, d)) step_v = d;
+        }
+        precise vec3 un = u - step_v;
+        vec3 fn_; float rn; mat3 gn;
+        evaluate(base, frac, un, fn_, rn, gn);
+        k++;
+        // Newton backtracks: halve the step while the residual does not shrink (at most 4
+        // times), then falls back to a half fixed-point step (kinks defeat Newton).
+        int halvings = 0;
+        while (newton && !(rn < r) && halvings < 5 && k < iters) {
+            step_v = halvings < 4 ? step_v * 0.5 : f * 0.5;
+            precise vec3 ub = u - step_v;
+            un = ub;
+            evaluate(base, frac, un, fn_, rn, gn);
+            k++;
+            halvings++;
+        }
+        u = un; f = fn_; r = rn; grad = gn;
+    }
+    imageStore(inverse_grid, t, vec4(u, r));
+    atomicAdd(g_hist[hist_bin(r)], 1u);
+    if (isnan(r) || isinf(r)) {
+        atomicAdd(g_nan, 1u);
+        atomicAdd(g_nc, 1u);
+    } else {
+        if (r > pc.inv_h.w) atomicAdd(g_nc, 1u);
+        atomicMax(g_max, floatBitsToUint(r));
+        g_sum[gl_LocalInvocationIndex] += r;
+        atomicMax(g_itmax, k);
+        atomicAdd(g_ittot, k);
+    }
+}
+
 void main() {
     grid_dims = pc.fwd_dims.xyz;
     uint lid = gl_LocalInvocationIndex;
@@ -109,58 +188,23 @@ void main() {
     if (lid == 0) { g_max = 0u; g_nc = 0u; g_nan = 0u; g_itmax = 0u; g_ittot = 0u; }
     g_sum[lid] = 0.0;
     barrier();
-
+#ifdef BRICKED
+    ivec3 ibd = (pc.inv_dims.xyz + BRICK - 1) / BRICK;
+    uint brick = inv_words[20u + inv_words[15] + gl_WorkGroupID.x];
+    ivec3 bc = ivec3(int(brick % uint(ibd.x)), int((brick / uint(ibd.x)) % uint(ibd.y)), int(brick / uint(ibd.x * ibd.y)));
+    uint sl = imageLoad(inverse_page, bc).r;
+    ivec3 ls = ivec3(gl_WorkGroupSize);
+    for (int z = 0; z < BRICK; z += ls.z)
+        for (int y = 0; y < BRICK; y += ls.y)
+            for (int x = 0; x < BRICK; x += ls.x) {
+                ivec3 j = bc * BRICK + ivec3(x, y, z) + ivec3(gl_LocalInvocationID);
+                if (any(greaterThanEqual(j, pc.inv_dims.xyz))) continue;
+                process(j, inv_texel(sl, j));
+            }
+#else
     ivec3 j = ivec3(gl_GlobalInvocationID);
-    if (all(lessThan(j, pc.inv_dims.xyz))) {
-        ivec3 base; vec3 frac;
-        for (int a = 0; a < 3; a++) {
-            int b; float f;
-            axis_base(j[a], pc.inv_dims[a], pc.fwd_dims[a], b, f);
-            base[a] = b; frac[a] = f;
-        }
-        vec3 u = vec3(0.0);
-        if (pc.params.y != 0.0) u = imageLoad(inverse_grid, j).xyz;
-        vec3 f; float r; mat3 grad;
-        evaluate(base, frac, u, f, r, grad);
-        uint k = 0u;
-        uint iters = uint(pc.inv_dims.w);
-        bool newton = pc.fwd_dims.w == 1;
-        while (!(r <= pc.inv_h.w) && k < iters && !(isnan(r) || isinf(r))) {
-            precise vec3 step_v = f * pc.params.x;
-            if (newton) {
-                vec3 d;
-                if (newton_step(grad, f, d)) step_v = d;
-            }
-            precise vec3 un = u - step_v;
-            vec3 fn_; float rn; mat3 gn;
-            evaluate(base, frac, un, fn_, rn, gn);
-            k++;
-            // Newton backtracks: halve the step while the residual does not shrink (at most 4
-            // times), then falls back to a half fixed-point step (kinks defeat Newton).
-            int halvings = 0;
-            while (newton && !(rn < r) && halvings < 5 && k < iters) {
-                step_v = halvings < 4 ? step_v * 0.5 : f * 0.5;
-                precise vec3 ub = u - step_v;
-                un = ub;
-                evaluate(base, frac, un, fn_, rn, gn);
-                k++;
-                halvings++;
-            }
-            u = un; f = fn_; r = rn; grad = gn;
-        }
-        imageStore(inverse_grid, j, vec4(u, r));
-        atomicAdd(g_hist[hist_bin(r)], 1u);
-        if (isnan(r) || isinf(r)) {
-            atomicAdd(g_nan, 1u);
-            atomicAdd(g_nc, 1u);
-        } else {
-            if (r > pc.inv_h.w) atomicAdd(g_nc, 1u);
-            atomicMax(g_max, floatBitsToUint(r));
-            g_sum[lid] = r;
-            atomicMax(g_itmax, k);
-            atomicAdd(g_ittot, k);
-        }
-    }
+    if (all(lessThan(j, pc.inv_dims.xyz))) process(j, j);
+#endif
     barrier();
     // Tree sum of the workgroup's residuals (64 invocations).
     for (uint stride = 32u; stride > 0u; stride >>= 1) {

@@ -1,10 +1,17 @@
 #version 460
+// variants: BRICKED
 // The one-thread step after each pass of a GPU-driven loop (ChainMail, relaxation): logs the
 // pass's moved count and largest move, grows the active region (union of all regions so far,
 // grown by one element) and writes the next pass's vkCmdDispatchIndirect arguments. When nothing
 // moved, or the pass cap is reached, the next pass gets zero groups. The host reads this state
-// once per batch of passes, never per pass.
+// once per batch of passes, never per pass. BRICKED: the next pass runs over every resident
+// brick (the allocation step before this made the requested ones resident).
 #include "pass_state.glsl"
+#ifdef BRICKED
+#define PAGE_BINDING 2
+#define BRICKS_BINDING 3
+#include "bricks.glsl"
+#endif
 
 layout(local_size_x = 1) in;
 
@@ -45,6 +52,9 @@ void main() {
     }
     uvec3 ext = uvec3(s.region_max_x - s.region_min_x, s.region_max_y - s.region_min_y, s.region_max_z - s.region_min_z);
     uvec3 groups = (ext + pc.local_size.xyz - 1u) / pc.local_size.xyz;
+#ifdef BRICKED
+    groups = uvec3(bs.resident, 1u, 1u);
+#endif
     if (s.converged != 0u || s.passes_run >= s.max_passes) {
         groups = uvec3(0u);
     }

@@ -1,4 +1,6 @@
 #version 460
+// variants: BRICKED
+#define INVERSE_PAGE_BINDING 6
 // Stage 1, the paper's collision pick: one invocation casts the ray from the drag's start pixel
 // through the deformed volume (through the inverse grid) and stops at the first sample whose TF
 // opacity is above zero. CPU reference: reference::raymarch::pick.

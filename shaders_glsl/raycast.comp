@@ -1,4 +1,6 @@
 #version 460
+// variants: BRICKED
+#define INVERSE_PAGE_BINDING 5
 // Stage 5, second mode: ray casting through the inverse grid in the same frame structure, for
 // comparison with the slices. Front-to-back compositing of pre-integrated segments of length
 // `slab` from the box entry; stops at the opacity threshold. CPU reference: reference::raymarch.

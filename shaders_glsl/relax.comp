@@ -1,4 +1,5 @@
 #version 460
+// variants: BRICKED
 // Stage 3, relaxation: one pass over the active region, reading `src` and writing `dst`
 // (ping-pong like ChainMail). Pinned and fixed elements stay. Every other element moves to
 //   median rule (0): the per-axis median of the positions its neighbours imply (a neighbour
@@ -21,6 +22,13 @@ layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
 #define MATERIAL_INDEX_BINDING 3
 #define MATERIAL_TABLE_BINDING 4
 #include "tissue.glsl"
+#ifdef BRICKED
+#define PAGE_BINDING 5
+#define BRICKS_BINDING 6
+#include "bricks.glsl"
+#endif
+#include "grid_io.glsl"
+GRID_LOADER(load_src, src)
 
 layout(push_constant) uniform Push {
     ivec4 dims;   // xyz = grid dims, w = rule (0 median, 1 gibson) | 2 if constrained
@@ -46,6 +54,90 @@ float median_of(float v[6], int n) {
     return m;
 }
 
+// Relaxes element e (stored in slot `sl` when bricked); returns its move in units of h, or a
+// negative number when it stays.
+float process(ivec3 e, uint sl) {
+    float move_h = -1.0;
+    vec4 old = GRID_LOAD_IN(src, sl, e);
+    uint flags = floatBitsToUint(old.w);
+    vec4 outv = old;
+    if ((flags & HELD_BITS) == 0u) {
+        vec3 d = old.xyz;
+        vec3 nd = d;
+        float vx[6]; float vy[6]; float vz[6];
+        int n = 0;
+        precise vec3 sum = vec3(0.0);
+        vec3 band_co = vec3(1.0 - pc.band.x, 1.0 + pc.band.x, pc.band.x);
+        int rule = pc.dims.w & 1;
+        bool constrained = (pc.dims.w & 2) != 0;
+        vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
+        vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
+        vec3 ce = constrained ? coeff_at(e) : vec3(0.0);
+        for (int k = 0; k < 6; k++) {
+            int axis = k >> 1;
+            int dir = ((k & 1) == 0) ? -1 : 1;
+            ivec3 q = e + dir * AXIS_STEP[axis];
+            if (any(lessThan(q, ivec3(0))) || any(greaterThanEqual(q, pc.dims.xyz))) continue;
+            vec3 dn = load_src(q).xyz;
+            vx[n] = dn.x; vy[n] = dn.y; vz[n] = dn.z;
+            n++;
+            if (constrained) {
+                vec3 link = link_coefficients(ce, coeff_at(q));
+                for (int c = 0; c < 3; c++) {
+                    vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
+                    precise float l = dn[c] + b.x;
+                    precise float u = dn[c] + b.y;
+                    lo[c] = max(lo[c], l);
+                    hi[c] = min(hi[c], u);
+                }
+            }
+            if (rule == 1) {
+                for (int c = 0; c < 3; c++) {
+                    vec2 b = allowed_offset(band_co, axis, dir, c, pc.h[axis]);
+                    precise float off = d[c] - dn[c];
+                    precise float fix = min(max(off, b.x), b.y) - off;
+                    sum[c] += fix;
+                }
+            }
+        }
+        if (n > 0) {
+            if (rule == 1) {
+                precise vec3 mean = sum / float(n);
+                precise vec3 r = d + mean;
+                nd = r;
+            } else {
+                nd = vec3(median_of(vx, n), median_of(vy, n), median_of(vz, n));
+            }
+            if (constrained) {
+                for (int c = 0; c < 3; c++) {
+                    if (lo[c] <= hi[c]) nd[c] = min(max(nd[c], lo[c]), hi[c]);
+                    else nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];
+                }
+            }
+        }
+        precise vec3 delta = abs(nd - d);
+        precise vec3 tol = pc.h.w * pc.h.xyz;
+        if (any(greaterThan(delta, tol))) {
+            precise vec3 rel = delta / pc.h.xyz;
+            move_h = max(rel.x, max(rel.y, rel.z));
+            outv = vec4(nd, old.w);
+        }
+    }
+    GRID_STORE_IN(dst, sl, e, outv);
+#ifdef BRICKED
+    if (move_h >= 0.0) request_across_faces(e, brick_dims(pc.dims.xyz));
+#endif
+    return move_h;
+}
+
+void count(ivec3 e, float move_h) {
+    uvec3 eu = uvec3(e);
+    atomicAdd(g_moved, 1u);
+    atomicMax(g_max_move, MOVE_BITS(move_h));
+    atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
+    atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
+}
+
 void main() {
     if (gl_LocalInvocationIndex == 0) {
         g_moved = 0; g_max_move = 0;
@@ -53,90 +145,36 @@ void main() {
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
     barrier();
-
+#ifdef BRICKED
+    ivec3 bdims = brick_dims(pc.dims.xyz);
+    uint b = data[bs.off_resident + gl_WorkGroupID.x];
+    ivec3 base = brick_coord(b, bdims) * BRICK;
+    uint sl = imageLoad(page_table, base / BRICK).r;
+    // Only the active region is processed, as when dense (outside it both images agree, so
+    // nothing is copied): a brick outside it has nothing to do.
+    ivec3 rmin = ivec3(s.region_min_x, s.region_min_y, s.region_min_z);
+    ivec3 rmax = ivec3(s.region_max_x, s.region_max_y, s.region_max_z);
+    bool brick_active = all(lessThan(base, rmax)) && all(greaterThan(base + BRICK, rmin));
+    ivec3 ls = ivec3(gl_WorkGroupSize);
+    for (int z = 0; z < BRICK; z += ls.z)
+        for (int y = 0; y < BRICK; y += ls.y)
+            for (int x = 0; x < BRICK; x += ls.x) {
+                ivec3 e = base + ivec3(x, y, z) + ivec3(gl_LocalInvocationID);
+                if (!brick_active || any(greaterThanEqual(e, pc.dims.xyz))) continue;
+                if (any(lessThan(e, rmin)) || any(greaterThanEqual(e, rmax))) continue;
+                float m = process(e, sl);
+                if (m >= 0.0) count(e, m);
+            }
+#else
     uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
     uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);
     uvec3 eu = rmin + gl_GlobalInvocationID;
-    bool inside = all(lessThan(eu, rmax));
-    bool moved = false;
-    float move_h = 0.0;
-    if (inside) {
+    if (all(lessThan(eu, rmax))) {
         ivec3 e = ivec3(eu);
-        vec4 old = imageLoad(src, e);
-        uint flags = floatBitsToUint(old.w);
-        vec4 outv = old;
-        if ((flags & HELD_BITS) == 0u) {
-            vec3 d = old.xyz;
-            vec3 nd = d;
-            float vx[6]; float vy[6]; float vz[6];
-            int n = 0;
-            precise vec3 sum = vec3(0.0);
-            vec3 band_co = vec3(1.0 - pc.band.x, 1.0 + pc.band.x, pc.band.x);
-            int rule = pc.dims.w & 1;
-            bool constrained = (pc.dims.w & 2) != 0;
-            vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
-            vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
-            vec3 ce = constrained ? coeff_at(e) : vec3(0.0);
-            for (int k = 0; k < 6; k++) {
-                int axis = k >> 1;
-                int dir = ((k & 1) == 0) ? -1 : 1;
-                ivec3 q = e + dir * AXIS_STEP[axis];
-                if (any(lessThan(q, ivec3(0))) || any(greaterThanEqual(q, pc.dims.xyz))) continue;
-                vec3 dn = imageLoad(src, q).xyz;
-                vx[n] = dn.x; vy[n] = dn.y; vz[n] = dn.z;
-                n++;
-                if (constrained) {
-                    vec3 link = link_coefficients(ce, coeff_at(q));
-                    for (int c = 0; c < 3; c++) {
-                        vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
-                        precise float l = dn[c] + b.x;
-                        precise float u = dn[c] + b.y;
-                        lo[c] = max(lo[c], l);
-                        hi[c] = min(hi[c], u);
-                    }
-                }
-                if (rule == 1) {
-                    for (int c = 0; c < 3; c++) {
-                        vec2 b = allowed_offset(band_co, axis, dir, c, pc.h[axis]);
-                        precise float off = d[c] - dn[c];
-                        precise float fix = min(max(off, b.x), b.y) - off;
-                        sum[c] += fix;
-                    }
-                }
-            }
-            if (n > 0) {
-                if (rule == 1) {
-                    precise vec3 mean = sum / float(n);
-                    precise vec3 r = d + mean;
-                    nd = r;
-                } else {
-                    nd = vec3(median_of(vx, n), median_of(vy, n), median_of(vz, n));
-                }
-                if (constrained) {
-                    for (int c = 0; c < 3; c++) {
-                        if (lo[c] <= hi[c]) nd[c] = min(max(nd[c], lo[c]), hi[c]);
-                        else nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];
-                    }
-                }
-            }
-            precise vec3 delta = abs(nd - d);
-            precise vec3 tol = pc.h.w * pc.h.xyz;
-            if (any(greaterThan(delta, tol))) {
-                moved = true;
-                precise vec3 rel = delta / pc.h.xyz;
-                move_h = max(rel.x, max(rel.y, rel.z));
-                outv = vec4(nd, old.w);
-            }
-        }
-        imageStore(dst, e, outv);
+        float m = process(e, 0u);
+        if (m >= 0.0) count(e, m);
     }
-
-    if (moved) {
-        atomicAdd(g_moved, 1u);
-        atomicMax(g_max_move, MOVE_BITS(move_h));
-        atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
-        atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
-    }
+#endif
     barrier();
     if (gl_LocalInvocationIndex == 0 && g_moved > 0u) {
         atomicAdd(s.moved, g_moved);

@@ -14,31 +14,49 @@ layout(set = 0, binding = 0, std140) uniform Params {
     ivec4 viewport;  // x = width, y = height, z = TF table size
     vec4 pick;       // xy = pixel, z = step
     vec4 shading;    // x = ambient, y = diffuse, z = specular, w = shininess
+    ivec4 inverse_dims;  // xyz = inverse grid elements (bricked: the atlas is not the grid)
 } P;
 
 layout(set = 0, binding = 1) uniform sampler3D volume_tex;
 layout(set = 0, binding = 2) uniform sampler3D inverse_tex;
 layout(set = 0, binding = 3) uniform sampler2D preint_tex;
 
+// Bricked inverse grid (the includer defines BRICKED and INVERSE_PAGE_BINDING): `inverse_tex`
+// is the pool's atlas, found through the page table; a brick that is not resident has u = 0.
+#ifdef BRICKED
+#define PAGE_BINDING INVERSE_PAGE_BINDING
+#define PAGE_QUALIFIER readonly
+#include "bricks_page.glsl"
+vec3 inverse_texel(ivec3 j) {
+    uint s = slot_of(j);
+    return s == NOT_RESIDENT ? vec3(0.0) : texelFetch(inverse_tex, texel_in(s, j), 0).xyz;
+}
+#else
+vec3 inverse_texel(ivec3 j) { return texelFetch(inverse_tex, j, 0).xyz; }
+#endif
+
 // Trilinear lookup of the inverse grid at normalised coordinates c, with texel centres at the
-// cell centres and clamping at the edges: by the sampler, or by hand from eight texels.
+// cell centres and clamping at the edges: by the sampler, or by hand from eight texels (always,
+// when bricked).
 vec3 inverse_at(vec3 c) {
+#ifndef BRICKED
     if (P.flags.z == 0) return texture(inverse_tex, c).xyz;
-    ivec3 n = textureSize(inverse_tex, 0);
+#endif
+    ivec3 n = P.inverse_dims.xyz;
     vec3 q = c * vec3(n) - 0.5;
     vec3 b = floor(q);
     vec3 f = q - b;
     ivec3 i0 = clamp(ivec3(b), ivec3(0), n - 1);
     ivec3 i1 = clamp(ivec3(b) + 1, ivec3(0), n - 1);
     // Beyond the first or last centre the clamped texels coincide, as with clamp-to-edge.
-    vec3 v000 = texelFetch(inverse_tex, ivec3(i0.x, i0.y, i0.z), 0).xyz;
-    vec3 v100 = texelFetch(inverse_tex, ivec3(i1.x, i0.y, i0.z), 0).xyz;
-    vec3 v010 = texelFetch(inverse_tex, ivec3(i0.x, i1.y, i0.z), 0).xyz;
-    vec3 v110 = texelFetch(inverse_tex, ivec3(i1.x, i1.y, i0.z), 0).xyz;
-    vec3 v001 = texelFetch(inverse_tex, ivec3(i0.x, i0.y, i1.z), 0).xyz;
-    vec3 v101 = texelFetch(inverse_tex, ivec3(i1.x, i0.y, i1.z), 0).xyz;
-    vec3 v011 = texelFetch(inverse_tex, ivec3(i0.x, i1.y, i1.z), 0).xyz;
-    vec3 v111 = texelFetch(inverse_tex, ivec3(i1.x, i1.y, i1.z), 0).xyz;
+    vec3 v000 = inverse_texel(ivec3(i0.x, i0.y, i0.z));
+    vec3 v100 = inverse_texel(ivec3(i1.x, i0.y, i0.z));
+    vec3 v010 = inverse_texel(ivec3(i0.x, i1.y, i0.z));
+    vec3 v110 = inverse_texel(ivec3(i1.x, i1.y, i0.z));
+    vec3 v001 = inverse_texel(ivec3(i0.x, i0.y, i1.z));
+    vec3 v101 = inverse_texel(ivec3(i1.x, i0.y, i1.z));
+    vec3 v011 = inverse_texel(ivec3(i0.x, i1.y, i1.z));
+    vec3 v111 = inverse_texel(ivec3(i1.x, i1.y, i1.z));
     vec3 c00 = mix(v000, v100, f.x), c10 = mix(v010, v110, f.x);
     vec3 c01 = mix(v001, v101, f.x), c11 = mix(v011, v111, f.x);
     return mix(mix(c00, c10, f.y), mix(c01, c11, f.y), f.z);

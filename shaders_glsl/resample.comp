@@ -1,4 +1,6 @@
 #version 460
+// variants: BRICKED
+#define INVERSE_PAGE_BINDING 5
 // Interchange: the deformed volume resampled on the volume's own grid, for export. Each voxel
 // centre y takes the original volume at y + u(y) (trilinear in both). CPU reference:
 // reference::raymarch::Scene::intensity.

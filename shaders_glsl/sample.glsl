@@ -1,7 +1,11 @@
 // Trilinear lookups in a grid image whose texel centres are the cell centres, clamped at the
 // edges. Positions are split into an integer base and a small fraction (texel-index units),
 // so precision does not depend on the grid's size. CPU twin: src/reference/sample.rs.
-// Needs `grid_image` (an rgba32f image3D) and `grid_dims` (ivec3) defined by the includer.
+// Needs `grid_dims` (ivec3) and either `grid_image` (an rgba32f image3D) or GRID_FETCH(e)
+// (a bricked forward grid) defined by the includer.
+#ifndef GRID_FETCH
+#define GRID_FETCH(e) imageLoad(grid_image, e)
+#endif
 
 struct Taps { int i0; int i1; float f; bool inner; };
 
@@ -30,14 +34,14 @@ vec3 trilinear_grad(ivec3 base, vec3 frac, vec3 inv_h, out mat3 grad) {
     Taps tx = axis_taps(base.x, frac.x, grid_dims.x);
     Taps ty = axis_taps(base.y, frac.y, grid_dims.y);
     Taps tz = axis_taps(base.z, frac.z, grid_dims.z);
-    vec3 v000 = imageLoad(grid_image, ivec3(tx.i0, ty.i0, tz.i0)).xyz;
-    vec3 v100 = imageLoad(grid_image, ivec3(tx.i1, ty.i0, tz.i0)).xyz;
-    vec3 v010 = imageLoad(grid_image, ivec3(tx.i0, ty.i1, tz.i0)).xyz;
-    vec3 v110 = imageLoad(grid_image, ivec3(tx.i1, ty.i1, tz.i0)).xyz;
-    vec3 v001 = imageLoad(grid_image, ivec3(tx.i0, ty.i0, tz.i1)).xyz;
-    vec3 v101 = imageLoad(grid_image, ivec3(tx.i1, ty.i0, tz.i1)).xyz;
-    vec3 v011 = imageLoad(grid_image, ivec3(tx.i0, ty.i1, tz.i1)).xyz;
-    vec3 v111 = imageLoad(grid_image, ivec3(tx.i1, ty.i1, tz.i1)).xyz;
+    vec3 v000 = GRID_FETCH(ivec3(tx.i0, ty.i0, tz.i0)).xyz;
+    vec3 v100 = GRID_FETCH(ivec3(tx.i1, ty.i0, tz.i0)).xyz;
+    vec3 v010 = GRID_FETCH(ivec3(tx.i0, ty.i1, tz.i0)).xyz;
+    vec3 v110 = GRID_FETCH(ivec3(tx.i1, ty.i1, tz.i0)).xyz;
+    vec3 v001 = GRID_FETCH(ivec3(tx.i0, ty.i0, tz.i1)).xyz;
+    vec3 v101 = GRID_FETCH(ivec3(tx.i1, ty.i0, tz.i1)).xyz;
+    vec3 v011 = GRID_FETCH(ivec3(tx.i0, ty.i1, tz.i1)).xyz;
+    vec3 v111 = GRID_FETCH(ivec3(tx.i1, ty.i1, tz.i1)).xyz;
     vec3 d;
     for (int c = 0; c < 3; c++) {
         float c00 = lerp_p(v000[c], v100[c], tx.f);

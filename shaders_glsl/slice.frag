@@ -1,4 +1,6 @@
 #version 460
+// variants: BRICKED
+#define INVERSE_PAGE_BINDING 4
 // Stage 5, slice-based pre-integrated volume rendering through the inverse grid. Each fragment
 // looks up the deformed scalar on its slice (front) and where its viewing ray meets the next slice
 // (back), and takes the slab's colour and opacity from the pre-integration table. Slices are

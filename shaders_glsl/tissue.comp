@@ -1,8 +1,10 @@
 #version 460
+// variants: BRICKED
 // Tissue coefficients: box-filters the volume down to the grid's resolution and classifies the
 // mean through the deformation transfer function (first matching material wins; no match takes
 // the last material). Output: the per-element material index (r8ui). It also initialises
-// both forward-grid images at rest, with the FIXED flag on elements of a fixed material.
+// both forward-grid images at rest, with the FIXED flag on elements of a fixed material (dense
+// grids; BRICKED, bricks are initialised when they become resident, by brick_init.comp).
 // The CPU reference is reference::tissue::box_filter + grid::TissueCoefficients::classify.
 
 #include "common.glsl"
@@ -56,7 +58,9 @@ void main() {
     if (!matched) atomicAdd(stats.unmatched, 1u);
     MaterialEntry mat = materials[m];
     imageStore(material_out, g, uvec4(uint(m)));
+#ifndef BRICKED
     vec4 rest = vec4(0.0, 0.0, 0.0, uintBitsToFloat(mat.anchored != 0.0 ? FIXED_BIT : 0u));
     imageStore(forward_a, g, rest);
     imageStore(forward_b, g, rest);
+#endif
 }

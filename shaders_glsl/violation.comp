@@ -1,8 +1,12 @@
 #version 460
+// variants: BRICKED
 // Link-constraint check: the largest violation of any link's box, in units of the link's rest
-// spacing, the number of links violated by more than `tol`, and the number of non-finite texels.
-// Each link is checked once, from its lower element (+x, +y, +z neighbours). Also counts the
-// elements where the forward map x + d(x) folds (Jacobian determinant <= 0, central differences).
+// spacing, the number of links violated by more than `tol`, the number of non-finite texels,
+// the elements where the forward map x + d(x) folds (Jacobian determinant <= 0, central
+// differences), and the largest displacement component (model units; it dilates the inverse
+// grid's residency). Each link is checked once, from its lower element (+x, +y, +z neighbours).
+// BRICKED: one workgroup per resident brick; a link to a lower neighbour in a brick that is not
+// resident (hence not checked there) is checked from this side.
 #include "common.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -16,7 +20,16 @@ layout(set = 0, binding = 2, std430) buffer Result {
     uint violated_links;
     uint non_finite;
     uint folded;
+    uint max_displacement_bits;  // float bits of the largest |d| component, model units
+    uint _p0, _p1, _p2;
 } r;
+#ifdef BRICKED
+#define PAGE_BINDING 4
+#define BRICKS_BINDING 5
+#include "bricks.glsl"
+#endif
+#include "grid_io.glsl"
+GRID_LOADER(load, grid)
 
 layout(push_constant) uniform Push {
     ivec4 dims;   // xyz = grid dims
@@ -27,6 +40,7 @@ shared uint g_max;
 shared uint g_count;
 shared uint g_nan;
 shared uint g_folded;
+shared uint g_disp;
 
 float jacobian_det(ivec3 e) {
     vec3 cols[3];
@@ -39,7 +53,7 @@ float jacobian_det(ivec3 e) {
             if (e[a] == 0) { hi[a] = 1; }
             else if (e[a] == n - 1) { lo[a] = n - 2; }
             else { lo[a] = e[a] - 1; hi[a] = e[a] + 1; span = 2.0 * pc.h[a]; }
-            precise vec3 diff = imageLoad(grid, hi).xyz - imageLoad(grid, lo).xyz;
+            precise vec3 diff = load(hi).xyz - load(lo).xyz;
             precise vec3 c = diff / span;
             col = c;
         }
@@ -51,41 +65,65 @@ float jacobian_det(ivec3 e) {
     return det;
 }
 
-void main() {
-    if (gl_LocalInvocationIndex == 0) { g_max = 0u; g_count = 0u; g_nan = 0u; g_folded = 0u; }
-    barrier();
-    ivec3 e = ivec3(gl_GlobalInvocationID);
-    if (all(lessThan(e, pc.dims.xyz))) {
-        vec4 te = imageLoad(grid, e);
-        if (any(isnan(te.xyz)) || any(isinf(te.xyz))) {
-            atomicAdd(g_nan, 1u);
-        } else {
-            if (!(jacobian_det(e) > 0.0)) atomicAdd(g_folded, 1u);
-            vec3 ce = coeff_at(e);
-            for (int axis = 0; axis < 3; axis++) {
-                ivec3 n = e + AXIS_STEP[axis];
-                if (n[axis] >= pc.dims[axis]) continue;
-                vec4 tn = imageLoad(grid, n);
-                vec3 link = link_coefficients(ce, coeff_at(n));
-                float worst = 0.0;
-                for (int c = 0; c < 3; c++) {
-                    vec2 b = allowed_offset(link, axis, 1, c, pc.h[axis]);
-                    precise float off = te[c] - tn[c];
-                    worst = max(worst, max(b.x - off, off - b.y));
-                }
-                precise float v = worst / pc.h[axis];
-                if (!(isnan(v) || isinf(v))) {
-                    atomicMax(g_max, floatBitsToUint(max(v, 0.0)));
-                    if (v > pc.h.w) atomicAdd(g_count, 1u);
-                }
-            }
-        }
+// The link from lower element `lo_e` to its +axis neighbour.
+void check_link(ivec3 lo_e, vec4 tl, vec4 tu, int axis) {
+    vec3 link = link_coefficients(coeff_at(lo_e), coeff_at(lo_e + AXIS_STEP[axis]));
+    float worst = 0.0;
+    for (int c = 0; c < 3; c++) {
+        vec2 b = allowed_offset(link, axis, 1, c, pc.h[axis]);
+        precise float off = tl[c] - tu[c];
+        worst = max(worst, max(b.x - off, off - b.y));
     }
+    precise float v = worst / pc.h[axis];
+    if (!(isnan(v) || isinf(v))) {
+        atomicMax(g_max, floatBitsToUint(max(v, 0.0)));
+        if (v > pc.h.w) atomicAdd(g_count, 1u);
+    }
+}
+
+void process(ivec3 e, vec4 te) {
+    if (any(isnan(te.xyz)) || any(isinf(te.xyz))) {
+        atomicAdd(g_nan, 1u);
+        return;
+    }
+    atomicMax(g_disp, floatBitsToUint(max(max(abs(te.x), abs(te.y)), abs(te.z))));
+    if (!(jacobian_det(e) > 0.0)) atomicAdd(g_folded, 1u);
+    for (int axis = 0; axis < 3; axis++) {
+        ivec3 n = e + AXIS_STEP[axis];
+        if (n[axis] < pc.dims[axis]) check_link(e, te, load(n), axis);
+#ifdef BRICKED
+        ivec3 m = e - AXIS_STEP[axis];
+        if (m[axis] >= 0 && slot_of(m) == NOT_RESIDENT) check_link(m, vec4(0.0), te, axis);
+#endif
+    }
+}
+
+void main() {
+    if (gl_LocalInvocationIndex == 0) { g_max = 0u; g_count = 0u; g_nan = 0u; g_folded = 0u; g_disp = 0u; }
+    barrier();
+#ifdef BRICKED
+    ivec3 bdims = brick_dims(pc.dims.xyz);
+    uint b = data[bs.off_resident + gl_WorkGroupID.x];
+    ivec3 base = brick_coord(b, bdims) * BRICK;
+    uint sl = imageLoad(page_table, base / BRICK).r;
+    ivec3 ls = ivec3(gl_WorkGroupSize);
+    for (int z = 0; z < BRICK; z += ls.z)
+        for (int y = 0; y < BRICK; y += ls.y)
+            for (int x = 0; x < BRICK; x += ls.x) {
+                ivec3 e = base + ivec3(x, y, z) + ivec3(gl_LocalInvocationID);
+                if (any(greaterThanEqual(e, pc.dims.xyz))) continue;
+                process(e, GRID_LOAD_IN(grid, sl, e));
+            }
+#else
+    ivec3 e = ivec3(gl_GlobalInvocationID);
+    if (all(lessThan(e, pc.dims.xyz))) process(e, imageLoad(grid, e));
+#endif
     barrier();
     if (gl_LocalInvocationIndex == 0) {
         if (g_max > 0u) atomicMax(r.max_violation_bits, g_max);
         if (g_count > 0u) atomicAdd(r.violated_links, g_count);
         if (g_nan > 0u) atomicAdd(r.non_finite, g_nan);
         if (g_folded > 0u) atomicAdd(r.folded, g_folded);
+        if (g_disp > 0u) atomicMax(r.max_displacement_bits, g_disp);
     }
 }

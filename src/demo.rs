@@ -7,10 +7,10 @@ use std::time::Duration;
 use glam::Vec2;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::engine::{Engine, FrameKind, FrameReport};
+use crate::engine::{Engine, FrameKind, FrameReport, MemoryReport};
 use crate::error::{Error, Result};
 use crate::render::png::RgbaImage;
-use crate::scene::{GridSpec, Interaction, PipelineSpec, RenderSpec, Scene, TransferFunctionSpec, VolumeSpec};
+use crate::scene::{GridSpec, Interaction, PipelineSpec, RenderSpec, Scene, Storage, TransferFunctionSpec, VolumeSpec};
 use crate::stages::render::RenderMode;
 use crate::vk::Context;
 
@@ -28,6 +28,9 @@ pub struct DemoOptions {
     pub verify: bool,
     /// Show progress on stderr.
     pub progress: bool,
+    /// Grid storage and pool budget (MiB); None: the scene defaults (auto, 512 MiB).
+    pub storage: Option<Storage>,
+    pub memory_budget: Option<f64>,
 }
 
 impl Default for DemoOptions {
@@ -43,6 +46,8 @@ impl Default for DemoOptions {
             out: PathBuf::from("out/demo"),
             verify: false,
             progress: true,
+            storage: None,
+            memory_budget: None,
         }
     }
 }
@@ -60,6 +65,8 @@ pub struct DemoReport {
     pub preintegration_ms: f64,
     pub written: Vec<PathBuf>,
     pub engine: Engine,
+    /// Both grids' memory after the last frame.
+    pub memory: MemoryReport,
 }
 
 pub fn scene_for(o: &DemoOptions) -> Scene {
@@ -91,7 +98,12 @@ pub fn scene_for(o: &DemoOptions) -> Scene {
         .collect();
     Scene {
         volume,
-        grid: GridSpec { dims: [o.grid; 3], inverse_dims: None },
+        grid: {
+            let mut g = GridSpec::new([o.grid; 3]);
+            g.storage = o.storage.unwrap_or(g.storage);
+            g.memory_budget = o.memory_budget.unwrap_or(g.memory_budget);
+            g
+        },
         materials: vec![],
         interactions: drags,
         pipeline: PipelineSpec { relax_idle_max_passes: 200, ..PipelineSpec::default() },
@@ -162,7 +174,8 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
         img.write_png(&p)?;
         written.push(p);
     }
-    Ok(DemoReport { frames, before, after, render_ms, preintegration_ms, written, engine })
+    let memory = engine.memory()?;
+    Ok(DemoReport { frames, before, after, render_ms, preintegration_ms, written, engine, memory })
 }
 
 /// The per-stage table: GPU milliseconds (timestamps) and the work done, then accuracy.
@@ -213,6 +226,11 @@ pub fn table(r: &DemoReport) -> String {
         r.render_ms[0],
         r.render_ms[1],
         r.preintegration_ms
+    );
+    s += &format!(
+        "\nmemory:\n  {}\n  {}\n",
+        r.memory.forward.describe("forward grid"),
+        r.memory.inverse.describe("inverse grid")
     );
     if let Some(last) = f.last() {
         let (v, i) = (&last.violation, &last.inverse);

@@ -39,6 +39,9 @@ pub enum FrameStatus {
     StuckWithViolations,
     /// The pass cap was reached while elements still moved.
     PassCap,
+    /// Bricked: the pool ran out of slots, so the deformation could not reach where it had to,
+    /// and the grab was undone: the grid keeps the state from before it.
+    PoolFull,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -113,8 +116,106 @@ pub struct FrameReport {
     pub violation: ViolationReport,
     pub inverse: InverseStats,
     pub invert_gpu_ms: f64,
+    /// Bricked: allocations the full pool refused during this frame (0 when dense). With
+    /// refusals but no violated link the result stands; otherwise the grab was undone.
+    pub bricks_refused: u32,
+    /// The grab was undone for want of pool slots (status `pool_full`).
+    pub rolled_back: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub verification: Option<Verification>,
+}
+
+/// One grid's memory: what is resident now and at peak against the dense grid of the same
+/// dims. Dense grids are always fully resident.
+#[derive(Clone, Debug, Serialize)]
+pub struct GridMemory {
+    pub storage: &'static str,
+    /// Brick side (0 when dense).
+    pub brick: u32,
+    pub bricks_total: u32,
+    pub bricks_capacity: u32,
+    pub bricks_resident: u32,
+    pub bricks_peak: u32,
+    pub bricks_released: u32,
+    pub bricks_refused: u32,
+    /// Bytes of the resident elements' layers (all of them when dense).
+    pub resident_bytes: u64,
+    pub peak_bytes: u64,
+    /// Bytes the dense grid of the same dims takes.
+    pub dense_bytes: u64,
+    /// Bytes allocated on the device (the pool at capacity, page table, bookkeeping).
+    pub reserved_bytes: u64,
+}
+
+impl GridMemory {
+    fn of(stats: Option<crate::grid::bricks::BrickStats>, dense_bytes: u64, bricks_total: u32) -> Self {
+        match stats {
+            None => Self {
+                storage: "dense",
+                brick: 0,
+                bricks_total: 0,
+                bricks_capacity: 0,
+                bricks_resident: 0,
+                bricks_peak: 0,
+                bricks_released: 0,
+                bricks_refused: 0,
+                resident_bytes: dense_bytes,
+                peak_bytes: dense_bytes,
+                dense_bytes,
+                reserved_bytes: dense_bytes,
+            },
+            Some(s) => Self {
+                storage: "bricked",
+                brick: s.brick,
+                bricks_total,
+                bricks_capacity: s.capacity,
+                bricks_resident: s.resident,
+                bricks_peak: s.peak,
+                bricks_released: s.released,
+                bricks_refused: s.refused,
+                resident_bytes: s.resident_bytes,
+                peak_bytes: s.peak_bytes,
+                dense_bytes: s.dense_bytes,
+                reserved_bytes: s.reserved_bytes,
+            },
+        }
+    }
+
+    /// Resident bytes as a fraction of dense.
+    pub fn resident_fraction(&self) -> f64 {
+        self.resident_bytes as f64 / self.dense_bytes.max(1) as f64
+    }
+
+    /// One line for the console.
+    pub fn describe(&self, name: &str) -> String {
+        let mib = |b: u64| b as f64 / 1048576.0;
+        if self.storage == "dense" {
+            return format!("{name}: dense, {:.2} MiB", mib(self.dense_bytes));
+        }
+        format!(
+            "{name}: bricked {b}^3, {r} of {t} bricks resident (peak {p}, capacity {c}, released {rel}, refused {ref_}); \
+             {rb:.2} MiB resident ({pct:.2}% of dense {db:.2} MiB), peak {pb:.2} MiB, {res:.2} MiB reserved",
+            b = self.brick,
+            r = self.bricks_resident,
+            t = self.bricks_total,
+            p = self.bricks_peak,
+            c = self.bricks_capacity,
+            rel = self.bricks_released,
+            ref_ = self.bricks_refused,
+            rb = mib(self.resident_bytes),
+            pct = 100.0 * self.resident_fraction(),
+            db = mib(self.dense_bytes),
+            pb = mib(self.peak_bytes),
+            res = mib(self.reserved_bytes),
+        )
+    }
+}
+
+/// Memory of both grids.
+#[derive(Clone, Debug, Serialize)]
+pub struct MemoryReport {
+    pub forward: GridMemory,
+    pub inverse: GridMemory,
 }
 
 pub struct Engine {
@@ -169,9 +270,10 @@ impl Engine {
         let geometry = scene.geometry(model_box)?;
         let inverse_geometry = scene.inverse_geometry(model_box)?;
         let volume_image = VolumeImage::upload(&ctx, &volume)?;
-        let forward = ForwardGrid::new(&ctx, geometry)?;
+        let mut forward = make_forward(&ctx, &scene, geometry)?;
         let (_, materials) = scene.transfer_functions()?;
         let tissue = tissue::compute(&ctx, &volume_image, volume.dims, &forward, &materials)?;
+        forward.attach_tissue(&ctx, &tissue.index, &tissue.table)?;
         let cpu = if verify {
             let means = reference::tissue::box_filter(&volume.data, volume.dims, geometry.dims);
             let coeff = TissueCoefficients::classify(&means, &materials);
@@ -204,10 +306,13 @@ impl Engine {
         let dummy = Volume::new(UVec3::ONE, glam::DVec3::ONE, vec![0.0], "synthetic")?;
         let volume_image = VolumeImage::upload(&ctx, &dummy)?;
         let tissue = TissueImage::upload(&ctx, &geometry, &coeff)?;
-        let forward = ForwardGrid::new(&ctx, geometry)?;
-        let mut rest = DisplacementField::at_rest(geometry);
-        rest.set_fixed(&coeff.fixed);
-        forward.upload(&ctx, &rest)?;
+        let mut forward = make_forward(&ctx, &scene, geometry)?;
+        forward.attach_tissue(&ctx, &tissue.index, &tissue.table)?;
+        if !forward.is_bricked() {
+            let mut rest = DisplacementField::at_rest(geometry);
+            rest.set_fixed(&coeff.fixed);
+            forward.upload(&ctx, &rest)?;
+        }
         let cpu = verify.then(|| CpuMirror::new(geometry, inverse_geometry, coeff));
         Self::assemble(ctx, scene, forward, inverse_geometry, UVec3::ONE, volume_image, tissue, cpu)
     }
@@ -241,13 +346,20 @@ impl Engine {
         let geometry = forward.geometry;
         let (tf, materials) = scene.transfer_functions()?;
         let p = &scene.pipeline;
-        let inverse = InverseGrid::new(&ctx, inverse_geometry)?;
-        let renderer = Renderer::new(&ctx, &tf)?;
+        let mut inverse = if forward.is_bricked() {
+            let brick = forward.pool.as_ref().map(|p| p.layout.brick).unwrap_or(8);
+            let (_, cap) = scene.grid.capacities(brick);
+            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap)?
+        } else {
+            InverseGrid::new(&ctx, inverse_geometry)?
+        };
+        let renderer = Renderer::new(&ctx, &tf, &inverse)?;
         let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;
         let grab = GrabStage::new(&ctx, &forward)?;
         let chainmail = ChainMailStage::new(&ctx, &forward, &tissue, p.max_passes)?;
         let relax = RelaxStage::new(&ctx, &forward, &tissue, p.relax_steps.max(p.relax_idle_max_passes))?;
         let check = ConstraintCheck::new(&ctx, &forward, &tissue)?;
+        inverse.attach(&ctx, &forward, check.result())?;
         let invert = InvertStage::new(&ctx, &forward, &inverse)?;
         Ok(Self {
             ctx,
@@ -375,12 +487,30 @@ impl Engine {
         if !g.mv.is_finite() {
             return Err(Error::input(&format!("{key}.move"), format!("must be finite, got {}", g.mv)));
         }
+        let pins_before = self.pins.clone();
         let entries = self.pins.entries_for(&self.geometry, &g);
+        let refused_before = self.forward.refused(&self.ctx)?;
+        if self.forward.is_bricked() {
+            // The pins' bricks, and those across the faces they touch, must be resident.
+            let mut pins = Region::EMPTY;
+            for &(e, _) in &self.pins.pinned {
+                pins.include(e);
+            }
+            let grown = pins.grown(self.geometry.dims);
+            self.forward.make_resident(&self.ctx, grown.min, grown.max)?;
+            let refused = self.forward.refused(&self.ctx)? - refused_before;
+            if refused > 0 {
+                // Not even the grabbed elements fit: nothing was grabbed.
+                self.pins = pins_before;
+                return self.pool_full_frame(g, refused, 0.0, PassReport::default(), 0, 0.0);
+            }
+        }
+        let first_pass = self.chainmail.next_pass();
         let (forward, grab, timer) = (&self.forward, &self.grab, &self.timer);
         self.ctx.submit("stage 1: grab", |rec| {
             rec.reset_queries(timer, 0, 2);
             rec.write_timestamp(timer, 0);
-            grab.record(rec, forward, &entries, g.mv)?;
+            grab.record(rec, forward, &entries, g.mv, first_pass)?;
             rec.write_timestamp(timer, 1);
             Ok(())
         })?;
@@ -394,6 +524,17 @@ impl Engine {
         let initial = initial.grown(self.geometry.dims);
         let p = self.scene.pipeline.clone();
         let cm = self.chainmail.run(&self.ctx, &mut self.forward, initial, &p.chainmail(), p.batch)?;
+        let cm_violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        let refused = self.forward.refused(&self.ctx)? - refused_before;
+        if refused > 0 && (cm_violation.violated_links > 0 || !cm.report.converged) {
+            // The full pool cut the deformation short: undo it, keep the earlier state.
+            self.forward.restore(&self.ctx, first_pass)?;
+            self.pins = pins_before;
+            if let Some(m) = &mut self.cpu {
+                m.pass_counter = self.chainmail.next_pass();
+            }
+            return self.pool_full_frame(g, refused, grab_ms, cm.report, cm.batches, cm.gpu_ms);
+        }
         self.deformed = self.deformed.union(&region_of(&cm.report));
         let mut cpu_cm = None;
         if let Some(m) = &mut self.cpu {
@@ -402,9 +543,32 @@ impl Engine {
             let r = reference::parallel_chainmail(&mut m.field, &m.coeff.coeff, &p.chainmail(), &mut m.pass_counter);
             cpu_cm = Some((r.passes, t0.elapsed().as_secs_f64() * 1e3));
         }
-        let cm_violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
         let mut report =
             self.finish_frame(FrameKind::Grab, p.relax_steps, cm.report, cm_violation, cm.batches, cm.gpu_ms, cpu_cm)?;
+        report.at = g.at.to_array();
+        report.mv = g.mv.to_array();
+        report.manipulation_gpu_ms = grab_ms;
+        report.bricks_refused += refused;
+        Ok(report)
+    }
+
+    /// The frame of a grab the full pool refused: the grid holds the state from before it; the
+    /// check and the inversion run on that state (no relaxation).
+    fn pool_full_frame(
+        &mut self,
+        g: Grab,
+        refused: u32,
+        grab_ms: f64,
+        chainmail: PassReport,
+        batches: u32,
+        chainmail_gpu_ms: f64,
+    ) -> Result<FrameReport> {
+        let violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        let mut report =
+            self.finish_frame(FrameKind::Grab, 0, chainmail, violation, batches, chainmail_gpu_ms, None)?;
+        report.status = FrameStatus::PoolFull;
+        report.rolled_back = true;
+        report.bricks_refused = refused;
         report.at = g.at.to_array();
         report.mv = g.mv.to_array();
         report.manipulation_gpu_ms = grab_ms;
@@ -438,13 +602,20 @@ impl Engine {
     ) -> Result<FrameReport> {
         let p = self.scene.pipeline.clone();
         let relax_initial = self.deformed.grown(self.geometry.dims);
+        let refused_before = self.forward.refused(&self.ctx)?;
         let relax = if relax_passes > 0 && !relax_initial.is_empty() {
             self.relax.run(&self.ctx, &mut self.forward, relax_initial, &p.relax(), relax_passes, p.batch)?
         } else {
             Default::default()
         };
         self.deformed = self.deformed.union(&region_of(&relax.report));
+        if relax_passes > 0 {
+            // Bricks whose elements and neighbours all came back to rest give their slots back.
+            self.forward.release_at_rest(&self.ctx, self.scene.grid.release_epsilon)?;
+        }
+        let bricks_refused = self.forward.refused(&self.ctx)? - refused_before;
         let violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        self.inverse.update_residency(&self.ctx, &self.forward, self.check.result())?;
         let inv = self.invert.run(&self.ctx, &self.forward, &self.inverse, &p.invert())?;
         let status = if !chainmail.converged {
             FrameStatus::PassCap
@@ -516,6 +687,8 @@ impl Engine {
             violation,
             inverse: inv.stats,
             invert_gpu_ms: inv.gpu_ms,
+            bricks_refused,
+            rolled_back: false,
             verification,
         };
         self.frames += 1;
@@ -547,6 +720,16 @@ impl Engine {
     pub fn pinned(&self) -> Vec<UVec3> {
         self.pins.elements()
     }
+
+    /// Both grids' memory now (one small read-back each when bricked).
+    pub fn memory(&mut self) -> Result<MemoryReport> {
+        let total =
+            |p: &Option<crate::grid::bricks::BrickPool>| p.as_ref().map(|p| p.layout.brick_count()).unwrap_or(0);
+        let (ft, it) = (total(&self.forward.pool), total(&self.inverse.pool));
+        let forward = GridMemory::of(self.forward.brick_stats(&self.ctx)?, self.forward.dense_bytes(), ft);
+        let inverse = GridMemory::of(self.inverse.brick_stats(&self.ctx)?, self.inverse.dense_bytes(), it);
+        Ok(MemoryReport { forward, inverse })
+    }
 }
 
 impl CpuMirror {
@@ -574,4 +757,15 @@ pub fn max_diff_h_with(a: &DisplacementField, b: &DisplacementField, h: f32) -> 
         .map(|(x, y)| (0..3).map(|c| (x[c] as f64 - y[c] as f64).abs()).fold(0.0, f64::max))
         .fold(0.0, f64::max)
         / h as f64
+}
+
+/// The forward grid the scene asks for: dense, or bricked with the budget's capacity.
+fn make_forward(ctx: &Context, scene: &Scene, geometry: GridGeometry) -> Result<ForwardGrid> {
+    if scene.grid.bricked() {
+        let brick = scene.grid.brick_for(ctx.info());
+        let (cap, _) = scene.grid.capacities(brick);
+        ForwardGrid::new_bricked(ctx, geometry, brick, cap)
+    } else {
+        ForwardGrid::new(ctx, geometry)
+    }
 }

@@ -3,6 +3,7 @@
 //! The pipeline's stages live in [`stages`]; their CPU references in [`reference`]; the grid's
 //! geometry and storage in [`grid`]; the Vulkan layer, which holds all `unsafe`, in [`vk`].
 
+pub mod bench;
 pub mod demo;
 pub mod engine;
 pub mod error;

@@ -5,8 +5,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use vkdeform::engine::{Engine, FrameKind, FrameReport, FrameStatus};
-use vkdeform::scene::Scene;
+use vkdeform::engine::{Engine, FrameKind, FrameReport, FrameStatus, MemoryReport};
+use vkdeform::scene::{Scene, Storage};
 use vkdeform::stages::render::RenderMode;
 use vkdeform::vk::{self, Context, ContextOptions};
 
@@ -19,6 +19,12 @@ struct Cli {
     /// Enable the Khronos validation layer with synchronization validation (also VKDEFORM_VALIDATION=1).
     #[arg(long, global = true)]
     validation: bool,
+    /// MiB for the bricked grids' pools (overrides the scenes' grid.memory_budget).
+    #[arg(long, global = true)]
+    memory_budget: Option<f64>,
+    /// Grid storage: dense, bricked or auto (overrides the scenes' grid.storage).
+    #[arg(long, global = true)]
+    storage: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -53,11 +59,37 @@ enum Command {
         #[arg(long)]
         verify: bool,
     },
+    /// Measure what bricking buys: the same local grab on the head phantom at several grid
+    /// sizes, bricked and dense; per-frame GPU ms, memory resident against dense, ratios.
+    Bench {
+        /// Grid sizes (elements per axis), comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "64,256,512")]
+        sizes: Vec<u32>,
+        /// Run dense grids too, up to this size.
+        #[arg(long, default_value_t = 256)]
+        dense_up_to: u32,
+        /// Grabs per run (the table shows the median frame).
+        #[arg(long, default_value_t = 4)]
+        frames: u32,
+        /// The grab's move in units of h (the same reach in elements at every size).
+        #[arg(long, default_value_t = 2.0)]
+        move_h: f32,
+        /// Brick side, 8 or 16 (default: per device).
+        #[arg(long)]
+        brick: Option<u32>,
+        /// Also write the runs as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// List devices, the features and limits vkdeform relies on, and what is missing.
     Info {
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
+        /// Also build this scene's grids on the first device and report their memory (bytes
+        /// reserved, resident against dense, bricks).
+        #[arg(long)]
+        scene: Option<PathBuf>,
     },
     /// Run a scene's interactions: manipulation and ChainMail, frame by frame.
     Run {
@@ -89,7 +121,50 @@ fn options(cli: &Cli) -> ContextOptions {
     }
 }
 
-fn info(cli: &Cli, json: bool) -> anyhow::Result<()> {
+/// The CLI's storage overrides applied to a scene's grid.
+fn apply_overrides(cli: &Cli, scene: &mut Scene) -> anyhow::Result<()> {
+    if let Some(s) = &cli.storage {
+        scene.grid.storage = parse_storage(s)?;
+    }
+    if let Some(b) = cli.memory_budget {
+        scene.grid.memory_budget = b;
+    }
+    Ok(())
+}
+
+fn parse_storage(s: &str) -> anyhow::Result<Storage> {
+    Ok(match s {
+        "dense" => Storage::Dense,
+        "bricked" => Storage::Bricked,
+        "auto" => Storage::Auto,
+        _ => return Err(vkdeform::Error::input("--storage", format!("`{s}` is not dense, bricked or auto")).into()),
+    })
+}
+
+fn print_memory(m: &MemoryReport) {
+    println!("  memory:");
+    println!("    {}", m.forward.describe("forward grid"));
+    println!("    {}", m.inverse.describe("inverse grid"));
+}
+
+fn info(cli: &Cli, json: bool, scene: Option<&PathBuf>) -> anyhow::Result<()> {
+    if let Some(path) = scene {
+        let mut s = Scene::load(path)?;
+        apply_overrides(cli, &mut s)?;
+        s.validate()?;
+        let ctx = Context::new(&options(cli))?;
+        let mut engine = Engine::new(ctx.clone(), s, false)?;
+        let m = engine.memory()?;
+        if json {
+            println!("{}", serde_json::to_string_pretty(&m)?);
+        } else {
+            println!("device: {} ({})", ctx.info().name, ctx.info().driver_info);
+            println!("scene {}", path.display());
+            print_memory(&m);
+        }
+        drop(engine);
+        return validation_verdict(&ctx);
+    }
     let devices = vk::list_devices(options(cli).validation)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&devices)?);
@@ -145,6 +220,10 @@ fn print_frame(f: &FrameReport) {
         FrameStatus::PassCap => {
             format!("NOT converged: pass cap reached, {} elements still moving", f.chainmail.last_moved)
         }
+        FrameStatus::PoolFull => format!(
+            "POOL FULL: {} brick allocations refused, the deformation could not spread; the grab was undone and the state before it kept",
+            f.bricks_refused
+        ),
     };
     match f.kind {
         FrameKind::Grab => println!(
@@ -163,6 +242,12 @@ fn print_frame(f: &FrameReport) {
                 println!("  frame {}: drag {:?} -> {:?}: no collision (the ray met no tissue); nothing moved", f.index, p.from, p.to);
             }
         }
+    }
+    if f.bricks_refused > 0 && !f.rolled_back {
+        println!(
+            "    pool full: {} brick allocations refused; every link still holds, so the result stands",
+            f.bricks_refused
+        );
     }
     let r = &f.relax;
     println!(
@@ -215,7 +300,8 @@ fn run(
     // Every scene is parsed and checked before anything runs or is written.
     let mut scenes = Vec::new();
     for p in paths {
-        let scene = Scene::load(p)?;
+        let mut scene = Scene::load(p)?;
+        apply_overrides(cli, &mut scene)?;
         scene.validate()?;
         scenes.push(scene);
     }
@@ -242,6 +328,8 @@ fn run(
         for f in &frames {
             print_frame(f);
         }
+        let memory = engine.memory()?;
+        print_memory(&memory);
         if let Some(png) = png {
             let target = if paths.len() > 1 {
                 let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -256,7 +344,8 @@ fn run(
             println!("  rendered {}x{} in {ms:.2} ms GPU: wrote {}", img.width, img.height, target.display());
         }
         if json {
-            println!("{}", serde_json::to_string_pretty(&frames)?);
+            let doc = serde_json::json!({ "frames": &frames, "memory": &memory });
+            println!("{}", serde_json::to_string_pretty(&doc)?);
         }
         results.push((path, engine, frames));
     }
@@ -313,6 +402,8 @@ fn demo(
         out: out.clone(),
         verify,
         progress: true,
+        storage: cli.storage.as_deref().map(parse_storage).transpose()?,
+        memory_budget: cli.memory_budget,
     };
     let report = vkdeform::demo::run(ctx.clone(), &o)?;
     for f in &report.frames {
@@ -324,6 +415,40 @@ fn demo(
         println!("wrote {}", p.display());
     }
     drop(report);
+    validation_verdict(&ctx)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn bench(
+    cli: &Cli,
+    sizes: &[u32],
+    dense_up_to: u32,
+    frames: u32,
+    move_h: f32,
+    brick: Option<u32>,
+    json: Option<&PathBuf>,
+) -> anyhow::Result<()> {
+    let b = vkdeform::bench::BricksBench {
+        sizes: sizes.to_vec(),
+        dense_up_to,
+        frames,
+        move_h,
+        brick,
+        memory_budget: cli.memory_budget,
+        ..Default::default()
+    };
+    b.validate()?;
+    let ctx = Context::new(&options(cli))?;
+    let runs = b.run(&ctx, |s| eprintln!("bench: {s}"))?;
+    let device = format!("{} ({})", ctx.info().name, ctx.info().driver_info);
+    print!("{}", vkdeform::bench::table(&runs, &device));
+    if let Some(p) = json {
+        let doc = serde_json::json!({ "device": device, "runs": runs });
+        let tmp = p.with_extension("json.partial");
+        std::fs::write(&tmp, serde_json::to_string_pretty(&doc)?)?;
+        std::fs::rename(&tmp, p)?;
+        println!("wrote {}", p.display());
+    }
     validation_verdict(&ctx)
 }
 
@@ -345,7 +470,10 @@ fn main() -> ExitCode {
         Command::Demo { volume, out, grid, phantom_size, size, no_illumination, mode, verify } => {
             demo(&cli, volume.as_ref(), out, *grid, *phantom_size, *size, !*no_illumination, mode, *verify)
         }
-        Command::Info { json } => info(&cli, *json),
+        Command::Info { json, scene } => info(&cli, *json, scene.as_ref()),
+        Command::Bench { sizes, dense_up_to, frames, move_h, brick, json } => {
+            bench(&cli, sizes, *dense_up_to, *frames, *move_h, *brick, json.as_ref())
+        }
         Command::Run { scenes, export, verify, json, png } => {
             run(&cli, scenes, export.as_ref(), *verify, *json, png.as_ref())
         }

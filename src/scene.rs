@@ -71,6 +71,81 @@ pub struct GridSpec {
     /// Resolution of the inverse grid (default: the forward grid's).
     #[serde(default)]
     pub inverse_dims: Option<[u32; 3]>,
+    /// `dense`, `bricked` (only bricks the deformation reaches have memory) or `auto`.
+    #[serde(default)]
+    pub storage: Storage,
+    /// Brick side, 8 or 16 (default: 16 on discrete GPUs, 8 elsewhere).
+    #[serde(default)]
+    pub brick: Option<u32>,
+    /// MiB for the bricked pools (forward three quarters, inverse one quarter).
+    #[serde(default = "default_memory_budget")]
+    pub memory_budget: f64,
+    /// Bricked: after relaxation, a brick whose elements and face neighbours all lie within
+    /// this many h of rest (and are unpinned) is released, its slot back to the pool.
+    #[serde(default = "default_release_epsilon")]
+    pub release_epsilon: f32,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Storage {
+    Dense,
+    Bricked,
+    /// Bricked for grids of more than 128³ elements or whose dense grids exceed the budget.
+    #[default]
+    Auto,
+}
+
+fn default_memory_budget() -> f64 {
+    512.0
+}
+
+fn default_release_epsilon() -> f32 {
+    1e-6
+}
+
+impl GridSpec {
+    pub fn new(dims: [u32; 3]) -> Self {
+        Self {
+            dims,
+            inverse_dims: None,
+            storage: Storage::Auto,
+            brick: None,
+            memory_budget: default_memory_budget(),
+            release_epsilon: default_release_epsilon(),
+        }
+    }
+
+    /// Bytes of the dense grids (forward A, B and start; inverse), 16 per texel each.
+    pub fn dense_bytes(&self) -> u64 {
+        let f: u64 = self.dims.iter().map(|&d| d as u64).product();
+        let i: u64 = self.inverse_dims.unwrap_or(self.dims).iter().map(|&d| d as u64).product();
+        (3 * f + i) * 16
+    }
+
+    /// Whether the grids are bricked.
+    pub fn bricked(&self) -> bool {
+        match self.storage {
+            Storage::Dense => false,
+            Storage::Bricked => true,
+            Storage::Auto => {
+                let f: u64 = self.dims.iter().map(|&d| d as u64).product();
+                f > 128 * 128 * 128 || self.dense_bytes() as f64 > self.memory_budget * 1048576.0
+            }
+        }
+    }
+
+    /// Brick side for a device.
+    pub fn brick_for(&self, info: &DeviceInfo) -> u32 {
+        self.brick.unwrap_or(if info.device_type == "DISCRETE_GPU" { 16 } else { 8 })
+    }
+
+    /// (forward, inverse) pool capacities in bricks from the budget.
+    pub fn capacities(&self, brick: u32) -> (u32, u32) {
+        let budget = self.memory_budget * 1048576.0;
+        let slot = 16.0 * (brick as f64).powi(3);
+        ((budget * 0.75 / (3.0 * slot)) as u32, (budget * 0.25 / slot) as u32)
+    }
 }
 
 /// One frame's interaction.
@@ -410,6 +485,36 @@ impl Scene {
                 format!("must lie in (0, 2] (1 = undamped), got {}", p.invert_damping),
             ));
         }
+        if !self.grid.memory_budget.is_finite() || self.grid.memory_budget <= 0.0 {
+            return Err(Error::input(
+                "grid.memory_budget",
+                format!("must be a positive number of MiB, got {}", self.grid.memory_budget),
+            ));
+        }
+        let r = self.grid.release_epsilon;
+        if !r.is_finite() || !(0.0..=0.1).contains(&r) {
+            return Err(Error::input("grid.release_epsilon", format!("must lie in [0, 0.1] (units of h), got {r}")));
+        }
+        if let Some(b) = self.grid.brick {
+            if b != 8 && b != 16 {
+                return Err(Error::input("grid.brick", format!("must be 8 or 16, got {b}")));
+            }
+        }
+        if self.grid.bricked() {
+            for b in [self.grid.brick.unwrap_or(8), self.grid.brick.unwrap_or(16)] {
+                let (f, i) = self.grid.capacities(b);
+                if f < 1 || i < 1 {
+                    let need = 16.0 * (b as f64).powi(3) * 4.0 / 1048576.0;
+                    return Err(Error::input(
+                        "grid.memory_budget",
+                        format!(
+                            "{} MiB is below one brick per pool ({need:.3} MiB for {b}³ bricks); raise it or use storage = \"dense\"",
+                            self.grid.memory_budget
+                        ),
+                    ));
+                }
+            }
+        }
         if let Some(d) = self.grid.inverse_dims {
             if d.contains(&0) {
                 return Err(Error::input(
@@ -546,11 +651,11 @@ impl Scene {
             }
         }
         let bytes = g.as_u64vec3().element_product() * 16;
-        if info.max_memory_allocation_size > 0 && bytes > info.max_memory_allocation_size {
+        if !self.grid.bricked() && info.max_memory_allocation_size > 0 && bytes > info.max_memory_allocation_size {
             return Err(Error::input(
                 "grid.dims",
                 format!(
-                    "{g} needs {} MiB per RGBA32F grid image, over the device's maxMemoryAllocationSize of {} MiB; use a coarser grid",
+                    "{g} needs {} MiB per RGBA32F grid image, over the device's maxMemoryAllocationSize of {} MiB; use a coarser grid or storage = \"bricked\"",
                     bytes >> 20,
                     info.max_memory_allocation_size >> 20
                 ),

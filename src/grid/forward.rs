@@ -1,11 +1,20 @@
-//! The forward deformation grid on the GPU: two RGBA32F 3D storage images for ping-pong.
+//! The forward deformation grid on the GPU: two RGBA32F 3D storage images for ping-pong, and the
+//! deformation-start image. Dense: the images are the grid. Bricked: they are the atlases of a
+//! brick pool (`grid::bricks`), and only resident bricks have memory.
 //!
-//! Between submissions both images rest in `Access::ComputeWrite` (layout GENERAL), and they
-//! agree texel for texel; a ChainMail deformation keeps that true (see stages::chainmail).
+//! Between submissions the images rest in `Access::ComputeWrite` (layout GENERAL), and the two
+//! ping-pong images agree texel for texel; a deformation keeps that true (stages::passes). The
+//! pool's page table and bookkeeping rest in `ComputeReadWrite`.
 
-use crate::error::Result;
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{Error, Result};
+use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, FRESH_ARGS, POOL_REST, RESIDENT_ARGS};
 use crate::grid::{DisplacementField, GridGeometry};
-use crate::vk::{vk, Access, Context, Image};
+use crate::shaders;
+use crate::vk::{
+    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Recorder,
+};
 
 pub const FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
 
@@ -16,6 +25,32 @@ pub struct ForwardGrid {
     /// first time it moves in that deformation (ChainMail's conflict rule measures from it).
     start: Image,
     current: usize,
+    /// Bricked storage: the page table, the bookkeeping and the brick initialiser.
+    pub pool: Option<BrickPool>,
+    init: Option<(ComputePipeline, DescriptorSet)>,
+    /// Bricked: undoing a deformation (`brick_restore.comp`) and releasing bricks at rest
+    /// (`brick_release.comp`).
+    upkeep: Option<Upkeep>,
+}
+
+struct Upkeep {
+    restore: ComputePipeline,
+    restore_set: DescriptorSet,
+    release: ComputePipeline,
+    release_set: DescriptorSet,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ReleasePush {
+    grid_dims: [i32; 4],
+    tol: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct GridPush {
+    grid_dims: [i32; 4],
 }
 
 impl ForwardGrid {
@@ -35,7 +70,263 @@ impl ForwardGrid {
             }
             Ok(())
         })?;
-        Ok(Self { geometry, images, start, current: 0 })
+        Ok(Self { geometry, images, start, current: 0, pool: None, init: None, upkeep: None })
+    }
+
+    /// A bricked grid with room for `capacity` resident bricks of `brick`³ elements; nothing is
+    /// resident yet. `attach_tissue` must follow before any pass runs.
+    pub fn new_bricked(ctx: &Context, geometry: GridGeometry, brick: u32, capacity: u32) -> Result<Self> {
+        let layout = BrickLayout::new(geometry.dims, brick, capacity, ctx.info().max_image_dimension_3d)?;
+        let e = layout.atlas_extent();
+        let images = [
+            Image::storage_3d(ctx, "forward pool A", e, FORMAT)?,
+            Image::storage_3d(ctx, "forward pool B", e, FORMAT)?,
+        ];
+        let start = Image::storage_3d(ctx, "forward pool deformation start", e, FORMAT)?;
+        ctx.submit("clear forward pool", |rec| {
+            for img in images.iter().chain([&start]) {
+                rec.image_barrier(img, &[Access::Nothing], &[Access::TransferWrite]);
+                rec.clear_image(img, [0.0; 4]);
+                rec.image_barrier(img, &[Access::TransferWrite], &[Access::ComputeWrite]);
+            }
+            Ok(())
+        })?;
+        let pool = BrickPool::new(ctx, "forward", layout, 3)?;
+        let spec = pool.layout.spec([1, 1, 1]);
+        let img = BindingKind::StorageImage;
+        let restore = ComputePipeline::new(
+            ctx,
+            "forward brick restore",
+            shaders::BRICK_RESTORE_COMP,
+            &[img, BindingKind::StorageBuffer, img, img, img],
+            std::mem::size_of::<GridPush>() as u32,
+            &spec,
+        )?;
+        let restore_set = DescriptorSet::new(
+            ctx,
+            &restore,
+            "forward brick restore set",
+            &[
+                Bound::StorageImage(&pool.page),
+                Bound::StorageBuffer(&pool.bricks),
+                Bound::StorageImage(&images[0]),
+                Bound::StorageImage(&images[1]),
+                Bound::StorageImage(&start),
+            ],
+        )?;
+        let release = ComputePipeline::new(
+            ctx,
+            "forward brick release",
+            shaders::BRICK_RELEASE_COMP,
+            &[img, BindingKind::StorageBuffer, img],
+            std::mem::size_of::<ReleasePush>() as u32,
+            &spec,
+        )?;
+        // Between submissions both ping-pong atlases agree: release reads A.
+        let release_set = DescriptorSet::new(
+            ctx,
+            &release,
+            "forward brick release set",
+            &[Bound::StorageImage(&pool.page), Bound::StorageBuffer(&pool.bricks), Bound::StorageImage(&images[0])],
+        )?;
+        let upkeep = Upkeep { restore, restore_set, release, release_set };
+        Ok(Self { geometry, images, start, current: 0, pool: Some(pool), init: None, upkeep: Some(upkeep) })
+    }
+
+    pub fn is_bricked(&self) -> bool {
+        self.pool.is_some()
+    }
+
+    /// Creates the initialiser of fresh bricks, which reads the material index for fixed flags.
+    pub fn attach_tissue(&mut self, ctx: &Context, index: &Image, table: &Buffer) -> Result<()> {
+        let Some(pool) = &self.pool else { return Ok(()) };
+        let pipeline = ComputePipeline::new(
+            ctx,
+            "forward brick init",
+            shaders::BRICK_INIT_COMP,
+            &[
+                BindingKind::StorageImage,
+                BindingKind::StorageBuffer,
+                BindingKind::StorageImage,
+                BindingKind::StorageImage,
+                BindingKind::StorageImage,
+                BindingKind::StorageBuffer,
+                BindingKind::StorageImage,
+            ],
+            std::mem::size_of::<GridPush>() as u32,
+            &pool.layout.spec([1, 1, 1]),
+        )?;
+        let set = DescriptorSet::new(
+            ctx,
+            &pipeline,
+            "forward brick init set",
+            &[
+                Bound::StorageImage(&pool.page),
+                Bound::StorageBuffer(&pool.bricks),
+                Bound::StorageImage(&self.images[0]),
+                Bound::StorageImage(&self.images[1]),
+                Bound::StorageImage(index),
+                Bound::StorageBuffer(table),
+                Bound::StorageImage(&self.start),
+            ],
+        )?;
+        self.init = Some((pipeline, set));
+        Ok(())
+    }
+
+    /// Bricked: records the allocation step and the initialisation of the bricks it made
+    /// resident (both ping-pong atlases, rest texels with the fixed flags). No-op when dense.
+    pub fn record_grow(&self, rec: &mut Recorder<'_>) -> Result<()> {
+        let Some(pool) = &self.pool else { return Ok(()) };
+        let (pipeline, set) = self.init.as_ref().ok_or_else(|| Error::Check("bricked grid without tissue".into()))?;
+        pool.record_alloc(rec);
+        rec.barrier(&[
+            Barrier::Image {
+                image: &self.images[0],
+                from: &[Access::ComputeRead, Access::ComputeWrite],
+                to: &[Access::ComputeWrite],
+            },
+            Barrier::Image {
+                image: &self.images[1],
+                from: &[Access::ComputeRead, Access::ComputeWrite],
+                to: &[Access::ComputeWrite],
+            },
+        ]);
+        rec.bind_compute(pipeline, set);
+        let d = self.geometry.dims;
+        rec.push(pipeline, &GridPush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, 0] });
+        rec.dispatch_indirect(&pool.bricks, FRESH_ARGS);
+        pool.record_settle(rec);
+        rec.barrier(&[
+            Barrier::Image { image: &self.images[0], from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+            Barrier::Image { image: &self.images[1], from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+            Barrier::Image { image: &self.start, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+        ]);
+        Ok(())
+    }
+
+    /// Bricked: makes the bricks covering the element box [min, max) resident (a grab's pins and
+    /// their neighbours), in one submission.
+    pub fn make_resident(&self, ctx: &Context, min: glam::UVec3, max: glam::UVec3) -> Result<()> {
+        let Some(pool) = &self.pool else { return Ok(()) };
+        let l = &pool.layout;
+        let (b0, b1) = (min / l.brick, (max.max(min + 1) - 1) / l.brick);
+        let mut bricks = Vec::new();
+        for z in b0.z..=b1.z {
+            for y in b0.y..=b1.y {
+                for x in b0.x..=b1.x {
+                    bricks.push(x + l.brick_dims[0] * (y + l.brick_dims[1] * z));
+                }
+            }
+        }
+        self.make_resident_bricks(ctx, &bricks)
+    }
+
+    /// Bricked: makes the given bricks (indices, each once, at most 16384) resident.
+    fn make_resident_bricks(&self, ctx: &Context, bricks: &[u32]) -> Result<()> {
+        let Some(pool) = &self.pool else { return Ok(()) };
+        ctx.submit("make bricks resident", |rec| {
+            pool.record_host_requests(rec, bricks)?;
+            // record_grow without the second allocation: run the initialiser.
+            let (pipeline, set) =
+                self.init.as_ref().ok_or_else(|| Error::Check("bricked grid without tissue".into()))?;
+            rec.bind_compute(pipeline, set);
+            let d = self.geometry.dims;
+            rec.push(pipeline, &GridPush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, 0] });
+            rec.dispatch_indirect(&pool.bricks, FRESH_ARGS);
+            pool.record_settle(rec);
+            rec.barrier(&[
+                Barrier::Image { image: &self.images[0], from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+                Barrier::Image { image: &self.images[1], from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+                Barrier::Image { image: &self.start, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+            ]);
+            Ok(())
+        })
+    }
+
+    /// Bricked: undoes the deformation whose first pass is `first_pass` (and the grab before it)
+    /// in every resident brick, both ping-pong atlases (see `brick_restore.comp`).
+    pub fn restore(&self, ctx: &Context, first_pass: u32) -> Result<()> {
+        let (Some(pool), Some(u)) = (&self.pool, &self.upkeep) else { return Ok(()) };
+        let d = self.geometry.dims;
+        ctx.submit("restore the state before the deformation", |rec| {
+            rec.barrier(&[
+                Barrier::Image {
+                    image: &self.images[0],
+                    from: &[Access::ComputeWrite],
+                    to: &[Access::ComputeReadWrite],
+                },
+                Barrier::Image {
+                    image: &self.images[1],
+                    from: &[Access::ComputeWrite],
+                    to: &[Access::ComputeReadWrite],
+                },
+                Barrier::Image { image: &self.start, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
+            ]);
+            rec.bind_compute(&u.restore, &u.restore_set);
+            rec.push(&u.restore, &GridPush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, first_pass as i32] });
+            rec.dispatch_indirect(&pool.bricks, RESIDENT_ARGS);
+            pool.record_settle(rec);
+            rec.barrier(&[
+                Barrier::Image {
+                    image: &self.images[0],
+                    from: &[Access::ComputeReadWrite],
+                    to: &[Access::ComputeWrite],
+                },
+                Barrier::Image {
+                    image: &self.images[1],
+                    from: &[Access::ComputeReadWrite],
+                    to: &[Access::ComputeWrite],
+                },
+                Barrier::Image { image: &self.start, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
+            ]);
+            Ok(())
+        })
+    }
+
+    /// Bricked: releases every resident brick whose elements, and those just across its faces,
+    /// are unpinned and within `tol_h` * h of rest; their slots return to the free stack.
+    pub fn release_at_rest(&self, ctx: &Context, tol_h: f32) -> Result<()> {
+        let (Some(pool), Some(u)) = (&self.pool, &self.upkeep) else { return Ok(()) };
+        let d = self.geometry.dims;
+        let h = self.geometry.spacing() * tol_h;
+        let push =
+            |mode| ReleasePush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, mode], tol: [h.x, h.y, h.z, 0.0] };
+        ctx.submit("release bricks at rest", |rec| {
+            rec.barrier(&[
+                Barrier::Image { image: &self.images[0], from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
+                Barrier::Image {
+                    image: &pool.page,
+                    from: &[Access::ComputeReadWrite],
+                    to: &[Access::ComputeReadWrite],
+                },
+                Barrier::Buffer { buffer: &pool.bricks, from: &POOL_REST, to: &POOL_REST },
+            ]);
+            rec.bind_compute(&u.release, &u.release_set);
+            rec.push(&u.release, &push(0));
+            rec.dispatch_indirect(&pool.bricks, RESIDENT_ARGS);
+            pool.record_settle(rec);
+            rec.push(&u.release, &push(1));
+            rec.dispatch([1, 1, 1]);
+            pool.record_settle(rec);
+            rec.image_barrier(&self.images[0], &[Access::ComputeRead], &[Access::ComputeWrite]);
+            Ok(())
+        })
+    }
+
+    /// Bricked: allocations the pool has refused so far (0 when dense).
+    pub fn refused(&mut self, ctx: &Context) -> Result<u32> {
+        match &mut self.pool {
+            None => Ok(0),
+            Some(p) => Ok(p.state(ctx)?.refused),
+        }
+    }
+
+    pub fn brick_stats(&mut self, ctx: &Context) -> Result<Option<BrickStats>> {
+        match &mut self.pool {
+            None => Ok(None),
+            Some(p) => p.stats(ctx).map(Some),
+        }
     }
 
     /// The image holding the latest state.
@@ -71,21 +362,118 @@ impl ForwardGrid {
         self.current = index;
     }
 
-    /// Replaces both images' contents (e.g. a saved state).
+    /// Replaces both images' contents (e.g. a saved state). Bricked: every brick holding a
+    /// displaced or pinned element is made resident first (the pool must have room), then the
+    /// atlases are written whole.
     pub fn upload(&self, ctx: &Context, field: &DisplacementField) -> Result<()> {
+        let Some(pool) = &self.pool else {
+            for img in &self.images {
+                ctx.upload_image(img, &field.texels, Access::ComputeWrite)?;
+            }
+            return Ok(());
+        };
+        let l = &pool.layout;
+        let mut needed = vec![false; l.brick_count() as usize];
+        for (i, t) in field.texels.iter().enumerate() {
+            let pinned = field.flags(i) & crate::grid::field::PINNED_BIT != 0;
+            if pinned || t[0] != 0.0 || t[1] != 0.0 || t[2] != 0.0 {
+                needed[l.brick_of(self.geometry.coord(i)) as usize] = true;
+            }
+        }
+        let bricks: Vec<u32> = (0..l.brick_count()).filter(|&b| needed[b as usize]).collect();
+        for chunk in bricks.chunks(16384) {
+            self.make_resident_bricks(ctx, chunk)?;
+        }
+        let resident = pool.resident(ctx)?;
+        if resident.len() < bricks.len() {
+            return Err(Error::input(
+                "memory_budget",
+                format!("the field needs {} bricks but the pool holds {}", bricks.len(), l.capacity),
+            ));
+        }
+        let ext = l.atlas_extent();
+        let mut atlas = vec![[0.0f32; 4]; ext.iter().map(|&e| e as usize).product()];
+        gather(l, self.geometry, field, &resident, &mut atlas);
         for img in &self.images {
-            ctx.upload_image(img, &field.texels, Access::ComputeWrite)?;
+            ctx.upload_image(img, &atlas, Access::ComputeWrite)?;
         }
         Ok(())
     }
 
     pub fn read(&self, ctx: &Context) -> Result<DisplacementField> {
         let texels: Vec<[f32; 4]> = ctx.read_image(self.current(), Access::ComputeWrite)?;
-        Ok(DisplacementField::from_texels(self.geometry, texels))
+        let Some(pool) = &self.pool else { return Ok(DisplacementField::from_texels(self.geometry, texels)) };
+        Ok(scatter(&pool.layout, self.geometry, &texels, &pool.resident(ctx)?))
     }
 
-    /// Bytes of GPU memory the three images take.
+    /// Bytes of GPU memory the three images take (the pools' full capacity when bricked).
     pub fn bytes(&self) -> u64 {
         self.images.iter().map(|i| i.byte_size()).sum::<u64>() + self.start.byte_size()
     }
+
+    /// Bytes the dense grid of the same dims takes (three RGBA32F images).
+    pub fn dense_bytes(&self) -> u64 {
+        self.geometry.len() as u64 * 16 * 3
+    }
+}
+
+/// The inverse of `scatter`: each resident brick's elements of `field` into its atlas slot.
+fn gather(
+    l: &BrickLayout,
+    geometry: GridGeometry,
+    field: &DisplacementField,
+    resident: &[(u32, u32)],
+    atlas: &mut [[f32; 4]],
+) {
+    let ext = l.atlas_extent();
+    let g = geometry.dims;
+    for &(b, slot) in resident {
+        let base = l.brick_coord(b) * l.brick;
+        let origin = l.slot_origin(slot);
+        for z in 0..l.brick {
+            for y in 0..l.brick {
+                for x in 0..l.brick {
+                    let local = glam::UVec3::new(x, y, z);
+                    let e = base + local;
+                    if e.cmpge(g).any() {
+                        continue;
+                    }
+                    let t = origin + local;
+                    atlas[(t.x + ext[0] * (t.y + ext[1] * t.z)) as usize] = field.texels[geometry.index(e)];
+                }
+            }
+        }
+    }
+}
+
+/// A dense field from an atlas's texels: each resident (brick, slot) copied to its place, the
+/// rest at rest.
+pub(crate) fn scatter(
+    l: &BrickLayout,
+    geometry: GridGeometry,
+    atlas: &[[f32; 4]],
+    resident: &[(u32, u32)],
+) -> DisplacementField {
+    let mut field = DisplacementField::at_rest(geometry);
+    let ext = l.atlas_extent();
+    let g = geometry.dims;
+    for &(b, slot) in resident {
+        let base = l.brick_coord(b) * l.brick;
+        let origin = l.slot_origin(slot);
+        for z in 0..l.brick {
+            for y in 0..l.brick {
+                for x in 0..l.brick {
+                    let local = glam::UVec3::new(x, y, z);
+                    let e = base + local;
+                    if e.cmpge(g).any() {
+                        continue;
+                    }
+                    let t = origin + local;
+                    let ti = (t.x + ext[0] * (t.y + ext[1] * t.z)) as usize;
+                    field.texels[geometry.index(e)] = atlas[ti];
+                }
+            }
+        }
+    }
+    field
 }

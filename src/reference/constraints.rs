@@ -15,6 +15,8 @@ pub struct ViolationReport {
     pub non_finite: u32,
     /// Elements where the forward map `x + d(x)` folds: Jacobian determinant <= 0.
     pub folded: u32,
+    /// Largest displacement component, model units.
+    pub max_displacement: f32,
 }
 
 /// Jacobian determinant of `x + d(x)` at element `e`, by central differences (one-sided at the
@@ -57,6 +59,7 @@ pub fn violations(field: &DisplacementField, coeff: &[Coefficients], tol_h: f32)
             r.non_finite += 1;
             continue;
         }
+        r.max_displacement = r.max_displacement.max(de.abs().max_element());
         if !(jacobian_det(field, e) > 0.0) {
             r.folded += 1;
         }

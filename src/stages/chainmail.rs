@@ -7,7 +7,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::passes::{GpuPassReport, PassLoop};
-use super::LOCAL_SIZE;
+use super::{grid_kernel, with_pool, with_pool_kinds};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::ChainMailSettings;
@@ -31,11 +31,11 @@ pub struct ChainMailStage {
 
 impl ChainMailStage {
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
-        let pass = ComputePipeline::new(
-            ctx,
-            "chainmail pass",
-            shaders::CHAINMAIL_COMP,
-            &[
+        let pool = grid.pool.as_ref();
+        let (code, spec) = grid_kernel(pool, shaders::CHAINMAIL_COMP, shaders::CHAINMAIL_BRICKED_COMP);
+        let kinds = with_pool_kinds(
+            pool,
+            vec![
                 BindingKind::StorageImage,
                 BindingKind::StorageImage,
                 BindingKind::StorageImage,
@@ -43,41 +43,28 @@ impl ChainMailStage {
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
             ],
-            std::mem::size_of::<PassPush>() as u32,
-            &LOCAL_SIZE,
-        )?;
-        let passes = PassLoop::new(ctx, "stage 2: chainmail", log_capacity)?;
+        );
+        let pass =
+            ComputePipeline::new(ctx, "chainmail pass", code, &kinds, std::mem::size_of::<PassPush>() as u32, &spec)?;
+        let passes = PassLoop::new(ctx, "stage 2: chainmail", log_capacity, grid)?;
         let (a, b) = grid.images();
         let start = grid.start();
         let state = passes.state();
-        let sets = [
-            DescriptorSet::new(
-                ctx,
-                &pass,
-                "chainmail A->B",
-                &[
-                    Bound::StorageImage(a),
-                    Bound::StorageImage(b),
+        let set = |name: &str, src, dst| {
+            let bound = with_pool(
+                pool,
+                vec![
+                    Bound::StorageImage(src),
+                    Bound::StorageImage(dst),
                     Bound::StorageImage(&tissue.index),
                     Bound::StorageBuffer(state),
                     Bound::StorageImage(start),
                     Bound::StorageBuffer(&tissue.table),
                 ],
-            )?,
-            DescriptorSet::new(
-                ctx,
-                &pass,
-                "chainmail B->A",
-                &[
-                    Bound::StorageImage(b),
-                    Bound::StorageImage(a),
-                    Bound::StorageImage(&tissue.index),
-                    Bound::StorageBuffer(state),
-                    Bound::StorageImage(start),
-                    Bound::StorageBuffer(&tissue.table),
-                ],
-            )?,
-        ];
+            );
+            DescriptorSet::new(ctx, &pass, name, &bound)
+        };
+        let sets = [set("chainmail A->B", a, b)?, set("chainmail B->A", b, a)?];
         Ok(Self { pass, sets, passes })
     }
 

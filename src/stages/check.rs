@@ -4,7 +4,10 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_for, LOCAL_SIZE};
+use super::{grid_kernel, groups_for, with_pool, with_pool_kinds};
+use crate::grid::bricks::RESIDENT_ARGS;
+
+const RESULT_BYTES: u64 = 32;
 use crate::error::Result;
 use crate::grid::ForwardGrid;
 use crate::reference::ViolationReport;
@@ -29,47 +32,42 @@ pub struct ConstraintCheck {
 
 impl ConstraintCheck {
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage) -> Result<Self> {
-        let pipeline = ComputePipeline::new(
-            ctx,
-            "constraint check",
-            shaders::VIOLATION_COMP,
-            &[
+        let pool = grid.pool.as_ref();
+        let (code, spec) = grid_kernel(pool, shaders::VIOLATION_COMP, shaders::VIOLATION_BRICKED_COMP);
+        let kinds = with_pool_kinds(
+            pool,
+            vec![
                 BindingKind::StorageImage,
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
                 BindingKind::StorageBuffer,
             ],
-            std::mem::size_of::<Push>() as u32,
-            &LOCAL_SIZE,
-        )?;
-        let result = Buffer::storage(ctx, "constraint check result", 16)?;
-        let readback = Buffer::readback(ctx, "constraint check readback", 16)?;
+        );
+        let pipeline =
+            ComputePipeline::new(ctx, "constraint check", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
+        let result = Buffer::storage(ctx, "constraint check result", RESULT_BYTES)?;
+        let readback = Buffer::readback(ctx, "constraint check readback", RESULT_BYTES)?;
         let (a, b) = grid.images();
-        let sets = [
-            DescriptorSet::new(
-                ctx,
-                &pipeline,
-                "check A",
-                &[
-                    Bound::StorageImage(a),
+        let set = |name: &str, img| {
+            let bound = with_pool(
+                pool,
+                vec![
+                    Bound::StorageImage(img),
                     Bound::StorageImage(&tissue.index),
                     Bound::StorageBuffer(&result),
                     Bound::StorageBuffer(&tissue.table),
                 ],
-            )?,
-            DescriptorSet::new(
-                ctx,
-                &pipeline,
-                "check B",
-                &[
-                    Bound::StorageImage(b),
-                    Bound::StorageImage(&tissue.index),
-                    Bound::StorageBuffer(&result),
-                    Bound::StorageBuffer(&tissue.table),
-                ],
-            )?,
-        ];
+            );
+            DescriptorSet::new(ctx, &pipeline, name, &bound)
+        };
+        let sets = [set("check A", a)?, set("check B", b)?];
         Ok(Self { pipeline, sets, result, readback, used: false })
+    }
+
+    /// The result buffer: its word 4 holds the largest displacement component's float bits
+    /// after `run` (read on the GPU by the inverse grid's residency step).
+    pub fn result(&self) -> &Buffer {
+        &self.result
     }
 
     /// Checks the grid's current image; `tol_h` is the tolerance in units of h.
@@ -100,7 +98,10 @@ impl ConstraintCheck {
             ]);
             rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
             rec.push(&self.pipeline, &push);
-            rec.dispatch(groups_for(dims));
+            match &grid.pool {
+                None => rec.dispatch(groups_for(dims)),
+                Some(p) => rec.dispatch_indirect(&p.bricks, RESIDENT_ARGS),
+            }
             rec.barrier(&[
                 Barrier::Buffer {
                     buffer: &self.result,
@@ -110,7 +111,7 @@ impl ConstraintCheck {
                 Barrier::Image { image: img, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
                 Barrier::Image { image: &tissue.index, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
             ]);
-            rec.copy_buffer(&self.result, &self.readback, 0, 0, 16);
+            rec.copy_buffer(&self.result, &self.readback, 0, 0, RESULT_BYTES);
             rec.barrier(&[
                 Barrier::Buffer { buffer: &self.readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
                 Barrier::Buffer { buffer: &self.result, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
@@ -125,6 +126,7 @@ impl ConstraintCheck {
             violated_links: r[1],
             non_finite: r[2],
             folded: r[3],
+            max_displacement: f32::from_bits(r[4]),
         })
     }
 }

@@ -6,7 +6,9 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::{groups_for, LOCAL_SIZE};
+use crate::error::Error;
 use crate::error::Result;
+use crate::grid::bricks::RESIDENT_ARGS;
 use crate::grid::{ForwardGrid, InverseGrid};
 use crate::reference::invert::{hist_quantile, InverseStats, InvertMethod, InvertSettings, HIST_BINS};
 use crate::shaders;
@@ -29,7 +31,8 @@ struct ReducePush {
     counts: [u32; 4],
 }
 
-const STATS_WORDS: usize = 8 + HIST_BINS;
+const STATS_HEADER: usize = 12;
+const STATS_WORDS: usize = STATS_HEADER + HIST_BINS;
 
 pub struct InvertStage {
     pipeline: ComputePipeline,
@@ -41,6 +44,7 @@ pub struct InvertStage {
     readback: Buffer,
     timestamps: TimestampPool,
     groups: [u32; 3],
+    group_count: u32,
     used: bool,
 }
 
@@ -53,19 +57,25 @@ pub struct GpuInverseReport {
 
 impl InvertStage {
     pub fn new(ctx: &Context, forward: &ForwardGrid, inverse: &InverseGrid) -> Result<Self> {
-        let pipeline = ComputePipeline::new(
-            ctx,
-            "invert",
-            shaders::INVERT_COMP,
-            &[
-                BindingKind::StorageImage,
-                BindingKind::StorageImage,
-                BindingKind::StorageBuffer,
-                BindingKind::StorageBuffer,
-            ],
-            std::mem::size_of::<Push>() as u32,
-            &LOCAL_SIZE,
-        )?;
+        if forward.is_bricked() != inverse.is_bricked() {
+            return Err(Error::Check("the forward and inverse grids must both be dense or both bricked".into()));
+        }
+        let mut kinds = vec![
+            BindingKind::StorageImage,
+            BindingKind::StorageImage,
+            BindingKind::StorageBuffer,
+            BindingKind::StorageBuffer,
+        ];
+        let (code, spec) = match (&forward.pool, &inverse.pool) {
+            (Some(f), Some(i)) => {
+                kinds.extend([BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer]);
+                let mut spec = f.layout.spec(LOCAL_SIZE).to_vec();
+                spec.extend([i.layout.atlas[0], i.layout.atlas[1]]);
+                (shaders::INVERT_BRICKED_COMP, spec)
+            }
+            _ => (shaders::INVERT_COMP, LOCAL_SIZE.to_vec()),
+        };
+        let pipeline = ComputePipeline::new(ctx, "invert", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
         let reduce = ComputePipeline::new(
             ctx,
             "invert reduce",
@@ -75,35 +85,31 @@ impl InvertStage {
             &[],
         )?;
         let groups = groups_for(inverse.geometry.dims);
-        let group_count = groups.iter().map(|&g| g as u64).product::<u64>();
+        let group_count = match &inverse.pool {
+            None => groups.iter().map(|&g| g as u64).product::<u64>(),
+            Some(p) => p.layout.capacity as u64,
+        };
         let stats = Buffer::storage(ctx, "inverse stats", (STATS_WORDS * 4) as u64)?;
         let partials = Buffer::storage(ctx, "inverse partial sums", group_count * 4)?;
         let readback = Buffer::readback(ctx, "inverse stats readback", (STATS_WORDS * 4) as u64)?;
         let (a, b) = forward.images();
-        let sets = [
-            DescriptorSet::new(
-                ctx,
-                &pipeline,
-                "invert from A",
-                &[
-                    Bound::StorageImage(a),
-                    Bound::StorageImage(&inverse.image),
-                    Bound::StorageBuffer(&stats),
-                    Bound::StorageBuffer(&partials),
-                ],
-            )?,
-            DescriptorSet::new(
-                ctx,
-                &pipeline,
-                "invert from B",
-                &[
-                    Bound::StorageImage(b),
-                    Bound::StorageImage(&inverse.image),
-                    Bound::StorageBuffer(&stats),
-                    Bound::StorageBuffer(&partials),
-                ],
-            )?,
-        ];
+        let set = |name: &str, img| {
+            let mut bound = vec![
+                Bound::StorageImage(img),
+                Bound::StorageImage(&inverse.image),
+                Bound::StorageBuffer(&stats),
+                Bound::StorageBuffer(&partials),
+            ];
+            if let (Some(f), Some(i)) = (&forward.pool, &inverse.pool) {
+                bound.extend([
+                    Bound::StorageImage(&f.page),
+                    Bound::StorageImage(&i.page),
+                    Bound::StorageBuffer(&i.bricks),
+                ]);
+            }
+            DescriptorSet::new(ctx, &pipeline, name, &bound)
+        };
+        let sets = [set("invert from A", a)?, set("invert from B", b)?];
         let reduce_set = DescriptorSet::new(
             ctx,
             &reduce,
@@ -111,7 +117,19 @@ impl InvertStage {
             &[Bound::StorageBuffer(&stats), Bound::StorageBuffer(&partials)],
         )?;
         let timestamps = TimestampPool::new(ctx, "invert timestamps", 2)?;
-        Ok(Self { pipeline, reduce, sets, reduce_set, stats, partials, readback, timestamps, groups, used: false })
+        Ok(Self {
+            pipeline,
+            reduce,
+            sets,
+            reduce_set,
+            stats,
+            partials,
+            readback,
+            timestamps,
+            groups,
+            group_count: group_count as u32,
+            used: false,
+        })
     }
 
     pub fn run(
@@ -134,8 +152,7 @@ impl InvertStage {
             inv_h: [1.0 / h.x, 1.0 / h.y, 1.0 / h.z, s.tol_h],
             params: [s.damping, if s.warm_start { 1.0 } else { 0.0 }, 1.0 / h.min_element(), 0.0],
         };
-        let group_count = self.groups.iter().product::<u32>();
-        let reduce_push = ReducePush { counts: [group_count, inverse.geometry.len() as u32, 0, 0] };
+        let reduce_push = ReducePush { counts: [self.group_count, inverse.geometry.len() as u32, 0, 0] };
         let home: &[Access] = if self.used { &[Access::ComputeWrite] } else { &[Access::Nothing] };
         let fwd = forward.current();
         ctx.submit("stage 4: inversion", |rec| {
@@ -150,7 +167,12 @@ impl InvertStage {
                     from: &[Access::TransferWrite],
                     to: &[Access::ComputeReadWrite],
                 },
-                Barrier::Buffer { buffer: &self.partials, from: home, to: &[Access::ComputeWrite] },
+                Barrier::Buffer { buffer: &self.partials, from: home, to: &[Access::TransferWrite] },
+            ]);
+            // Bricked dispatches cover only the resident bricks: the other sums must read zero.
+            rec.fill_buffer(&self.partials, 0);
+            rec.barrier(&[
+                Barrier::Buffer { buffer: &self.partials, from: &[Access::TransferWrite], to: &[Access::ComputeWrite] },
                 Barrier::Image { image: fwd, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
                 Barrier::Image {
                     image: &inverse.image,
@@ -160,7 +182,10 @@ impl InvertStage {
             ]);
             rec.bind_compute(&self.pipeline, &self.sets[forward.current_index()]);
             rec.push(&self.pipeline, &push);
-            rec.dispatch(self.groups);
+            match &inverse.pool {
+                None => rec.dispatch(self.groups),
+                Some(p) => rec.dispatch_indirect(&p.bricks, RESIDENT_ARGS),
+            }
             rec.barrier(&[
                 Barrier::Buffer {
                     buffer: &self.stats,
@@ -197,7 +222,10 @@ impl InvertStage {
         let t = self.timestamps.ticks(2)?;
         let gpu_ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
         let w: Vec<u32> = self.readback.read()?;
-        let hist = w[8..8 + HIST_BINS].to_vec();
+        let mut hist = w[STATS_HEADER..STATS_HEADER + HIST_BINS].to_vec();
+        // Elements of inverse bricks that are not resident are exact (u = 0, residual 0).
+        let skipped = w[5].saturating_sub(w[8]);
+        hist[0] += skipped;
         let stats = InverseStats {
             elements: w[5],
             max_residual_h: f32::from_bits(w[0]),

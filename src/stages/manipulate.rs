@@ -99,14 +99,16 @@ pub const MAX_ENTRIES: usize = 256;
 
 impl GrabStage {
     pub fn new(ctx: &Context, grid: &ForwardGrid) -> Result<Self> {
-        let pipeline = ComputePipeline::new(
-            ctx,
-            "grab",
-            shaders::GRAB_COMP,
-            &[BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer],
-            std::mem::size_of::<Push>() as u32,
-            &[],
-        )?;
+        let pool = grid.pool.as_ref();
+        let mut kinds = vec![BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer];
+        let (code, spec) = match pool {
+            None => (shaders::GRAB_COMP, vec![]),
+            Some(p) => {
+                kinds.extend([BindingKind::StorageImage, BindingKind::StorageImage]);
+                (shaders::GRAB_BRICKED_COMP, p.layout.spec([1, 1, 1]).to_vec())
+            }
+        };
+        let pipeline = ComputePipeline::new(ctx, "grab", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
         let entries = crate::vk::Buffer::new(
             ctx,
             "grab entries",
@@ -115,17 +117,25 @@ impl GrabStage {
             crate::vk::MemoryLocation::GpuOnly,
         )?;
         let (a, b) = grid.images();
-        let sets = DescriptorSet::new(
-            ctx,
-            &pipeline,
-            "grab set",
-            &[Bound::StorageImage(a), Bound::StorageImage(b), Bound::StorageBuffer(&entries)],
-        )?;
+        let mut bound = vec![Bound::StorageImage(a), Bound::StorageImage(b), Bound::StorageBuffer(&entries)];
+        if let Some(p) = pool {
+            bound.extend([Bound::StorageImage(&p.page), Bound::StorageImage(grid.start())]);
+        }
+        let sets = DescriptorSet::new(ctx, &pipeline, "grab set", &bound)?;
         Ok(Self { pipeline, sets, entries })
     }
 
     /// Records the grab. Grid images and the entry buffer come from and return to ComputeWrite.
-    pub fn record(&self, rec: &mut Recorder<'_>, grid: &ForwardGrid, entries: &[GrabEntry], mv: Vec3) -> Result<()> {
+    /// Bricked, the grabbed elements' texels before the grab are saved in the start atlas with
+    /// the marker `first_pass` of the deformation that follows (so that it can be undone).
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        grid: &ForwardGrid,
+        entries: &[GrabEntry],
+        mv: Vec3,
+        first_pass: u32,
+    ) -> Result<()> {
         if entries.len() > MAX_ENTRIES {
             return Err(Error::Check(format!("{} grab entries exceed {MAX_ENTRIES}", entries.len())));
         }
@@ -140,13 +150,16 @@ impl GrabStage {
             Barrier::Buffer { buffer: &self.entries, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
             Barrier::Image { image: a, from: &[Access::ComputeWrite], to: &[Access::ComputeReadWrite] },
             Barrier::Image { image: b, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+            Barrier::Image { image: grid.start(), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
         ]);
         rec.bind_compute(&self.pipeline, &self.sets);
-        rec.push(&self.pipeline, &Push { mv: [mv.x, mv.y, mv.z, 0.0], count: [entries.len() as u32, 0, 0, 0] });
+        let count = [entries.len() as u32, first_pass, 0, 0];
+        rec.push(&self.pipeline, &Push { mv: [mv.x, mv.y, mv.z, 0.0], count });
         rec.dispatch([(entries.len() as u32).div_ceil(64), 1, 1]);
         rec.barrier(&[
             Barrier::Image { image: a, from: &[Access::ComputeReadWrite], to: &[Access::ComputeWrite] },
             Barrier::Image { image: b, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+            Barrier::Image { image: grid.start(), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
         ]);
         rec.end_label();
         Ok(())

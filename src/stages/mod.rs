@@ -28,3 +28,35 @@ pub fn groups_for(extent: UVec3) -> [u32; 3] {
     let l = UVec3::from_array(LOCAL_SIZE);
     ((extent + l - 1) / l).to_array()
 }
+
+use crate::grid::bricks::BrickPool;
+use crate::vk::{BindingKind, Bound};
+
+/// A grid kernel's SPIR-V and specialization constants: the dense shader with the workgroup
+/// size, or its BRICKED variant with the pool's brick size and atlas layout too.
+pub(crate) fn grid_kernel(
+    pool: Option<&BrickPool>,
+    dense: &'static [u8],
+    bricked: &'static [u8],
+) -> (&'static [u8], Vec<u32>) {
+    match pool {
+        None => (dense, LOCAL_SIZE.to_vec()),
+        Some(p) => (bricked, p.layout.spec(LOCAL_SIZE).to_vec()),
+    }
+}
+
+/// Binding kinds of a grid kernel, with the page table and bookkeeping appended when bricked.
+pub(crate) fn with_pool_kinds(pool: Option<&BrickPool>, mut kinds: Vec<BindingKind>) -> Vec<BindingKind> {
+    if pool.is_some() {
+        kinds.extend([BindingKind::StorageImage, BindingKind::StorageBuffer]);
+    }
+    kinds
+}
+
+/// Resources of a grid kernel, with the page table and bookkeeping appended when bricked.
+pub(crate) fn with_pool<'a>(pool: Option<&'a BrickPool>, mut bound: Vec<Bound<'a>>) -> Vec<Bound<'a>> {
+    if let Some(p) = pool {
+        bound.extend([Bound::StorageImage(&p.page), Bound::StorageBuffer(&p.bricks)]);
+    }
+    bound
+}

@@ -77,14 +77,30 @@ pub struct PassLoop {
 }
 
 impl PassLoop {
-    pub fn new(ctx: &Context, name: &str, log_capacity: u32) -> Result<Self> {
+    /// A loop over `grid`: its step grows the region (dense) or dispatches every resident brick
+    /// after the allocation step (bricked).
+    pub fn new(ctx: &Context, name: &str, log_capacity: u32, grid: &ForwardGrid) -> Result<Self> {
+        let bricked = grid.pool.as_ref();
+        let (code, bindings, spec): (&[u8], Vec<BindingKind>, Vec<u32>) = match bricked {
+            None => (shaders::PASS_STEP_COMP, vec![BindingKind::StorageBuffer, BindingKind::StorageBuffer], vec![]),
+            Some(p) => (
+                shaders::PASS_STEP_BRICKED_COMP,
+                vec![
+                    BindingKind::StorageBuffer,
+                    BindingKind::StorageBuffer,
+                    BindingKind::StorageImage,
+                    BindingKind::StorageBuffer,
+                ],
+                p.layout.spec([1, 1, 1]).to_vec(),
+            ),
+        };
         let step = ComputePipeline::new(
             ctx,
             &format!("{name} step"),
-            shaders::PASS_STEP_COMP,
-            &[BindingKind::StorageBuffer, BindingKind::StorageBuffer],
+            code,
+            &bindings,
             std::mem::size_of::<StepPush>() as u32,
-            &[],
+            &spec,
         )?;
         let state = Buffer::new(
             ctx,
@@ -99,12 +115,11 @@ impl PassLoop {
         let log_capacity = log_capacity.max(1);
         let log = Buffer::storage(ctx, &format!("{name} pass log"), log_capacity as u64 * 8)?;
         let readback = Buffer::readback(ctx, &format!("{name} readback"), STATE_BYTES + log_capacity as u64 * 8)?;
-        let step_set = DescriptorSet::new(
-            ctx,
-            &step,
-            &format!("{name} step set"),
-            &[Bound::StorageBuffer(&state), Bound::StorageBuffer(&log)],
-        )?;
+        let mut bound = vec![Bound::StorageBuffer(&state), Bound::StorageBuffer(&log)];
+        if let Some(p) = bricked {
+            bound.extend([Bound::StorageImage(&p.page), Bound::StorageBuffer(&p.bricks)]);
+        }
+        let step_set = DescriptorSet::new(ctx, &step, &format!("{name} step set"), &bound)?;
         let timestamps = TimestampPool::new(ctx, &format!("{name} timestamps"), 2)?;
         Ok(Self {
             name: name.to_string(),
@@ -147,7 +162,8 @@ impl PassLoop {
         mut bind_pass: impl FnMut(&mut Recorder<'_>, usize),
     ) -> Result<GpuPassReport> {
         let mut out = GpuPassReport::default();
-        if initial.is_empty() || max_passes == 0 {
+        let bricked = grid.is_bricked();
+        if (initial.is_empty() && !bricked) || max_passes == 0 {
             out.report.converged = initial.is_empty();
             return Ok(out);
         }
@@ -155,7 +171,8 @@ impl PassLoop {
         let init = PassState {
             pass: self.next_pass,
             first_pass: self.next_pass,
-            dispatch: super::groups_for(initial.extent()),
+            // Bricked: a first step (that does not count as a pass) dispatches the resident bricks.
+            dispatch: if bricked { [0; 3] } else { super::groups_for(initial.extent()) },
             bbox_min: [u32::MAX; 3],
             region_min: initial.min.to_array(),
             region_max: initial.max.to_array(),
@@ -215,19 +232,50 @@ impl PassLoop {
                 for img in &extra {
                     rec.image_barrier(img, &[Access::ComputeWrite], &[Access::ComputeReadWrite]);
                 }
+                if first && bricked {
+                    // The first dispatch covers every resident brick: a step that counts no pass.
+                    rec.bind_compute(&self.step, &self.step_set);
+                    rec.push(&self.step, &step_push);
+                    rec.dispatch([1, 1, 1]);
+                    if let Some(p) = &grid.pool {
+                        p.record_settle(rec);
+                    }
+                    rec.barrier(&[
+                        Barrier::Buffer {
+                            buffer: &self.state,
+                            from: &[Access::ComputeReadWrite],
+                            to: &[Access::IndirectRead, Access::ComputeReadWrite],
+                        },
+                        Barrier::Buffer {
+                            buffer: &self.log,
+                            from: &[Access::ComputeWrite],
+                            to: &[Access::ComputeWrite],
+                        },
+                    ]);
+                }
                 for i in 0..n {
                     let (read, write) = (grid.image(src), grid.image(1 - src));
                     rec.begin_label(&format!("{} pass {}", self.name, recorded + i));
                     bind_pass(rec, src);
                     rec.dispatch_indirect(&self.state, 4);
                     rec.buffer_barrier(&self.state, &[Access::ComputeReadWrite], &[Access::ComputeReadWrite]);
+                    // Bricked: make the requested bricks resident before the next pass.
+                    grid.record_grow(rec)?;
                     rec.bind_compute(&self.step, &self.step_set);
                     rec.push(&self.step, &step_push);
                     rec.dispatch([1, 1, 1]);
+                    if let Some(p) = &grid.pool {
+                        p.record_settle(rec);
+                    }
                     // Ping-pong swap: what was written is read next, what was read is written next.
+                    // (Bricked, the brick initialiser also wrote the read image: from ComputeWrite.)
                     rec.barrier(&[
                         Barrier::Image { image: write, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-                        Barrier::Image { image: read, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
+                        Barrier::Image {
+                            image: read,
+                            from: &[Access::ComputeRead, Access::ComputeWrite],
+                            to: &[Access::ComputeWrite],
+                        },
                         Barrier::Buffer {
                             buffer: &self.state,
                             from: &[Access::ComputeReadWrite],
@@ -313,7 +361,11 @@ impl PassLoop {
                     Barrier::Image { image: cur, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
                     Barrier::Image { image: other, from: &[Access::ComputeWrite], to: &[Access::TransferWrite] },
                 ]);
-                rec.copy_image_region(cur, other, region.min.to_array(), region.extent().to_array());
+                if bricked {
+                    rec.copy_image(cur, other);
+                } else {
+                    rec.copy_image_region(cur, other, region.min.to_array(), region.extent().to_array());
+                }
                 rec.barrier(&[
                     Barrier::Image { image: cur, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
                     Barrier::Image { image: other, from: &[Access::TransferWrite], to: &[Access::ComputeWrite] },

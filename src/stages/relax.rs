@@ -7,7 +7,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::passes::{GpuPassReport, PassLoop};
-use super::LOCAL_SIZE;
+use super::{grid_kernel, with_pool, with_pool_kinds};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSettings};
@@ -31,49 +31,36 @@ pub struct RelaxStage {
 
 impl RelaxStage {
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
-        let pass = ComputePipeline::new(
-            ctx,
-            "relax pass",
-            shaders::RELAX_COMP,
-            &[
+        let pool = grid.pool.as_ref();
+        let (code, spec) = grid_kernel(pool, shaders::RELAX_COMP, shaders::RELAX_BRICKED_COMP);
+        let kinds = with_pool_kinds(
+            pool,
+            vec![
                 BindingKind::StorageImage,
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
             ],
-            std::mem::size_of::<Push>() as u32,
-            &LOCAL_SIZE,
-        )?;
-        let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity)?;
+        );
+        let pass = ComputePipeline::new(ctx, "relax pass", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
+        let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
         let (a, b) = grid.images();
         let state = passes.state();
-        let sets = [
-            DescriptorSet::new(
-                ctx,
-                &pass,
-                "relax A->B",
-                &[
-                    Bound::StorageImage(a),
-                    Bound::StorageImage(b),
+        let set = |name: &str, src, dst| {
+            let bound = with_pool(
+                pool,
+                vec![
+                    Bound::StorageImage(src),
+                    Bound::StorageImage(dst),
                     Bound::StorageBuffer(state),
                     Bound::StorageImage(&tissue.index),
                     Bound::StorageBuffer(&tissue.table),
                 ],
-            )?,
-            DescriptorSet::new(
-                ctx,
-                &pass,
-                "relax B->A",
-                &[
-                    Bound::StorageImage(b),
-                    Bound::StorageImage(a),
-                    Bound::StorageBuffer(state),
-                    Bound::StorageImage(&tissue.index),
-                    Bound::StorageBuffer(&tissue.table),
-                ],
-            )?,
-        ];
+            );
+            DescriptorSet::new(ctx, &pass, name, &bound)
+        };
+        let sets = [set("relax A->B", a, b)?, set("relax B->A", b, a)?];
         Ok(Self { pass, sets, passes })
     }
 

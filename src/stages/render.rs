@@ -74,6 +74,7 @@ struct Params {
     viewport: [i32; 4],
     pick: [f32; 4],
     shading: [f32; 4],
+    inverse_dims: [i32; 4],
 }
 
 #[repr(C)]
@@ -135,26 +136,59 @@ fn render_bindings() -> [BindingKind; 4] {
 }
 
 impl Renderer {
-    pub fn new(ctx: &Context, tf: &OpticalTf) -> Result<Self> {
+    /// The renderer for `inverse` (dense, or bricked: then the shaders look the inverse grid up
+    /// through its page table).
+    pub fn new(ctx: &Context, tf: &OpticalTf, inverse: &InverseGrid) -> Result<Self> {
+        let pool = inverse.pool.as_ref();
+        let spec: Vec<u32> = pool.map(|p| p.layout.spec([1, 1, 1]).to_vec()).unwrap_or_default();
+        let pick_code = |dense: &'static [u8], bricked: &'static [u8]| if pool.is_some() { bricked } else { dense };
+        let page = |mut kinds: Vec<BindingKind>| {
+            if pool.is_some() {
+                kinds.push(BindingKind::StorageImage);
+            }
+            kinds
+        };
         let b = render_bindings();
         let slices = GraphicsPipeline::new(
             ctx,
             "render slices",
             shaders::SLICE_VERT,
-            shaders::SLICE_FRAG,
-            &b,
+            pick_code(shaders::SLICE_FRAG, shaders::SLICE_BRICKED_FRAG),
+            &page(b.to_vec()),
             0,
             COLOR_FORMAT,
             Blend::PremultipliedOver,
-            &[],
+            &spec,
         )?;
         let mut rb = b.to_vec();
         rb.push(BindingKind::StorageImage);
-        let raycast = ComputePipeline::new(ctx, "render raycast", shaders::RAYCAST_COMP, &rb, 0, &[])?;
+        let rb = page(rb);
+        let raycast = ComputePipeline::new(
+            ctx,
+            "render raycast",
+            pick_code(shaders::RAYCAST_COMP, shaders::RAYCAST_BRICKED_COMP),
+            &rb,
+            0,
+            &spec,
+        )?;
         let mut pb = b.to_vec();
         pb.extend([BindingKind::StorageBuffer, BindingKind::StorageBuffer]);
-        let pick = ComputePipeline::new(ctx, "manipulation pick", shaders::PICK_COMP, &pb, 0, &[])?;
-        let resample = ComputePipeline::new(ctx, "resample deformed volume", shaders::RESAMPLE_COMP, &rb, 0, &[])?;
+        let pick = ComputePipeline::new(
+            ctx,
+            "manipulation pick",
+            pick_code(shaders::PICK_COMP, shaders::PICK_BRICKED_COMP),
+            &page(pb),
+            0,
+            &spec,
+        )?;
+        let resample = ComputePipeline::new(
+            ctx,
+            "resample deformed volume",
+            pick_code(shaders::RESAMPLE_COMP, shaders::RESAMPLE_BRICKED_COMP),
+            &rb,
+            0,
+            &spec,
+        )?;
         let preint_pipeline = ComputePipeline::new(
             ctx,
             "pre-integration",
@@ -274,14 +308,16 @@ impl Renderer {
     fn params(
         &self,
         volume: &VolumeImage,
+        inverse: &InverseGrid,
         view: &View,
         s: &RenderSettings,
-        box_extent: Vec3,
         pick: [f32; 4],
     ) -> Params {
+        let box_extent = inverse.geometry.model_box.extent;
+        let inverse_dims = inverse.geometry.dims;
         let (lo, hi) = self.tf.domain();
         let grad_step = box_extent / volume.dims.as_vec3();
-        let manual = s.inverse_filter == InverseFilter::Manual || !self.hardware_inverse_filter;
+        let manual = s.inverse_filter == InverseFilter::Manual || !self.hardware_inverse_filter || inverse.is_bricked();
         let m = |m: Mat4| m.to_cols_array_2d();
         Params {
             view_proj: m(view.view_proj),
@@ -295,6 +331,7 @@ impl Renderer {
             viewport: [s.width as i32, s.height as i32, TF_TABLE as i32, 0],
             pick,
             shading: [AMBIENT, DIFFUSE, SPECULAR, SHININESS],
+            inverse_dims: [inverse_dims.x as i32, inverse_dims.y as i32, inverse_dims.z as i32, 0],
         }
     }
 
@@ -351,7 +388,7 @@ impl Renderer {
         self.ensure_table(ctx, s.slab)?;
         self.target(ctx, s.width, s.height)?;
         let box_extent = inverse.geometry.model_box.extent;
-        let params = self.params(volume, view, s, box_extent, [0.0; 4]);
+        let params = self.params(volume, inverse, view, s, [0.0; 4]);
         let target = self.target.as_mut().expect("created above");
         if s.mode == RenderMode::Slices {
             let (tris, _) = slice_triangles(box_extent, view.eye, view.forward, s.slab);
@@ -368,7 +405,11 @@ impl Renderer {
             target.vertices.as_mut().expect("created above").write(0, bytemuck::cast_slice(&tris))?;
             let n = tris.len() as u32;
             let shared = shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint);
-            let set = DescriptorSet::for_graphics(ctx, &self.slices, "render slices set", &shared)?;
+            let mut bound: Vec<Bound<'_>> = shared.iter().map(Bound::reborrow).collect();
+            if let Some(p) = &inverse.pool {
+                bound.push(Bound::StorageImage(&p.page));
+            }
+            let set = DescriptorSet::for_graphics(ctx, &self.slices, "render slices set", &bound)?;
             let (color, readback, vertices) =
                 (&target.color, &target.readback, target.vertices.as_ref().expect("created above"));
             let color_from: &[Access] = if target.color_used { &[Access::TransferRead] } else { &[Access::Nothing] };
@@ -388,6 +429,9 @@ impl Renderer {
                     },
                     Barrier::Image { image: color, from: color_from, to: &[Access::ColorAttachmentWrite] },
                 ]);
+                if let Some(p) = &inverse.pool {
+                    rec.image_barrier(&p.page, &[Access::ComputeReadWrite], &[Access::FragmentRead]);
+                }
                 rec.write_timestamp(ts, 0);
                 rec.begin_rendering(color, [0.0; 4]);
                 rec.bind_graphics(pipeline, &set);
@@ -395,6 +439,9 @@ impl Renderer {
                 rec.draw(n, 0);
                 rec.end_rendering();
                 rec.write_timestamp(ts, 1);
+                if let Some(p) = &inverse.pool {
+                    rec.image_barrier(&p.page, &[Access::FragmentRead], &[Access::ComputeReadWrite]);
+                }
                 rec.barrier(&[
                     Barrier::Image {
                         image: &inverse.image,
@@ -425,6 +472,7 @@ impl Renderer {
             &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             "render raycast set",
             &[Bound::StorageImage(&target.storage)],
+            inverse,
         )?;
         let (storage, readback) = (&target.storage, &target.readback);
         let from: &[Access] = if target.storage_used { &[Access::TransferRead] } else { &[Access::Nothing] };
@@ -474,7 +522,7 @@ impl Renderer {
         self.ensure_table(ctx, s.slab)?;
         let box_extent = inverse.geometry.model_box.extent;
         let view = crate::render::Camera::default().view(box_extent, 1, 1);
-        let params = self.params(volume, &view, &s, box_extent, [0.0; 4]);
+        let params = self.params(volume, inverse, &view, &s, [0.0; 4]);
         let out = Image::new(
             ctx,
             "deformed volume",
@@ -489,6 +537,7 @@ impl Renderer {
             &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             "resample set",
             &[Bound::StorageImage(&out)],
+            inverse,
         )?;
         let (params_buf, pipeline) = (&self.params, &self.resample);
         ctx.submit("resample deformed volume", |rec| {
@@ -521,14 +570,14 @@ impl Renderer {
         step: f32,
     ) -> Result<(Option<PickHit>, f64)> {
         self.ensure_table(ctx, s.slab)?;
-        let box_extent = inverse.geometry.model_box.extent;
-        let params = self.params(volume, view, s, box_extent, [pixel.x, pixel.y, step, 0.0]);
+        let params = self.params(volume, inverse, view, s, [pixel.x, pixel.y, step, 0.0]);
         let set = compute_set(
             ctx,
             &self.pick,
             &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             "pick set",
             &[Bound::StorageBuffer(&self.tf_buffer), Bound::StorageBuffer(&self.pick_result)],
+            inverse,
         )?;
         let (params_buf, pipeline, ts, result, readback, tf) =
             (&self.params, &self.pick, &self.timestamps, &self.pick_result, &self.pick_readback, &self.tf_buffer);
@@ -619,9 +668,13 @@ fn compute_set(
     shared: &[Bound<'_>; 4],
     name: &str,
     extra: &[Bound<'_>],
+    inverse: &InverseGrid,
 ) -> Result<DescriptorSet> {
     let mut bound: Vec<Bound<'_>> = shared.iter().map(Bound::reborrow).collect();
     bound.extend(extra.iter().map(Bound::reborrow));
+    if let Some(p) = &inverse.pool {
+        bound.push(Bound::StorageImage(&p.page));
+    }
     DescriptorSet::new(ctx, pipeline, name, &bound)
 }
 

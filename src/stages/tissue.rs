@@ -141,7 +141,7 @@ pub fn compute(
     let pipeline = ComputePipeline::new(
         ctx,
         "tissue coefficients",
-        shaders::TISSUE_COMP,
+        if forward.is_bricked() { shaders::TISSUE_BRICKED_COMP } else { shaders::TISSUE_COMP },
         &[
             BindingKind::SampledImage,
             BindingKind::StorageImage,

@@ -509,3 +509,25 @@ impl Recorder<'_> {
         unsafe { self.dev().cmd_draw(self.cmd, vertices, 1, first, 0) };
     }
 }
+
+impl Recorder<'_> {
+    /// Clears a whole integer colour image (in TransferWrite) to `value` in every channel.
+    pub fn clear_image_u32(&mut self, image: &Image, value: u32) {
+        let color = vk::ClearColorValue { uint32: [value; 4] };
+        // SAFETY: the image is in TRANSFER_DST_OPTIMAL.
+        unsafe {
+            self.dev().cmd_clear_color_image(
+                self.cmd,
+                image.raw,
+                vk::ImageLayout::TRANSFER_DST_OPTIMAL,
+                &color,
+                &[color_range()],
+            )
+        };
+    }
+
+    /// `vkCmdDispatchIndirect` with the arguments at `offset` bytes into `args`.
+    pub fn dispatch_indirect_at(&mut self, args: &Buffer, offset: u64) {
+        self.dispatch_indirect(args, offset);
+    }
+}

@@ -33,6 +33,8 @@ pub enum Access {
     FragmentSampled,
     /// Uniform or storage reads in a vertex shader.
     VertexRead,
+    /// Storage-image or storage-buffer reads in a fragment shader.
+    FragmentRead,
     /// A uniform buffer read by any shader stage (vertex, fragment, compute).
     UniformRead,
     /// Written as a colour attachment.
@@ -69,6 +71,7 @@ impl Access {
             Access::HostWrite => (S::HOST, A::HOST_WRITE, L::GENERAL, true),
             Access::FragmentSampled => (S::FRAGMENT_SHADER, A::SHADER_SAMPLED_READ, L::SHADER_READ_ONLY_OPTIMAL, false),
             Access::VertexRead => (S::VERTEX_SHADER, A::SHADER_READ, L::UNDEFINED, false),
+            Access::FragmentRead => (S::FRAGMENT_SHADER, A::SHADER_STORAGE_READ, L::GENERAL, false),
             Access::UniformRead => {
                 (S::VERTEX_SHADER | S::FRAGMENT_SHADER | S::COMPUTE_SHADER, A::UNIFORM_READ, L::UNDEFINED, false)
             }

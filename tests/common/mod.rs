@@ -44,7 +44,7 @@ pub fn scene(dims: [u32; 3], interactions: Vec<Interaction>, max_passes: u32) ->
             voxel_type: None,
             endian: None,
         },
-        grid: GridSpec { dims, inverse_dims: None },
+        grid: GridSpec { storage: vkdeform::scene::Storage::Dense, ..GridSpec::new(dims) },
         materials: vec![Material { name: "all".into(), range: None, amin: 0.8, amax: 1.2, shear: 0.2, fixed: false }],
         interactions,
         // ChainMail only; the relaxation tests switch relaxation on.

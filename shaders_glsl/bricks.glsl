@@ -1,0 +1,59 @@
+// Bricked grid storage: a grid of B^3-element bricks, of which only the resident ones have
+// memory. The page table (r32ui, one texel per brick) holds each brick's slot in the pool or
+// NOT_RESIDENT; a slot is a B^3 block of a 3D atlas image (several atlases share one page table:
+// the forward grid's A, B and start). A brick that is not resident reads as zero displacement.
+// The includer defines PAGE_BINDING and BRICKS_BINDING first. Mirrored by src/grid/bricks.rs.
+
+#include "bricks_page.glsl"
+
+struct BrickState {
+    uint capacity;      // slots in the pool
+    uint free_count;    // free slots: the first free_count entries of the free stack
+    uint resident;      // entries of the resident list; with the next two, indirect arguments
+    uint one_r1;        // (resident, 1, 1) of passes over every resident brick
+    uint one_r2;
+    uint peak;          // most bricks ever resident at once
+    uint requested;     // entries of the request list since the last allocation step
+    uint fresh;         // bricks the last allocation step made resident; with the next two,
+    uint one_f1;        // indirect arguments (fresh, 1, 1) of the pass that initialises them
+    uint one_f2;
+    uint full;          // 1 once an allocation was refused for want of a free slot
+    uint refused;       // allocations refused, in total
+    uint released;      // bricks released, in total
+    uint allocated;     // bricks made resident, in total
+    uint brick_count;   // bricks in the brick grid
+    uint off_resident;  // offsets into `data` of the lists below
+    uint off_fresh;
+    uint off_slot_brick;
+    uint off_request_flag;
+    uint off_request_list;
+};
+// data: free stack [capacity], resident list [capacity] (brick indices), fresh list [capacity]
+// (slots), slot -> brick [capacity], request flags [brick_count], request list [brick_count].
+layout(set = 0, binding = BRICKS_BINDING, std430) coherent buffer Bricks {
+    BrickState bs;
+    uint data[];
+};
+
+// Asks for brick bc to become resident (once per allocation step).
+void request_brick(ivec3 bc, ivec3 bdims) {
+    if (any(lessThan(bc, ivec3(0))) || any(greaterThanEqual(bc, bdims))) return;
+    uint b = brick_index(bc, bdims);
+    if (imageLoad(page_table, bc).r != NOT_RESIDENT) return;
+    if (atomicCompSwap(data[bs.off_request_flag + b], 0u, 1u) == 0u) {
+        uint i = atomicAdd(bs.requested, 1u);
+        data[bs.off_request_list + i] = b;
+    }
+}
+
+// An element on a brick face that moved (or is pinned) asks for the neighbour bricks across
+// the faces it touches, so that the next pass can reach its neighbours there.
+void request_across_faces(ivec3 e, ivec3 bdims) {
+    ivec3 bc = e / BRICK;
+    ivec3 l = e - bc * BRICK;
+    for (int a = 0; a < 3; a++) {
+        ivec3 step = ivec3(0); step[a] = 1;
+        if (l[a] == 0) request_brick(bc - step, bdims);
+        if (l[a] == BRICK - 1) request_brick(bc + step, bdims);
+    }
+}

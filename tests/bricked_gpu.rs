@@ -1,0 +1,453 @@
+//! Bricked grids against dense ones, with numbers: the scenes of the ChainMail, relaxation,
+//! inversion and rendering tests run twice (dense, bricked) and agree within 1e-6 h frame by
+//! frame; the full pool keeps the earlier state; release returns slots.
+
+mod common;
+
+use glam::{DVec3, UVec3, Vec3};
+use vkdeform::engine::{max_diff_h, Engine, FrameReport, FrameStatus};
+use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, ModelBox, TissueCoefficients};
+use vkdeform::reference::invert::InvertMethod;
+use vkdeform::reference::relax::RelaxRule;
+use vkdeform::scene::{Interaction, Scene, Storage, TransferFunctionSpec};
+use vkdeform::stages::render::{InverseFilter, RenderMode, RenderSettings};
+use vkdeform::vk::Context;
+use vkdeform::volume::phantom;
+
+const TOL_H: f64 = 1e-6;
+
+fn bricked(mut s: Scene, brick: u32) -> Scene {
+    s.grid.storage = Storage::Bricked;
+    s.grid.brick = Some(brick);
+    s
+}
+
+/// The same scene on a dense and on a bricked grid.
+struct Twin {
+    dense: Engine,
+    bricked: Engine,
+    label: String,
+}
+
+impl Twin {
+    fn synthetic(
+        ctx: &Context,
+        label: &str,
+        scene: Scene,
+        model_box: ModelBox,
+        coeff: TissueCoefficients,
+        brick: u32,
+    ) -> Self {
+        let dense = Engine::with_coefficients(ctx.clone(), scene.clone(), model_box, coeff.clone(), false).unwrap();
+        let bricked = Engine::with_coefficients(ctx.clone(), bricked(scene, brick), model_box, coeff, false).unwrap();
+        assert!(!dense.forward.is_bricked() && bricked.forward.is_bricked() && bricked.inverse.is_bricked());
+        Self { dense, bricked, label: label.to_string() }
+    }
+
+    /// Every interaction, then idle relaxation if the scene has it; each frame compared.
+    fn run(&mut self) -> Vec<(FrameReport, FrameReport)> {
+        let mut out = Vec::new();
+        for it in self.dense.scene.interactions.clone() {
+            let (d, b) = (self.dense.interact(&it).unwrap(), self.bricked.interact(&it).unwrap());
+            self.compare(&d, &b);
+            out.push((d, b));
+        }
+        if self.dense.scene.pipeline.relax_idle_max_passes > 0 {
+            let (d, b) = (self.dense.idle_relaxation().unwrap(), self.bricked.idle_relaxation().unwrap());
+            self.compare(&d, &b);
+            out.push((d, b));
+        }
+        out
+    }
+
+    fn compare(&mut self, d: &FrameReport, b: &FrameReport) {
+        let l = format!("{} frame {}", self.label, d.index);
+        assert_eq!(d.status, b.status, "{l}");
+        assert_eq!(b.bricks_refused, 0, "{l}: the default budget holds these scenes");
+        assert_eq!(d.chainmail.passes, b.chainmail.passes, "{l}: ChainMail passes");
+        assert_eq!(d.chainmail.moved_total, b.chainmail.moved_total, "{l}: ChainMail moves");
+        assert_eq!(d.chainmail.moved_per_pass, b.chainmail.moved_per_pass, "{l}");
+        assert_eq!(d.relax.passes, b.relax.passes, "{l}: relaxation passes");
+        assert_eq!(d.relax.moved_total, b.relax.moved_total, "{l}: relaxation moves");
+        let (fd, fb) = (self.dense.read_forward().unwrap(), self.bricked.read_forward().unwrap());
+        let diff = max_diff_h(&fd, &fb);
+        assert!(diff <= TOL_H, "{l}: forward grids differ by {diff} h");
+        let (vd, vb) = (&d.violation, &b.violation);
+        assert_eq!(vd.violated_links, vb.violated_links, "{l}");
+        assert_eq!(vd.folded, vb.folded, "{l}");
+        assert_eq!(vd.non_finite, vb.non_finite, "{l}");
+        assert!((vd.max_violation_h - vb.max_violation_h).abs() <= 1e-6, "{l}: {vd:?} vs {vb:?}");
+        let (id, ib) = (self.dense.read_inverse().unwrap(), self.bricked.read_inverse().unwrap());
+        let h = id.geometry.spacing().min_element() as f64;
+        let tol = self.dense.scene.pipeline.invert_tol;
+        let mut worst = 0.0f64;
+        for (x, y) in id.texels.iter().zip(&ib.texels) {
+            if x[3] <= tol {
+                let e = (0..3).map(|c| (x[c] as f64 - y[c] as f64).abs()).fold(0.0, f64::max) / h;
+                worst = worst.max(e);
+            }
+        }
+        assert!(worst <= TOL_H, "{l}: inverse grids differ by {worst} h where the dense one converged");
+        assert_eq!(d.inverse.not_converged, b.inverse.not_converged, "{l}");
+        let m = self.bricked.memory().unwrap();
+        assert!(m.forward.bricks_resident <= m.forward.bricks_capacity, "{l}: {m:?}");
+        assert_eq!(
+            m.forward.resident_bytes,
+            m.forward.bricks_resident as u64 * 3 * 16 * (m.forward.brick as u64).pow(3),
+            "{l}"
+        );
+    }
+}
+
+fn soft() -> Coefficients {
+    Coefficients { amin: 0.7, amax: 1.4, shear: 0.3 }
+}
+
+#[test]
+fn chainmail_scenes_agree_bricked_and_dense() {
+    let ctx = common::gpu();
+    let unit = ModelBox::unit();
+    // Homogeneous axial and diagonal grabs (the closed-form scenes).
+    for (dims, at, mv_h) in
+        [([20, 20, 20], [0.5, 0.5, 0.5], [3.0, 0.0, 0.0]), ([18, 16, 20], [0.4, 0.55, 0.6], [2.0, -1.5, 1.0])]
+    {
+        let geometry = GridGeometry::new(UVec3::from_array(dims), unit).unwrap();
+        let mv = (Vec3::from_array(mv_h) * geometry.spacing()).to_array();
+        let scene = common::scene(dims, vec![common::grab(at, mv, false)], 1000);
+        let mut t = Twin::synthetic(&ctx, "homogeneous", scene, unit, common::uniform(dims, soft()), 8);
+        let frames = t.run();
+        assert!(frames[0].1.chainmail.moved_total > 8);
+    }
+    // Random inhomogeneous material in a non-cubic box.
+    let dims = [16, 14, 12];
+    let model_box = ModelBox { extent: Vec3::new(1.0, 0.8, 0.6) };
+    let h = GridGeometry::new(UVec3::from_array(dims), model_box).unwrap().spacing();
+    let mv = (Vec3::new(3.0, 2.0, -2.5) * h).to_array();
+    let scene = common::scene(dims, vec![common::grab([0.45, 0.4, 0.3], mv, false)], 1000);
+    Twin::synthetic(&ctx, "inhomogeneous", scene, model_box, common::random_coefficients(dims, 0x5eed_1234), 8).run();
+    // Rigid material: the whole grid translates, every brick becomes resident.
+    let dims = [12, 10, 8];
+    let scene = common::scene(dims, vec![common::grab([0.02, 0.02, 0.02], [0.1, 0.05, -0.03], false)], 1000);
+    let mut t = Twin::synthetic(&ctx, "rigid", scene, unit, common::uniform(dims, Coefficients::RIGID), 8);
+    t.run();
+    let m = t.bricked.memory().unwrap();
+    assert_eq!(m.forward.bricks_resident, 2 * 2 * 1, "all of the 12x10x8 grid's 8^3 bricks");
+    // Opposing pins (stuck with violations), the pass cap, consecutive and successive grabs.
+    let interactions = vec![
+        common::grab([0.2, 0.5, 0.5], [-0.15, 0.0, 0.0], true),
+        common::grab([0.8, 0.5, 0.5], [0.15, 0.0, 0.0], false),
+    ];
+    let scene = common::scene([20, 8, 8], interactions, 400);
+    let frames = Twin::synthetic(
+        &ctx,
+        "opposing pins",
+        scene,
+        unit,
+        common::uniform([20, 8, 8], Coefficients { amin: 0.8, amax: 1.2, shear: 0.2 }),
+        8,
+    )
+    .run();
+    assert_ne!(frames[1].1.status, FrameStatus::Equilibrium);
+    assert!(frames[1].1.violation.violated_links > 0);
+    let scene = common::scene(
+        [24, 24, 24],
+        vec![
+            common::grab([0.5, 0.5, 0.5], [0.2, 0.0, 0.0], false),
+            common::grab([0.3, 0.3, 0.3], [0.0, 0.02, 0.0], false),
+        ],
+        5,
+    );
+    let c = Coefficients { amin: 0.9, amax: 1.1, shear: 0.05 };
+    let frames = Twin::synthetic(&ctx, "pass cap", scene, unit, common::uniform([24, 24, 24], c), 8).run();
+    assert!(frames.iter().all(|(_, b)| b.status == FrameStatus::PassCap));
+    let interactions = vec![
+        common::grab([0.3, 0.5, 0.5], [0.1, 0.0, 0.0], false),
+        common::grab([0.7, 0.4, 0.6], [0.0, -0.08, 0.05], false),
+        common::grab([0.5, 0.5, 0.2], [0.0, 0.0, 0.1], true),
+    ];
+    let mut scene = common::scene([16, 16, 16], interactions, 1000);
+    scene.pipeline.batch = 4;
+    Twin::synthetic(&ctx, "consecutive", scene, unit, common::random_coefficients([16, 16, 16], 77), 8).run();
+    let interactions = vec![
+        common::grab([0.5, 0.5, 0.55], [0.0, 0.0, -0.15], false),
+        common::grab([0.5, 0.5, 0.3], [0.0, 0.02, 0.1], false),
+        common::grab([0.55, 0.45, 0.45], [-0.08, 0.05, -0.05], false),
+    ];
+    let scene = common::scene([24, 24, 24], interactions, 2000);
+    // 16^3 bricks as well as 8^3.
+    for brick in [8, 16] {
+        Twin::synthetic(
+            &ctx,
+            &format!("successive, {brick}^3"),
+            scene.clone(),
+            unit,
+            common::uniform([24, 24, 24], soft()),
+            brick,
+        )
+        .run();
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn relaxation_and_inversion_scenes_agree_bricked_and_dense() {
+    let ctx = common::gpu();
+    let unit = ModelBox::unit();
+    let core = [
+        ([0.5, 0.5, 0.5], [0.15, 0.0, 0.0]),
+        ([0.4, 0.55, 0.6], [0.1, -0.075, 0.05]),
+        ([0.3, 0.3, 0.7], [0.0, 0.08, 0.08]),
+    ];
+    let dims = [20, 20, 20];
+    for method in [InvertMethod::Newton, InvertMethod::FixedPoint] {
+        for (rule, coeff) in [
+            (RelaxRule::Median, common::uniform(dims, soft())),
+            (RelaxRule::Gibson, common::random_coefficients(dims, 4242)),
+        ] {
+            let grabs = core.iter().map(|&(at, mv)| common::grab(at, mv, false)).collect();
+            let mut scene = common::scene(dims, grabs, 1000);
+            scene.pipeline.relax_steps = 5;
+            scene.pipeline.relax_rule = rule;
+            scene.pipeline.invert_method = method;
+            Twin::synthetic(&ctx, &format!("core {method:?} {rule:?}"), scene, unit, coeff, 8).run();
+        }
+    }
+    for rule in [RelaxRule::Median, RelaxRule::Gibson] {
+        for constrained in [true, false] {
+            let grabs = vec![common::grab([0.5, 0.5, 0.5], [0.12, 0.05, 0.0], false)];
+            let mut scene = common::scene([16, 14, 12], grabs, 1000);
+            scene.pipeline.relax_steps = 7;
+            scene.pipeline.relax_rule = rule;
+            scene.pipeline.relax_constrained = constrained;
+            scene.pipeline.relax_idle_max_passes = 300;
+            let coeff = common::random_coefficients([16, 14, 12], 5);
+            Twin::synthetic(&ctx, &format!("relax {rule:?} constrained={constrained}"), scene, unit, coeff, 8).run();
+        }
+    }
+    // Extreme materials with a fixed slab and a held grab.
+    let dims = [16, 16, 16];
+    let mut coeff = common::uniform(dims, Coefficients { amin: 0.01, amax: 20.0, shear: 10.0 });
+    for (i, f) in coeff.fixed.iter_mut().enumerate() {
+        *f = i / 256 < 3;
+    }
+    let grabs = vec![
+        common::grab([0.5, 0.5, 0.6], [0.6, -0.4, 0.5], true),
+        common::grab([0.2, 0.8, 0.9], [-0.5, 0.3, -0.7], false),
+    ];
+    let mut scene = common::scene(dims, grabs, 2000);
+    scene.pipeline.relax_steps = 5;
+    scene.pipeline.relax_idle_max_passes = 200;
+    let mut t = Twin::synthetic(&ctx, "extreme", scene, unit, coeff.clone(), 8);
+    t.run();
+    let field = t.bricked.read_forward().unwrap();
+    for (i, &fixed) in coeff.fixed.iter().enumerate() {
+        if fixed {
+            assert_eq!(field.displacement(i), Vec3::ZERO, "fixed tissue stays in a bricked grid");
+        }
+    }
+    // Hand-made fields: a uniform translation and a 30 degree rotation, uploaded into both.
+    let dims = [12, 10, 8];
+    let geometry = GridGeometry::new(UVec3::from_array(dims), unit).unwrap();
+    let mut translation = DisplacementField::at_rest(geometry);
+    let mut rotation = DisplacementField::at_rest(geometry);
+    let r = glam::Mat3::from_rotation_z(30f32.to_radians());
+    for i in 0..geometry.len() {
+        translation.set_displacement(i, Vec3::new(0.031, -0.017, 0.0123));
+        let x = geometry.rest_position(geometry.coord(i));
+        let c = Vec3::splat(0.5);
+        rotation.set_displacement(i, r * (x - c) + c - x);
+    }
+    for (name, field) in [("translation", translation), ("rotation", rotation)] {
+        let mut scene = common::scene(dims, vec![], 100);
+        scene.pipeline.relax_steps = 5;
+        let coeff = common::uniform(dims, Coefficients { amin: 0.8, amax: 1.2, shear: 0.2 });
+        let mut t = Twin::synthetic(&ctx, name, scene, unit, coeff, 8);
+        t.dense.set_forward(&field).unwrap();
+        t.bricked.set_forward(&field).unwrap();
+        let (d, b) = (t.dense.relax_and_invert(50).unwrap(), t.bricked.relax_and_invert(50).unwrap());
+        t.compare(&d, &b);
+        assert_eq!(
+            t.bricked.read_forward().unwrap().texels,
+            t.dense.read_forward().unwrap().texels,
+            "{name}: bit for bit"
+        );
+    }
+    // A coarser inverse grid with its own bricks.
+    let mut scene = common::scene([16, 16, 16], vec![common::grab([0.5, 0.5, 0.5], [0.1, 0.05, 0.0], false)], 1000);
+    scene.grid.inverse_dims = Some([12, 20, 10]);
+    scene.pipeline.relax_steps = 3;
+    Twin::synthetic(&ctx, "inverse 12x20x10", scene, unit, common::uniform([16, 16, 16], soft()), 8).run();
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn drags_picks_and_renders_agree_bricked_and_dense() {
+    let ctx = common::gpu();
+    let volume = phantom::generate("head", UVec3::splat(48), DVec3::ONE).unwrap();
+    let size = 96u32;
+    let mut scene = common::scene([16, 16, 16], vec![], 1000);
+    scene.materials = vec![];
+    scene.transfer_function = TransferFunctionSpec { preset: Some("ct-head".into()), points: None };
+    scene.render.width = size;
+    scene.render.height = size;
+    scene.render.slab = 1.0 / 128.0;
+    scene.pipeline.relax_steps = 3;
+    let s = size as f32;
+    scene.interactions = vec![
+        Interaction::Drag { from: [s * 0.5, s * 0.53], to: [s * 0.56, s * 0.53], hold: false },
+        Interaction::Drag { from: [s * 0.36, s * 0.58], to: [s * 0.36, s * 0.64], hold: false },
+        // A ray that misses the head.
+        Interaction::Drag { from: [1.0, 1.0], to: [3.0, 1.0], hold: false },
+    ];
+    let dense = Engine::with_volume(ctx.clone(), scene.clone(), volume.clone(), false).unwrap();
+    let bricked = Engine::with_volume(ctx.clone(), bricked(scene, 8), volume, false).unwrap();
+    let mut t = Twin { dense, bricked, label: "head drags".into() };
+    let frames = t.run();
+    for (d, b) in &frames {
+        let (pd, pb) = (d.pick.as_ref().unwrap(), b.pick.as_ref().unwrap());
+        assert_eq!(pd.hit, pb.hit);
+        assert!((pd.t - pb.t).abs() <= 1e-6, "pick depth {} vs {}", pd.t, pb.t);
+        assert_eq!(d.mv, b.mv);
+    }
+    assert!(frames[0].0.pick.as_ref().unwrap().hit && !frames[2].0.pick.as_ref().unwrap().hit);
+    for mode in [RenderMode::Slices, RenderMode::Raycast] {
+        let settings = RenderSettings {
+            width: size,
+            height: size,
+            slab: 1.0 / 128.0,
+            illumination: true,
+            mode,
+            inverse_filter: InverseFilter::Manual,
+            deform: true,
+        };
+        let camera = t.dense.scene.camera;
+        let (a, _) = t.dense.render(&camera, &settings).unwrap();
+        let (b, _) = t.bricked.render(&camera, &settings).unwrap();
+        let worst = a
+            .pixels
+            .iter()
+            .zip(&b.pixels)
+            .flat_map(|(x, y)| (0..4).map(move |c| (x[c] - y[c]).abs()))
+            .fold(0.0f32, f32::max);
+        // The inverse grids are bit-identical (checked above); the bricked shader variants
+        // fetch through the page table and compile to other instruction orders, which moves a
+        // few samples across a transfer-function bin: under one 8-bit level, in few pixels.
+        let differ = a.pixels.iter().zip(&b.pixels).filter(|(x, y)| x != y).count();
+        assert!(worst < 1.0 / 255.0, "{mode:?}: pixels differ by up to {worst}");
+        assert!(differ * 2 < a.pixels.len(), "{mode:?}: {differ} pixels differ");
+        let (id, ib) = (t.dense.read_inverse().unwrap(), t.bricked.read_inverse().unwrap());
+        assert_eq!(id.texels, ib.texels, "bit-identical inverse grids");
+        let changed = a
+            .pixels
+            .iter()
+            .zip(t.dense.render(&camera, &RenderSettings { deform: false, ..settings }).unwrap().0.pixels.iter())
+            .filter(|(x, y)| x != y)
+            .count();
+        assert!(changed > 100, "{mode:?}: the drags changed {changed} channels");
+    }
+    let (rd, rb) = (t.dense.resample_deformed().unwrap(), t.bricked.resample_deformed().unwrap());
+    let worst = rd.iter().zip(&rb).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 1e-3, "resampled volumes differ by {worst} HU");
+    common::assert_clean(&ctx);
+}
+
+/// Budget (MiB) for `n` 8^3 bricks in the forward pool (three RGBA32F layers of 8 KiB).
+fn budget_for(n: u32) -> f64 {
+    n as f64 * 3.0 * 8192.0 / 0.75 / 1048576.0
+}
+
+#[test]
+fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
+    let ctx = common::gpu();
+    let dims = [32, 32, 32];
+    let unit = ModelBox::unit();
+    let h = 1.0 / 32.0;
+    let interactions = vec![
+        // Small: inside one 8^3 brick and its neighbours.
+        common::grab([0.39, 0.39, 0.39], [0.5 * h, 0.0, 0.0], false),
+        // Large: would spread over most of the grid.
+        common::grab([0.6, 0.6, 0.6], [0.0, 8.0 * h, 0.0], false),
+        // Small again, elsewhere: the engine goes on.
+        common::grab([0.39, 0.39, 0.39], [0.0, -0.5 * h, 0.0], false),
+    ];
+    let mut scene = bricked(common::scene(dims, interactions.clone(), 2000), 8);
+    scene.pipeline.relax_steps = 2;
+    scene.grid.memory_budget = budget_for(24);
+    let coeff = common::uniform(dims, Coefficients { amin: 0.9, amax: 1.1, shear: 0.1 });
+    let mut e = Engine::with_coefficients(ctx.clone(), scene.clone(), unit, coeff.clone(), true).unwrap();
+    assert_eq!(e.memory().unwrap().forward.bricks_capacity, 24);
+    let f0 = e.interact(&interactions[0]).unwrap();
+    assert_eq!(f0.status, FrameStatus::Equilibrium);
+    assert_eq!(f0.bricks_refused, 0);
+    let before = e.read_forward().unwrap();
+    let pins_before = e.pinned();
+    let f1 = e.interact(&interactions[1]).unwrap();
+    assert_eq!(f1.status, FrameStatus::PoolFull, "{:?}", f1.chainmail);
+    assert!(f1.rolled_back && f1.bricks_refused > 0);
+    // The earlier state, bit for bit in the displacements and the held flags; every link holds.
+    let after = e.read_forward().unwrap();
+    assert_eq!(max_diff_h(&before, &after), 0.0);
+    let held = |f: &DisplacementField| (0..f.texels.len()).map(|i| f.flags(i) & 0xc000_0000).collect::<Vec<_>>();
+    assert_eq!(held(&before), held(&after));
+    assert_eq!(e.pinned(), pins_before);
+    assert_eq!(f1.violation.violated_links, 0, "{:?}", f1.violation);
+    assert_eq!(f1.violation.non_finite, 0);
+    // The CPU reference never saw the refused grab and agrees.
+    assert_eq!(f1.verification.as_ref().unwrap().forward_max_diff_h, 0.0);
+    let m = e.memory().unwrap();
+    assert!(m.forward.bricks_peak <= 24 && m.forward.bricks_refused > 0, "{m:?}");
+    // The next grab runs normally and matches a dense engine that never saw the refused grab.
+    let f2 = e.interact(&interactions[2]).unwrap();
+    assert_eq!(f2.status, FrameStatus::Equilibrium);
+    let mut dense_scene = common::scene(dims, vec![interactions[0].clone(), interactions[2].clone()], 2000);
+    dense_scene.pipeline.relax_steps = 2;
+    let mut d = Engine::with_coefficients(ctx.clone(), dense_scene, unit, coeff, false).unwrap();
+    d.run_scene().unwrap();
+    let diff = max_diff_h(&d.read_forward().unwrap(), &e.read_forward().unwrap());
+    assert!(diff <= TOL_H, "after the refused grab: {diff} h from the dense run without it");
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn release_after_relaxation_returns_slots_to_the_pool() {
+    let ctx = common::gpu();
+    let dims = [32, 32, 32];
+    let unit = ModelBox::unit();
+    let h = 1.0 / 32.0;
+    // Push in, hold, pull back to rest: relaxation brings the tissue back and the bricks it
+    // left go free. Then a grab elsewhere reuses the slots.
+    let interactions = vec![
+        common::grab([0.5, 0.5, 0.5], [3.0 * h, 0.0, 0.0], true),
+        common::grab([0.5, 0.5, 0.5], [-3.0 * h, 0.0, 0.0], true),
+    ];
+    let mut scene = bricked(common::scene(dims, interactions, 2000), 8);
+    scene.pipeline.relax_steps = 5;
+    scene.pipeline.relax_idle_max_passes = 400;
+    // Relaxation stops within its epsilon of rest (1e-3 h by default); release what is within
+    // 1e-3 h. Released elements jump to exact rest, by at most that much.
+    let release = 1e-3;
+    scene.grid.release_epsilon = release;
+    let coeff = common::uniform(dims, soft());
+    let mut e = Engine::with_coefficients(ctx.clone(), scene.clone(), unit, coeff.clone(), true).unwrap();
+    let frames = e.run_scene().unwrap();
+    let idle = frames.last().unwrap();
+    assert!(idle.relax.converged, "idle relaxation settled: {:?}", idle.relax);
+    let m = e.memory().unwrap();
+    assert!(m.forward.bricks_released > 0, "{m:?}");
+    assert!(m.forward.bricks_resident < m.forward.bricks_peak, "{m:?}");
+    assert_eq!(m.forward.resident_bytes, m.forward.bricks_resident as u64 * 3 * 8192);
+    // The free stack holds exactly the slots not resident.
+    let state = e.forward.pool.as_mut().unwrap().state(&e.ctx).unwrap();
+    assert_eq!(state.free_count + state.resident, state.capacity);
+    // What is left is what the CPU reference (no bricks) has.
+    let v = idle.verification.as_ref().unwrap();
+    assert!(v.forward_max_diff_h <= release as f64 * 1.0001, "{v:?}");
+    // A grab elsewhere takes slots from the free stack again.
+    let allocated = m.forward.bricks_resident;
+    let f = e.interact(&common::grab([0.2, 0.8, 0.2], [0.0, 0.0, 2.0 * h], false)).unwrap();
+    assert_eq!(f.status, FrameStatus::Equilibrium);
+    assert!(f.verification.as_ref().unwrap().forward_max_diff_h <= release as f64 * 1.0001);
+    let m2 = e.memory().unwrap();
+    assert!(m2.forward.bricks_resident > allocated, "{m2:?}");
+    common::assert_clean(&ctx);
+}
