@@ -21,7 +21,8 @@ pub struct BricksBench {
     /// Also run dense grids up to this size (a dense grid beyond the device's limits is
     /// reported as refused, not run).
     pub dense_up_to: u32,
-    /// Frames (grabs) per run; the table reports the median frame.
+    /// Frames (grabs) per run, alternately down and back up; the table reports the first
+    /// (a push from rest) and the mean of the others.
     pub frames: u32,
     /// The grab's move, in units of h (the same reach in elements at every size).
     pub move_h: f32,
@@ -30,6 +31,9 @@ pub struct BricksBench {
     pub brick: Option<u32>,
     pub memory_budget: Option<f64>,
     pub phantom_size: u32,
+    /// One soft material everywhere instead of the head's deformation transfer function: the
+    /// reach in elements is then the same at every size, by construction.
+    pub uniform: bool,
 }
 
 impl Default for BricksBench {
@@ -37,13 +41,14 @@ impl Default for BricksBench {
         Self {
             sizes: vec![64, 256, 512],
             dense_up_to: 256,
-            frames: 4,
+            frames: 1,
             move_h: 2.0,
             // The left cheek's soft tissue, below the skin.
             at: [0.36, 0.84, 0.42],
             brick: None,
             memory_budget: None,
             phantom_size: 128,
+            uniform: false,
         }
     }
 }
@@ -77,11 +82,15 @@ pub struct FrameCost {
 }
 
 impl BricksRun {
-    /// The frame with the median GPU time.
-    pub fn median(&self) -> Option<&FrameCost> {
-        let mut f: Vec<&FrameCost> = self.frames.iter().collect();
-        f.sort_by(|a, b| a.gpu_ms.total_cmp(&b.gpu_ms));
-        f.get(f.len() / 2).copied()
+    /// The first frame: the push from rest that the ratios compare.
+    pub fn first(&self) -> Option<&FrameCost> {
+        self.frames.first()
+    }
+
+    /// Mean GPU ms of the frames after the first.
+    pub fn later_mean_ms(&self) -> Option<f64> {
+        let later = &self.frames.get(1..)?;
+        (!later.is_empty()).then(|| later.iter().map(|f| f.gpu_ms).sum::<f64>() / later.len() as f64)
     }
 }
 
@@ -124,7 +133,18 @@ impl BricksBench {
                 endian: None,
             },
             grid,
-            materials: vec![],
+            materials: if self.uniform {
+                vec![crate::grid::Material {
+                    name: "soft".into(),
+                    range: None,
+                    amin: 0.8,
+                    amax: 1.25,
+                    shear: 0.15,
+                    fixed: false,
+                }]
+            } else {
+                vec![]
+            },
             interactions,
             pipeline: PipelineSpec { relax_idle_max_passes: 0, ..PipelineSpec::default() },
             transfer_function: TransferFunctionSpec { preset: Some("ct-head".into()), points: None },
@@ -170,13 +190,12 @@ impl BricksBench {
             let f = engine.interact(&it)?;
             let wall_ms = t.elapsed().as_secs_f64() * 1e3;
             run.frames.push(cost(&f, wall_ms));
-        }
-        // The reach, once, from the final field (a read-back of the whole grid; not timed).
-        if size <= 256 {
-            let field = engine.read_forward()?;
-            let reach = field.texels.iter().filter(|t| t[0] != 0.0 || t[1] != 0.0 || t[2] != 0.0).count() as u64;
-            if let Some(last) = run.frames.last_mut() {
-                last.reach = Some(reach);
+            if run.frames.len() == 1 && size <= 256 {
+                // The first frame's reach: a read-back of the whole grid, outside the timing
+                // (beyond 256^3 the dense copy on the host would be too large).
+                let field = engine.read_forward()?;
+                let reach = field.texels.iter().filter(|t| t[0] != 0.0 || t[1] != 0.0 || t[2] != 0.0).count() as u64;
+                run.frames[0].reach = Some(reach);
             }
         }
         run.memory = Some(engine.memory()?);
@@ -203,22 +222,23 @@ fn cost(f: &FrameReport, wall_ms: f64) -> FrameCost {
 pub fn table(runs: &[BricksRun], device: &str) -> String {
     let mib = |b: u64| b as f64 / 1048576.0;
     let mut s = format!("device: {device}\n\n");
-    s += "| grid | storage | frame GPU ms (median) | ChainMail / relax / invert ms | wall ms | passes | moves | reach (elements) | forward resident MiB | of dense | peak bricks | inverse resident MiB | setup s |\n";
-    s += "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+    s += "| grid | storage | frame 1 GPU ms | ChainMail / relax / invert ms | wall ms | passes | moves | reach (elements) | later frames GPU ms | forward resident MiB | of dense | peak bricks | inverse resident MiB | setup s |\n";
+    s += "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
     for r in runs {
-        let Some(f) = r.median() else {
+        let Some(f) = r.first() else {
             s += &format!(
-                "| {0}^3 | {1} | refused: {2} | | | | | | | | | | |\n",
+                "| {0}^3 | {1} | refused: {2} | | | | | | | | | | | |\n",
                 r.size,
                 r.storage,
                 r.refused.as_deref().unwrap_or("no frames")
             );
             continue;
         };
-        let reach = r.frames.iter().find_map(|f| f.reach).map(|x| x.to_string()).unwrap_or_else(|| "-".into());
+        let reach = f.reach.map(|x| x.to_string()).unwrap_or_else(|| "-".into());
+        let later = r.later_mean_ms().map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
         let m = r.memory.as_ref().expect("a run with frames has memory");
         s += &format!(
-            "| {}^3 | {} | {:.2} | {:.2} / {:.2} / {:.2} | {:.1} | {} | {} | {} | {:.2} | {:.2}% | {} | {:.2} | {:.1} |\n",
+            "| {}^3 | {} | {:.2} | {:.2} / {:.2} / {:.2} | {:.1} | {} | {} | {} | {} | {:.2} | {:.2}% | {} | {:.2} | {:.1} |\n",
             r.size,
             r.storage,
             f.gpu_ms,
@@ -229,6 +249,7 @@ pub fn table(runs: &[BricksRun], device: &str) -> String {
             f.chainmail_passes,
             f.chainmail_moves,
             reach,
+            later,
             mib(m.forward.resident_bytes),
             100.0 * m.forward.resident_fraction(),
             if m.forward.storage == "dense" { "-".to_string() } else { m.forward.bricks_peak.to_string() },
@@ -236,19 +257,25 @@ pub fn table(runs: &[BricksRun], device: &str) -> String {
             r.setup_s
         );
     }
-    let bricked: Vec<&BricksRun> = runs.iter().filter(|r| r.storage == "bricked" && r.median().is_some()).collect();
+    let bricked: Vec<&BricksRun> = runs.iter().filter(|r| r.storage == "bricked" && r.first().is_some()).collect();
     if let Some(base) = bricked.first() {
-        let b = base.median().expect("filtered").gpu_ms;
-        let bw = base.median().expect("filtered").wall_ms;
-        s += &format!("\nper-frame cost against the bricked {}^3 grid (same move in h):\n", base.size);
+        let b = base.first().expect("filtered");
+        s += &format!("\nframe 1 against the bricked {}^3 grid (the same move in h):\n", base.size);
+        let line = |name: &str, r: &BricksRun| {
+            let f = r.first().expect("filtered");
+            let per = match (f.reach, b.reach) {
+                (Some(x), Some(y)) if x > 0 && y > 0 => {
+                    format!(", {:.2}x GPU per element in reach", (f.gpu_ms / x as f64) / (b.gpu_ms / y as f64))
+                }
+                _ => String::new(),
+            };
+            format!("  {name} {}^3: {:.2}x GPU, {:.2}x wall{per}\n", r.size, f.gpu_ms / b.gpu_ms, f.wall_ms / b.wall_ms)
+        };
         for r in &bricked[1..] {
-            let f = r.median().expect("filtered");
-            s += &format!("  bricked {}^3: {:.2}x GPU, {:.2}x wall\n", r.size, f.gpu_ms / b, f.wall_ms / bw);
+            s += &line("bricked", r);
         }
-        for r in runs.iter().filter(|r| r.storage == "dense") {
-            if let Some(f) = r.median() {
-                s += &format!("  dense {}^3: {:.2}x GPU, {:.2}x wall\n", r.size, f.gpu_ms / b, f.wall_ms / bw);
-            }
+        for r in runs.iter().filter(|r| r.storage == "dense" && r.first().is_some()) {
+            s += &line("dense", r);
         }
     }
     s

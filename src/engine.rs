@@ -121,6 +121,9 @@ pub struct FrameReport {
     pub bricks_refused: u32,
     /// The grab was undone for want of pool slots (status `pool_full`).
     pub rolled_back: bool,
+    /// Bricked: inverse-grid brick requests the full inverse pool refused in this frame. Where
+    /// they were refused the inverse reads as zero, so the rendering shows that tissue undeformed.
+    pub inverse_bricks_refused: u32,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub verification: Option<Verification>,
 }
@@ -615,7 +618,9 @@ impl Engine {
         }
         let bricks_refused = self.forward.refused(&self.ctx)? - refused_before;
         let violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        let inverse_refused_before = self.inverse.refused(&self.ctx)?;
         self.inverse.update_residency(&self.ctx, &self.forward, self.check.result())?;
+        let inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;
         let inv = self.invert.run(&self.ctx, &self.forward, &self.inverse, &p.invert())?;
         let status = if !chainmail.converged {
             FrameStatus::PassCap
@@ -689,6 +694,7 @@ impl Engine {
             invert_gpu_ms: inv.gpu_ms,
             bricks_refused,
             rolled_back: false,
+            inverse_bricks_refused,
             verification,
         };
         self.frames += 1;

@@ -36,6 +36,8 @@ pub struct GridJson<'a> {
     pub moved_counts: Vec<u32>,
     /// Pinned elements after the last frame.
     pub pinned: Vec<[u32; 3]>,
+    /// Both grids' storage and memory after the last frame.
+    pub memory: crate::engine::MemoryReport,
     pub frames: &'a [FrameReport],
 }
 
@@ -92,6 +94,7 @@ pub fn export(dir: &Path, engine: &mut Engine, frames: &[FrameReport]) -> Result
         converged: frames.iter().all(|f| f.chainmail.converged),
         moved_counts: frames.iter().flat_map(|f| f.chainmail.moved_per_pass.iter().copied()).collect(),
         pinned: engine.pinned().iter().map(|e| e.to_array()).collect(),
+        memory: engine.memory()?,
         frames,
     };
     let text = serde_json::to_string_pretty(&json).map_err(|e| Error::Check(format!("grid.json: {e}")))?;

@@ -68,8 +68,8 @@ enum Command {
         /// Run dense grids too, up to this size.
         #[arg(long, default_value_t = 256)]
         dense_up_to: u32,
-        /// Grabs per run (the table shows the median frame).
-        #[arg(long, default_value_t = 4)]
+        /// Grabs per run, alternately down and back up (the ratios compare the first).
+        #[arg(long, default_value_t = 1)]
         frames: u32,
         /// The grab's move in units of h (the same reach in elements at every size).
         #[arg(long, default_value_t = 2.0)]
@@ -80,6 +80,10 @@ enum Command {
         /// Also write the runs as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// One soft material everywhere (the same reach in elements at every size by
+        /// construction) instead of the head's deformation transfer function.
+        #[arg(long)]
+        uniform: bool,
     },
     /// List devices, the features and limits vkdeform relies on, and what is missing.
     Info {
@@ -247,6 +251,12 @@ fn print_frame(f: &FrameReport) {
         println!(
             "    pool full: {} brick allocations refused; every link still holds, so the result stands",
             f.bricks_refused
+        );
+    }
+    if f.inverse_bricks_refused > 0 {
+        println!(
+            "    INVERSE POOL FULL: {} inverse brick requests refused; where deformed tissue maps there the rendering shows it undeformed (raise --memory-budget)",
+            f.inverse_bricks_refused
         );
     }
     let r = &f.relax;
@@ -427,6 +437,7 @@ fn bench(
     move_h: f32,
     brick: Option<u32>,
     json: Option<&PathBuf>,
+    uniform: bool,
 ) -> anyhow::Result<()> {
     let b = vkdeform::bench::BricksBench {
         sizes: sizes.to_vec(),
@@ -435,6 +446,7 @@ fn bench(
         move_h,
         brick,
         memory_budget: cli.memory_budget,
+        uniform,
         ..Default::default()
     };
     b.validate()?;
@@ -471,8 +483,8 @@ fn main() -> ExitCode {
             demo(&cli, volume.as_ref(), out, *grid, *phantom_size, *size, !*no_illumination, mode, *verify)
         }
         Command::Info { json, scene } => info(&cli, *json, scene.as_ref()),
-        Command::Bench { sizes, dense_up_to, frames, move_h, brick, json } => {
-            bench(&cli, sizes, *dense_up_to, *frames, *move_h, *brick, json.as_ref())
+        Command::Bench { sizes, dense_up_to, frames, move_h, brick, json, uniform } => {
+            bench(&cli, sizes, *dense_up_to, *frames, *move_h, *brick, json.as_ref(), *uniform)
         }
         Command::Run { scenes, export, verify, json, png } => {
             run(&cli, scenes, export.as_ref(), *verify, *json, png.as_ref())

@@ -299,3 +299,70 @@ fn demo_refuses_a_broken_volume_with_exit_code_2() {
     assert!(!out.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn bricked_runs_report_memory_and_the_budget_is_checked() {
+    let dir = tmp("bricked");
+    let out_dir = dir.join("out");
+    let o =
+        vkdeform(&["run", "examples/head-grab.toml", "--storage", "bricked", "--export", out_dir.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("forward grid: bricked 8^3,"), "{stdout}");
+    assert!(stdout.contains("bricks resident (peak"), "{stdout}");
+    assert!(stdout.contains("% of dense 1.50 MiB"), "{stdout}");
+    assert!(stdout.contains("validation messages: 0"), "{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("grid.json")).unwrap()).unwrap();
+    let m = &json["memory"]["forward"];
+    assert_eq!(m["storage"], "bricked");
+    assert_eq!(m["bricks_total"], 64);
+    let resident = m["bricks_resident"].as_u64().unwrap();
+    assert!(resident > 0 && resident <= m["bricks_peak"].as_u64().unwrap());
+    assert_eq!(m["resident_bytes"].as_u64().unwrap(), resident * 3 * 16 * 512);
+    assert_eq!(m["dense_bytes"].as_u64().unwrap(), 32 * 32 * 32 * 16 * 3);
+    // The same scene dense: the same deformation, all of it resident.
+    let o = vkdeform(&["run", "examples/head-grab.toml", "--storage", "dense"]);
+    let dense = String::from_utf8_lossy(&o.stdout);
+    assert!(dense.contains("forward grid: dense, 1.50 MiB"), "{dense}");
+    let moves = |s: &str| s.lines().filter(|l| l.contains("chainmail:")).map(str::to_string).collect::<Vec<_>>();
+    let strip = |v: Vec<String>| {
+        v.into_iter().map(|l| l.split(", equilibrium").next().unwrap().to_string()).collect::<Vec<_>>()
+    };
+    assert_eq!(strip(moves(&stdout)), strip(moves(&dense)));
+    // A pool too small for the grab: the frame says so, the grab is undone, nothing fails.
+    let o = vkdeform(&["run", "examples/head-grab.toml", "--storage", "bricked", "--memory-budget", "0.3"]);
+    let small = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{small}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(small.contains("POOL FULL") && small.contains("the grab was undone"), "{small}");
+    assert!(small.contains("INVERSE POOL FULL"), "{small}");
+    assert!(small.contains("0 links over 1e-4 h") && small.contains("validation messages: 0"), "{small}");
+    // `info --scene` builds the grids and reports them.
+    let o = vkdeform(&["info", "--scene", "examples/head-grab.toml", "--storage", "bricked"]);
+    let info = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success() && info.contains("forward grid: bricked") && info.contains("inverse grid: bricked"),
+        "{info}"
+    );
+    // A budget below one brick, and a storage that does not exist, are input errors.
+    for (args, key) in [
+        (
+            vec!["run", "examples/head-grab.toml", "--storage", "bricked", "--memory-budget", "0.01"],
+            "grid.memory_budget",
+        ),
+        (vec!["run", "examples/head-grab.toml", "--storage", "sparse"], "--storage"),
+        (vec!["run", "examples/head-grab.toml", "--memory-budget", "NaN"], "grid.memory_budget"),
+    ] {
+        let o = vkdeform(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(key), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn bench_refuses_absurd_sizes_with_exit_code_2() {
+    let o = vkdeform(&["bench", "--sizes", "64,5000"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--sizes"));
+}

@@ -136,6 +136,14 @@ impl InverseGrid {
         self.geometry.len() as u64 * 16
     }
 
+    /// Bricked: allocations the pool has refused so far (0 when dense).
+    pub fn refused(&mut self, ctx: &Context) -> Result<u32> {
+        match &mut self.pool {
+            None => Ok(0),
+            Some(p) => Ok(p.state(ctx)?.refused),
+        }
+    }
+
     pub fn brick_stats(&mut self, ctx: &Context) -> Result<Option<BrickStats>> {
         match &mut self.pool {
             None => Ok(None),
