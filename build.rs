@@ -2,7 +2,8 @@
 //! `shaders.rs`, which embeds them. `#include "x.glsl"` resolves inside `shaders_glsl/`.
 //! Warnings are errors; a GLSL error fails the build with `file:line: message`.
 //! A shader whose source contains a line `// variants: NAME ...` is compiled once more per
-//! NAME with `#define NAME 1`, embedded as `FILE_NAME_EXT` (e.g. `CHAINMAIL_BRICKED_COMP`).
+//! NAME with `#define NAME 1`, embedded as `FILE_NAME_EXT` (e.g. `CHAINMAIL_BRICKED_COMP`). A
+//! variant `A+B` defines both and is embedded as `FILE_A_B_EXT`.
 //! A shader whose source contains a line `// variants: NAME ...` is compiled once more per
 //! NAME with `#define NAME 1`, embedded as `FILE_NAME_EXT` (e.g. `CHAINMAIL_BRICKED_COMP`).
 
@@ -48,7 +49,9 @@ fn main() {
             options.set_warnings_as_errors();
             options.set_optimization_level(shaderc::OptimizationLevel::Performance);
             if let Some(d) = define {
-                options.add_macro_definition(d, Some("1"));
+                for part in d.split('+') {
+                    options.add_macro_definition(part, Some("1"));
+                }
             }
             let include_dir = dir.clone();
             let root_for_names = root.clone();
@@ -61,7 +64,7 @@ fn main() {
             });
             let name = match define {
                 None => format!("{stem}.{ext}"),
-                Some(d) => format!("{stem}_{}.{ext}", d.to_lowercase()),
+                Some(d) => format!("{stem}_{}.{ext}", d.to_lowercase().replace('+', "_")),
             };
             match compiler.compile_into_spirv(&source, kind, &shown, "main", Some(&options)) {
                 Ok(artifact) => {

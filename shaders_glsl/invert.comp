@@ -1,5 +1,5 @@
 #version 460
-// variants: BRICKED
+// variants: BRICKED F16 BRICKED+F16
 // Stage 4, inversion: one dispatch, the iteration inside the shader. For each inverse-grid
 // element at rest position y, find x with x + d(x) = y, iterating on u = x - y:
 //   fixed point: u <- u - w * F(u), F(u) = u + d(y + u)   (w = 1: the paper's x <- y - d(x))
@@ -13,12 +13,18 @@
 // BRICKED: the forward grid is read through its page table (a brick that is not resident is at
 // rest), and one workgroup runs per resident inverse brick, writing into the inverse atlas;
 // elements of inverse bricks that are not resident have u = 0 exactly (the host counts them).
+// F16: the inverse grid is RGBA16F. The result u is rounded to half precision first and the
+// residual evaluated again at the rounded u, so the stored residual is that of the stored map.
 // CPU reference: reference::invert.
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D grid_image;   // forward grid
+#ifdef F16
+layout(set = 0, binding = 1, rgba16f) uniform image3D inverse_grid;
+#else
 layout(set = 0, binding = 1, rgba32f) uniform image3D inverse_grid;
+#endif
 layout(set = 0, binding = 2, std430) buffer Stats {
     uint max_residual_bits;
     uint not_converged;
@@ -167,6 +173,10 @@ void process(ivec3 j, ivec3 t) {
         }
         u = un; f = fn_; r = rn; grad = gn;
     }
+#ifdef F16
+    u = vec3(unpackHalf2x16(packHalf2x16(u.xy)), unpackHalf2x16(packHalf2x16(vec2(u.z, 0.0))).x);
+    evaluate(base, frac, u, f, r, grad);
+#endif
     imageStore(inverse_grid, t, vec4(u, r));
     atomicAdd(g_hist[hist_bin(r)], 1u);
     if (isnan(r) || isinf(r)) {

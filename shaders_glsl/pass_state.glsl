@@ -28,7 +28,7 @@ struct PassState {
     uint last_max_move_bits;  // ... of the last pass that ran
     uint peak_max_move_bits;  // ... largest over the run
     uint first_pass;      // number of this run's first pass: flags >= it mean "moved in this run"
-    uint _pad1;
+    uint processed;       // elements the current pass processed (atomic; logged by the step)
 };
 
 // Folds a thread's move (units of h, non-negative) into the workgroup's shared maximum.

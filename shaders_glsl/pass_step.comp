@@ -16,8 +16,9 @@
 layout(local_size_x = 1) in;
 
 layout(set = 0, binding = 0, std430) coherent buffer State { PassState s; };
-// Per pass that ran: (moved count, float bits of the largest move in units of h).
-layout(set = 0, binding = 1, std430) buffer PassLog { uvec2 pass_log[]; };
+// Per pass that ran: (moved count, float bits of the largest move in units of h, elements
+// processed, 0).
+layout(set = 0, binding = 1, std430) buffer PassLog { uvec4 pass_log[]; };
 
 layout(push_constant) uniform Push {
     uvec4 dims;        // xyz = grid dims
@@ -29,7 +30,7 @@ void main() {
     if (ran) {
         uint moved = s.moved;
         if (s.passes_run < s.log_capacity) {
-            pass_log[s.passes_run] = uvec2(moved, s.max_move_bits);
+            pass_log[s.passes_run] = uvec4(moved, s.max_move_bits, s.processed, 0u);
         }
         s.last_max_move_bits = s.max_move_bits;
         s.peak_max_move_bits = max(s.peak_max_move_bits, s.max_move_bits);
@@ -60,6 +61,7 @@ void main() {
     }
     s.dispatch_x = groups.x; s.dispatch_y = groups.y; s.dispatch_z = groups.z;
     s.moved = 0u;
+    s.processed = 0u;
     s.max_move_bits = 0u;
     s.bbox_min_x = 0xffffffffu; s.bbox_min_y = 0xffffffffu; s.bbox_min_z = 0xffffffffu;
     s.bbox_max_x = 0u; s.bbox_max_y = 0u; s.bbox_max_z = 0u;

@@ -37,6 +37,7 @@ layout(push_constant) uniform Push {
 } pc;
 
 shared uint g_moved;
+shared uint g_processed;
 shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
@@ -140,7 +141,7 @@ void count(ivec3 e, float move_h) {
 
 void main() {
     if (gl_LocalInvocationIndex == 0) {
-        g_moved = 0; g_max_move = 0;
+        g_moved = 0; g_max_move = 0; g_processed = 0;
         g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
@@ -156,26 +157,31 @@ void main() {
     ivec3 rmax = ivec3(s.region_max_x, s.region_max_y, s.region_max_z);
     bool brick_active = all(lessThan(base, rmax)) && all(greaterThan(base + BRICK, rmin));
     ivec3 ls = ivec3(gl_WorkGroupSize);
+    uint processed = 0u;
     for (int z = 0; z < BRICK; z += ls.z)
         for (int y = 0; y < BRICK; y += ls.y)
             for (int x = 0; x < BRICK; x += ls.x) {
                 ivec3 e = base + ivec3(x, y, z) + ivec3(gl_LocalInvocationID);
                 if (!brick_active || any(greaterThanEqual(e, pc.dims.xyz))) continue;
                 if (any(lessThan(e, rmin)) || any(greaterThanEqual(e, rmax))) continue;
+                processed++;
                 float m = process(e, sl);
                 if (m >= 0.0) count(e, m);
             }
+    if (processed > 0u) atomicAdd(g_processed, processed);
 #else
     uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
     uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);
     uvec3 eu = rmin + gl_GlobalInvocationID;
     if (all(lessThan(eu, rmax))) {
         ivec3 e = ivec3(eu);
+        atomicAdd(g_processed, 1u);
         float m = process(e, 0u);
         if (m >= 0.0) count(e, m);
     }
 #endif
     barrier();
+    if (gl_LocalInvocationIndex == 0 && g_processed > 0u) atomicAdd(s.processed, g_processed);
     if (gl_LocalInvocationIndex == 0 && g_moved > 0u) {
         atomicAdd(s.moved, g_moved);
         atomicMax(s.max_move_bits, g_max_move);

@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::grid::Material;
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry, InverseGrid, ModelBox, Region, TissueCoefficients};
-use crate::reference::invert::InverseStats;
+use crate::reference::invert::{InverseStats, InvertSettings};
 use crate::reference::raymarch::PickHit;
 use crate::reference::{self, PassReport, ViolationReport};
 use crate::render::png::RgbaImage;
@@ -116,6 +116,11 @@ pub struct FrameReport {
     pub violation: ViolationReport,
     pub inverse: InverseStats,
     pub invert_gpu_ms: f64,
+    /// GPU time of the constraint and fold checks (after ChainMail and after relaxation).
+    pub check_gpu_ms: f64,
+    /// Elements the ChainMail and relaxation passes processed (read, ruled on, written).
+    pub chainmail_processed: u64,
+    pub relax_processed: u64,
     /// Bricked: allocations the full pool refused during this frame (0 when dense). With
     /// refusals but no violated link the result stands; otherwise the grab was undone.
     pub bricks_refused: u32,
@@ -352,9 +357,9 @@ impl Engine {
         let mut inverse = if forward.is_bricked() {
             let brick = forward.pool.as_ref().map(|p| p.layout.brick).unwrap_or(8);
             let (_, cap) = scene.grid.capacities(brick);
-            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap)?
+            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap, scene.grid.precision)?
         } else {
-            InverseGrid::new(&ctx, inverse_geometry)?
+            InverseGrid::new(&ctx, inverse_geometry, scene.grid.precision)?
         };
         let renderer = Renderer::new(&ctx, &tf, &inverse)?;
         let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;
@@ -528,6 +533,7 @@ impl Engine {
         let p = self.scene.pipeline.clone();
         let cm = self.chainmail.run(&self.ctx, &mut self.forward, initial, &p.chainmail(), p.batch)?;
         let cm_violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        let cm_check_ms = self.check.last_ms;
         let refused = self.forward.refused(&self.ctx)? - refused_before;
         if refused > 0 && (cm_violation.violated_links > 0 || !cm.report.converged) {
             // The full pool cut the deformation short: undo it, keep the earlier state.
@@ -552,6 +558,8 @@ impl Engine {
         report.mv = g.mv.to_array();
         report.manipulation_gpu_ms = grab_ms;
         report.bricks_refused += refused;
+        report.check_gpu_ms += cm_check_ms;
+        report.chainmail_processed = cm.processed_total;
         Ok(report)
     }
 
@@ -621,7 +629,8 @@ impl Engine {
         let inverse_refused_before = self.inverse.refused(&self.ctx)?;
         self.inverse.update_residency(&self.ctx, &self.forward, self.check.result())?;
         let inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;
-        let inv = self.invert.run(&self.ctx, &self.forward, &self.inverse, &p.invert())?;
+        let invert_settings = InvertSettings { half: self.inverse.is_half(), ..p.invert() };
+        let inv = self.invert.run(&self.ctx, &self.forward, &self.inverse, &invert_settings)?;
         let status = if !chainmail.converged {
             FrameStatus::PassCap
         } else if chainmail_violation.violated_links > 0 {
@@ -641,7 +650,7 @@ impl Engine {
                 let cpu_relax_ms = t0.elapsed().as_secs_f64() * 1e3;
                 let t1 = std::time::Instant::now();
                 let (inverse, cpu_inverse) =
-                    reference::invert::invert(&m.field, self.inverse.geometry, Some(&m.inverse), &p.invert());
+                    reference::invert::invert(&m.field, self.inverse.geometry, Some(&m.inverse), &invert_settings);
                 let cpu_invert_ms = t1.elapsed().as_secs_f64() * 1e3;
                 m.inverse = inverse;
                 let gpu_forward = self.forward.read(&self.ctx)?;
@@ -692,6 +701,9 @@ impl Engine {
             violation,
             inverse: inv.stats,
             invert_gpu_ms: inv.gpu_ms,
+            check_gpu_ms: self.check.last_ms,
+            chainmail_processed: 0,
+            relax_processed: relax.processed_total,
             bricks_refused,
             rolled_back: false,
             inverse_bricks_refused,
@@ -725,6 +737,30 @@ impl Engine {
 
     pub fn pinned(&self) -> Vec<UVec3> {
         self.pins.elements()
+    }
+
+    /// Switches the CPU references off (after a verified frame, so that timing runs alone).
+    pub fn set_verify(&mut self, on: bool) {
+        if !on {
+            self.cpu = None;
+        }
+    }
+
+    /// Back to rest: both grids at rest (fixed flags kept), no pins, no deformed region; the CPU
+    /// mirror too. The pass numbers go on. (Benchmarks repeat the same frame from here.)
+    pub fn reset(&mut self) -> Result<()> {
+        let tissue = self.read_tissue()?;
+        let mut rest = DisplacementField::at_rest(self.geometry);
+        rest.set_fixed(&tissue.fixed);
+        self.forward.upload(&self.ctx, &rest)?;
+        self.inverse.clear(&self.ctx)?;
+        self.pins = Pins::default();
+        self.deformed = Region::EMPTY;
+        if let Some(m) = &mut self.cpu {
+            m.field = rest;
+            m.inverse = DisplacementField::at_rest(self.inverse.geometry);
+        }
+        Ok(())
     }
 
     /// Both grids' memory now (one small read-back each when bricked).

@@ -59,32 +59,16 @@ enum Command {
         #[arg(long)]
         verify: bool,
     },
-    /// Measure what bricking buys: the same local grab on the head phantom at several grid
-    /// sizes, bricked and dense; per-frame GPU ms, memory resident against dense, ratios.
-    Bench {
-        /// Grid sizes (elements per axis), comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "64,256,512")]
-        sizes: Vec<u32>,
-        /// Run dense grids too, up to this size.
-        #[arg(long, default_value_t = 256)]
-        dense_up_to: u32,
-        /// Grabs per run, alternately down and back up (the ratios compare the first).
-        #[arg(long, default_value_t = 1)]
-        frames: u32,
-        /// The grab's move in units of h (the same reach in elements at every size).
-        #[arg(long, default_value_t = 2.0)]
-        move_h: f32,
-        /// Brick side, 8 or 16 (default: per device).
-        #[arg(long)]
-        brick: Option<u32>,
-        /// Also write the runs as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// One soft material everywhere (the same reach in elements at every size by
-        /// construction) instead of the head's deformation transfer function.
-        #[arg(long)]
-        uniform: bool,
-    },
+    /// Where the time goes: one demo frame repeated (warm-up verified against the CPU
+    /// references, then timed iterations), per-stage GPU ms, elements, bytes, bandwidth against a
+    /// copy kernel; `--table1` the paper's Table 1; `--bricks` bricked against dense grids.
+    /// Writes JSON and CSV (and Markdown) into --out.
+    Bench(BenchArgs),
+    /// What each bit of accuracy costs: a sweep over grid resolution, relaxation steps,
+    /// inversion iterations, inverse-grid precision and filtering; per configuration the frame
+    /// time, constraint violation, inverse residual and image RMSE/PSNR against the most accurate
+    /// configuration. Writes tradeoff.csv, .json, .md and the plot tradeoff.png into --out.
+    Tradeoff(TradeoffArgs),
     /// List devices, the features and limits vkdeform relies on, and what is missing.
     Info {
         /// Print JSON instead of text.
@@ -115,6 +99,167 @@ enum Command {
         #[arg(long)]
         png: Option<PathBuf>,
     },
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// The paper's Table 1: ChainMail, + relaxation, + illumination, against grid sizes, on the
+    /// head phantom and the Cranium CT (if fetched), fps and ms.
+    #[arg(long)]
+    table1: bool,
+    /// Bricked against dense grids: the same local grab at several sizes.
+    #[arg(long)]
+    bricks: bool,
+    /// Output folder for the JSON, CSV and Markdown files.
+    #[arg(long, default_value = "out/bench")]
+    out: PathBuf,
+    /// A CT volume instead of the head phantom (profile).
+    #[arg(long)]
+    volume: Option<PathBuf>,
+    /// Deformation-grid elements per axis (profile).
+    #[arg(long, default_value_t = 32)]
+    grid: u32,
+    /// Viewport width and height in pixels.
+    #[arg(long, default_value_t = 512)]
+    size: u32,
+    /// Timed iterations (after the warm-up).
+    #[arg(long, default_value_t = 5)]
+    iterations: u32,
+    /// Warm-up iterations; the first is verified against the CPU references.
+    #[arg(long, default_value_t = 1)]
+    warmup: u32,
+    /// Gradient illumination on (profile).
+    #[arg(long)]
+    illumination: bool,
+    /// slices or raycast.
+    #[arg(long, default_value = "slices")]
+    mode: String,
+    /// Table 1: grid sizes, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "16,32,64,128,256")]
+    grids: Vec<u32>,
+    /// Table 1: the CT (default data/cranium.mha; skipped with a note when missing).
+    #[arg(long, default_value = "data/cranium.mha")]
+    cranium: PathBuf,
+    /// Bricks: grid sizes, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "64,256,512")]
+    sizes: Vec<u32>,
+    /// Bricks: run dense grids too, up to this size.
+    #[arg(long, default_value_t = 256)]
+    dense_up_to: u32,
+    /// Bricks: grabs per run, alternately down and back up (the ratios compare the first).
+    #[arg(long, default_value_t = 1)]
+    frames: u32,
+    /// Bricks: the grab's move in units of h (the same reach in elements at every size).
+    #[arg(long, default_value_t = 2.0)]
+    move_h: f32,
+    /// Bricks: brick side, 8 or 16 (default: per device).
+    #[arg(long)]
+    brick: Option<u32>,
+    /// Bricks: one soft material everywhere (the same reach in elements at every size).
+    #[arg(long)]
+    uniform: bool,
+    /// Inverse-grid storage: f32 (RGBA32F) or f16 (RGBA16F) (profile, Table 1).
+    #[arg(long, default_value = "f32")]
+    precision: String,
+}
+
+#[derive(clap::Args)]
+struct TradeoffArgs {
+    /// A CT volume instead of the head phantom.
+    #[arg(long)]
+    volume: Option<PathBuf>,
+    /// Grid sizes, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "16,32,64")]
+    grids: Vec<u32>,
+    /// Relaxation steps per frame, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0,2,5")]
+    relax: Vec<u32>,
+    /// Inversion iterations, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,3,16")]
+    iterations: Vec<u32>,
+    /// Inverse-grid precisions, comma-separated: f32, f16.
+    #[arg(long, value_delimiter = ',', default_value = "f32,f16")]
+    precision: Vec<String>,
+    /// Inverse lookup filtering, comma-separated: hardware, manual.
+    #[arg(long, value_delimiter = ',', default_value = "hardware,manual")]
+    filter: Vec<String>,
+    /// Viewport width and height in pixels.
+    #[arg(long, default_value_t = 256)]
+    size: u32,
+    /// Timed frames per configuration (medians).
+    #[arg(long, default_value_t = 2)]
+    frames: u32,
+    /// Gradient illumination on.
+    #[arg(long)]
+    illumination: bool,
+    /// Output folder.
+    #[arg(long, default_value = "out/tradeoff")]
+    out: PathBuf,
+}
+
+fn parse_precision(s: &str) -> anyhow::Result<vkdeform::scene::Precision> {
+    match s {
+        "f32" => Ok(vkdeform::scene::Precision::F32),
+        "f16" => Ok(vkdeform::scene::Precision::F16),
+        _ => Err(vkdeform::Error::input("--precision", format!("`{s}` is not f32 or f16")).into()),
+    }
+}
+
+fn parse_filter(s: &str) -> anyhow::Result<vkdeform::stages::render::InverseFilter> {
+    use vkdeform::stages::render::InverseFilter;
+    match s {
+        "hardware" => Ok(InverseFilter::Hardware),
+        "manual" => Ok(InverseFilter::Manual),
+        _ => Err(vkdeform::Error::input("--filter", format!("`{s}` is not hardware or manual")).into()),
+    }
+}
+
+fn tradeoff(cli: &Cli, a: &TradeoffArgs) -> anyhow::Result<()> {
+    use vkdeform::bench::{self, tradeoff::Tradeoff};
+    let t = Tradeoff {
+        base: bench::profile::ProfileBench {
+            volume: a.volume.clone(),
+            storage: cli.storage.as_deref().map(parse_storage).transpose()?,
+            memory_budget: cli.memory_budget,
+            width: a.size,
+            height: a.size,
+            illumination: a.illumination,
+            ..Default::default()
+        },
+        grids: a.grids.clone(),
+        relax_steps: a.relax.clone(),
+        invert_iterations: a.iterations.clone(),
+        precisions: a.precision.iter().map(|s| parse_precision(s)).collect::<anyhow::Result<_>>()?,
+        filters: a.filter.iter().map(|s| parse_filter(s)).collect::<anyhow::Result<_>>()?,
+        frames: a.frames,
+    };
+    t.validate()?;
+    let ctx = Context::new(&options(cli))?;
+    let bar = indicatif::ProgressBar::new(t.configurations() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed_precise} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let (report, reference) = t.run(&ctx, |s| {
+        bar.set_message(s.to_string());
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let md = bench::tradeoff::markdown(&report);
+    let plot = bench::tradeoff::plot(&report)?;
+    print!("{md}");
+    std::fs::create_dir_all(&a.out).map_err(|e| vkdeform::Error::io(&a.out, e))?;
+    for (name, bytes) in [
+        ("tradeoff.csv", bench::tradeoff::csv(&report)?),
+        ("tradeoff.json", serde_json::to_string_pretty(&report)?.into_bytes()),
+        ("tradeoff.md", md.into_bytes()),
+        ("tradeoff.png", plot),
+        ("reference.png", reference.png_bytes()?),
+    ] {
+        let p = vkdeform::export::write_atomic(&a.out, name, &bytes)?;
+        println!("wrote {}", p.display());
+    }
+    validation_verdict(&ctx)
 }
 
 fn options(cli: &Cli) -> ContextOptions {
@@ -428,39 +573,80 @@ fn demo(
     validation_verdict(&ctx)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn bench(
-    cli: &Cli,
-    sizes: &[u32],
-    dense_up_to: u32,
-    frames: u32,
-    move_h: f32,
-    brick: Option<u32>,
-    json: Option<&PathBuf>,
-    uniform: bool,
-) -> anyhow::Result<()> {
-    let b = vkdeform::bench::BricksBench {
-        sizes: sizes.to_vec(),
-        dense_up_to,
-        frames,
-        move_h,
-        brick,
+fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
+    use vkdeform::bench;
+    let write = |name: &str, bytes: &[u8]| -> anyhow::Result<()> {
+        std::fs::create_dir_all(&a.out).map_err(|e| vkdeform::Error::io(&a.out, e))?;
+        let p = vkdeform::export::write_atomic(&a.out, name, bytes)?;
+        println!("wrote {}", p.display());
+        Ok(())
+    };
+    if a.table1 && a.bricks {
+        return Err(vkdeform::Error::input("--table1", "choose one of --table1 and --bricks").into());
+    }
+    let mode = match a.mode.as_str() {
+        "slices" => RenderMode::Slices,
+        "raycast" => RenderMode::Raycast,
+        m => return Err(vkdeform::Error::input("--mode", format!("`{m}` is not slices or raycast")).into()),
+    };
+    if a.bricks {
+        let b = bench::BricksBench {
+            sizes: a.sizes.clone(),
+            dense_up_to: a.dense_up_to,
+            frames: a.frames,
+            move_h: a.move_h,
+            brick: a.brick,
+            memory_budget: cli.memory_budget,
+            uniform: a.uniform,
+            ..Default::default()
+        };
+        b.validate()?;
+        let ctx = Context::new(&options(cli))?;
+        let runs = b.run(&ctx, |s| eprintln!("bench: {s}"))?;
+        let prov = bench::Provenance::of(&ctx);
+        let device = format!("{} ({})", prov.device, prov.driver);
+        let md = bench::bricks::table(&runs, &device);
+        print!("{md}");
+        let doc = serde_json::json!({ "provenance": prov, "runs": runs });
+        write("bricks.json", serde_json::to_string_pretty(&doc)?.as_bytes())?;
+        write("bricks.csv", &bench::bricks::csv(&runs, &prov)?)?;
+        write("bricks.md", md.as_bytes())?;
+        return validation_verdict(&ctx);
+    }
+    let p = bench::profile::ProfileBench {
+        volume: a.volume.clone(),
+        grid: a.grid,
+        storage: cli.storage.as_deref().map(parse_storage).transpose()?,
         memory_budget: cli.memory_budget,
-        uniform,
+        width: a.size,
+        height: a.size,
+        illumination: a.illumination,
+        mode,
+        warmup: a.warmup,
+        iterations: a.iterations,
+        precision: parse_precision(&a.precision)?,
         ..Default::default()
     };
-    b.validate()?;
-    let ctx = Context::new(&options(cli))?;
-    let runs = b.run(&ctx, |s| eprintln!("bench: {s}"))?;
-    let device = format!("{} ({})", ctx.info().name, ctx.info().driver_info);
-    print!("{}", vkdeform::bench::table(&runs, &device));
-    if let Some(p) = json {
-        let doc = serde_json::json!({ "device": device, "runs": runs });
-        let tmp = p.with_extension("json.partial");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&doc)?)?;
-        std::fs::rename(&tmp, p)?;
-        println!("wrote {}", p.display());
+    p.validate()?;
+    if a.table1 {
+        let t = bench::table1::Table1 { grids: a.grids.clone(), base: p, cranium: a.cranium.clone() };
+        t.validate()?;
+        let ctx = Context::new(&options(cli))?;
+        let report = t.run(&ctx, |s| eprintln!("bench --table1: {s}"))?;
+        let md = bench::table1::markdown(&report);
+        print!("{md}");
+        write("table1.json", serde_json::to_string_pretty(&report)?.as_bytes())?;
+        write("table1.csv", &bench::table1::csv(&report)?)?;
+        write("table1.md", md.as_bytes())?;
+        return validation_verdict(&ctx);
     }
+    let ctx = Context::new(&options(cli))?;
+    let report = p.run(&ctx, |s| eprintln!("bench: {s}"))?;
+    let md = bench::profile::table(&report);
+    print!("{md}");
+    write("bench.json", serde_json::to_string_pretty(&report)?.as_bytes())?;
+    write("bench.csv", &bench::profile::csv(&report)?)?;
+    drop(report);
     validation_verdict(&ctx)
 }
 
@@ -483,9 +669,8 @@ fn main() -> ExitCode {
             demo(&cli, volume.as_ref(), out, *grid, *phantom_size, *size, !*no_illumination, mode, *verify)
         }
         Command::Info { json, scene } => info(&cli, *json, scene.as_ref()),
-        Command::Bench { sizes, dense_up_to, frames, move_h, brick, json, uniform } => {
-            bench(&cli, sizes, *dense_up_to, *frames, *move_h, *brick, json.as_ref(), *uniform)
-        }
+        Command::Bench(a) => bench(&cli, a),
+        Command::Tradeoff(a) => tradeoff(&cli, a),
         Command::Run { scenes, export, verify, json, png } => {
             run(&cli, scenes, export.as_ref(), *verify, *json, png.as_ref())
         }

@@ -84,6 +84,29 @@ pub struct GridSpec {
     /// this many h of rest (and are unpinned) is released, its slot back to the pool.
     #[serde(default = "default_release_epsilon")]
     pub release_epsilon: f32,
+    /// Storage of the inverse grid, which rendering reads: `f32` (RGBA32F) or `f16` (RGBA16F,
+    /// half the memory and bandwidth, always linearly filterable). The forward grid stays
+    /// RGBA32F: its `w` holds 32 bits of flags and pass markers.
+    #[serde(default)]
+    pub precision: Precision,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    F16,
+}
+
+impl Precision {
+    /// Bytes of one texel of the inverse grid.
+    pub fn inverse_texel_bytes(self) -> u64 {
+        match self {
+            Precision::F32 => 16,
+            Precision::F16 => 8,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -113,14 +136,15 @@ impl GridSpec {
             brick: None,
             memory_budget: default_memory_budget(),
             release_epsilon: default_release_epsilon(),
+            precision: Precision::F32,
         }
     }
 
-    /// Bytes of the dense grids (forward A, B and start; inverse), 16 per texel each.
+    /// Bytes of the dense grids (forward A, B and start, 16 per texel; inverse, 16 or 8).
     pub fn dense_bytes(&self) -> u64 {
         let f: u64 = self.dims.iter().map(|&d| d as u64).product();
         let i: u64 = self.inverse_dims.unwrap_or(self.dims).iter().map(|&d| d as u64).product();
-        (3 * f + i) * 16
+        3 * f * 16 + i * self.precision.inverse_texel_bytes()
     }
 
     /// Whether the grids are bricked.
@@ -144,7 +168,8 @@ impl GridSpec {
     pub fn capacities(&self, brick: u32) -> (u32, u32) {
         let budget = self.memory_budget * 1048576.0;
         let slot = 16.0 * (brick as f64).powi(3);
-        ((budget * 0.75 / (3.0 * slot)) as u32, (budget * 0.25 / slot) as u32)
+        let inverse_slot = self.precision.inverse_texel_bytes() as f64 * (brick as f64).powi(3);
+        ((budget * 0.75 / (3.0 * slot)) as u32, (budget * 0.25 / inverse_slot) as u32)
     }
 }
 
@@ -372,6 +397,7 @@ impl PipelineSpec {
             damping: self.invert_damping,
             method: self.invert_method,
             warm_start: self.invert_warm_start,
+            half: false,
         }
     }
 }

@@ -362,7 +362,162 @@ fn bricked_runs_report_memory_and_the_budget_is_checked() {
 
 #[test]
 fn bench_refuses_absurd_sizes_with_exit_code_2() {
-    let o = vkdeform(&["bench", "--sizes", "64,5000"]);
+    let o = vkdeform(&["bench", "--bricks", "--sizes", "64,5000"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--sizes"));
+}
+
+#[test]
+fn bench_profile_table1_and_bricks_write_their_files() {
+    let dir = tmp("bench");
+    let out = dir.join("out");
+    let o = vkdeform(&["bench", "--size", "32", "--iterations", "2", "--grid", "12", "--out", out.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("validation messages: 0"), "{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    for key in ["device", "driver", "profile", "command"] {
+        assert!(json["provenance"][key].as_str().is_some_and(|s| !s.is_empty()), "provenance.{key}: {json}");
+    }
+    let stages = json["stages"].as_array().unwrap();
+    let names: Vec<&str> = stages.iter().map(|s| s["stage"].as_str().unwrap()).collect();
+    for n in ["1 manipulation (pick + grab)", "2 ChainMail", "3 relaxation", "4 inversion", "5 rendering"] {
+        assert!(names.contains(&n), "{names:?}");
+    }
+    let cm = &stages[1];
+    assert!(cm["passes"].as_u64().unwrap() > 1 && cm["elements"].as_u64().unwrap() > 8);
+    assert!(cm["bytes_read"].as_u64().unwrap() > cm["bytes_written"].as_u64().unwrap());
+    assert!(json["copy"]["gbps"].as_f64().unwrap() > 0.0);
+    // The verified warm-up: equal results, and a CPU time to compare with.
+    assert!(json["cpu"]["forward_max_diff_h"].as_f64().unwrap() <= 1e-5);
+    assert!(json["cpu"]["chainmail_cpu_ms"].as_f64().unwrap() > 0.0);
+    assert_eq!(json["frame_ms"].as_array().unwrap().len(), 2);
+    let csv = std::fs::read_to_string(out.join("bench.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + stages.len());
+    assert!(csv.lines().next().unwrap().starts_with("device,driver,profile,command,"));
+
+    let o = vkdeform(&[
+        "bench",
+        "--table1",
+        "--grids",
+        "8,12",
+        "--size",
+        "32",
+        "--iterations",
+        "1",
+        "--cranium",
+        "/nonexistent.mha",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("table1.md")).unwrap();
+    for row in ["| ChainMail |", "| CM + Relaxation |", "| CM + Re. + Illum. |", "8³", "12³", "GeForce 8800 GTX"] {
+        assert!(md.contains(row), "table1.md lacks `{row}`:\n{md}");
+    }
+    assert!(md.contains("Cranium CT skipped"), "{md}");
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("table1.json")).unwrap()).unwrap();
+    // Rendering only, twice (with and without illumination: three row entries), then 3 rows x 2 grids.
+    assert_eq!(t["cells"].as_array().unwrap().len(), 3 + 6);
+    assert!(t["cells"].as_array().unwrap().iter().all(|c| c["fps"].as_f64().unwrap() > 0.0));
+    let csv = std::fs::read_to_string(out.join("table1.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 9);
+
+    let o = vkdeform(&["bench", "--bricks", "--sizes", "16,32", "--dense-up-to", "16", "--out", out.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("bricks.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3, "{csv}");
+    assert!(std::fs::read_to_string(out.join("bricks.md")).unwrap().contains("| 32^3 | bricked |"));
+}
+
+#[test]
+fn tradeoff_writes_csv_json_and_a_plot_with_the_pareto_front() {
+    let dir = tmp("tradeoff");
+    let out = dir.join("out");
+    let o = vkdeform(&[
+        "tradeoff",
+        "--grids",
+        "8,12",
+        "--relax",
+        "0,5",
+        "--iterations",
+        "1,8",
+        "--precision",
+        "f32,f16",
+        "--filter",
+        "hardware,manual",
+        "--size",
+        "32",
+        "--frames",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("validation messages: 0"), "{stdout}");
+    let csv = std::fs::read_to_string(out.join("tradeoff.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    let rows: Vec<Vec<String>> = lines.map(|l| l.split(',').map(str::to_string).collect()).collect();
+    assert_eq!(rows.len(), 2 * 2 * 2 * 2 * 2, "one row per configuration");
+    let num = |r: &Vec<String>, c: &str| r[col(c)].parse::<f64>().unwrap_or(f64::INFINITY);
+    // Exactly one reference (12^3, 5 steps, 8 iterations, f32, manual) with RMSE 0.
+    let refs: Vec<&Vec<String>> = rows.iter().filter(|r| r[col("reference")] == "true").collect();
+    assert_eq!(refs.len(), 1);
+    let r = refs[0];
+    assert_eq!((&*r[col("grid")], &*r[col("relax_steps")], &*r[col("invert_iterations")]), ("12", "5", "8"));
+    assert_eq!((&*r[col("precision")], &*r[col("filter")]), ("f32", "manual"));
+    assert_eq!(num(r, "rmse"), 0.0);
+    assert_eq!(r[col("psnr_db")], "inf");
+    // The Pareto front: non-empty, and no row on it is dominated by any other row.
+    let front: Vec<&Vec<String>> = rows.iter().filter(|r| r[col("pareto")] == "true").collect();
+    assert!(!front.is_empty());
+    for f in &front {
+        let (t, e) = (num(f, "frame_ms"), num(f, "rmse"));
+        assert!(!rows.iter().any(|o| {
+            let (to, eo) = (num(o, "frame_ms"), num(o, "rmse"));
+            to <= t && eo <= e && (to < t || eo < e)
+        }));
+    }
+    for row in &rows {
+        assert!(num(row, "frame_ms") > 0.0 && num(row, "rmse").is_finite());
+        assert!(num(row, "inverse_p99_h").is_finite() && num(row, "max_violation_h").is_finite());
+    }
+    // f16 costs inverse accuracy: at 8 iterations its p99 residual is above f32's.
+    let p99 = |prec: &str| {
+        rows.iter()
+            .filter(|r| r[col("precision")] == prec && r[col("invert_iterations")] == "8" && r[col("grid")] == "12")
+            .map(|r| num(r, "inverse_p99_h"))
+            .fold(0.0, f64::max)
+    };
+    assert!(p99("f16") > p99("f32"), "f16 {} vs f32 {}", p99("f16"), p99("f32"));
+    let png = std::fs::read(out.join("tradeoff.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 10_000, "a plot, not an empty image: {} bytes", png.len());
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("tradeoff.json")).unwrap()).unwrap();
+    assert_eq!(json["rows"].as_array().unwrap().len(), rows.len());
+    assert!(json["provenance"]["command"].as_str().unwrap().contains("tradeoff"));
+
+    // Bad sweeps are refused before any work, naming the flag, exit code 2, nothing written.
+    for (args, flag) in [
+        (vec!["--precision", "f8"], "--precision"),
+        (vec!["--filter", "cubic"], "--filter"),
+        (vec!["--grids", "1"], "--grids"),
+        (vec!["--iterations", "0"], "--iterations"),
+    ] {
+        let bad = dir.join("bad");
+        let mut a = vec!["tradeoff", "--out", bad.to_str().unwrap()];
+        a.extend(args);
+        let o = vkdeform(&a);
+        assert_eq!(o.status.code(), Some(2), "{a:?}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains(flag), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(!bad.exists(), "nothing written for {a:?}");
+    }
 }

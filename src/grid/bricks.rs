@@ -119,6 +119,29 @@ impl BrickLayout {
         UVec3::new(b % nx, (b / nx) % ny, b / (nx * ny))
     }
 
+    /// Calls `f(element, atlas texel index)` for every element of the grid (dims `g`) inside
+    /// the resident (brick, slot) pairs.
+    pub fn for_each_element(&self, g: UVec3, resident: &[(u32, u32)], mut f: impl FnMut(UVec3, usize)) {
+        let ext = self.atlas_extent();
+        for &(b, slot) in resident {
+            let base = self.brick_coord(b) * self.brick;
+            let origin = self.slot_origin(slot);
+            for z in 0..self.brick {
+                for y in 0..self.brick {
+                    for x in 0..self.brick {
+                        let local = UVec3::new(x, y, z);
+                        let e = base + local;
+                        if e.cmpge(g).any() {
+                            continue;
+                        }
+                        let t = origin + local;
+                        f(e, (t.x + ext[0] * (t.y + ext[1] * t.z)) as usize);
+                    }
+                }
+            }
+        }
+    }
+
     /// Atlas origin (texels) of slot `s`.
     pub fn slot_origin(&self, s: u32) -> UVec3 {
         let [ax, ay, _] = self.atlas;
@@ -307,6 +330,16 @@ impl BrickPool {
                 (b, page[b as usize])
             })
             .collect())
+    }
+
+    /// Refusals so far of an optional pool (0 without one).
+    pub fn refused_of(pool: Option<&mut Self>, ctx: &Context) -> Result<u32> {
+        pool.map(|p| p.state(ctx).map(|s| s.refused)).unwrap_or(Ok(0))
+    }
+
+    /// Statistics of an optional pool.
+    pub fn stats_of(pool: Option<&mut Self>, ctx: &Context) -> Result<Option<BrickStats>> {
+        pool.map(|p| p.stats(ctx)).transpose()
     }
 
     pub fn stats(&mut self, ctx: &Context) -> Result<BrickStats> {

@@ -316,17 +316,11 @@ impl ForwardGrid {
 
     /// Bricked: allocations the pool has refused so far (0 when dense).
     pub fn refused(&mut self, ctx: &Context) -> Result<u32> {
-        match &mut self.pool {
-            None => Ok(0),
-            Some(p) => Ok(p.state(ctx)?.refused),
-        }
+        BrickPool::refused_of(self.pool.as_mut(), ctx)
     }
 
     pub fn brick_stats(&mut self, ctx: &Context) -> Result<Option<BrickStats>> {
-        match &mut self.pool {
-            None => Ok(None),
-            Some(p) => p.stats(ctx).map(Some),
-        }
+        BrickPool::stats_of(self.pool.as_mut(), ctx)
     }
 
     /// The image holding the latest state.
@@ -425,25 +419,7 @@ fn gather(
     resident: &[(u32, u32)],
     atlas: &mut [[f32; 4]],
 ) {
-    let ext = l.atlas_extent();
-    let g = geometry.dims;
-    for &(b, slot) in resident {
-        let base = l.brick_coord(b) * l.brick;
-        let origin = l.slot_origin(slot);
-        for z in 0..l.brick {
-            for y in 0..l.brick {
-                for x in 0..l.brick {
-                    let local = glam::UVec3::new(x, y, z);
-                    let e = base + local;
-                    if e.cmpge(g).any() {
-                        continue;
-                    }
-                    let t = origin + local;
-                    atlas[(t.x + ext[0] * (t.y + ext[1] * t.z)) as usize] = field.texels[geometry.index(e)];
-                }
-            }
-        }
-    }
+    l.for_each_element(geometry.dims, resident, |e, t| atlas[t] = field.texels[geometry.index(e)]);
 }
 
 /// A dense field from an atlas's texels: each resident (brick, slot) copied to its place, the
@@ -455,25 +431,6 @@ pub(crate) fn scatter(
     resident: &[(u32, u32)],
 ) -> DisplacementField {
     let mut field = DisplacementField::at_rest(geometry);
-    let ext = l.atlas_extent();
-    let g = geometry.dims;
-    for &(b, slot) in resident {
-        let base = l.brick_coord(b) * l.brick;
-        let origin = l.slot_origin(slot);
-        for z in 0..l.brick {
-            for y in 0..l.brick {
-                for x in 0..l.brick {
-                    let local = glam::UVec3::new(x, y, z);
-                    let e = base + local;
-                    if e.cmpge(g).any() {
-                        continue;
-                    }
-                    let t = origin + local;
-                    let ti = (t.x + ext[0] * (t.y + ext[1] * t.z)) as usize;
-                    field.texels[geometry.index(e)] = atlas[ti];
-                }
-            }
-        }
-    }
+    l.for_each_element(geometry.dims, resident, |e, t| field.texels[geometry.index(e)] = atlas[t]);
     field
 }

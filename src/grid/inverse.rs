@@ -1,14 +1,17 @@
 //! The inverse deformation grid on the GPU: per element the inverse displacement `u(y) = x - y`
 //! (model units) and, in `w`, the final residual of its inversion in units of the forward grid's
-//! smallest spacing. Dense: one RGBA32F 3D image. Bricked: an atlas of a brick pool, resident
+//! smallest spacing, in RGBA32F or (`grid.precision = "f16"`) RGBA16F. Dense: one 3D image. Bricked: an atlas of a brick pool, resident
 //! where deformed tissue can map to (`inverse_request.comp`); elsewhere `u = 0`. The image rests
 //! in `Access::ComputeWrite`, the pool's page table and bookkeeping in `POOL_REST`.
 
 use bytemuck::{Pod, Zeroable};
 
+use ash::vk;
+
 use crate::error::Result;
 use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, RESIDENT_ARGS};
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry};
+use crate::scene::Precision;
 use crate::shaders;
 use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image};
 
@@ -28,17 +31,23 @@ struct RequestPush {
 }
 
 impl InverseGrid {
-    pub fn new(ctx: &Context, geometry: GridGeometry) -> Result<Self> {
-        let image = Image::storage_3d(ctx, "inverse grid", geometry.dims.to_array(), super::forward::FORMAT)?;
-        clear(ctx, &image)?;
+    pub fn new(ctx: &Context, geometry: GridGeometry, precision: Precision) -> Result<Self> {
+        let image = Image::storage_3d(ctx, "inverse grid", geometry.dims.to_array(), format_of(precision))?;
+        clear(ctx, &image, Access::Nothing)?;
         Ok(Self { geometry, image, pool: None, request: None })
     }
 
     /// A bricked inverse grid with room for `capacity` resident bricks.
-    pub fn new_bricked(ctx: &Context, geometry: GridGeometry, brick: u32, capacity: u32) -> Result<Self> {
+    pub fn new_bricked(
+        ctx: &Context,
+        geometry: GridGeometry,
+        brick: u32,
+        capacity: u32,
+        precision: Precision,
+    ) -> Result<Self> {
         let layout = BrickLayout::new(geometry.dims, brick, capacity, ctx.info().max_image_dimension_3d)?;
-        let image = Image::storage_3d(ctx, "inverse pool", layout.atlas_extent(), super::forward::FORMAT)?;
-        clear(ctx, &image)?;
+        let image = Image::storage_3d(ctx, "inverse pool", layout.atlas_extent(), format_of(precision))?;
+        clear(ctx, &image, Access::Nothing)?;
         let pool = BrickPool::new(ctx, "inverse", layout, 1)?;
         let request = ComputePipeline::new(
             ctx,
@@ -117,12 +126,35 @@ impl InverseGrid {
         })
     }
 
+    /// Every texel to zero (the identity map): the whole image, or the whole atlas.
+    pub fn clear(&self, ctx: &Context) -> Result<()> {
+        clear(ctx, &self.image, Access::ComputeWrite)
+    }
+
     pub fn is_bricked(&self) -> bool {
         self.pool.is_some()
     }
 
+    /// Half precision (RGBA16F).
+    pub fn is_half(&self) -> bool {
+        self.image.format() == FORMAT_F16
+    }
+
+    pub fn precision(&self) -> Precision {
+        if self.is_half() {
+            Precision::F16
+        } else {
+            Precision::F32
+        }
+    }
+
     pub fn read(&self, ctx: &Context) -> Result<DisplacementField> {
-        let texels: Vec<[f32; 4]> = ctx.read_image(&self.image, Access::ComputeWrite)?;
+        let texels: Vec<[f32; 4]> = if self.is_half() {
+            let h: Vec<[half::f16; 4]> = ctx.read_image(&self.image, Access::ComputeWrite)?;
+            h.iter().map(|t| t.map(half::f16::to_f32)).collect()
+        } else {
+            ctx.read_image(&self.image, Access::ComputeWrite)?
+        };
         let Some(pool) = &self.pool else { return Ok(DisplacementField::from_texels(self.geometry, texels)) };
         Ok(super::forward::scatter(&pool.layout, self.geometry, &texels, &pool.resident(ctx)?))
     }
@@ -131,30 +163,33 @@ impl InverseGrid {
         self.image.byte_size()
     }
 
-    /// Bytes the dense inverse grid of the same dims takes (one RGBA32F image).
+    /// Bytes the dense inverse grid of the same dims and format takes.
     pub fn dense_bytes(&self) -> u64 {
-        self.geometry.len() as u64 * 16
+        self.geometry.len() as u64 * self.precision().inverse_texel_bytes()
     }
 
     /// Bricked: allocations the pool has refused so far (0 when dense).
     pub fn refused(&mut self, ctx: &Context) -> Result<u32> {
-        match &mut self.pool {
-            None => Ok(0),
-            Some(p) => Ok(p.state(ctx)?.refused),
-        }
+        BrickPool::refused_of(self.pool.as_mut(), ctx)
     }
 
     pub fn brick_stats(&mut self, ctx: &Context) -> Result<Option<BrickStats>> {
-        match &mut self.pool {
-            None => Ok(None),
-            Some(p) => p.stats(ctx).map(Some),
-        }
+        BrickPool::stats_of(self.pool.as_mut(), ctx)
     }
 }
 
-fn clear(ctx: &Context, image: &Image) -> Result<()> {
+pub const FORMAT_F16: vk::Format = vk::Format::R16G16B16A16_SFLOAT;
+
+fn format_of(p: Precision) -> vk::Format {
+    match p {
+        Precision::F32 => super::forward::FORMAT,
+        Precision::F16 => FORMAT_F16,
+    }
+}
+
+fn clear(ctx: &Context, image: &Image, from: Access) -> Result<()> {
     ctx.submit("clear inverse grid", |rec| {
-        rec.image_barrier(image, &[Access::Nothing], &[Access::TransferWrite]);
+        rec.image_barrier(image, &[from], &[Access::TransferWrite]);
         rec.clear_image(image, [0.0; 4]);
         rec.image_barrier(image, &[Access::TransferWrite], &[Access::ComputeWrite]);
         Ok(())

@@ -41,11 +41,14 @@ pub struct InvertSettings {
     pub method: InvertMethod,
     /// Start from the previous inverse instead of `x = y`.
     pub warm_start: bool,
+    /// The inverse grid is stored in half precision: u is rounded to f16 (nearest even) and its
+    /// residual evaluated again at the rounded u; the stored residual is rounded too.
+    pub half: bool,
 }
 
 impl Default for InvertSettings {
     fn default() -> Self {
-        Self { iterations: 64, tol_h: 1e-5, damping: 1.0, method: InvertMethod::Newton, warm_start: false }
+        Self { iterations: 64, tol_h: 1e-5, damping: 1.0, method: InvertMethod::Newton, warm_start: false, half: false }
     }
 }
 
@@ -174,6 +177,11 @@ pub fn newton_step(grad: &glam::Mat3, f: Vec3) -> Option<Vec3> {
     ))
 }
 
+/// `x` rounded to the nearest half-precision value (ties to even), as the GPU stores it.
+pub fn round_f16(x: f32) -> f32 {
+    half::f16::from_f32(x).to_f32()
+}
+
 /// Inverts one element; returns `(u, residual in h, iterations)`.
 pub fn invert_element(
     forward: &DisplacementField,
@@ -220,6 +228,10 @@ pub fn invert_element(
         u = un;
         (f, r, jac) = (fn_, rn, jn);
     }
+    if s.half {
+        u = Vec3::new(round_f16(u.x), round_f16(u.y), round_f16(u.z));
+        (_, r, _) = eval(u);
+    }
     (u, r, k)
 }
 
@@ -246,7 +258,7 @@ pub fn invert(
             _ => Vec3::ZERO,
         };
         let (u, r, k) = invert_element(forward, IVec3::new(bx, by, bz), Vec3::new(fx, fy, fz), u0, s);
-        out.texels[idx] = [u.x, u.y, u.z, r];
+        out.texels[idx] = [u.x, u.y, u.z, if s.half { round_f16(r) } else { r }];
         residuals.push(r);
         iterations.push(k);
     }

@@ -49,6 +49,15 @@ impl RgbaImage {
     }
 
     pub fn write_png(&self, path: &Path) -> Result<()> {
+        let bytes = self.png_bytes()?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("image.png");
+        crate::export::write_atomic(dir, name, &bytes)?;
+        Ok(())
+    }
+
+    /// The image as PNG bytes (8-bit RGB over black).
+    pub fn png_bytes(&self) -> Result<Vec<u8>> {
         let mut bytes = Vec::new();
         {
             let mut enc = png::Encoder::new(&mut bytes, self.width, self.height);
@@ -57,9 +66,6 @@ impl RgbaImage {
             let mut w = enc.write_header().map_err(|e| Error::Check(format!("png: {e}")))?;
             w.write_image_data(&self.to_rgb8()).map_err(|e| Error::Check(format!("png: {e}")))?;
         }
-        let dir = path.parent().unwrap_or(Path::new("."));
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("image.png");
-        crate::export::write_atomic(dir, name, &bytes)?;
-        Ok(())
+        Ok(bytes)
     }
 }

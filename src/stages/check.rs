@@ -13,7 +13,7 @@ use crate::grid::ForwardGrid;
 use crate::reference::ViolationReport;
 use crate::shaders;
 use crate::stages::tissue::TissueImage;
-use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet};
+use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -28,6 +28,9 @@ pub struct ConstraintCheck {
     result: Buffer,
     readback: Buffer,
     used: bool,
+    timestamps: TimestampPool,
+    /// GPU milliseconds of the last check (timestamps around its dispatch).
+    pub last_ms: f64,
 }
 
 impl ConstraintCheck {
@@ -61,7 +64,15 @@ impl ConstraintCheck {
             DescriptorSet::new(ctx, &pipeline, name, &bound)
         };
         let sets = [set("check A", a)?, set("check B", b)?];
-        Ok(Self { pipeline, sets, result, readback, used: false })
+        Ok(Self {
+            pipeline,
+            sets,
+            result,
+            readback,
+            used: false,
+            timestamps: TimestampPool::new(ctx, "constraint check timestamps", 2)?,
+            last_ms: 0.0,
+        })
     }
 
     /// The result buffer: its word 4 holds the largest displacement component's float bits
@@ -85,6 +96,7 @@ impl ConstraintCheck {
         let img = grid.current();
         ctx.submit("constraint check", |rec| {
             rec.begin_label("constraint check");
+            rec.reset_queries(&self.timestamps, 0, 2);
             rec.buffer_barrier(&self.result, home, &[Access::TransferWrite]);
             rec.fill_buffer(&self.result, 0);
             rec.barrier(&[
@@ -96,6 +108,7 @@ impl ConstraintCheck {
                 Barrier::Image { image: img, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
                 Barrier::Image { image: &tissue.index, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
             ]);
+            rec.write_timestamp(&self.timestamps, 0);
             rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
             rec.push(&self.pipeline, &push);
             match &grid.pool {
@@ -111,6 +124,8 @@ impl ConstraintCheck {
                 Barrier::Image { image: img, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
                 Barrier::Image { image: &tissue.index, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
             ]);
+            // After the barrier: lavapipe may otherwise stamp before the dispatch has run.
+            rec.write_timestamp(&self.timestamps, 1);
             rec.copy_buffer(&self.result, &self.readback, 0, 0, RESULT_BYTES);
             rec.barrier(&[
                 Barrier::Buffer { buffer: &self.readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
@@ -120,6 +135,8 @@ impl ConstraintCheck {
             Ok(())
         })?;
         self.used = true;
+        let t = self.timestamps.ticks(2)?;
+        self.last_ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
         let r: Vec<u32> = self.readback.read()?;
         Ok(ViolationReport {
             max_violation_h: f32::from_bits(r[0]),

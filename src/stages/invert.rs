@@ -71,9 +71,11 @@ impl InvertStage {
                 kinds.extend([BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer]);
                 let mut spec = f.layout.spec(LOCAL_SIZE).to_vec();
                 spec.extend([i.layout.atlas[0], i.layout.atlas[1]]);
-                (shaders::INVERT_BRICKED_COMP, spec)
+                let code =
+                    if inverse.is_half() { shaders::INVERT_BRICKED_F16_COMP } else { shaders::INVERT_BRICKED_COMP };
+                (code, spec)
             }
-            _ => (shaders::INVERT_COMP, LOCAL_SIZE.to_vec()),
+            _ => (if inverse.is_half() { shaders::INVERT_F16_COMP } else { shaders::INVERT_COMP }, LOCAL_SIZE.to_vec()),
         };
         let pipeline = ComputePipeline::new(ctx, "invert", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
         let reduce = ComputePipeline::new(

@@ -39,11 +39,13 @@ pub struct PassState {
     pub last_max_move_bits: u32,
     pub peak_max_move_bits: u32,
     pub first_pass: u32,
-    pub _pad: u32,
+    pub processed: u32,
 }
 
 pub const STATE_WORDS: usize = std::mem::size_of::<PassState>() / 4;
 const STATE_BYTES: u64 = std::mem::size_of::<PassState>() as u64;
+/// One pass-log entry: moved, largest move bits, processed, 0.
+const LOG_ENTRY_BYTES: u64 = 16;
 const _: () = assert!(STATE_WORDS == 28);
 
 #[repr(C)]
@@ -61,6 +63,9 @@ pub struct GpuPassReport {
     pub batches: u32,
     /// GPU time of all batches, from timestamps.
     pub gpu_ms: f64,
+    /// Elements each logged pass processed (read, ruled on and written), and their sum.
+    pub processed_per_pass: Vec<u32>,
+    pub processed_total: u64,
 }
 
 pub struct PassLoop {
@@ -113,8 +118,9 @@ impl PassLoop {
             MemoryLocation::GpuOnly,
         )?;
         let log_capacity = log_capacity.max(1);
-        let log = Buffer::storage(ctx, &format!("{name} pass log"), log_capacity as u64 * 8)?;
-        let readback = Buffer::readback(ctx, &format!("{name} readback"), STATE_BYTES + log_capacity as u64 * 8)?;
+        let log = Buffer::storage(ctx, &format!("{name} pass log"), log_capacity as u64 * LOG_ENTRY_BYTES)?;
+        let readback =
+            Buffer::readback(ctx, &format!("{name} readback"), STATE_BYTES + log_capacity as u64 * LOG_ENTRY_BYTES)?;
         let mut bound = vec![Bound::StorageBuffer(&state), Bound::StorageBuffer(&log)];
         if let Some(p) = bricked {
             bound.extend([Bound::StorageImage(&p.page), Bound::StorageBuffer(&p.bricks)]);
@@ -133,6 +139,29 @@ impl PassLoop {
             next_pass: 1,
             initialised: false,
         })
+    }
+
+    /// The one-thread step after a pass (or before the first, bricked), then the pool's settle
+    /// barrier when bricked.
+    fn record_step(&self, rec: &mut Recorder<'_>, grid: &ForwardGrid, push: &StepPush) {
+        rec.bind_compute(&self.step, &self.step_set);
+        rec.push(&self.step, push);
+        rec.dispatch([1, 1, 1]);
+        if let Some(p) = &grid.pool {
+            p.record_settle(rec);
+        }
+    }
+
+    /// The control block and the log after a step: the next pass reads its indirect arguments.
+    fn control_after_step(&self) -> [Barrier<'_>; 2] {
+        [
+            Barrier::Buffer {
+                buffer: &self.state,
+                from: &[Access::ComputeReadWrite],
+                to: &[Access::IndirectRead, Access::ComputeReadWrite],
+            },
+            Barrier::Buffer { buffer: &self.log, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
+        ]
     }
 
     /// The control block, for binding into the stage's pass shader.
@@ -188,7 +217,7 @@ impl PassLoop {
         let batch = batch.max(1);
         let mut recorded = 0u32;
         let mut state;
-        let log_bytes = self.log_capacity as u64 * 8;
+        let log_bytes = self.log_capacity as u64 * LOG_ENTRY_BYTES;
         loop {
             let n = batch.min(max_passes - recorded);
             let first = recorded == 0;
@@ -234,24 +263,8 @@ impl PassLoop {
                 }
                 if first && bricked {
                     // The first dispatch covers every resident brick: a step that counts no pass.
-                    rec.bind_compute(&self.step, &self.step_set);
-                    rec.push(&self.step, &step_push);
-                    rec.dispatch([1, 1, 1]);
-                    if let Some(p) = &grid.pool {
-                        p.record_settle(rec);
-                    }
-                    rec.barrier(&[
-                        Barrier::Buffer {
-                            buffer: &self.state,
-                            from: &[Access::ComputeReadWrite],
-                            to: &[Access::IndirectRead, Access::ComputeReadWrite],
-                        },
-                        Barrier::Buffer {
-                            buffer: &self.log,
-                            from: &[Access::ComputeWrite],
-                            to: &[Access::ComputeWrite],
-                        },
-                    ]);
+                    self.record_step(rec, grid, &step_push);
+                    rec.barrier(&self.control_after_step());
                 }
                 for i in 0..n {
                     let (read, write) = (grid.image(src), grid.image(1 - src));
@@ -261,14 +274,10 @@ impl PassLoop {
                     rec.buffer_barrier(&self.state, &[Access::ComputeReadWrite], &[Access::ComputeReadWrite]);
                     // Bricked: make the requested bricks resident before the next pass.
                     grid.record_grow(rec)?;
-                    rec.bind_compute(&self.step, &self.step_set);
-                    rec.push(&self.step, &step_push);
-                    rec.dispatch([1, 1, 1]);
-                    if let Some(p) = &grid.pool {
-                        p.record_settle(rec);
-                    }
+                    self.record_step(rec, grid, &step_push);
                     // Ping-pong swap: what was written is read next, what was read is written next.
                     // (Bricked, the brick initialiser also wrote the read image: from ComputeWrite.)
+                    let [state, log] = self.control_after_step();
                     rec.barrier(&[
                         Barrier::Image { image: write, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
                         Barrier::Image {
@@ -276,16 +285,8 @@ impl PassLoop {
                             from: &[Access::ComputeRead, Access::ComputeWrite],
                             to: &[Access::ComputeWrite],
                         },
-                        Barrier::Buffer {
-                            buffer: &self.state,
-                            from: &[Access::ComputeReadWrite],
-                            to: &[Access::IndirectRead, Access::ComputeReadWrite],
-                        },
-                        Barrier::Buffer {
-                            buffer: &self.log,
-                            from: &[Access::ComputeWrite],
-                            to: &[Access::ComputeWrite],
-                        },
+                        state,
+                        log,
                     ]);
                     for img in &extra {
                         rec.image_barrier(img, &[Access::ComputeReadWrite], &[Access::ComputeReadWrite]);
@@ -331,9 +332,11 @@ impl PassLoop {
             state = *bytemuck::from_bytes::<PassState>(bytemuck::cast_slice(&words[..STATE_WORDS]));
             if state.converged != 0 || state.passes_run >= max_passes || recorded >= max_passes {
                 let logged = state.passes_run.min(self.log_capacity) as usize;
-                let log = &words[STATE_WORDS..STATE_WORDS + 2 * logged];
-                out.report.moved_per_pass = log.chunks(2).map(|p| p[0]).collect();
-                out.report.max_move_per_pass_h = log.chunks(2).map(|p| f32::from_bits(p[1])).collect();
+                let log = &words[STATE_WORDS..STATE_WORDS + 4 * logged];
+                out.report.moved_per_pass = log.chunks(4).map(|p| p[0]).collect();
+                out.report.max_move_per_pass_h = log.chunks(4).map(|p| f32::from_bits(p[1])).collect();
+                out.processed_per_pass = log.chunks(4).map(|p| p[2]).collect();
+                out.processed_total = out.processed_per_pass.iter().map(|&p| p as u64).sum();
                 break;
             }
         }

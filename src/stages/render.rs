@@ -109,6 +109,8 @@ pub struct Renderer {
     pick_readback: Buffer,
     linear: Sampler,
     timestamps: TimestampPool,
+    /// Slices of the last slice render (0 after a ray-cast one).
+    pub last_slices: u32,
     target: Option<Target>,
     /// (TF, slab) the table was built for.
     built_for: Option<(OpticalTf, f32)>,
@@ -237,11 +239,13 @@ impl Renderer {
             pick_readback,
             linear,
             timestamps,
+            last_slices: 0,
             target: None,
             built_for: None,
             tf: tf.clone(),
             preint_used: false,
-            hardware_inverse_filter: ctx.info().rgba32f_linear_filter,
+            // RGBA16F must support linear filtering (Vulkan's required format features).
+            hardware_inverse_filter: inverse.is_half() || ctx.info().rgba32f_linear_filter,
         })
     }
 
@@ -389,9 +393,11 @@ impl Renderer {
         self.target(ctx, s.width, s.height)?;
         let box_extent = inverse.geometry.model_box.extent;
         let params = self.params(volume, inverse, view, s, [0.0; 4]);
+        self.last_slices = 0;
         let target = self.target.as_mut().expect("created above");
         if s.mode == RenderMode::Slices {
-            let (tris, _) = slice_triangles(box_extent, view.eye, view.forward, s.slab);
+            let (tris, n_slices) = slice_triangles(box_extent, view.eye, view.forward, s.slab);
+            self.last_slices = n_slices;
             let bytes = (tris.len().max(3) * 12) as u64;
             if target.vertices.as_ref().map(|v| v.size() < bytes).unwrap_or(true) {
                 target.vertices = Some(Buffer::new(

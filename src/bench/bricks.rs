@@ -280,3 +280,87 @@ pub fn table(runs: &[BricksRun], device: &str) -> String {
     }
     s
 }
+
+/// One CSV row per frame of every run, with the provenance.
+pub fn csv(runs: &[BricksRun], p: &super::Provenance) -> Result<Vec<u8>> {
+    let e = |e: csv::Error| Error::Check(format!("CSV: {e}"));
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "device",
+        "driver",
+        "profile",
+        "command",
+        "grid",
+        "storage",
+        "frame",
+        "gpu_ms",
+        "chainmail_ms",
+        "relax_ms",
+        "invert_ms",
+        "wall_ms",
+        "passes",
+        "moves",
+        "reach",
+        "forward_resident_bytes",
+        "forward_dense_bytes",
+        "bricks_peak",
+        "inverse_resident_bytes",
+        "refused",
+    ])
+    .map_err(e)?;
+    for r in runs {
+        let m = r.memory.as_ref();
+        let mem = |f: &dyn Fn(&MemoryReport) -> String| m.map(f).unwrap_or_default();
+        if r.frames.is_empty() {
+            w.write_record([
+                p.device.clone(),
+                p.driver.clone(),
+                p.profile.into(),
+                p.command.clone(),
+                r.size.to_string(),
+                r.storage.into(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                r.refused.clone().unwrap_or_default(),
+            ])
+            .map_err(e)?;
+        }
+        for (i, f) in r.frames.iter().enumerate() {
+            w.write_record([
+                p.device.clone(),
+                p.driver.clone(),
+                p.profile.into(),
+                p.command.clone(),
+                r.size.to_string(),
+                r.storage.into(),
+                (i + 1).to_string(),
+                format!("{:.3}", f.gpu_ms),
+                format!("{:.3}", f.chainmail_ms),
+                format!("{:.3}", f.relax_ms),
+                format!("{:.3}", f.invert_ms),
+                format!("{:.3}", f.wall_ms),
+                f.chainmail_passes.to_string(),
+                f.chainmail_moves.to_string(),
+                f.reach.map(|x| x.to_string()).unwrap_or_default(),
+                mem(&|m| m.forward.resident_bytes.to_string()),
+                mem(&|m| m.forward.dense_bytes.to_string()),
+                mem(&|m| m.forward.bricks_peak.to_string()),
+                mem(&|m| m.inverse.resident_bytes.to_string()),
+                String::new(),
+            ])
+            .map_err(e)?;
+        }
+    }
+    w.into_inner().map_err(|e| Error::Check(format!("CSV: {e}")))
+}

@@ -1,0 +1,494 @@
+//! `vkdeform bench`: where the time goes. One frame of the demo (the first scripted drag on the
+//! head phantom or a CT: pick, grab, ChainMail, relaxation, checks, inversion, rendering) is
+//! repeated from rest: warm-up iterations first (the first one verified against the CPU
+//! references, which also gives the CPU comparison), then `iterations` timed ones. Per stage:
+//! the median and spread of the GPU time, the passes and elements processed, the bytes read and
+//! written (a model per kernel, below), and the effective bandwidth as a fraction of the copy
+//! kernel's, measured on the same device in the same run.
+//!
+//! The byte model counts the texels each kernel reads and writes per element it processes, not
+//! what the caches make of them: ChainMail and relaxation read the element and its six
+//! neighbours (7 x 16 B) and seven one-byte material indices, and write 16 B; the check reads
+//! ten texels (the links and the central differences, 160 B); the inversion reads 16 B (the warm
+//! start) per element, 8 x 16 B (a trilinear forward lookup) per iteration and writes 16 B; a
+//! slice fragment reads the inverse grid (8 x 16 B), two volume samples (2 x 8 x 2 B), a table
+//! entry (16 B), with illumination six more volume samples for the gradient (6 x 8 x 2 B), and
+//! blends into an RGBA16F target (8 B read, 8 B written). Fragments are counted as slices x
+//! viewport pixels, an upper bound.
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::copy::{self, median, CopyBandwidth};
+use super::Provenance;
+use crate::demo::{self, DemoOptions};
+use crate::engine::{Engine, FrameReport};
+use crate::error::{Error, Result};
+use crate::scene::{Precision, Storage};
+use crate::stages::render::RenderMode;
+use crate::vk::Context;
+
+/// Bytes per processed element, per kernel (see the module documentation).
+pub const PASS_READ_BYTES: u64 = 7 * 16 + 7;
+pub const PASS_WRITE_BYTES: u64 = 16;
+pub const CHECK_READ_BYTES: u64 = 10 * 16;
+pub const INVERT_LOOKUP_BYTES: u64 = 8 * 16;
+/// With an RGBA32F inverse grid (8 taps of 16 bytes); RGBA16F taps take 8 bytes.
+pub const FRAGMENT_READ_BYTES: u64 = 8 * 16 + 2 * 8 * 2 + 16;
+pub const FRAGMENT_GRADIENT_BYTES: u64 = 6 * 8 * 2;
+pub const FRAGMENT_BLEND_BYTES: u64 = 8;
+
+#[derive(Clone, Debug)]
+pub struct ProfileBench {
+    pub volume: Option<PathBuf>,
+    pub phantom_size: u32,
+    pub grid: u32,
+    pub storage: Option<Storage>,
+    pub memory_budget: Option<f64>,
+    pub width: u32,
+    pub height: u32,
+    pub illumination: bool,
+    pub mode: RenderMode,
+    pub warmup: u32,
+    pub iterations: u32,
+    /// Edge of the copy kernel's RGBA32F image.
+    pub copy_size: u32,
+    /// Storage of the inverse grid.
+    pub precision: Precision,
+}
+
+impl Default for ProfileBench {
+    fn default() -> Self {
+        Self {
+            volume: None,
+            phantom_size: 128,
+            grid: 32,
+            storage: None,
+            memory_budget: None,
+            width: 512,
+            height: 512,
+            illumination: false,
+            mode: RenderMode::Slices,
+            warmup: 1,
+            iterations: 5,
+            copy_size: 128,
+            precision: Precision::F32,
+        }
+    }
+}
+
+/// One stage over the timed iterations.
+#[derive(Clone, Debug, Serialize)]
+pub struct StageProfile {
+    pub stage: &'static str,
+    pub median_ms: f64,
+    pub min_ms: f64,
+    pub max_ms: f64,
+    /// Passes (ChainMail, relaxation), iterations (inversion) or slices (rendering) of one frame.
+    pub passes: u64,
+    /// Elements (or fragments) processed in one frame.
+    pub elements: u64,
+    pub bytes_read: u64,
+    pub bytes_written: u64,
+    /// (read + written) / median time; None when the stage moves under 64 KiB or takes under
+    /// MIN_TIMED_MS, too little to say.
+    pub gbps: Option<f64>,
+    /// `gbps` over the copy kernel's.
+    pub copy_fraction: Option<f64>,
+}
+
+/// GPU time over CPU reference time, from the verified warm-up frame (same scene, same inputs,
+/// results compared).
+#[derive(Clone, Debug, Serialize)]
+pub struct CpuComparison {
+    pub chainmail_gpu_ms: f64,
+    pub chainmail_cpu_ms: f64,
+    pub chainmail_gpu_over_cpu: f64,
+    pub relax_gpu_ms: f64,
+    pub relax_cpu_ms: f64,
+    pub invert_gpu_ms: f64,
+    pub invert_cpu_ms: f64,
+    /// Largest GPU-CPU differences of that frame (units of h): forward after ChainMail and
+    /// relaxation, and inverse where both converged.
+    pub forward_max_diff_h: f64,
+    pub inverse_max_diff_h: f64,
+    pub cpu_chainmail_passes: u32,
+    pub gpu_chainmail_passes: u32,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ProfileReport {
+    pub provenance: Provenance,
+    pub scene: String,
+    pub grid: u32,
+    pub storage: &'static str,
+    /// Of the inverse grid.
+    pub precision: Precision,
+    pub viewport: [u32; 2],
+    pub illumination: bool,
+    pub mode: String,
+    pub warmup: u32,
+    pub iterations: u32,
+    pub copy: CopyBandwidth,
+    pub stages: Vec<StageProfile>,
+    /// The whole frame (sum of the stages) per timed iteration.
+    pub frame_ms: Vec<f64>,
+    pub cpu: CpuComparison,
+}
+
+impl ProfileBench {
+    pub fn validate(&self) -> Result<()> {
+        for (k, v, lo, hi) in [
+            ("--grid", self.grid, 2, 512),
+            ("--size", self.width, 16, 4096),
+            ("--iterations", self.iterations, 1, 1000),
+            ("--warmup", self.warmup, 1, 100),
+            ("--copy-size", self.copy_size, 8, 512),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return Err(Error::input(k, format!("must lie in {lo}..={hi}, got {v}")));
+            }
+        }
+        Ok(())
+    }
+
+    fn demo_options(&self) -> DemoOptions {
+        DemoOptions {
+            volume: self.volume.clone(),
+            phantom_size: self.phantom_size,
+            grid: self.grid,
+            width: self.width,
+            height: self.height,
+            illumination: self.illumination,
+            mode: self.mode,
+            verify: true,
+            progress: false,
+            storage: self.storage,
+            memory_budget: self.memory_budget,
+            ..DemoOptions::default()
+        }
+    }
+
+    /// The engine of the bench: the demo's scene with its first drag only and no idle relaxation.
+    pub fn engine(&self, ctx: &Context) -> Result<Engine> {
+        let o = self.demo_options();
+        let mut scene = demo::scene_for(&o);
+        scene.pipeline.relax_idle_max_passes = 0;
+        scene.interactions.truncate(1);
+        scene.grid.precision = self.precision;
+        scene.validate()?;
+        scene.validate_for_device(ctx.info())?;
+        let volume = match &o.volume {
+            None => scene.load_volume()?,
+            Some(p) => crate::volume::load_file(p)?,
+        };
+        Engine::with_volume(ctx.clone(), scene, volume, true)
+    }
+
+    pub fn run(&self, ctx: &Context, mut progress: impl FnMut(&str)) -> Result<ProfileReport> {
+        self.validate()?;
+        progress("bandwidth of the copy kernel");
+        let copy = copy::measure(ctx, self.copy_size, 5)?;
+        progress("building the scene");
+        let mut engine = self.engine(ctx)?;
+        let drag = engine.scene.interactions[0].clone();
+        let settings = engine.scene.render.settings();
+        let camera = engine.scene.camera;
+        engine.prepare_render(settings.slab)?;
+        let mut cpu = None;
+        for w in 0..self.warmup {
+            progress(&format!("warm-up {} of {}", w + 1, self.warmup));
+            engine.reset()?;
+            let f = engine.interact(&drag)?;
+            engine.render(&camera, &settings)?;
+            if w == 0 {
+                cpu = Some(verify_first(&f)?);
+                engine.set_verify(false);
+            }
+        }
+        let mut frames = Vec::new();
+        let mut render = Vec::new();
+        for i in 0..self.iterations {
+            progress(&format!("iteration {} of {}", i + 1, self.iterations));
+            engine.reset()?;
+            let f = engine.interact(&drag)?;
+            let (_, ms) = engine.render(&camera, &settings)?;
+            render.push((ms, engine.renderer().last_slices));
+            frames.push(f);
+        }
+        let mut cpu = cpu.expect("one warm-up at least");
+        // Elements one check visits: the grid, or the resident bricks' elements.
+        let m = engine.memory()?;
+        let checked = match m.forward.storage {
+            "dense" => engine.geometry.len() as u64,
+            _ => m.forward.bricks_resident as u64 * (m.forward.brick as u64).pow(3),
+        };
+        let stages = stage_profiles(&frames, &render, checked, self, &copy);
+        cpu.chainmail_gpu_ms = stages[1].median_ms;
+        cpu.chainmail_gpu_over_cpu = cpu.chainmail_gpu_ms / cpu.chainmail_cpu_ms.max(1e-9);
+        cpu.relax_gpu_ms = stages[3].median_ms;
+        cpu.invert_gpu_ms = stages[4].median_ms;
+        let frame_ms = (0..frames.len())
+            .map(|i| {
+                let f = &frames[i];
+                f.manipulation_gpu_ms
+                    + f.chainmail_gpu_ms
+                    + f.check_gpu_ms
+                    + f.relax_gpu_ms
+                    + f.invert_gpu_ms
+                    + render[i].0
+            })
+            .collect();
+        Ok(ProfileReport {
+            provenance: Provenance::of(ctx),
+            scene: engine.scene.volume.source.clone(),
+            grid: self.grid,
+            storage: if engine.forward.is_bricked() { "bricked" } else { "dense" },
+            precision: self.precision,
+            viewport: [self.width, self.height],
+            illumination: self.illumination,
+            mode: format!("{:?}", self.mode).to_lowercase(),
+            warmup: self.warmup,
+            iterations: self.iterations,
+            copy,
+            stages,
+            frame_ms,
+            cpu,
+        })
+    }
+}
+
+/// The first frame against the CPU references: the forward grid to 1e-5 h and the inverse to
+/// 1e-5 h where both converged, else the bench stops.
+fn verify_first(f: &FrameReport) -> Result<CpuComparison> {
+    let v = f.verification.as_ref().ok_or_else(|| Error::Check("the warm-up frame was not verified".into()))?;
+    if !(v.forward_max_diff_h <= 1e-5 && v.inverse_max_diff_h <= 1e-5) {
+        return Err(Error::Check(format!(
+            "bench: the GPU disagrees with the CPU references on the first frame (forward {:.3e} h, inverse {:.3e} h)",
+            v.forward_max_diff_h, v.inverse_max_diff_h
+        )));
+    }
+    Ok(CpuComparison {
+        chainmail_gpu_ms: f.chainmail_gpu_ms,
+        chainmail_cpu_ms: v.cpu_chainmail_ms,
+        chainmail_gpu_over_cpu: 0.0,
+        relax_gpu_ms: f.relax_gpu_ms,
+        relax_cpu_ms: v.cpu_relax_ms,
+        invert_gpu_ms: f.invert_gpu_ms,
+        invert_cpu_ms: v.cpu_invert_ms,
+        forward_max_diff_h: v.forward_max_diff_h,
+        inverse_max_diff_h: v.inverse_max_diff_h,
+        cpu_chainmail_passes: v.cpu_chainmail_passes,
+        gpu_chainmail_passes: f.chainmail.passes,
+    })
+}
+
+/// Below this a stage's timestamps say little (lavapipe reported 0.02–1 ms for the same short
+/// dispatch), so no bandwidth is derived from them.
+pub const MIN_TIMED_MS: f64 = 1.0;
+
+fn stage(
+    name: &'static str,
+    mut ms: Vec<f64>,
+    passes: u64,
+    elements: u64,
+    read: u64,
+    written: u64,
+    copy: &CopyBandwidth,
+) -> StageProfile {
+    let (lo, hi) = ms.iter().fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
+    let med = median(&mut ms);
+    let moved = read + written;
+    let gbps = (moved >= 1 << 16 && med >= MIN_TIMED_MS).then(|| moved as f64 / (med * 1e-3) / 1e9);
+    StageProfile {
+        stage: name,
+        median_ms: med,
+        min_ms: lo,
+        max_ms: hi,
+        passes,
+        elements,
+        bytes_read: read,
+        bytes_written: written,
+        gbps,
+        copy_fraction: gbps.map(|g| g / copy.gbps),
+    }
+}
+
+fn stage_profiles(
+    frames: &[FrameReport],
+    render: &[(f64, u32)],
+    checked: u64,
+    b: &ProfileBench,
+    copy: &CopyBandwidth,
+) -> Vec<StageProfile> {
+    let f = &frames[0];
+    let col = |g: &dyn Fn(&FrameReport) -> f64| frames.iter().map(g).collect::<Vec<f64>>();
+    let check_elements = 2 * checked;
+    let inv = &f.inverse;
+    let pixels = (b.width * b.height) as u64;
+    let slices = render[0].1 as u64;
+    let fragments = slices * pixels;
+    let frag_read = FRAGMENT_READ_BYTES - 8 * (16 - b.precision.inverse_texel_bytes())
+        + if b.illumination { FRAGMENT_GRADIENT_BYTES } else { 0 };
+    vec![
+        stage("1 manipulation (pick + grab)", col(&|x| x.manipulation_gpu_ms), 1, 8, 0, 0, copy),
+        stage(
+            "2 ChainMail",
+            col(&|x| x.chainmail_gpu_ms),
+            f.chainmail.passes as u64,
+            f.chainmail_processed,
+            f.chainmail_processed * PASS_READ_BYTES,
+            f.chainmail_processed * PASS_WRITE_BYTES,
+            copy,
+        ),
+        stage(
+            "constraint and fold checks",
+            col(&|x| x.check_gpu_ms),
+            2,
+            check_elements,
+            check_elements * CHECK_READ_BYTES,
+            0,
+            copy,
+        ),
+        stage(
+            "3 relaxation",
+            col(&|x| x.relax_gpu_ms),
+            f.relax.passes as u64,
+            f.relax_processed,
+            f.relax_processed * PASS_READ_BYTES,
+            f.relax_processed * PASS_WRITE_BYTES,
+            copy,
+        ),
+        stage(
+            "4 inversion",
+            col(&|x| x.invert_gpu_ms),
+            inv.iterations_max as u64,
+            inv.elements as u64,
+            inv.elements as u64 * b.precision.inverse_texel_bytes() + inv.iterations_total * INVERT_LOOKUP_BYTES,
+            inv.elements as u64 * b.precision.inverse_texel_bytes(),
+            copy,
+        ),
+        stage(
+            "5 rendering",
+            render.iter().map(|r| r.0).collect(),
+            slices,
+            fragments,
+            fragments * (frag_read + FRAGMENT_BLEND_BYTES),
+            fragments * FRAGMENT_BLEND_BYTES,
+            copy,
+        ),
+    ]
+}
+
+/// The report as CSV: one row per stage, with the provenance in every row.
+pub fn csv(r: &ProfileReport) -> Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let e = |e: csv::Error| Error::Check(format!("CSV: {e}"));
+    w.write_record([
+        "device",
+        "driver",
+        "profile",
+        "command",
+        "scene",
+        "grid",
+        "storage",
+        "viewport",
+        "stage",
+        "iterations",
+        "median_ms",
+        "min_ms",
+        "max_ms",
+        "passes",
+        "elements",
+        "bytes_read",
+        "bytes_written",
+        "gbps",
+        "copy_fraction",
+        "copy_gbps",
+    ])
+    .map_err(e)?;
+    let p = &r.provenance;
+    for s in &r.stages {
+        let opt = |x: Option<f64>| x.map(|v| format!("{v:.4}")).unwrap_or_default();
+        w.write_record([
+            p.device.clone(),
+            p.driver.clone(),
+            p.profile.to_string(),
+            p.command.clone(),
+            r.scene.clone(),
+            r.grid.to_string(),
+            r.storage.to_string(),
+            format!("{}x{}", r.viewport[0], r.viewport[1]),
+            s.stage.to_string(),
+            r.iterations.to_string(),
+            format!("{:.4}", s.median_ms),
+            format!("{:.4}", s.min_ms),
+            format!("{:.4}", s.max_ms),
+            s.passes.to_string(),
+            s.elements.to_string(),
+            s.bytes_read.to_string(),
+            s.bytes_written.to_string(),
+            opt(s.gbps),
+            opt(s.copy_fraction),
+            format!("{:.4}", r.copy.gbps),
+        ])
+        .map_err(e)?;
+    }
+    w.into_inner().map_err(|e| Error::Check(format!("CSV: {e}")))
+}
+
+/// The report as a Markdown table for the console and docs/PERFORMANCE.md.
+pub fn table(r: &ProfileReport) -> String {
+    let p = &r.provenance;
+    let mut s = format!(
+        "device: {} ({}), {} build\nscene {}, grid {}^3 ({}, inverse {:?}), viewport {}x{}, {}{}, {} warm-up + {} timed iterations\n\n",
+        p.device,
+        p.driver,
+        p.profile,
+        r.scene,
+        r.grid,
+        r.storage,
+        r.precision,
+        r.viewport[0],
+        r.viewport[1],
+        r.mode,
+        if r.illumination { " with illumination" } else { "" },
+        r.warmup,
+        r.iterations
+    );
+    s += "| stage | median ms | min–max ms | passes | elements | MB read | MB written | GB/s | of copy |\n";
+    s += "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+    for st in &r.stages {
+        s += &format!(
+            "| {} | {:.2} | {:.2}–{:.2} | {} | {} | {:.1} | {:.1} | {} | {} |\n",
+            st.stage,
+            st.median_ms,
+            st.min_ms,
+            st.max_ms,
+            st.passes,
+            st.elements,
+            st.bytes_read as f64 / 1e6,
+            st.bytes_written as f64 / 1e6,
+            st.gbps.map(|g| format!("{g:.2}")).unwrap_or_else(|| "-".into()),
+            st.copy_fraction.map(|g| format!("{:.0}%", 100.0 * g)).unwrap_or_else(|| "-".into()),
+        );
+    }
+    let mut fm = r.frame_ms.clone();
+    let med = median(&mut fm);
+    s += &format!("\nframe (all stages): median {:.2} ms = {:.2} fps\n", med, 1000.0 / med.max(1e-9));
+    s += &format!("copy kernel: {}^3 RGBA32F, {:.2} ms, {:.2} GB/s\n", r.copy.size, r.copy.ms, r.copy.gbps);
+    let c = &r.cpu;
+    s += &format!(
+        "CPU references (the verified warm-up frame, results equal: forward {:.1e} h, inverse {:.1e} h): \
+         ChainMail GPU {:.2} ms / CPU {:.2} ms = {:.2}; relaxation CPU {:.2} ms; inversion CPU {:.2} ms\n",
+        c.forward_max_diff_h,
+        c.inverse_max_diff_h,
+        c.chainmail_gpu_ms,
+        c.chainmail_cpu_ms,
+        c.chainmail_gpu_over_cpu,
+        c.relax_cpu_ms,
+        c.invert_cpu_ms
+    );
+    s
+}

@@ -1,0 +1,302 @@
+//! Stability at the extremes: rigid and near-liquid tissue, grabs of twice the box and past its
+//! faces, 2³, 1×N×N and 512³ (bricked) grids, opposing pins, a fold, a transfer function that
+//! is transparent everywhere, very anisotropic voxels. Each case asserts: no NaN or Inf in the
+//! forward or inverse grid (read back, or the GPU's own counts where the grid is too large to
+//! read), a bounded number of passes, and converged / not-converged flags that are right
+//! (checked against the pass counts, the CPU reference and the stored residuals). Tiny moves in
+//! f16 storage are in precision_gpu.rs.
+
+mod common;
+
+use glam::{DVec3, UVec3, Vec2, Vec3};
+use vkdeform::engine::{Engine, FrameReport, FrameStatus};
+use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, ModelBox};
+use vkdeform::scene::{Interaction, Scene, Storage, TransferFunctionSpec};
+use vkdeform::volume::phantom;
+
+/// Every texel finite.
+fn assert_finite(f: &DisplacementField, what: &str) {
+    let bad = f.texels.iter().filter(|t| !t.iter().all(|v| v.is_finite())).count();
+    assert_eq!(bad, 0, "{what}: {bad} texels not finite");
+}
+
+/// The checks every extreme case shares; `max_passes` is the scene's cap.
+fn assert_sane(engine: &Engine, f: &FrameReport, max_passes: u32) {
+    // Bounded: ChainMail stops at its cap, relaxation at its steps.
+    assert!(f.chainmail.passes <= max_passes, "{} passes over the cap {max_passes}", f.chainmail.passes);
+    assert!(f.relax.passes <= engine.scene.pipeline.relax_steps.max(engine.scene.pipeline.relax_idle_max_passes));
+    // The converged flag: converged exactly when a pass moved nothing before the cap.
+    if f.chainmail.passes > 0 {
+        let last = *f.chainmail.moved_per_pass.last().unwrap_or(&0);
+        assert_eq!(f.chainmail.converged, last == 0, "converged flag vs last pass's {last} moves");
+    }
+    match f.status {
+        FrameStatus::PassCap => assert!(!f.chainmail.converged),
+        FrameStatus::Equilibrium => assert_eq!(f.chainmail_violation.violated_links, 0),
+        FrameStatus::StuckWithViolations => assert!(f.chainmail_violation.violated_links > 0),
+        FrameStatus::PoolFull => {}
+    }
+    assert_eq!(f.violation.non_finite, 0, "forward grid: non-finite elements");
+    assert_eq!(f.inverse.non_finite, 0, "inverse grid: non-finite elements");
+    assert!(f.inverse.max_residual_h.is_finite());
+    if let Some(v) = &f.verification {
+        assert!(v.forward_max_diff_h < 1e-5, "GPU vs CPU forward {} h", v.forward_max_diff_h);
+        assert_eq!(v.cpu_chainmail_passes, f.chainmail.passes, "CPU and GPU pass counts");
+    }
+}
+
+/// Reads both grids back: finite, and the inverse's not-converged count is the number of stored
+/// residuals above the tolerance.
+fn assert_grids(engine: &Engine, f: &FrameReport) {
+    let fwd = engine.read_forward().unwrap();
+    let inv = engine.read_inverse().unwrap();
+    assert_finite(&fwd, "forward");
+    assert_finite(&inv, "inverse");
+    let tol = engine.scene.pipeline.invert_tol;
+    let above = inv.texels.iter().filter(|t| !(t[3] <= tol)).count() as u32;
+    assert_eq!(f.inverse.not_converged, above, "not-converged flag vs stored residuals");
+}
+
+fn engine(ctx: &vkdeform::vk::Context, scene: Scene, c: Coefficients, verify: bool) -> Engine {
+    let dims = scene.grid.dims;
+    Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform(dims, c), verify).unwrap()
+}
+
+fn with_relax(mut s: Scene) -> Scene {
+    s.pipeline.relax_steps = 5;
+    s
+}
+
+#[test]
+fn rigid_tissue_moves_as_one_and_inverts_exactly() {
+    let ctx = common::gpu();
+    let dims = [10, 10, 10];
+    let mv = [0.2, -0.1, 0.05];
+    let scene = with_relax(common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], mv, false)], 200));
+    let mut e = engine(&ctx, scene, Coefficients::RIGID, true);
+    let f = e.run_scene().unwrap().remove(0);
+    assert_sane(&e, &f, 200);
+    assert_grids(&e, &f);
+    assert_eq!(f.status, FrameStatus::Equilibrium);
+    // One pass per link of the longest 6-neighbour path from the grab to a corner (plus the
+    // pass that finds nothing to move).
+    assert!(f.chainmail.passes <= 16, "rigid: one pass per element of reach, {}", f.chainmail.passes);
+    let fwd = e.read_forward().unwrap();
+    let h = fwd.geometry.spacing().min_element();
+    for i in 0..fwd.geometry.len() {
+        assert!((fwd.displacement(i) - Vec3::from_array(mv)).abs().max_element() / h < 1e-5);
+    }
+    // A translation inverts to -mv wherever x = y - mv stays in the box (clamped outside it).
+    assert_eq!(f.violation.folded, 0);
+    assert!(f.inverse.p50_residual_h <= 1e-5, "p50 {} h", f.inverse.p50_residual_h);
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn near_liquid_tissue_stays_finite_and_converges() {
+    let ctx = common::gpu();
+    let dims = [14, 14, 14];
+    let liquid = Coefficients { amin: 0.01, amax: 20.0, shear: 10.0 };
+    let grabs = vec![
+        common::grab([0.5, 0.5, 0.5], [0.3, 0.0, 0.0], false),
+        common::grab([0.3, 0.6, 0.4], [-0.2, 0.25, 0.1], false),
+    ];
+    let scene = with_relax(common::scene(dims, grabs, 500));
+    let mut e = engine(&ctx, scene, liquid, true);
+    for it in e.scene.interactions.clone() {
+        let f = e.interact(&it).unwrap();
+        assert_sane(&e, &f, 500);
+        assert_grids(&e, &f);
+        // Liquid links allow almost anything: the push barely spreads.
+        assert_eq!(f.status, FrameStatus::Equilibrium);
+        // (measured: 3 and 5 passes).
+        assert!(f.chainmail.passes <= 10, "{} passes", f.chainmail.passes);
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn grabs_of_twice_the_box_and_past_its_faces_stay_sane() {
+    let ctx = common::gpu();
+    let dims = [12, 12, 12];
+    let c = Coefficients { amin: 0.8, amax: 1.25, shear: 0.2 };
+    let grabs = vec![
+        // Twice the box's size: the whole grid is dragged along.
+        common::grab([0.5, 0.5, 0.5], [2.0, 0.0, 0.0], false),
+        // From next to a face, outwards past it, and into the opposite face.
+        common::grab([0.97, 0.5, 0.5], [0.6, 0.0, 0.0], false),
+        common::grab([0.03, 0.03, 0.03], [0.9, 0.9, 0.9], false),
+        common::grab([0.5, 0.99, 0.5], [0.0, -1.5, 0.0], false),
+    ];
+    let max_passes = 400;
+    let scene = with_relax(common::scene(dims, grabs, max_passes));
+    let mut e = engine(&ctx, scene, c, true);
+    for (k, it) in e.scene.interactions.clone().iter().enumerate() {
+        let f = e.interact(it).unwrap();
+        assert_sane(&e, &f, max_passes);
+        assert_grids(&e, &f);
+        assert!(f.chainmail.converged, "{:?}", f.status);
+        if k == 0 {
+            // The grid has come along: a link stretches to at most 1.25 h and shears by at
+            // most 0.2 h, so no element lags the grab by more than 6 * 0.25 h + 12 * 0.2 h.
+            let fwd = e.read_forward().unwrap();
+            let lag = (0..fwd.geometry.len()).map(|i| 2.0 - fwd.displacement(i).x).fold(0.0f32, f32::max);
+            assert!(lag <= (6.0 * 0.25 + 12.0 * 0.2) / 12.0 + 1e-4, "the far side lags by {lag}");
+        }
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn grids_of_2_cubed_and_1_by_n_by_n() {
+    let ctx = common::gpu();
+    let c = Coefficients { amin: 0.8, amax: 1.25, shear: 0.2 };
+    for dims in [[2, 2, 2], [1, 16, 16], [16, 1, 16], [16, 16, 1]] {
+        let scene =
+            with_relax(common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], [0.1, 0.05, -0.05], false)], 100));
+        let mut e = engine(&ctx, scene, c, true);
+        let f = e.run_scene().unwrap().remove(0);
+        assert_sane(&e, &f, 100);
+        assert_grids(&e, &f);
+        assert!(f.chainmail.converged, "{dims:?}");
+        let fwd = e.read_forward().unwrap();
+        // Something moved, by at most the grab.
+        let m = (0..fwd.geometry.len()).map(|i| fwd.displacement(i).length()).fold(0.0f32, f32::max);
+        assert!(m > 0.05 && m <= Vec3::new(0.1, 0.05, -0.05).length() + 1e-6, "{dims:?}: largest move {m}");
+    }
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn a_512_cubed_bricked_grid_stays_sane() {
+    let ctx = common::gpu();
+    let dims = [512, 512, 512];
+    let mut scene = with_relax(common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], [0.004, 0.0, 0.0], false)], 300));
+    scene.grid.storage = Storage::Bricked;
+    scene.grid.brick = Some(8);
+    scene.grid.memory_budget = 64.0;
+    scene.materials = vec![vkdeform::grid::Material {
+        name: "all".into(),
+        range: None,
+        amin: 0.8,
+        amax: 1.25,
+        shear: 0.2,
+        fixed: false,
+    }];
+    // Grid elements are classified from a small volume (the coefficients of a 512^3 grid are
+    // not built on the host).
+    let volume = phantom::generate("sphere", UVec3::splat(16), DVec3::ONE).unwrap();
+    let mut e = Engine::with_volume(ctx.clone(), scene, volume, false).unwrap();
+    let f = e.run_scene().unwrap().remove(0);
+    assert_sane(&e, &f, 300);
+    assert_eq!(f.status, FrameStatus::Equilibrium);
+    assert!(f.chainmail.moved_total > 100);
+    // Too large to read back whole: the GPU's own checks counted no non-finite element and
+    // the inverse's residuals are small where it was evaluated.
+    assert!(f.inverse.p99_residual_h <= 1e-4, "p99 {} h", f.inverse.p99_residual_h);
+    let m = e.memory().unwrap();
+    assert!(m.forward.bricks_resident > 0 && m.forward.resident_bytes < m.forward.dense_bytes / 1000);
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn opposing_pins_are_reported_stuck_with_their_violation() {
+    let ctx = common::gpu();
+    let dims = [20, 8, 8];
+    let c = Coefficients { amin: 0.8, amax: 1.2, shear: 0.2 };
+    let grabs = vec![
+        common::grab([0.2, 0.5, 0.5], [-0.2, 0.0, 0.0], true),
+        common::grab([0.8, 0.5, 0.5], [0.2, 0.0, 0.0], false),
+    ];
+    let scene = with_relax(common::scene(dims, grabs, 400));
+    let mut e = engine(&ctx, scene, c, true);
+    let frames = e.run_scene().unwrap();
+    for f in &frames {
+        assert_sane(&e, f, 400);
+    }
+    let f = &frames[1];
+    assert_eq!(f.status, FrameStatus::StuckWithViolations);
+    assert!(f.chainmail.converged, "nothing moves any more, so it stopped");
+    assert!(f.violation.violated_links > 0 && f.violation.max_violation_h > 0.1);
+    assert_grids(&e, f);
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn a_fold_inverts_finitely_and_is_flagged() {
+    let ctx = common::gpu();
+    let dims = [16, 16, 16];
+    let geometry = GridGeometry::new(UVec3::from_array(dims), ModelBox::unit()).unwrap();
+    let c = Coefficients { amin: 0.5, amax: 2.0, shear: 1.0 };
+    let mut e = engine(&ctx, common::scene(dims, vec![], 10), c, true);
+    // Mirror x inside a block: the map folds over itself there.
+    let mut folded = DisplacementField::at_rest(geometry);
+    for i in 0..geometry.len() {
+        let p = geometry.coord(i);
+        if (5..11).contains(&p.x) && (5..11).contains(&p.y) && (5..11).contains(&p.z) {
+            let x = geometry.rest_position(p).x;
+            folded.set_displacement(i, Vec3::new(-2.0 * (x - 0.5), 0.0, 0.0));
+        }
+    }
+    e.set_forward(&folded).unwrap();
+    let f = e.relax_and_invert(0).unwrap();
+    assert!(f.violation.folded > 0);
+    assert_eq!(f.inverse.non_finite, 0);
+    // Where three sheets of tissue map to one point the iteration may not settle: whatever it
+    // reports, the flag matches the stored residuals, and the CPU agrees on the count.
+    assert_grids(&e, &f);
+    let v = f.verification.as_ref().unwrap();
+    assert!(v.inverse_converged_mismatch <= f.inverse.not_converged / 20 + 2);
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn a_drag_through_a_transparent_transfer_function_finds_nothing() {
+    let ctx = common::gpu();
+    let volume = phantom::generate("head", UVec3::splat(32), DVec3::ONE).unwrap();
+    let mut s = common::scene([10, 10, 10], vec![], 100);
+    // All alpha zero: intensity -> (r, g, b, a = 0).
+    s.transfer_function = TransferFunctionSpec {
+        preset: None,
+        points: Some(vec![[-1000.0, 1.0, 1.0, 1.0, 0.0], [3000.0, 1.0, 1.0, 1.0, 0.0]]),
+    };
+    s.render.width = 64;
+    s.render.height = 64;
+    let mut e = Engine::with_volume(ctx.clone(), s, volume, true).unwrap();
+    for (from, to) in [((32.0, 32.0), (40.0, 32.0)), ((20.0, 40.0), (10.0, 10.0))] {
+        let f = e.drag(Vec2::new(from.0, from.1), Vec2::new(to.0, to.1), false).unwrap();
+        assert!(!f.pick.as_ref().unwrap().hit, "nothing is visible, so nothing is hit");
+        assert_eq!(f.chainmail.passes, 0);
+        assert_eq!(f.chainmail.moved_total, 0);
+        assert_sane(&e, &f, 100);
+        assert_grids(&e, &f);
+    }
+    let fwd = e.read_forward().unwrap();
+    assert!(fwd.texels.iter().all(|t| t[0] == 0.0 && t[1] == 0.0 && t[2] == 0.0), "the grid stays at rest");
+    // And the render is empty.
+    let (img, _) = e.render(&e.scene.camera.clone(), &e.scene.render.settings()).unwrap();
+    assert_eq!(img.coverage(), 0.0);
+    common::assert_clean(&ctx);
+}
+
+#[test]
+fn very_anisotropic_voxels_deform_and_invert() {
+    let ctx = common::gpu();
+    // 0.3 x 0.3 x 5 mm voxels: 40 x 40 x 6 voxels span 12 x 12 x 30 mm, a tall thin box.
+    let volume = phantom::generate("head", UVec3::new(40, 40, 6), DVec3::new(0.3, 0.3, 5.0)).unwrap();
+    let mut s = with_relax(common::scene([12, 12, 12], vec![], 300));
+    s.materials = vec![];
+    s.transfer_function = TransferFunctionSpec { preset: Some("ct-head".into()), points: None };
+    let mut e = Engine::with_volume(ctx.clone(), s, volume, true).unwrap();
+    let b = e.geometry.model_box.extent;
+    assert!((b.z - 1.0).abs() < 1e-6 && (b.x - 0.4).abs() < 1e-5, "box {b}");
+    let h = e.geometry.spacing();
+    assert!(h.z / h.x > 2.4, "anisotropic spacing {h}");
+    let grab = Interaction::grab([0.2, 0.2, 0.5], [0.0, 0.02, 0.05], false);
+    let f = e.interact(&grab).unwrap();
+    assert_sane(&e, &f, 300);
+    assert_grids(&e, &f);
+    assert!(f.chainmail.converged && f.chainmail.moved_total > 0);
+    assert!(f.inverse.p99_residual_h <= 1e-4, "p99 {} h", f.inverse.p99_residual_h);
+    common::assert_clean(&ctx);
+}
