@@ -14,7 +14,8 @@
 // rest), and one workgroup runs per resident inverse brick, writing into the inverse atlas;
 // elements of inverse bricks that are not resident have u = 0 exactly (the host counts them).
 // F16: the inverse grid is RGBA16F. The result u is rounded to half precision first and the
-// residual evaluated again at the rounded u, so the stored residual is that of the stored map.
+// residual evaluated again at the rounded u, so the stored residual is that of the stored map;
+// the residual is rounded too, and the reductions see the stored value.
 // CPU reference: reference::invert.
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -176,6 +177,7 @@ void process(ivec3 j, ivec3 t) {
 #ifdef F16
     u = vec3(unpackHalf2x16(packHalf2x16(u.xy)), unpackHalf2x16(packHalf2x16(vec2(u.z, 0.0))).x);
     evaluate(base, frac, u, f, r, grad);
+    r = unpackHalf2x16(packHalf2x16(vec2(r, 0.0))).x;   // the residual as stored, for the reductions too
 #endif
     imageStore(inverse_grid, t, vec4(u, r));
     atomicAdd(g_hist[hist_bin(r)], 1u);

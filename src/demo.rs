@@ -101,7 +101,9 @@ pub fn scene_for(o: &DemoOptions) -> Scene {
         grid: {
             let mut g = GridSpec::new([o.grid; 3]);
             g.storage = o.storage.unwrap_or(g.storage);
-            g.memory_budget = o.memory_budget.unwrap_or(g.memory_budget);
+            if o.memory_budget.is_some() {
+                g.memory_budget = o.memory_budget;
+            }
             g
         },
         materials: vec![],

@@ -7,6 +7,7 @@
 use glam::{UVec3, Vec3};
 use serde::Serialize;
 
+use crate::device_settings::DeviceSettings;
 use crate::error::{Error, Result};
 use crate::grid::Material;
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry, InverseGrid, ModelBox, Region, TissueCoefficients};
@@ -270,7 +271,8 @@ impl Engine {
         Self::with_volume(ctx, scene, volume, verify)
     }
 
-    pub fn with_volume(ctx: Context, scene: Scene, volume: Volume, verify: bool) -> Result<Self> {
+    pub fn with_volume(ctx: Context, mut scene: Scene, volume: Volume, verify: bool) -> Result<Self> {
+        DeviceSettings::for_context(&ctx).apply(&mut scene);
         scene.validate()?;
         scene.validate_for_device(ctx.info())?;
         let model_box = volume.model_box()?;
@@ -303,6 +305,8 @@ impl Engine {
         coeff: TissueCoefficients,
         verify: bool,
     ) -> Result<Self> {
+        let mut scene = scene;
+        DeviceSettings::for_context(&ctx).apply(&mut scene);
         scene.validate()?;
         scene.validate_for_device(ctx.info())?;
         scene.validate_interactions(&model_box)?;
@@ -357,9 +361,9 @@ impl Engine {
         let mut inverse = if forward.is_bricked() {
             let brick = forward.pool.as_ref().map(|p| p.layout.brick).unwrap_or(8);
             let (_, cap) = scene.grid.capacities(brick);
-            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap, scene.grid.precision)?
+            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap, scene.grid.precision())?
         } else {
-            InverseGrid::new(&ctx, inverse_geometry, scene.grid.precision)?
+            InverseGrid::new(&ctx, inverse_geometry, scene.grid.precision())?
         };
         let renderer = Renderer::new(&ctx, &tf, &inverse)?;
         let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;

@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod demo;
+pub mod device_settings;
 pub mod engine;
 pub mod error;
 pub mod export;

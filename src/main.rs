@@ -25,6 +25,15 @@ struct Cli {
     /// Grid storage: dense, bricked or auto (overrides the scenes' grid.storage).
     #[arg(long, global = true)]
     storage: Option<String>,
+    /// Act as the most restricted device Vulkan allows (only required format features, an
+    /// unusual workgroup shape, f16 inverse grids, 8³ bricks, a small budget); also
+    /// VKDEFORM_RESTRICTED=1.
+    #[arg(long, global = true)]
+    restricted: bool,
+    /// Workgroup shape of the grid kernels, e.g. 8x4x2 (64 invocations, sides of at most 8;
+    /// default: chosen from the device).
+    #[arg(long, global = true)]
+    workgroup: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -134,8 +143,9 @@ struct BenchArgs {
     /// slices or raycast.
     #[arg(long, default_value = "slices")]
     mode: String,
-    /// Table 1: grid sizes, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "16,32,64,128,256")]
+    /// Table 1: grid sizes, comma-separated. The paper's last column, 256, is opt-in: on
+    /// lavapipe one 256³ frame of the demo drag takes over 10 minutes (docs/PERFORMANCE.md).
+    #[arg(long, value_delimiter = ',', default_value = "16,32,64,128")]
     grids: Vec<u32>,
     /// Table 1: the CT (default data/cranium.mha; skipped with a note when missing).
     #[arg(long, default_value = "data/cranium.mha")]
@@ -266,8 +276,21 @@ fn options(cli: &Cli) -> ContextOptions {
     ContextOptions {
         validation: cli.validation || vk::validation_from_env(),
         device: cli.device.clone(),
+        restricted: cli.restricted || vk::restricted_from_env(),
+        workgroup: cli.workgroup.as_deref().and_then(|w| parse_workgroup(w).ok()),
         ..ContextOptions::default()
     }
+}
+
+/// `XxYxZ`, checked (64 invocations, sides 1, 2, 4 or 8).
+fn parse_workgroup(s: &str) -> anyhow::Result<[u32; 3]> {
+    let parts: Vec<Option<u32>> = s.split('x').map(|p| p.trim().parse().ok()).collect();
+    let w = match parts.as_slice() {
+        [Some(x), Some(y), Some(z)] => [*x, *y, *z],
+        _ => return Err(vkdeform::Error::input("--workgroup", format!("`{s}` is not XxYxZ, e.g. 8x4x2")).into()),
+    };
+    vk::check_workgroup(w)?;
+    Ok(w)
 }
 
 /// The CLI's storage overrides applied to a scene's grid.
@@ -276,7 +299,7 @@ fn apply_overrides(cli: &Cli, scene: &mut Scene) -> anyhow::Result<()> {
         scene.grid.storage = parse_storage(s)?;
     }
     if let Some(b) = cli.memory_budget {
-        scene.grid.memory_budget = b;
+        scene.grid.memory_budget = Some(b);
     }
     Ok(())
 }
@@ -348,6 +371,14 @@ fn info(cli: &Cli, json: bool, scene: Option<&PathBuf>) -> anyhow::Result<()> {
         for m in d.optional_missing() {
             println!("  optional, missing: {m}");
         }
+        let o = options(cli);
+        let mut seen = d.clone();
+        if o.restricted {
+            seen.rgba32f_linear_filter = false;
+            seen.sparse_residency_image_3d = false;
+        }
+        let w = o.workgroup.unwrap_or_else(|| vk::workgroup_for(&seen, o.restricted));
+        print!("{}", vkdeform::device_settings::DeviceSettings::choose(&seen, o.restricted, w).describe());
     }
     Ok(())
 }
@@ -664,7 +695,20 @@ fn validation_verdict(ctx: &Context) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match &cli.command {
+    let checked = cli.workgroup.as_deref().map(parse_workgroup).transpose();
+    let result = if let Err(e) = checked { Err(e) } else { dispatch(&cli) };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            let user = e.downcast_ref::<vkdeform::Error>().map(|e| e.is_user_input()).unwrap_or(false);
+            ExitCode::from(if user { 2 } else { 1 })
+        }
+    }
+}
+
+fn dispatch(cli: &Cli) -> anyhow::Result<()> {
+    match &cli.command {
         Command::Demo { volume, out, grid, phantom_size, size, no_illumination, mode, verify } => {
             demo(&cli, volume.as_ref(), out, *grid, *phantom_size, *size, !*no_illumination, mode, *verify)
         }
@@ -672,15 +716,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => bench(&cli, a),
         Command::Tradeoff(a) => tradeoff(&cli, a),
         Command::Run { scenes, export, verify, json, png } => {
-            run(&cli, scenes, export.as_ref(), *verify, *json, png.as_ref())
-        }
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            let user = e.downcast_ref::<vkdeform::Error>().map(|e| e.is_user_input()).unwrap_or(false);
-            ExitCode::from(if user { 2 } else { 1 })
+            run(cli, scenes, export.as_ref(), *verify, *json, png.as_ref())
         }
     }
 }

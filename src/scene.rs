@@ -78,8 +78,9 @@ pub struct GridSpec {
     #[serde(default)]
     pub brick: Option<u32>,
     /// MiB for the bricked pools (forward three quarters, inverse one quarter).
-    #[serde(default = "default_memory_budget")]
-    pub memory_budget: f64,
+    /// Default: chosen from the device (a quarter of its device-local memory, at most 512).
+    #[serde(default)]
+    pub memory_budget: Option<f64>,
     /// Bricked: after relaxation, a brick whose elements and face neighbours all lie within
     /// this many h of rest (and are unpinned) is released, its slot back to the pool.
     #[serde(default = "default_release_epsilon")]
@@ -87,8 +88,9 @@ pub struct GridSpec {
     /// Storage of the inverse grid, which rendering reads: `f32` (RGBA32F) or `f16` (RGBA16F,
     /// half the memory and bandwidth, always linearly filterable). The forward grid stays
     /// RGBA32F: its `w` holds 32 bits of flags and pass markers.
+    /// Default: chosen from the device (f16 on integrated and embedded GPUs).
     #[serde(default)]
-    pub precision: Precision,
+    pub precision: Option<Precision>,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -119,10 +121,6 @@ pub enum Storage {
     Auto,
 }
 
-fn default_memory_budget() -> f64 {
-    512.0
-}
-
 fn default_release_epsilon() -> f32 {
     1e-6
 }
@@ -134,9 +132,9 @@ impl GridSpec {
             inverse_dims: None,
             storage: Storage::Auto,
             brick: None,
-            memory_budget: default_memory_budget(),
+            memory_budget: None,
             release_epsilon: default_release_epsilon(),
-            precision: Precision::F32,
+            precision: None,
         }
     }
 
@@ -144,7 +142,17 @@ impl GridSpec {
     pub fn dense_bytes(&self) -> u64 {
         let f: u64 = self.dims.iter().map(|&d| d as u64).product();
         let i: u64 = self.inverse_dims.unwrap_or(self.dims).iter().map(|&d| d as u64).product();
-        3 * f * 16 + i * self.precision.inverse_texel_bytes()
+        3 * f * 16 + i * self.precision().inverse_texel_bytes()
+    }
+
+    /// The inverse grid's precision (f32 until the device's choice is applied).
+    pub fn precision(&self) -> Precision {
+        self.precision.unwrap_or_default()
+    }
+
+    /// The pool budget in MiB (512 until the device's choice is applied).
+    pub fn budget_mib(&self) -> f64 {
+        self.memory_budget.unwrap_or(crate::device_settings::DEFAULT_MEMORY_BUDGET_MIB)
     }
 
     /// Whether the grids are bricked.
@@ -154,7 +162,7 @@ impl GridSpec {
             Storage::Bricked => true,
             Storage::Auto => {
                 let f: u64 = self.dims.iter().map(|&d| d as u64).product();
-                f > 128 * 128 * 128 || self.dense_bytes() as f64 > self.memory_budget * 1048576.0
+                f > 128 * 128 * 128 || self.dense_bytes() as f64 > self.budget_mib() * 1048576.0
             }
         }
     }
@@ -166,9 +174,9 @@ impl GridSpec {
 
     /// (forward, inverse) pool capacities in bricks from the budget.
     pub fn capacities(&self, brick: u32) -> (u32, u32) {
-        let budget = self.memory_budget * 1048576.0;
+        let budget = self.budget_mib() * 1048576.0;
         let slot = 16.0 * (brick as f64).powi(3);
-        let inverse_slot = self.precision.inverse_texel_bytes() as f64 * (brick as f64).powi(3);
+        let inverse_slot = self.precision().inverse_texel_bytes() as f64 * (brick as f64).powi(3);
         ((budget * 0.75 / (3.0 * slot)) as u32, (budget * 0.25 / inverse_slot) as u32)
     }
 }
@@ -511,11 +519,9 @@ impl Scene {
                 format!("must lie in (0, 2] (1 = undamped), got {}", p.invert_damping),
             ));
         }
-        if !self.grid.memory_budget.is_finite() || self.grid.memory_budget <= 0.0 {
-            return Err(Error::input(
-                "grid.memory_budget",
-                format!("must be a positive number of MiB, got {}", self.grid.memory_budget),
-            ));
+        let budget = self.grid.budget_mib();
+        if !budget.is_finite() || budget <= 0.0 {
+            return Err(Error::input("grid.memory_budget", format!("must be a positive number of MiB, got {budget}")));
         }
         let r = self.grid.release_epsilon;
         if !r.is_finite() || !(0.0..=0.1).contains(&r) {
@@ -535,7 +541,7 @@ impl Scene {
                         "grid.memory_budget",
                         format!(
                             "{} MiB is below one brick per pool ({need:.3} MiB for {b}³ bricks); raise it or use storage = \"dense\"",
-                            self.grid.memory_budget
+                            self.grid.budget_mib()
                         ),
                     ));
                 }

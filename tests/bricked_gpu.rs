@@ -372,7 +372,7 @@ fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
     ];
     let mut scene = bricked(common::scene(dims, interactions.clone(), 2000), 8);
     scene.pipeline.relax_steps = 2;
-    scene.grid.memory_budget = budget_for(24);
+    scene.grid.memory_budget = Some(budget_for(24));
     let coeff = common::uniform(dims, Coefficients { amin: 0.9, amax: 1.1, shear: 0.1 });
     let mut e = Engine::with_coefficients(ctx.clone(), scene.clone(), unit, coeff.clone(), true).unwrap();
     assert_eq!(e.memory().unwrap().forward.bricks_capacity, 24);

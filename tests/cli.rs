@@ -521,3 +521,31 @@ fn tradeoff_writes_csv_json_and_a_plot_with_the_pareto_front() {
         assert!(!bad.exists(), "nothing written for {a:?}");
     }
 }
+
+#[test]
+fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
+    let o =
+        Command::new(env!("CARGO_BIN_EXE_vkdeform")).args(["info"]).env_remove("VKDEFORM_RESTRICTED").output().unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}");
+    for line in ["settings chosen", "inverse grid f", "workgroup ", "bricks: ", "memory budget "] {
+        assert!(stdout.contains(line), "info lacks `{line}`:\n{stdout}");
+    }
+    let o = vkdeform(&["--restricted", "info"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}");
+    for line in [
+        "settings chosen (restricted (forced)",
+        "inverse grid f16",
+        "workgroup 2x4x8",
+        "8³ bricks",
+        "memory budget 64 MiB",
+    ] {
+        assert!(stdout.contains(line), "restricted info lacks `{line}`:\n{stdout}");
+    }
+    for bad in ["16x2x2", "4x4", "4x4x2", "axbxc"] {
+        let o = vkdeform(&["--workgroup", bad, "info"]);
+        assert_eq!(o.status.code(), Some(2), "--workgroup {bad}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--workgroup"));
+    }
+}

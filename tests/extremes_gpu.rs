@@ -174,7 +174,7 @@ fn a_512_cubed_bricked_grid_stays_sane() {
     let mut scene = with_relax(common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], [0.004, 0.0, 0.0], false)], 300));
     scene.grid.storage = Storage::Bricked;
     scene.grid.brick = Some(8);
-    scene.grid.memory_budget = 64.0;
+    scene.grid.memory_budget = Some(64.0);
     scene.materials = vec![vkdeform::grid::Material {
         name: "all".into(),
         range: None,

@@ -22,7 +22,7 @@ fn scene(dims: [u32; 3], grabs: &[([f32; 3], [f32; 3])], precision: Precision, t
     let mut s = common::scene(dims, grabs, 1000);
     s.pipeline.relax_steps = 5;
     s.pipeline.invert_tol = tol_h;
-    s.grid.precision = precision;
+    s.grid.precision = Some(precision);
     s
 }
 

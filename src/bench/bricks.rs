@@ -121,7 +121,7 @@ impl BricksBench {
         grid.storage = storage;
         grid.brick = self.brick;
         if let Some(b) = self.memory_budget {
-            grid.memory_budget = b;
+            grid.memory_budget = Some(b);
         }
         Scene {
             volume: VolumeSpec {

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use crate::error::Result;
 use crate::shaders;
-use crate::stages::{groups_for, LOCAL_SIZE};
+use crate::stages::groups_for;
 use crate::vk::{vk, Access, BindingKind, Bound, ComputePipeline, Context, DescriptorSet, Image, TimestampPool};
 
 #[repr(C)]
@@ -37,7 +37,7 @@ pub fn measure(ctx: &Context, size: u32, runs: u32) -> Result<CopyBandwidth> {
         shaders::COPY_COMP,
         &[BindingKind::StorageImage, BindingKind::StorageImage],
         std::mem::size_of::<Push>() as u32,
-        &LOCAL_SIZE,
+        &ctx.workgroup(),
     )?;
     let set =
         DescriptorSet::new(ctx, &pipeline, "bandwidth copy set", &[Bound::StorageImage(&a), Bound::StorageImage(&b)])?;
@@ -60,7 +60,7 @@ pub fn measure(ctx: &Context, size: u32, runs: u32) -> Result<CopyBandwidth> {
             rec.write_timestamp(&ts, 0);
             rec.bind_compute(&pipeline, &set);
             rec.push(&pipeline, &push);
-            rec.dispatch(groups_for(glam::UVec3::splat(size)));
+            rec.dispatch(groups_for(glam::UVec3::splat(size), ctx.workgroup()));
             rec.image_barrier(&a, &[Access::ComputeRead], &[Access::ComputeWrite]);
             rec.image_barrier(&b, &[Access::ComputeWrite], &[Access::ComputeWrite]);
             // After the barriers: lavapipe may otherwise stamp before the dispatch has run.

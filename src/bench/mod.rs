@@ -27,6 +27,9 @@ pub struct Provenance {
     pub vkdeform_version: &'static str,
     /// Seconds since the Unix epoch when the record was made.
     pub unix_time: u64,
+    /// The grid kernels' workgroup shape, and whether restricted mode was on.
+    pub workgroup: [u32; 3],
+    pub restricted: bool,
 }
 
 impl Provenance {
@@ -44,6 +47,8 @@ impl Provenance {
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_secs())
                 .unwrap_or(0),
+            workgroup: ctx.workgroup(),
+            restricted: ctx.restricted(),
         }
     }
 }

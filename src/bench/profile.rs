@@ -135,6 +135,16 @@ pub struct ProfileReport {
     /// The whole frame (sum of the stages) per timed iteration.
     pub frame_ms: Vec<f64>,
     pub cpu: CpuComparison,
+    /// Host time recording command buffers per frame (median).
+    pub host_recording_ms: HostRecording,
+}
+
+/// Host-side cost of recording a frame's command buffers, ms (medians over the timed frames).
+#[derive(Clone, Debug, Serialize)]
+pub struct HostRecording {
+    /// Stages 1 to 4 (every batch of the pass loops, the checks, the inversion).
+    pub deform: f64,
+    pub render: f64,
 }
 
 impl ProfileBench {
@@ -176,7 +186,7 @@ impl ProfileBench {
         let mut scene = demo::scene_for(&o);
         scene.pipeline.relax_idle_max_passes = 0;
         scene.interactions.truncate(1);
-        scene.grid.precision = self.precision;
+        scene.grid.precision = Some(self.precision);
         scene.validate()?;
         scene.validate_for_device(ctx.info())?;
         let volume = match &o.volume {
@@ -209,11 +219,16 @@ impl ProfileBench {
         }
         let mut frames = Vec::new();
         let mut render = Vec::new();
+        let (mut rec_deform, mut rec_render) = (Vec::new(), Vec::new());
         for i in 0..self.iterations {
             progress(&format!("iteration {} of {}", i + 1, self.iterations));
             engine.reset()?;
+            let r0 = ctx.recording_time();
             let f = engine.interact(&drag)?;
+            let r1 = ctx.recording_time();
             let (_, ms) = engine.render(&camera, &settings)?;
+            rec_deform.push((r1 - r0).as_secs_f64() * 1e3);
+            rec_render.push((ctx.recording_time() - r1).as_secs_f64() * 1e3);
             render.push((ms, engine.renderer().last_slices));
             frames.push(f);
         }
@@ -255,6 +270,7 @@ impl ProfileBench {
             stages,
             frame_ms,
             cpu,
+            host_recording_ms: HostRecording { deform: median(&mut rec_deform), render: median(&mut rec_render) },
         })
     }
 }
@@ -478,6 +494,10 @@ pub fn table(r: &ProfileReport) -> String {
     let med = median(&mut fm);
     s += &format!("\nframe (all stages): median {:.2} ms = {:.2} fps\n", med, 1000.0 / med.max(1e-9));
     s += &format!("copy kernel: {}^3 RGBA32F, {:.2} ms, {:.2} GB/s\n", r.copy.size, r.copy.ms, r.copy.gbps);
+    s += &format!(
+        "host recording per frame: stages 1-4 {:.3} ms, rendering {:.3} ms\n",
+        r.host_recording_ms.deform, r.host_recording_ms.render
+    );
     let c = &r.cpu;
     s += &format!(
         "CPU references (the verified warm-up frame, results equal: forward {:.1e} h, inverse {:.1e} h): \

@@ -42,7 +42,8 @@ pub struct InvertSettings {
     /// Start from the previous inverse instead of `x = y`.
     pub warm_start: bool,
     /// The inverse grid is stored in half precision: u is rounded to f16 (nearest even) and its
-    /// residual evaluated again at the rounded u; the stored residual is rounded too.
+    /// residual evaluated again at the rounded u; the residual is rounded too (the statistics
+    /// are of the stored values).
     pub half: bool,
 }
 
@@ -231,6 +232,7 @@ pub fn invert_element(
     if s.half {
         u = Vec3::new(round_f16(u.x), round_f16(u.y), round_f16(u.z));
         (_, r, _) = eval(u);
+        r = round_f16(r);
     }
     (u, r, k)
 }
@@ -258,7 +260,7 @@ pub fn invert(
             _ => Vec3::ZERO,
         };
         let (u, r, k) = invert_element(forward, IVec3::new(bx, by, bz), Vec3::new(fx, fy, fz), u0, s);
-        out.texels[idx] = [u.x, u.y, u.z, if s.half { round_f16(r) } else { r }];
+        out.texels[idx] = [u.x, u.y, u.z, r];
         residuals.push(r);
         iterations.push(k);
     }

@@ -63,6 +63,7 @@ impl RgbaImage {
             let mut enc = png::Encoder::new(&mut bytes, self.width, self.height);
             enc.set_color(png::ColorType::Rgb);
             enc.set_depth(png::BitDepth::Eight);
+            enc.set_compression(png::Compression::Best);
             let mut w = enc.write_header().map_err(|e| Error::Check(format!("png: {e}")))?;
             w.write_image_data(&self.to_rgb8()).map_err(|e| Error::Check(format!("png: {e}")))?;
         }

@@ -36,7 +36,7 @@ pub struct ConstraintCheck {
 impl ConstraintCheck {
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage) -> Result<Self> {
         let pool = grid.pool.as_ref();
-        let (code, spec) = grid_kernel(pool, shaders::VIOLATION_COMP, shaders::VIOLATION_BRICKED_COMP);
+        let (code, spec) = grid_kernel(ctx, pool, shaders::VIOLATION_COMP, shaders::VIOLATION_BRICKED_COMP);
         let kinds = with_pool_kinds(
             pool,
             vec![
@@ -112,7 +112,7 @@ impl ConstraintCheck {
             rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
             rec.push(&self.pipeline, &push);
             match &grid.pool {
-                None => rec.dispatch(groups_for(dims)),
+                None => rec.dispatch(groups_for(dims, ctx.workgroup())),
                 Some(p) => rec.dispatch_indirect(&p.bricks, RESIDENT_ARGS),
             }
             rec.barrier(&[

@@ -5,7 +5,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_for, LOCAL_SIZE};
+use super::groups_for;
 use crate::error::Error;
 use crate::error::Result;
 use crate::grid::bricks::RESIDENT_ARGS;
@@ -13,8 +13,6 @@ use crate::grid::{ForwardGrid, InverseGrid};
 use crate::reference::invert::{hist_quantile, InverseStats, InvertMethod, InvertSettings, HIST_BINS};
 use crate::shaders;
 use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
-
-const _: () = assert!(LOCAL_SIZE[0] * LOCAL_SIZE[1] * LOCAL_SIZE[2] == 64, "invert.comp reduces 64 invocations");
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -69,13 +67,16 @@ impl InvertStage {
         let (code, spec) = match (&forward.pool, &inverse.pool) {
             (Some(f), Some(i)) => {
                 kinds.extend([BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer]);
-                let mut spec = f.layout.spec(LOCAL_SIZE).to_vec();
+                let mut spec = f.layout.spec(ctx.workgroup()).to_vec();
                 spec.extend([i.layout.atlas[0], i.layout.atlas[1]]);
                 let code =
                     if inverse.is_half() { shaders::INVERT_BRICKED_F16_COMP } else { shaders::INVERT_BRICKED_COMP };
                 (code, spec)
             }
-            _ => (if inverse.is_half() { shaders::INVERT_F16_COMP } else { shaders::INVERT_COMP }, LOCAL_SIZE.to_vec()),
+            _ => (
+                if inverse.is_half() { shaders::INVERT_F16_COMP } else { shaders::INVERT_COMP },
+                ctx.workgroup().to_vec(),
+            ),
         };
         let pipeline = ComputePipeline::new(ctx, "invert", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
         let reduce = ComputePipeline::new(
@@ -86,7 +87,7 @@ impl InvertStage {
             std::mem::size_of::<ReducePush>() as u32,
             &[],
         )?;
-        let groups = groups_for(inverse.geometry.dims);
+        let groups = groups_for(inverse.geometry.dims, ctx.workgroup());
         let group_count = match &inverse.pool {
             None => groups.iter().map(|&g| g as u64).product::<u64>(),
             Some(p) => p.layout.capacity as u64,

@@ -20,12 +20,10 @@ pub mod tissue;
 
 use glam::UVec3;
 
-/// Workgroup size of the 3D grid kernels (a specialization constant of each shader).
-pub const LOCAL_SIZE: [u32; 3] = [4, 4, 4];
-
-/// Groups covering `extent` elements.
-pub fn groups_for(extent: UVec3) -> [u32; 3] {
-    let l = UVec3::from_array(LOCAL_SIZE);
+/// Groups of `local` invocations covering `extent` elements. The grid kernels' workgroup shape
+/// is the device's (`Context::workgroup`, a specialization constant of each shader).
+pub fn groups_for(extent: UVec3, local: [u32; 3]) -> [u32; 3] {
+    let l = UVec3::from_array(local);
     ((extent + l - 1) / l).to_array()
 }
 
@@ -35,13 +33,14 @@ use crate::vk::{BindingKind, Bound};
 /// A grid kernel's SPIR-V and specialization constants: the dense shader with the workgroup
 /// size, or its BRICKED variant with the pool's brick size and atlas layout too.
 pub(crate) fn grid_kernel(
+    ctx: &crate::vk::Context,
     pool: Option<&BrickPool>,
     dense: &'static [u8],
     bricked: &'static [u8],
 ) -> (&'static [u8], Vec<u32>) {
     match pool {
-        None => (dense, LOCAL_SIZE.to_vec()),
-        Some(p) => (bricked, p.layout.spec(LOCAL_SIZE).to_vec()),
+        None => (dense, ctx.workgroup().to_vec()),
+        Some(p) => (bricked, p.layout.spec(ctx.workgroup()).to_vec()),
     }
 }
 

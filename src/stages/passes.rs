@@ -8,7 +8,6 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::LOCAL_SIZE;
 use crate::error::{Error, Result};
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::PassReport;
@@ -201,7 +200,7 @@ impl PassLoop {
             pass: self.next_pass,
             first_pass: self.next_pass,
             // Bricked: a first step (that does not count as a pass) dispatches the resident bricks.
-            dispatch: if bricked { [0; 3] } else { super::groups_for(initial.extent()) },
+            dispatch: if bricked { [0; 3] } else { super::groups_for(initial.extent(), ctx.workgroup()) },
             bbox_min: [u32::MAX; 3],
             region_min: initial.min.to_array(),
             region_max: initial.max.to_array(),
@@ -211,7 +210,10 @@ impl PassLoop {
         };
         let step_push = StepPush {
             dims: [dims.x, dims.y, dims.z, 0],
-            local_size: [LOCAL_SIZE[0], LOCAL_SIZE[1], LOCAL_SIZE[2], 0],
+            local_size: {
+                let w = ctx.workgroup();
+                [w[0], w[1], w[2], 0]
+            },
         };
         let period = ctx.info().timestamp_period_ns;
         let batch = batch.max(1);

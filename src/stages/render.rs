@@ -140,6 +140,12 @@ fn render_bindings() -> [BindingKind; 4] {
 impl Renderer {
     /// The renderer for `inverse` (dense, or bricked: then the shaders look the inverse grid up
     /// through its page table).
+    /// Whether the inverse lookup is by hand (eight fetches): asked for, or the inverse grid's
+    /// format cannot be linearly filtered on this device, or the grid is bricked.
+    pub fn uses_manual_filter(&self, s: &RenderSettings, inverse: &InverseGrid) -> bool {
+        s.inverse_filter == InverseFilter::Manual || !self.hardware_inverse_filter || inverse.is_bricked()
+    }
+
     pub fn new(ctx: &Context, tf: &OpticalTf, inverse: &InverseGrid) -> Result<Self> {
         let pool = inverse.pool.as_ref();
         let spec: Vec<u32> = pool.map(|p| p.layout.spec([1, 1, 1]).to_vec()).unwrap_or_default();
@@ -321,7 +327,7 @@ impl Renderer {
         let inverse_dims = inverse.geometry.dims;
         let (lo, hi) = self.tf.domain();
         let grad_step = box_extent / volume.dims.as_vec3();
-        let manual = s.inverse_filter == InverseFilter::Manual || !self.hardware_inverse_filter || inverse.is_bricked();
+        let manual = self.uses_manual_filter(s, inverse);
         let m = |m: Mat4| m.to_cols_array_2d();
         Params {
             view_proj: m(view.view_proj),
@@ -555,7 +561,7 @@ impl Renderer {
                 Barrier::Image { image: &out, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
             ]);
             rec.bind_compute(pipeline, &set);
-            rec.dispatch(super::groups_for(volume.dims));
+            rec.dispatch(super::groups_for(volume.dims, [4, 4, 4])); // resample.comp: 4x4x4
             rec.image_barrier(&inverse.image, &[Access::ComputeSampled], &[Access::ComputeWrite]);
             rec.end_label();
             Ok(())

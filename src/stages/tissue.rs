@@ -4,7 +4,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{groups_for, LOCAL_SIZE};
+use super::groups_for;
 use crate::error::{Error, Result};
 use crate::grid::{ForwardGrid, GridGeometry, Material, TissueCoefficients};
 use crate::shaders;
@@ -151,7 +151,7 @@ pub fn compute(
             BindingKind::StorageImage,
         ],
         std::mem::size_of::<Push>() as u32,
-        &LOCAL_SIZE,
+        &ctx.workgroup(),
     )?;
     let table = ctx.upload_buffer("material table", &table_entries(materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
     let stats = Buffer::storage(ctx, "tissue stats", 16)?;
@@ -186,7 +186,7 @@ pub fn compute(
         ]);
         rec.bind_compute(&pipeline, &set);
         rec.push(&pipeline, &push);
-        rec.dispatch(groups_for(geometry.dims));
+        rec.dispatch(groups_for(geometry.dims, ctx.workgroup()));
         Ok(())
     })?;
     let unmatched = ctx.read_buffer::<u32>(&stats, Access::ComputeWrite)?[0];

@@ -324,6 +324,7 @@ impl Context {
             free_cmd();
             return Err(Error::vk("vkBeginCommandBuffer", r));
         }
+        let t0 = std::time::Instant::now();
         let mut rec = Recorder { ctx: self, cmd, labels: 0 };
         rec.begin_label(label);
         let out = record(&mut rec);
@@ -332,6 +333,8 @@ impl Context {
         }
         // SAFETY: recording state; ending it even on error so it can be freed.
         let ended = unsafe { shared.device.end_command_buffer(cmd) };
+        let spent = t0.elapsed().as_nanos() as u64;
+        shared.recording_ns.fetch_add(spent, std::sync::atomic::Ordering::Relaxed);
         let out = match (out, ended) {
             (Ok(v), Ok(())) => v,
             (Err(e), _) => {

@@ -23,11 +23,59 @@ pub struct ContextOptions {
     pub device: Option<String>,
     /// Longest wait for one submission's fence.
     pub fence_timeout: Duration,
+    /// Act as the most restricted device Vulkan allows: only the format features the spec
+    /// requires (no linear filtering of RGBA32F, no sparse residency), an unusual workgroup
+    /// shape, 8³ bricks and a small memory budget (`VKDEFORM_RESTRICTED=1`), so that the
+    /// embedded-GPU paths run on any device.
+    pub restricted: bool,
+    /// Workgroup shape of the grid kernels (default: chosen from the device).
+    pub workgroup: Option<[u32; 3]>,
 }
 
 impl Default for ContextOptions {
     fn default() -> Self {
-        Self { validation: validation_from_env(), device: None, fence_timeout: Duration::from_secs(120) }
+        Self {
+            validation: validation_from_env(),
+            device: None,
+            fence_timeout: Duration::from_secs(120),
+            restricted: restricted_from_env(),
+            workgroup: None,
+        }
+    }
+}
+
+/// `VKDEFORM_RESTRICTED=1` forces the most restricted mode.
+pub fn restricted_from_env() -> bool {
+    std::env::var("VKDEFORM_RESTRICTED").map(|v| v == "1" || v.eq_ignore_ascii_case("true")).unwrap_or(false)
+}
+
+/// The workgroup shape in restricted mode: tall and thin, unlike any default.
+pub const RESTRICTED_WORKGROUP: [u32; 3] = [2, 4, 8];
+
+/// Checks a workgroup shape for the grid kernels: 64 invocations (the inversion reduces over
+/// 64), each side a power of two of at most 8 (the brick kernels stride over 8³ bricks).
+pub fn check_workgroup(w: [u32; 3]) -> Result<()> {
+    let ok = w.iter().all(|&s| s.is_power_of_two() && s <= 8) && w.iter().product::<u32>() == 64;
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::input(
+            "--workgroup",
+            format!("{}x{}x{} must have 64 invocations with sides 1, 2, 4 or 8", w[0], w[1], w[2]),
+        ))
+    }
+}
+
+/// The workgroup shape for a device: x as wide as a subgroup allows (up to 8) so that a
+/// subgroup reads along rows of the grid, then y, then z, 64 invocations in all.
+pub fn workgroup_for(info: &DeviceInfo, restricted: bool) -> [u32; 3] {
+    if restricted {
+        return RESTRICTED_WORKGROUP;
+    }
+    if info.subgroup_size >= 16 {
+        [8, 4, 2]
+    } else {
+        [4, 4, 4]
     }
 }
 
@@ -119,6 +167,10 @@ pub(crate) struct Shared {
     pub log: Arc<MessageLog>,
     pub validation: bool,
     pub fence_timeout: Duration,
+    pub restricted: bool,
+    pub workgroup: [u32; 3],
+    /// Host time spent recording command buffers (from begin to end), summed.
+    pub recording_ns: std::sync::atomic::AtomicU64,
 }
 
 impl Drop for Shared {
@@ -367,7 +419,12 @@ impl Context {
                     })?
                 }
             };
-            let info = infos[chosen].clone();
+            let mut info = infos[chosen].clone();
+            if options.restricted {
+                // Only what the Vulkan spec requires of every device.
+                info.rgba32f_linear_filter = false;
+                info.sparse_residency_image_3d = false;
+            }
             let missing = info.missing();
             if !missing.is_empty() {
                 return Err(Error::Unsupported { device: info.name.clone(), what: missing.join(", ") });
@@ -381,6 +438,11 @@ impl Context {
                 return Err(e);
             }
         };
+        let workgroup = options.workgroup.unwrap_or_else(|| workgroup_for(&info, options.restricted));
+        if let Err(e) = check_workgroup(workgroup) {
+            cleanup(&instance, &mut messenger);
+            return Err(e);
+        }
         let family = info.queue_family.expect("checked by missing()");
         let priorities = [1.0f32];
         let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
@@ -451,6 +513,9 @@ impl Context {
             log,
             validation: options.validation,
             fence_timeout: options.fence_timeout,
+            restricted: options.restricted,
+            workgroup,
+            recording_ns: Default::default(),
         };
         shared.namer.name(shared.device.handle(), "vkdeform device");
         shared.namer.name(queue, "vkdeform queue (compute + graphics)");
@@ -464,6 +529,22 @@ impl Context {
 
     pub fn validation_enabled(&self) -> bool {
         self.shared.validation
+    }
+
+    /// Acting as the most restricted device (ContextOptions::restricted).
+    pub fn restricted(&self) -> bool {
+        self.shared.restricted
+    }
+
+    /// Host time spent recording command buffers since the context was made (vkBegin- to
+    /// vkEndCommandBuffer, the recording closures included; submission and waits excluded).
+    pub fn recording_time(&self) -> Duration {
+        Duration::from_nanos(self.shared.recording_ns.load(std::sync::atomic::Ordering::Relaxed))
+    }
+
+    /// Workgroup shape of the grid kernels.
+    pub fn workgroup(&self) -> [u32; 3] {
+        self.shared.workgroup
     }
 
     /// Validation messages (warnings and errors) seen so far.

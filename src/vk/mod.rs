@@ -13,7 +13,10 @@ pub mod sync;
 pub use ash::vk;
 pub use buffer::{Buffer, MemoryLocation};
 pub use command::{Barrier, Recorder};
-pub use context::{list_devices, validation_from_env, Context, ContextOptions, DeviceInfo};
+pub use context::{
+    check_workgroup, list_devices, restricted_from_env, validation_from_env, workgroup_for, Context, ContextOptions,
+    DeviceInfo, RESTRICTED_WORKGROUP,
+};
 pub use image::{Dim, Image, Sampler};
 pub use pipeline::{BindingKind, Blend, Bound, ComputePipeline, DescriptorSet, GraphicsPipeline};
 pub use query::TimestampPool;

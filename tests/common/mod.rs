@@ -44,7 +44,13 @@ pub fn scene(dims: [u32; 3], interactions: Vec<Interaction>, max_passes: u32) ->
             voxel_type: None,
             endian: None,
         },
-        grid: GridSpec { storage: vkdeform::scene::Storage::Dense, ..GridSpec::new(dims) },
+        // f32 inverse grids, so that the suite run restricted (VKDEFORM_RESTRICTED=1) keeps its
+        // single-precision bounds; precision_gpu.rs and restricted_gpu.rs test f16.
+        grid: GridSpec {
+            storage: vkdeform::scene::Storage::Dense,
+            precision: Some(vkdeform::scene::Precision::F32),
+            ..GridSpec::new(dims)
+        },
         materials: vec![Material { name: "all".into(), range: None, amin: 0.8, amax: 1.2, shear: 0.2, fixed: false }],
         interactions,
         // ChainMail only; the relaxation tests switch relaxation on.
