@@ -45,7 +45,7 @@ fn main() {
         let (stem, ext) = file.rsplit_once('.').unwrap();
         for define in std::iter::once(None).chain(variants.iter().map(Some)) {
             let mut options = shaderc::CompileOptions::new().unwrap();
-            options.set_target_env(shaderc::TargetEnv::Vulkan, shaderc::EnvVersion::Vulkan1_2 as u32);
+            options.set_target_env(shaderc::TargetEnv::Vulkan, shaderc::EnvVersion::Vulkan1_1 as u32);
             options.set_warnings_as_errors();
             options.set_optimization_level(shaderc::OptimizationLevel::Performance);
             if let Some(d) = define {

@@ -29,7 +29,7 @@ void main() {
         ivec3 e = base + l;
         uint flags = 0u;
         if (all(lessThan(e, pc.grid_dims.xyz))) {
-            MaterialEntry m = materials[imageLoad(material_index, e).r];
+            MaterialEntry m = materials[texelFetch(material_index, e, 0).r];
             flags = m.anchored != 0.0 ? FIXED_BIT : 0u;
         }
         vec4 rest = vec4(0.0, 0.0, 0.0, uintBitsToFloat(flags));

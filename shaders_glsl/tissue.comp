@@ -2,7 +2,10 @@
 // variants: BRICKED
 // Tissue coefficients: box-filters the volume down to the grid's resolution and classifies the
 // mean through the deformation transfer function (first matching material wins; no match takes
-// the last material). Output: the per-element material index (r8ui). It also initialises
+// the last material). Output: the per-element material index, one byte per element packed four
+// to a word in a storage buffer (rows padded to whole words; the host copies the buffer into the
+// R8_UINT index image, so no optional storage-image format is needed). One invocation handles
+// four elements along x, for one z-slab of the grid at a time. It also initialises
 // both forward-grid images at rest, with the FIXED flag on elements of a fixed material (dense
 // grids; BRICKED, bricks are initialised when they become resident, by brick_init.comp).
 // The CPU reference is reference::tissue::box_filter + grid::TissueCoefficients::classify.
@@ -12,7 +15,7 @@
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
 layout(set = 0, binding = 0) uniform sampler3D volume;
-layout(set = 0, binding = 1, r8ui) uniform writeonly uimage3D material_out;
+layout(set = 0, binding = 1, std430) writeonly buffer MaterialOut { uint packed_index[]; };
 struct MaterialEntry {
     float lo, hi;          // intensity range, inclusive
     float amin, amax;
@@ -27,6 +30,7 @@ layout(push_constant) uniform Push {
     ivec4 grid;     // xyz = grid dims, w = material count
     ivec4 vol;      // xyz = volume dims
     vec4 map;       // x = scale, y = offset: a texel t means the intensity t * scale + offset
+    ivec4 slab;     // x = first z of this slab, y = words per row, z = slab depth
 } pc;
 
 // Voxel range [lo, hi) covered by grid cell i along one axis (see reference::tissue).
@@ -37,9 +41,7 @@ ivec2 cell_range(int i, int n, int v) {
     return ivec2(min(lo, v - 1), min(hi, v));
 }
 
-void main() {
-    ivec3 g = ivec3(gl_GlobalInvocationID);
-    if (any(greaterThanEqual(g, pc.grid.xyz))) return;
+uint classify(ivec3 g) {
     ivec2 rx = cell_range(g.x, pc.grid.x, pc.vol.x);
     ivec2 ry = cell_range(g.y, pc.grid.y, pc.vol.y);
     ivec2 rz = cell_range(g.z, pc.grid.z, pc.vol.z);
@@ -56,11 +58,22 @@ void main() {
         if (mean >= materials[k].lo && mean <= materials[k].hi) { m = k; matched = true; break; }
     }
     if (!matched) atomicAdd(stats.unmatched, 1u);
-    MaterialEntry mat = materials[m];
-    imageStore(material_out, g, uvec4(uint(m)));
 #ifndef BRICKED
-    vec4 rest = vec4(0.0, 0.0, 0.0, uintBitsToFloat(mat.anchored != 0.0 ? FIXED_BIT : 0u));
+    vec4 rest = vec4(0.0, 0.0, 0.0, uintBitsToFloat(materials[m].anchored != 0.0 ? FIXED_BIT : 0u));
     imageStore(forward_a, g, rest);
     imageStore(forward_b, g, rest);
 #endif
+    return uint(m);
+}
+
+void main() {
+    ivec3 w = ivec3(gl_GlobalInvocationID);   // (word along x, y, z within the slab)
+    if (w.x >= pc.slab.y || w.y >= pc.grid.y || w.z >= pc.slab.z) return;
+    ivec3 g0 = ivec3(w.x * 4, w.y, w.z + pc.slab.x);
+    uint word = 0u;
+    for (int i = 0; i < 4; i++) {
+        ivec3 g = g0 + ivec3(i, 0, 0);
+        if (g.x < pc.grid.x) word |= classify(g) << (8 * i);
+    }
+    packed_index[(w.z * pc.grid.y + w.y) * pc.slab.y + w.x] = word;
 }

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::scene::{Precision, Scene};
 use crate::stages::render::InverseFilter;
-use crate::vk::{Context, DeviceInfo};
+use crate::vk::{ApiPath, Context, DeviceInfo};
 
 /// Pool budget when the device does not suggest a smaller one, MiB.
 pub const DEFAULT_MEMORY_BUDGET_MIB: f64 = 512.0;
@@ -24,8 +24,8 @@ pub struct DeviceSettings {
     pub workgroup: [u32; 3],
     pub brick: u32,
     pub memory_budget_mib: f64,
-    /// The Vulkan path in use.
-    pub api_path: &'static str,
+    /// The Vulkan path commands are recorded for.
+    pub api_path: ApiPath,
     /// One line per choice: what was chosen and the device fact behind it.
     pub reasons: Vec<String>,
 }
@@ -90,16 +90,18 @@ impl DeviceSettings {
             "memory budget {memory_budget_mib:.0} MiB: a quarter of {mib:.0} MiB device-local, at most {}",
             if restricted { 64 } else { 512 }
         ));
-        Self {
-            class,
-            inverse_precision,
-            inverse_filter,
-            workgroup,
-            brick,
-            memory_budget_mib,
-            api_path: "Vulkan 1.3 (synchronization2, dynamic rendering)",
-            reasons,
-        }
+        let api_path = ApiPath::for_device(info, restricted);
+        reasons.push(format!(
+            "{}: {}",
+            api_path.describe(),
+            match (api_path, restricted) {
+                (ApiPath::Vulkan13, _) => "the device has synchronization2 and dynamic rendering".to_string(),
+                (ApiPath::Vulkan11, true) => "restricted mode (a Vulkan 1.1 instance)".to_string(),
+                (ApiPath::Vulkan11, false) =>
+                    format!("the device (Vulkan {}) lacks synchronization2 or dynamic rendering", info.api_version),
+            }
+        ));
+        Self { class, inverse_precision, inverse_filter, workgroup, brick, memory_budget_mib, api_path, reasons }
     }
 
     /// Fills what the scene leaves open: precision, brick side, memory budget.
@@ -112,7 +114,7 @@ impl DeviceSettings {
 
     /// Plain-text lines for `vkdeform info`.
     pub fn describe(&self) -> String {
-        let mut s = format!("  settings chosen ({}; {}):\n", self.class, self.api_path);
+        let mut s = format!("  settings chosen ({}; {}):\n", self.class, self.api_path.describe());
         for r in &self.reasons {
             s += &format!("    {r}\n");
         }

@@ -283,7 +283,7 @@ impl Engine {
         let mut forward = make_forward(&ctx, &scene, geometry)?;
         let (_, materials) = scene.transfer_functions()?;
         let tissue = tissue::compute(&ctx, &volume_image, volume.dims, &forward, &materials)?;
-        forward.attach_tissue(&ctx, &tissue.index, &tissue.table)?;
+        forward.attach_tissue(&ctx, &tissue.index, &tissue.sampler, &tissue.table)?;
         let cpu = if verify {
             let means = reference::tissue::box_filter(&volume.data, volume.dims, geometry.dims);
             let coeff = TissueCoefficients::classify(&means, &materials);
@@ -319,7 +319,7 @@ impl Engine {
         let volume_image = VolumeImage::upload(&ctx, &dummy)?;
         let tissue = TissueImage::upload(&ctx, &geometry, &coeff)?;
         let mut forward = make_forward(&ctx, &scene, geometry)?;
-        forward.attach_tissue(&ctx, &tissue.index, &tissue.table)?;
+        forward.attach_tissue(&ctx, &tissue.index, &tissue.sampler, &tissue.table)?;
         if !forward.is_bricked() {
             let mut rest = DisplacementField::at_rest(geometry);
             rest.set_fixed(&coeff.fixed);
@@ -536,7 +536,7 @@ impl Engine {
         let initial = initial.grown(self.geometry.dims);
         let p = self.scene.pipeline.clone();
         let cm = self.chainmail.run(&self.ctx, &mut self.forward, initial, &p.chainmail(), p.batch)?;
-        let cm_violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        let cm_violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
         let cm_check_ms = self.check.last_ms;
         let refused = self.forward.refused(&self.ctx)? - refused_before;
         if refused > 0 && (cm_violation.violated_links > 0 || !cm.report.converged) {
@@ -578,7 +578,7 @@ impl Engine {
         batches: u32,
         chainmail_gpu_ms: f64,
     ) -> Result<FrameReport> {
-        let violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        let violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
         let mut report =
             self.finish_frame(FrameKind::Grab, 0, chainmail, violation, batches, chainmail_gpu_ms, None)?;
         report.status = FrameStatus::PoolFull;
@@ -629,7 +629,7 @@ impl Engine {
             self.forward.release_at_rest(&self.ctx, self.scene.grid.release_epsilon)?;
         }
         let bricks_refused = self.forward.refused(&self.ctx)? - refused_before;
-        let violation = self.check.run(&self.ctx, &self.forward, &self.tissue, VIOLATION_TOL_H)?;
+        let violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
         let inverse_refused_before = self.inverse.refused(&self.ctx)?;
         self.inverse.update_residency(&self.ctx, &self.forward, self.check.result())?;
         let inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;

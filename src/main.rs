@@ -358,6 +358,7 @@ fn info(cli: &Cli, json: bool, scene: Option<&PathBuf>) -> anyhow::Result<()> {
             d.timestamp_valid_bits, d.timestamp_period_ns
         );
         println!("  synchronization2         {}", yes(d.synchronization2));
+        println!("  dynamic rendering        {}", yes(d.dynamic_rendering));
         println!("  RGBA32F storage images   {}", yes(d.rgba32f_storage));
         println!("  RGBA32F linear filtering {}", yes(d.rgba32f_linear_filter));
         println!("  RGBA16F storage images   {}", yes(d.rgba16f_storage));

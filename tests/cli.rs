@@ -528,7 +528,7 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
         Command::new(env!("CARGO_BIN_EXE_vkdeform")).args(["info"]).env_remove("VKDEFORM_RESTRICTED").output().unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}");
-    for line in ["settings chosen", "inverse grid f", "workgroup ", "bricks: ", "memory budget "] {
+    for line in ["settings chosen", "inverse grid f", "workgroup ", "bricks: ", "memory budget ", "Vulkan 1.3 ("] {
         assert!(stdout.contains(line), "info lacks `{line}`:\n{stdout}");
     }
     let o = vkdeform(&["--restricted", "info"]);
@@ -540,6 +540,8 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
         "workgroup 2x4x8",
         "8³ bricks",
         "memory budget 64 MiB",
+        "Vulkan 1.1, no optional features",
+        "restricted mode (a Vulkan 1.1 instance)",
     ] {
         assert!(stdout.contains(line), "restricted info lacks `{line}`:\n{stdout}");
     }

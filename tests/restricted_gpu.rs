@@ -1,6 +1,7 @@
 //! The most restricted mode (`ContextOptions::restricted`, `VKDEFORM_RESTRICTED=1`): what an
 //! embedded GPU that offers only what Vulkan requires gets. On lavapipe it forces the paths such
-//! a device takes: a 2x4x8 workgroup, the renderer's manual trilinear for RGBA32F (treated as not
+//! a device takes: the Vulkan 1.1 path (a 1.1 instance, vkCmdPipelineBarrier, render-pass
+//! objects, no optional feature), a 2x4x8 workgroup, the renderer's manual trilinear for RGBA32F (treated as not
 //! linearly filterable), f16 inverse grids by default, 8³ bricks and a small budget. The results
 //! must match the default mode's: the deformation bit for bit (the parallel rule does not depend
 //! on the workgroup's shape), the inverse within f16's rounding, renders within 1/255.
@@ -14,7 +15,7 @@ use vkdeform::grid::ModelBox;
 use vkdeform::render::Camera;
 use vkdeform::scene::{Precision, Scene, Storage, TransferFunctionSpec};
 use vkdeform::stages::render::InverseFilter;
-use vkdeform::vk::{Context, ContextOptions, RESTRICTED_WORKGROUP};
+use vkdeform::vk::{ApiPath, Context, ContextOptions, RESTRICTED_WORKGROUP};
 use vkdeform::volume::phantom;
 
 fn restricted_gpu() -> Context {
@@ -53,7 +54,11 @@ fn restricted_mode_chooses_the_embedded_settings() {
     let ctx = restricted_gpu();
     assert_eq!(ctx.workgroup(), RESTRICTED_WORKGROUP);
     assert!(!ctx.info().rgba32f_linear_filter, "restricted: RGBA32F is not linearly filterable");
+    // The Vulkan 1.1 path on a 1.1 instance: validation checks every call against 1.1.
+    assert_eq!(ctx.api_path(), ApiPath::Vulkan11);
+    assert_eq!(normal_gpu().api_path(), ApiPath::Vulkan13, "lavapipe offers 1.3 outside restricted mode");
     let s = DeviceSettings::for_context(&ctx);
+    assert_eq!(s.api_path, ApiPath::Vulkan11);
     assert_eq!(s.class, "restricted (forced)");
     assert_eq!(s.inverse_precision, Precision::F16);
     assert_eq!(s.brick, 8);

@@ -59,3 +59,26 @@ fn grid_coarser_than_the_volume_averages_blocks() {
 fn grid_not_dividing_the_volume_and_finer_on_one_axis() {
     case([33, 20, 12], [10, 8, 16]);
 }
+
+/// A packed-index buffer smaller than the grid: the grid is classified three z-slices at a time
+/// (the last slab is one slice) and every slab lands at its place in the index image.
+#[test]
+fn grids_larger_than_one_storage_buffer_are_classified_in_z_slabs() {
+    use vkdeform::grid::ForwardGrid;
+    use vkdeform::stages::tissue::{compute_in_slabs, VolumeImage};
+    let ctx = common::gpu();
+    let grid = UVec3::new(10, 8, 16);
+    let volume = phantom::generate("head", UVec3::new(33, 20, 12), DVec3::new(1.0, 1.2, 0.9)).unwrap();
+    let scene = common::scene(grid.to_array(), vec![], 10);
+    let geometry = scene.geometry(volume.model_box().unwrap()).unwrap();
+    let image = VolumeImage::upload(&ctx, &volume).unwrap();
+    let forward = ForwardGrid::new(&ctx, geometry).unwrap();
+    // Rows pad to whole words: 10 elements take 3 words (12 bytes); a slice is 8 rows.
+    let slice_bytes = 3 * 4 * 8;
+    let tissue = compute_in_slabs(&ctx, &image, volume.dims, &forward, &materials(), 3 * slice_bytes).unwrap();
+    let gpu = tissue.read(&ctx).unwrap();
+    let cpu = TissueCoefficients::classify(&box_filter(&volume.data, volume.dims, grid), &materials());
+    assert_eq!(gpu.material, cpu.material, "material index per element, slab by slab");
+    assert_eq!(tissue.unmatched as usize, cpu.unmatched);
+    common::assert_clean(&ctx);
+}

@@ -13,7 +13,7 @@ use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, FRESH_ARGS, POOL_R
 use crate::grid::{DisplacementField, GridGeometry};
 use crate::shaders;
 use crate::vk::{
-    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Recorder,
+    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Recorder, Sampler,
 };
 
 pub const FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
@@ -138,7 +138,7 @@ impl ForwardGrid {
     }
 
     /// Creates the initialiser of fresh bricks, which reads the material index for fixed flags.
-    pub fn attach_tissue(&mut self, ctx: &Context, index: &Image, table: &Buffer) -> Result<()> {
+    pub fn attach_tissue(&mut self, ctx: &Context, index: &Image, sampler: &Sampler, table: &Buffer) -> Result<()> {
         let Some(pool) = &self.pool else { return Ok(()) };
         let pipeline = ComputePipeline::new(
             ctx,
@@ -149,7 +149,7 @@ impl ForwardGrid {
                 BindingKind::StorageBuffer,
                 BindingKind::StorageImage,
                 BindingKind::StorageImage,
-                BindingKind::StorageImage,
+                BindingKind::SampledImage,
                 BindingKind::StorageBuffer,
                 BindingKind::StorageImage,
             ],
@@ -165,7 +165,7 @@ impl ForwardGrid {
                 Bound::StorageBuffer(&pool.bricks),
                 Bound::StorageImage(&self.images[0]),
                 Bound::StorageImage(&self.images[1]),
-                Bound::StorageImage(index),
+                Bound::SampledImage(index, sampler),
                 Bound::StorageBuffer(table),
                 Bound::StorageImage(&self.start),
             ],

@@ -38,7 +38,7 @@ impl ChainMailStage {
             vec![
                 BindingKind::StorageImage,
                 BindingKind::StorageImage,
-                BindingKind::StorageImage,
+                BindingKind::SampledImage,
                 BindingKind::StorageBuffer,
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
@@ -56,7 +56,7 @@ impl ChainMailStage {
                 vec![
                     Bound::StorageImage(src),
                     Bound::StorageImage(dst),
-                    Bound::StorageImage(&tissue.index),
+                    Bound::SampledImage(&tissue.index, &tissue.sampler),
                     Bound::StorageBuffer(state),
                     Bound::StorageImage(start),
                     Bound::StorageBuffer(&tissue.table),
@@ -74,7 +74,7 @@ impl ChainMailStage {
     }
 
     /// Runs one deformation from `initial` (the pinned elements' box grown by one) to
-    /// equilibrium or the cap. The tissue image must rest in ComputeWrite.
+    /// equilibrium or the cap. The tissue index rests in ComputeSampled.
     pub fn run(
         &mut self,
         ctx: &Context,

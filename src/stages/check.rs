@@ -41,7 +41,7 @@ impl ConstraintCheck {
             pool,
             vec![
                 BindingKind::StorageImage,
-                BindingKind::StorageImage,
+                BindingKind::SampledImage,
                 BindingKind::StorageBuffer,
                 BindingKind::StorageBuffer,
             ],
@@ -56,7 +56,7 @@ impl ConstraintCheck {
                 pool,
                 vec![
                     Bound::StorageImage(img),
-                    Bound::StorageImage(&tissue.index),
+                    Bound::SampledImage(&tissue.index, &tissue.sampler),
                     Bound::StorageBuffer(&result),
                     Bound::StorageBuffer(&tissue.table),
                 ],
@@ -82,13 +82,7 @@ impl ConstraintCheck {
     }
 
     /// Checks the grid's current image; `tol_h` is the tolerance in units of h.
-    pub fn run(
-        &mut self,
-        ctx: &Context,
-        grid: &ForwardGrid,
-        tissue: &TissueImage,
-        tol_h: f32,
-    ) -> Result<ViolationReport> {
+    pub fn run(&mut self, ctx: &Context, grid: &ForwardGrid, tol_h: f32) -> Result<ViolationReport> {
         let dims = grid.geometry.dims;
         let h = grid.geometry.spacing();
         let push = Push { dims: [dims.x as i32, dims.y as i32, dims.z as i32, 0], h: [h.x, h.y, h.z, tol_h] };
@@ -106,7 +100,6 @@ impl ConstraintCheck {
                     to: &[Access::ComputeReadWrite],
                 },
                 Barrier::Image { image: img, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-                Barrier::Image { image: &tissue.index, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
             ]);
             rec.write_timestamp(&self.timestamps, 0);
             rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
@@ -122,7 +115,6 @@ impl ConstraintCheck {
                     to: &[Access::TransferRead],
                 },
                 Barrier::Image { image: img, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-                Barrier::Image { image: &tissue.index, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
             ]);
             // After the barrier: lavapipe may otherwise stamp before the dispatch has run.
             rec.write_timestamp(&self.timestamps, 1);

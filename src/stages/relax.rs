@@ -39,7 +39,7 @@ impl RelaxStage {
                 BindingKind::StorageImage,
                 BindingKind::StorageImage,
                 BindingKind::StorageBuffer,
-                BindingKind::StorageImage,
+                BindingKind::SampledImage,
                 BindingKind::StorageBuffer,
             ],
         );
@@ -54,7 +54,7 @@ impl RelaxStage {
                     Bound::StorageImage(src),
                     Bound::StorageImage(dst),
                     Bound::StorageBuffer(state),
-                    Bound::StorageImage(&tissue.index),
+                    Bound::SampledImage(&tissue.index, &tissue.sampler),
                     Bound::StorageBuffer(&tissue.table),
                 ],
             );

@@ -32,6 +32,8 @@ struct Push {
     vol: [i32; 4],
     /// x = scale, y = offset: a texel t means the intensity t * scale + offset.
     map: [f32; 4],
+    /// x = first z of the slab, y = packed words per row, z = slab depth.
+    slab: [i32; 4],
 }
 
 /// The volume as a sampled 3D image: R16_UNORM when every intensity is an integer and they span
@@ -88,8 +90,15 @@ impl VolumeImage {
 
 /// The tissue coefficients on the GPU: a per-element material index (R8_UINT 3D image, one
 /// byte per element: a 256³ grid takes 16 MiB) and the material table (`tissue.glsl`).
+///
+/// The index is written once (copied from a packed buffer) and then only read, through
+/// [`Self::sampler`] with `texelFetch`: it rests in [`Access::ComputeSampled`]. R8_UINT is
+/// sampled on every Vulkan device, while storing to it needs the optional
+/// `shaderStorageImageExtendedFormats`.
 pub struct TissueImage {
     pub index: Image,
+    /// Nearest sampler for the index (integer formats are never filtered).
+    pub sampler: Sampler,
     pub table: Buffer,
     /// The table's materials, in order.
     pub materials: Vec<Material>,
@@ -125,8 +134,21 @@ fn index_image(ctx: &Context, geometry: &GridGeometry) -> Result<Image> {
         crate::vk::Dim::D3,
         geometry.dims.to_array(),
         vk::Format::R8_UINT,
-        vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC | vk::ImageUsageFlags::TRANSFER_DST,
+        vk::ImageUsageFlags::SAMPLED | vk::ImageUsageFlags::TRANSFER_SRC | vk::ImageUsageFlags::TRANSFER_DST,
     )
+}
+
+fn index_sampler(ctx: &Context) -> Result<Sampler> {
+    Sampler::new(ctx, "tissue material index sampler (nearest)", false)
+}
+
+/// How `compute` packs the index: words per padded row and z-slices per slab, so that a slab's
+/// packed buffer fits one storage-buffer binding.
+fn slab_plan(dims: glam::UVec3, max_range: u64) -> (u32, u32) {
+    let words = dims.x.div_ceil(4);
+    let slice_bytes = u64::from(words) * 4 * u64::from(dims.y);
+    let depth = (max_range / slice_bytes.max(1)).clamp(1, u64::from(dims.z)) as u32;
+    (words, depth)
 }
 
 /// Computes the coefficients and initialises `forward` at rest with the fixed flags.
@@ -137,6 +159,20 @@ pub fn compute(
     forward: &ForwardGrid,
     materials: &[Material],
 ) -> Result<TissueImage> {
+    let slab_bytes = u64::from(ctx.info().max_storage_buffer_range);
+    compute_in_slabs(ctx, volume, vol_dims, forward, materials, slab_bytes)
+}
+
+/// [`compute`] with the packed index buffer limited to `slab_bytes` (at least one z-slice):
+/// larger grids are classified one z-slab at a time, each slab copied into the index image.
+pub fn compute_in_slabs(
+    ctx: &Context,
+    volume: &VolumeImage,
+    vol_dims: glam::UVec3,
+    forward: &ForwardGrid,
+    materials: &[Material],
+    slab_bytes: u64,
+) -> Result<TissueImage> {
     let geometry = &forward.geometry;
     let pipeline = ComputePipeline::new(
         ctx,
@@ -144,7 +180,7 @@ pub fn compute(
         if forward.is_bricked() { shaders::TISSUE_BRICKED_COMP } else { shaders::TISSUE_COMP },
         &[
             BindingKind::SampledImage,
-            BindingKind::StorageImage,
+            BindingKind::StorageBuffer,
             BindingKind::StorageBuffer,
             BindingKind::StorageBuffer,
             BindingKind::StorageImage,
@@ -156,23 +192,27 @@ pub fn compute(
     let table = ctx.upload_buffer("material table", &table_entries(materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
     let stats = Buffer::storage(ctx, "tissue stats", 16)?;
     let index = index_image(ctx, geometry)?;
+    let (words, slab) = slab_plan(geometry.dims, slab_bytes);
+    let packed_bytes = u64::from(words) * 4 * u64::from(geometry.dims.y) * u64::from(slab);
+    let packed = Buffer::storage(ctx, "tissue packed index", packed_bytes)?;
     let set = DescriptorSet::new(
         ctx,
         &pipeline,
         "tissue coefficients set",
         &[
             Bound::SampledImage(&volume.image, &volume.sampler),
-            Bound::StorageImage(&index),
+            Bound::StorageBuffer(&packed),
             Bound::StorageBuffer(&table),
             Bound::StorageBuffer(&stats),
             Bound::StorageImage(forward.image(0)),
             Bound::StorageImage(forward.image(1)),
         ],
     )?;
-    let push = Push {
+    let push_for = |z0: u32, depth: u32| Push {
         grid: [geometry.dims.x as i32, geometry.dims.y as i32, geometry.dims.z as i32, materials.len() as i32],
         vol: [vol_dims.x as i32, vol_dims.y as i32, vol_dims.z as i32, 0],
         map: [volume.scale, volume.offset, 0.0, 0.0],
+        slab: [z0 as i32, words as i32, depth as i32, 0],
     };
     ctx.submit("tissue coefficients", |rec| {
         rec.buffer_barrier(&stats, &[Access::Nothing], &[Access::TransferWrite]);
@@ -180,23 +220,37 @@ pub fn compute(
         rec.barrier(&[
             Barrier::Buffer { buffer: &stats, from: &[Access::TransferWrite], to: &[Access::ComputeReadWrite] },
             Barrier::Buffer { buffer: &table, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
-            Barrier::Image { image: &index, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
+            Barrier::Buffer { buffer: &packed, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
+            Barrier::Image { image: &index, from: &[Access::Nothing], to: &[Access::TransferWrite] },
             Barrier::Image { image: forward.image(0), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
             Barrier::Image { image: forward.image(1), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
         ]);
         rec.bind_compute(&pipeline, &set);
-        rec.push(&pipeline, &push);
-        rec.dispatch(groups_for(geometry.dims, ctx.workgroup()));
+        let mut z0 = 0;
+        while z0 < geometry.dims.z {
+            let depth = slab.min(geometry.dims.z - z0);
+            if z0 > 0 {
+                // The previous slab's copy has read the buffer before this slab overwrites it.
+                rec.buffer_barrier(&packed, &[Access::TransferRead], &[Access::ComputeWrite]);
+            }
+            rec.push(&pipeline, &push_for(z0, depth));
+            rec.dispatch(groups_for(glam::UVec3::new(words, geometry.dims.y, depth), ctx.workgroup()));
+            rec.buffer_barrier(&packed, &[Access::ComputeWrite], &[Access::TransferRead]);
+            rec.copy_buffer_to_image_slab(&packed, &index, z0, depth, words * 4);
+            z0 += depth;
+        }
+        rec.image_barrier(&index, &[Access::TransferWrite], &[Access::ComputeSampled]);
         Ok(())
     })?;
+    let sampler = index_sampler(ctx)?;
     let unmatched = ctx.read_buffer::<u32>(&stats, Access::ComputeWrite)?[0];
-    Ok(TissueImage { index, table, materials: materials.to_vec(), unmatched })
+    Ok(TissueImage { index, sampler, table, materials: materials.to_vec(), unmatched })
 }
 
 impl TissueImage {
     /// The coefficients per element, expanded from the index and the table.
     pub fn read(&self, ctx: &Context) -> Result<TissueCoefficients> {
-        let index: Vec<u8> = ctx.read_image(&self.index, Access::ComputeWrite)?;
+        let index: Vec<u8> = ctx.read_image(&self.index, Access::ComputeSampled)?;
         let n = self.index.texel_count() as usize;
         let mut t = TissueCoefficients {
             coeff: Vec::with_capacity(n),
@@ -247,14 +301,14 @@ impl TissueImage {
             index.push(i as u8);
         }
         let image = index_image(ctx, geometry)?;
-        ctx.upload_image(&image, &index, Access::ComputeWrite)?;
+        ctx.upload_image(&image, &index, Access::ComputeSampled)?;
         let table =
             ctx.upload_buffer("material table", &table_entries(&materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
         ctx.submit("material table visible", |rec| {
             rec.buffer_barrier(&table, &[Access::TransferWrite], &[Access::ComputeRead]);
             Ok(())
         })?;
-        Ok(Self { index: image, table, materials, unmatched: tissue.unmatched as u32 })
+        Ok(Self { index: image, sampler: index_sampler(ctx)?, table, materials, unmatched: tissue.unmatched as u32 })
     }
 
     /// GPU bytes: the index image and the table.

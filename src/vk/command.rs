@@ -7,11 +7,12 @@
 use ash::vk;
 
 use super::buffer::Buffer;
+use super::context::ApiPath;
 use super::context::Context;
 use super::image::{color_range, Image};
 use super::pipeline::{ComputePipeline, DescriptorSet, GraphicsPipeline};
 use super::query::TimestampPool;
-use super::sync::{plan, Access};
+use super::sync::{plan, Access, BarrierPlan, LEGACY_TIMESTAMP_STAGE};
 use crate::error::{Error, Result, VkResultExt};
 
 /// One resource's transition in a barrier.
@@ -58,59 +59,65 @@ impl Recorder<'_> {
 
     /// Records one `vkCmdPipelineBarrier2` holding every transition that needs a barrier.
     pub fn barrier(&mut self, barriers: &[Barrier<'_>]) {
+        let planned: Vec<(&Barrier<'_>, BarrierPlan)> = barriers
+            .iter()
+            .filter_map(|b| {
+                let p = match b {
+                    Barrier::Global { from, to } | Barrier::Buffer { from, to, .. } => plan(from, to, false),
+                    Barrier::Image { from, to, .. } => plan(from, to, true),
+                };
+                p.map(|p| (b, p))
+            })
+            .collect();
+        if planned.is_empty() {
+            return;
+        }
+        match self.ctx.api_path() {
+            ApiPath::Vulkan13 => self.barrier2(&planned),
+            ApiPath::Vulkan11 => self.barrier1(&planned),
+        }
+    }
+
+    /// synchronization2: one `vkCmdPipelineBarrier2` with per-barrier stages.
+    fn barrier2(&mut self, planned: &[(&Barrier<'_>, BarrierPlan)]) {
         let mut memory = Vec::new();
         let mut buffers = Vec::new();
         let mut images = Vec::new();
-        for b in barriers {
+        for (b, p) in planned {
             match b {
-                Barrier::Global { from, to } => {
-                    if let Some(p) = plan(from, to, false) {
-                        memory.push(
-                            vk::MemoryBarrier2::default()
-                                .src_stage_mask(p.src_stage)
-                                .src_access_mask(p.src_access)
-                                .dst_stage_mask(p.dst_stage)
-                                .dst_access_mask(p.dst_access),
-                        );
-                    }
-                }
-                Barrier::Buffer { buffer, from, to } => {
-                    if let Some(p) = plan(from, to, false) {
-                        buffers.push(
-                            vk::BufferMemoryBarrier2::default()
-                                .src_stage_mask(p.src_stage)
-                                .src_access_mask(p.src_access)
-                                .dst_stage_mask(p.dst_stage)
-                                .dst_access_mask(p.dst_access)
-                                .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                                .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                                .buffer(buffer.raw)
-                                .offset(0)
-                                .size(vk::WHOLE_SIZE),
-                        );
-                    }
-                }
-                Barrier::Image { image, from, to } => {
-                    if let Some(p) = plan(from, to, true) {
-                        images.push(
-                            vk::ImageMemoryBarrier2::default()
-                                .src_stage_mask(p.src_stage)
-                                .src_access_mask(p.src_access)
-                                .dst_stage_mask(p.dst_stage)
-                                .dst_access_mask(p.dst_access)
-                                .old_layout(p.old_layout)
-                                .new_layout(p.new_layout)
-                                .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                                .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                                .image(image.raw)
-                                .subresource_range(color_range()),
-                        );
-                    }
-                }
+                Barrier::Global { .. } => memory.push(
+                    vk::MemoryBarrier2::default()
+                        .src_stage_mask(p.src_stage)
+                        .src_access_mask(p.src_access)
+                        .dst_stage_mask(p.dst_stage)
+                        .dst_access_mask(p.dst_access),
+                ),
+                Barrier::Buffer { buffer, .. } => buffers.push(
+                    vk::BufferMemoryBarrier2::default()
+                        .src_stage_mask(p.src_stage)
+                        .src_access_mask(p.src_access)
+                        .dst_stage_mask(p.dst_stage)
+                        .dst_access_mask(p.dst_access)
+                        .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                        .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                        .buffer(buffer.raw)
+                        .offset(0)
+                        .size(vk::WHOLE_SIZE),
+                ),
+                Barrier::Image { image, .. } => images.push(
+                    vk::ImageMemoryBarrier2::default()
+                        .src_stage_mask(p.src_stage)
+                        .src_access_mask(p.src_access)
+                        .dst_stage_mask(p.dst_stage)
+                        .dst_access_mask(p.dst_access)
+                        .old_layout(p.old_layout)
+                        .new_layout(p.new_layout)
+                        .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                        .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                        .image(image.raw)
+                        .subresource_range(color_range()),
+                ),
             }
-        }
-        if memory.is_empty() && buffers.is_empty() && images.is_empty() {
-            return;
         }
         let dep = vk::DependencyInfo::default()
             .memory_barriers(&memory)
@@ -118,6 +125,55 @@ impl Recorder<'_> {
             .image_memory_barriers(&images);
         // SAFETY: every handle is live for the submission (borrowed by the recording closure).
         unsafe { self.dev().cmd_pipeline_barrier2(self.cmd, &dep) };
+    }
+
+    /// Vulkan 1.0 barriers: `vkCmdPipelineBarrier` takes one pair of stage masks for all its
+    /// barriers, so each planned barrier is its own call (exactly the stages it names, no
+    /// wider than the synchronization2 form).
+    fn barrier1(&mut self, planned: &[(&Barrier<'_>, BarrierPlan)]) {
+        for (b, p) in planned {
+            let l = p.legacy();
+            let mut memory = Vec::new();
+            let mut buffers = Vec::new();
+            let mut images = Vec::new();
+            match b {
+                Barrier::Global { .. } => memory
+                    .push(vk::MemoryBarrier::default().src_access_mask(l.src_access).dst_access_mask(l.dst_access)),
+                Barrier::Buffer { buffer, .. } => buffers.push(
+                    vk::BufferMemoryBarrier::default()
+                        .src_access_mask(l.src_access)
+                        .dst_access_mask(l.dst_access)
+                        .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                        .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                        .buffer(buffer.raw)
+                        .offset(0)
+                        .size(vk::WHOLE_SIZE),
+                ),
+                Barrier::Image { image, .. } => images.push(
+                    vk::ImageMemoryBarrier::default()
+                        .src_access_mask(l.src_access)
+                        .dst_access_mask(l.dst_access)
+                        .old_layout(p.old_layout)
+                        .new_layout(p.new_layout)
+                        .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                        .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                        .image(image.raw)
+                        .subresource_range(color_range()),
+                ),
+            }
+            // SAFETY: every handle is live for the submission (borrowed by the recording closure).
+            unsafe {
+                self.dev().cmd_pipeline_barrier(
+                    self.cmd,
+                    l.src_stage,
+                    l.dst_stage,
+                    vk::DependencyFlags::empty(),
+                    &memory,
+                    &buffers,
+                    &images,
+                )
+            };
+        }
     }
 
     /// Shorthand for a single image transition.
@@ -214,6 +270,31 @@ impl Recorder<'_> {
         };
     }
 
+    /// Copies the z-slab `[z0, z0 + depth)` of `dst` (in TransferWrite) from the start of `src`,
+    /// whose rows are `row_texels` texels apart (at least the image's width).
+    pub fn copy_buffer_to_image_slab(&mut self, src: &Buffer, dst: &Image, z0: u32, depth: u32, row_texels: u32) {
+        let [w, h, d] = dst.extent();
+        assert!(row_texels >= w && z0 + depth <= d);
+        assert!(
+            src.size()
+                >= u64::from(row_texels) * u64::from(h) * u64::from(depth) * super::image::texel_bytes(dst.format())
+        );
+        let mut region = Self::whole_image_copy(dst);
+        region.buffer_row_length = row_texels;
+        region.image_offset = vk::Offset3D { x: 0, y: 0, z: z0 as i32 };
+        region.image_extent.depth = depth;
+        // SAFETY: the buffer holds the slab (asserted); the image is in TRANSFER_DST_OPTIMAL.
+        unsafe {
+            self.dev().cmd_copy_buffer_to_image(
+                self.cmd,
+                src.raw,
+                dst.raw,
+                vk::ImageLayout::TRANSFER_DST_OPTIMAL,
+                &[region],
+            )
+        };
+    }
+
     /// Copies the whole image (in TransferRead) into a tightly packed buffer.
     pub fn copy_image_to_buffer(&mut self, src: &Image, dst: &Buffer) {
         assert!(dst.size() >= src.byte_size());
@@ -294,7 +375,14 @@ impl Recorder<'_> {
     pub fn write_timestamp(&mut self, pool: &TimestampPool, index: u32) {
         assert!(index < pool.count());
         // SAFETY: the query was reset earlier in this or a previous, completed submission.
-        unsafe { self.dev().cmd_write_timestamp2(self.cmd, vk::PipelineStageFlags2::ALL_COMMANDS, pool.raw, index) };
+        unsafe {
+            match self.ctx.api_path() {
+                ApiPath::Vulkan13 => {
+                    self.dev().cmd_write_timestamp2(self.cmd, vk::PipelineStageFlags2::ALL_COMMANDS, pool.raw, index)
+                }
+                ApiPath::Vulkan11 => self.dev().cmd_write_timestamp(self.cmd, LEGACY_TIMESTAMP_STAGE, pool.raw, index),
+            }
+        };
     }
 }
 
@@ -356,17 +444,28 @@ impl Context {
             }
         };
         shared.namer.name(fence, &format!("{label} fence"));
-        let cmds = [vk::CommandBufferSubmitInfo::default().command_buffer(cmd)];
-        let submit = [vk::SubmitInfo2::default().command_buffer_infos(&cmds)];
         let submitted = {
             let queue = shared.queue.lock().unwrap_or_else(|p| p.into_inner());
             // SAFETY: queue access is serialised by the lock; the command buffer is executable.
-            unsafe { shared.device.queue_submit2(*queue, &submit, fence) }
+            unsafe {
+                match self.api_path() {
+                    ApiPath::Vulkan13 => {
+                        let cmds = [vk::CommandBufferSubmitInfo::default().command_buffer(cmd)];
+                        let submit = [vk::SubmitInfo2::default().command_buffer_infos(&cmds)];
+                        shared.device.queue_submit2(*queue, &submit, fence).map_err(|r| ("vkQueueSubmit2", r))
+                    }
+                    ApiPath::Vulkan11 => {
+                        let cmds = [cmd];
+                        let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
+                        shared.device.queue_submit(*queue, &submit, fence).map_err(|r| ("vkQueueSubmit", r))
+                    }
+                }
+            }
         };
-        if let Err(r) = submitted {
+        if let Err((call, r)) = submitted {
             unsafe { shared.device.destroy_fence(fence, None) };
             free_cmd();
-            return Err(Error::vk("vkQueueSubmit2", r));
+            return Err(Error::vk(call, r));
         }
         let timeout = shared.fence_timeout;
         // SAFETY: the fence belongs to this device.
@@ -453,31 +552,61 @@ impl Context {
 }
 
 impl Recorder<'_> {
-    /// Starts dynamic rendering into `target` (in ColorAttachmentWrite), cleared to `clear`,
-    /// with a full-target viewport and scissor.
+    /// Starts rendering into `target` (in ColorAttachmentWrite), cleared to `clear`, with a
+    /// full-target viewport and scissor: dynamic rendering on the Vulkan 1.3 path, the
+    /// format's render pass and the image's framebuffer on the 1.1 path.
     pub fn begin_rendering(&mut self, target: &Image, clear: [f32; 4]) {
         let [w, h, _] = target.extent();
-        let attachment = [vk::RenderingAttachmentInfo::default()
-            .image_view(target.view)
-            .image_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
-            .load_op(vk::AttachmentLoadOp::CLEAR)
-            .store_op(vk::AttachmentStoreOp::STORE)
-            .clear_value(vk::ClearValue { color: vk::ClearColorValue { float32: clear } })];
         let area = vk::Rect2D { offset: vk::Offset2D::default(), extent: vk::Extent2D { width: w, height: h } };
-        let info = vk::RenderingInfo::default().render_area(area).layer_count(1).color_attachments(&attachment);
+        let clear_value = vk::ClearValue { color: vk::ClearColorValue { float32: clear } };
         let viewport =
             vk::Viewport { x: 0.0, y: 0.0, width: w as f32, height: h as f32, min_depth: 0.0, max_depth: 1.0 };
-        // SAFETY: the target is a colour attachment image in COLOR_ATTACHMENT_OPTIMAL (caller's barrier).
+        match self.ctx.api_path() {
+            ApiPath::Vulkan13 => {
+                let attachment = [vk::RenderingAttachmentInfo::default()
+                    .image_view(target.view)
+                    .image_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
+                    .load_op(vk::AttachmentLoadOp::CLEAR)
+                    .store_op(vk::AttachmentStoreOp::STORE)
+                    .clear_value(clear_value)];
+                let info = vk::RenderingInfo::default().render_area(area).layer_count(1).color_attachments(&attachment);
+                // SAFETY: the target is a colour attachment image in COLOR_ATTACHMENT_OPTIMAL (caller's barrier).
+                unsafe { self.dev().cmd_begin_rendering(self.cmd, &info) };
+            }
+            ApiPath::Vulkan11 => {
+                assert!(
+                    target.framebuffer != vk::Framebuffer::null(),
+                    "`{}` was not made as a 2D colour attachment",
+                    target.name()
+                );
+                // The pass exists: the target's framebuffer was made from it.
+                let pass = self.ctx.shared.render_pass(target.format()).expect("render pass made with the framebuffer");
+                let clears = [clear_value];
+                let info = vk::RenderPassBeginInfo::default()
+                    .render_pass(pass)
+                    .framebuffer(target.framebuffer)
+                    .render_area(area)
+                    .clear_values(&clears);
+                // SAFETY: the framebuffer's image is in COLOR_ATTACHMENT_OPTIMAL (caller's barrier),
+                // the pass's initial layout.
+                unsafe { self.dev().cmd_begin_render_pass(self.cmd, &info, vk::SubpassContents::INLINE) };
+            }
+        }
+        // SAFETY: inside the rendering scope just begun.
         unsafe {
-            self.dev().cmd_begin_rendering(self.cmd, &info);
             self.dev().cmd_set_viewport(self.cmd, 0, &[viewport]);
             self.dev().cmd_set_scissor(self.cmd, 0, &[area]);
         }
     }
 
     pub fn end_rendering(&mut self) {
-        // SAFETY: paired with begin_rendering.
-        unsafe { self.dev().cmd_end_rendering(self.cmd) };
+        // SAFETY: paired with begin_rendering on the same path.
+        unsafe {
+            match self.ctx.api_path() {
+                ApiPath::Vulkan13 => self.dev().cmd_end_rendering(self.cmd),
+                ApiPath::Vulkan11 => self.dev().cmd_end_render_pass(self.cmd),
+            }
+        }
     }
 
     pub fn bind_graphics(&mut self, pipeline: &GraphicsPipeline, set: &DescriptorSet) {

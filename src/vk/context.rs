@@ -106,7 +106,8 @@ pub struct DeviceInfo {
     pub sparse_residency_image_3d: bool,
     pub synchronization2: bool,
     pub dynamic_rendering: bool,
-    pub storage_image_extended_formats: bool,
+    /// The device's apiVersion as Vulkan encodes it.
+    pub api_version_raw: u32,
     pub rgba32f_storage: bool,
     pub rgba32f_linear_filter: bool,
     pub rgba16f_storage: bool,
@@ -120,14 +121,8 @@ impl DeviceInfo {
         if self.queue_family.is_none() {
             m.push("a queue family with both graphics and compute".to_string());
         }
-        if !self.synchronization2 {
-            m.push("Vulkan 1.3 synchronization2 (vkCmdPipelineBarrier2)".to_string());
-        }
-        if !self.storage_image_extended_formats {
-            m.push("shaderStorageImageExtendedFormats (the r8ui material index)".to_string());
-        }
-        if !self.dynamic_rendering {
-            m.push("Vulkan 1.3 dynamic rendering (the renderer draws without render-pass objects)".to_string());
+        if self.api_version_raw < vk::API_VERSION_1_1 {
+            m.push(format!("Vulkan 1.1 (the device offers {})", self.api_version));
         }
         if !self.rgba32f_storage {
             m.push("R32G32B32A32_SFLOAT 3D storage images".to_string());
@@ -141,6 +136,9 @@ impl DeviceInfo {
     /// Optional features: missing ones only limit what some commands can do.
     pub fn optional_missing(&self) -> Vec<String> {
         let mut m = Vec::new();
+        if !self.synchronization2 || !self.dynamic_rendering {
+            m.push("Vulkan 1.3 synchronization2 or dynamic rendering (the Vulkan 1.1 path is used)".to_string());
+        }
         if !self.sparse_residency_image_3d {
             m.push("sparseResidencyImage3D (bricking is done in software)".to_string());
         }
@@ -169,6 +167,10 @@ pub(crate) struct Shared {
     pub fence_timeout: Duration,
     pub restricted: bool,
     pub workgroup: [u32; 3],
+    /// The feature level commands are recorded for.
+    pub api: ApiPath,
+    /// Vulkan 1.1 path: one render pass per colour format, made on first use.
+    pub render_passes: Mutex<Vec<(vk::Format, vk::RenderPass)>>,
     /// Host time spent recording command buffers (from begin to end), summed.
     pub recording_ns: std::sync::atomic::AtomicU64,
 }
@@ -179,6 +181,9 @@ impl Drop for Shared {
         // after the wait, the allocator is dropped before the device, the device before the instance.
         unsafe {
             let _ = self.device.device_wait_idle();
+            for (_, pass) in self.render_passes.get_mut().unwrap_or_else(|p| p.into_inner()).drain(..) {
+                self.device.destroy_render_pass(pass, None);
+            }
             self.device.destroy_command_pool(*self.command_pool.get_mut().unwrap_or_else(|p| p.into_inner()), None);
             ManuallyDrop::drop(&mut self.allocator);
             self.device.destroy_device(None);
@@ -186,6 +191,57 @@ impl Drop for Shared {
                 m.destroy();
             }
             self.instance.destroy_instance(None);
+        }
+    }
+}
+
+impl Shared {
+    /// The Vulkan 1.1 path's render pass for a colour format (made once, kept until the end).
+    pub(crate) fn render_pass(&self, format: vk::Format) -> Result<vk::RenderPass> {
+        let mut passes = self.render_passes.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(&(_, pass)) = passes.iter().find(|(f, _)| *f == format) {
+            return Ok(pass);
+        }
+        let pass = super::render_pass::create(self, format)?;
+        passes.push((format, pass));
+        Ok(pass)
+    }
+}
+
+/// The feature level vkdeform records commands for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum ApiPath {
+    /// Vulkan 1.3: synchronization2 barriers, submits and timestamps; dynamic rendering.
+    Vulkan13,
+    /// Vulkan 1.1 core with no optional feature enabled: `vkCmdPipelineBarrier`,
+    /// `vkQueueSubmit`, render-pass and framebuffer objects. The shaders are SPIR-V 1.3 on
+    /// both paths.
+    Vulkan11,
+}
+
+impl ApiPath {
+    /// The path for a device: 1.3 where it has synchronization2 and dynamic rendering and is
+    /// not restricted, else 1.1.
+    pub fn for_device(info: &DeviceInfo, restricted: bool) -> Self {
+        if !restricted && info.synchronization2 && info.dynamic_rendering {
+            ApiPath::Vulkan13
+        } else {
+            ApiPath::Vulkan11
+        }
+    }
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            ApiPath::Vulkan13 => "Vulkan 1.3 (synchronization2, dynamic rendering)",
+            ApiPath::Vulkan11 => "Vulkan 1.1, no optional features (vkCmdPipelineBarrier, render-pass objects)",
+        }
+    }
+
+    /// The instance's apiVersion for this path.
+    fn instance_version(self) -> u32 {
+        match self {
+            ApiPath::Vulkan13 => vk::API_VERSION_1_3,
+            ApiPath::Vulkan11 => vk::API_VERSION_1_1,
         }
     }
 }
@@ -215,6 +271,7 @@ fn has_instance_extension(entry: &ash::Entry, name: &CStr) -> bool {
 
 fn create_instance(
     entry: &ash::Entry,
+    api_version: u32,
     validation: bool,
     extra_extensions: &[&'static CStr],
     log: &Arc<MessageLog>,
@@ -230,10 +287,8 @@ fn create_instance(
     let layers: Vec<&'static CStr> = if validation { vec![VALIDATION_LAYER] } else { vec![] };
     let ext_ptrs = cstr_list(&extensions);
     let layer_ptrs = cstr_list(&layers);
-    let app = vk::ApplicationInfo::default()
-        .application_name(c"vkdeform")
-        .engine_name(c"vkdeform")
-        .api_version(vk::API_VERSION_1_3);
+    let app =
+        vk::ApplicationInfo::default().application_name(c"vkdeform").engine_name(c"vkdeform").api_version(api_version);
     let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
     let mut features = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
     // Messages raised while the instance itself is created or destroyed go to the log as well.
@@ -249,7 +304,7 @@ fn create_instance(
     // SAFETY: every pointer in `info` lives until the call returns; log outlives the instance.
     let instance = unsafe { entry.create_instance(&info, None) }.map_err(|r| match r {
         vk::Result::ERROR_INCOMPATIBLE_DRIVER => Error::NoDevice(
-            "no Vulkan 1.3 driver found (vkCreateInstance: ERROR_INCOMPATIBLE_DRIVER); install one, e.g. `apt-get install mesa-vulkan-drivers` for lavapipe".into(),
+            "no Vulkan 1.1 driver found (vkCreateInstance: ERROR_INCOMPATIBLE_DRIVER); install one, e.g. `apt-get install mesa-vulkan-drivers` for lavapipe".into(),
         ),
         r => Error::vk("vkCreateInstance", r),
     })?;
@@ -268,16 +323,33 @@ fn create_instance(
     Ok((instance, messenger))
 }
 
-fn describe(instance: &ash::Instance, index: usize, pd: vk::PhysicalDevice) -> DeviceInfo {
+fn describe(instance: &ash::Instance, instance_version: u32, index: usize, pd: vk::PhysicalDevice) -> DeviceInfo {
     // SAFETY: `pd` comes from enumerate_physical_devices on this instance; all structs live for the calls.
     unsafe {
+        let device_version = instance.get_physical_device_properties(pd).api_version;
+        // Structs newer than the version in use are not chained: on a Vulkan 1.1 instance only
+        // 1.1 core structs and those of extensions the device offers.
+        let effective = device_version.min(instance_version);
+        let has_ext = |name: &CStr| {
+            instance
+                .enumerate_device_extension_properties(pd)
+                .map(|exts| exts.iter().any(|e| e.extension_name_as_c_str() == Ok(name)))
+                .unwrap_or(false)
+        };
         let mut driver = vk::PhysicalDeviceDriverProperties::default();
-        let mut v11 = vk::PhysicalDeviceVulkan11Properties::default();
-        let mut props2 = vk::PhysicalDeviceProperties2::default().push_next(&mut driver).push_next(&mut v11);
+        let mut subgroup = vk::PhysicalDeviceSubgroupProperties::default();
+        let mut maintenance3 = vk::PhysicalDeviceMaintenance3Properties::default();
+        let mut props2 = vk::PhysicalDeviceProperties2::default().push_next(&mut subgroup).push_next(&mut maintenance3);
+        if effective >= vk::API_VERSION_1_2 || has_ext(ash::khr::driver_properties::NAME) {
+            props2 = props2.push_next(&mut driver);
+        }
         instance.get_physical_device_properties2(pd, &mut props2);
         let props = props2.properties;
         let mut f13 = vk::PhysicalDeviceVulkan13Features::default();
-        let mut feats2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut f13);
+        let mut feats2 = vk::PhysicalDeviceFeatures2::default();
+        if effective >= vk::API_VERSION_1_3 {
+            feats2 = feats2.push_next(&mut f13);
+        }
         instance.get_physical_device_features2(pd, &mut feats2);
         let feats = feats2.features;
         let families = instance.get_physical_device_queue_family_properties(pd);
@@ -314,16 +386,16 @@ fn describe(instance: &ash::Instance, index: usize, pd: vk::PhysicalDevice) -> D
             max_compute_work_group_count: props.limits.max_compute_work_group_count,
             max_compute_work_group_invocations: props.limits.max_compute_work_group_invocations,
             max_storage_buffer_range: props.limits.max_storage_buffer_range,
-            max_memory_allocation_size: v11.max_memory_allocation_size,
+            max_memory_allocation_size: maintenance3.max_memory_allocation_size,
             max_push_constants_size: props.limits.max_push_constants_size,
-            subgroup_size: v11.subgroup_size,
+            subgroup_size: subgroup.subgroup_size,
             timestamp_period_ns: props.limits.timestamp_period,
             timestamp_valid_bits: family.map(|f| families[f].timestamp_valid_bits).unwrap_or(0),
             device_local_bytes,
             sparse_residency_image_3d: feats.sparse_residency_image3_d == vk::TRUE,
-            synchronization2: f13.synchronization2 == vk::TRUE && vk::api_version_minor(v) >= 3,
+            synchronization2: f13.synchronization2 == vk::TRUE,
             dynamic_rendering: f13.dynamic_rendering == vk::TRUE,
-            storage_image_extended_formats: feats.shader_storage_image_extended_formats == vk::TRUE,
+            api_version_raw: v,
             rgba32f_storage: rgba32.contains(vk::FormatFeatureFlags::STORAGE_IMAGE),
             rgba32f_linear_filter: rgba32.contains(vk::FormatFeatureFlags::SAMPLED_IMAGE_FILTER_LINEAR),
             rgba16f_storage: rgba16.contains(vk::FormatFeatureFlags::STORAGE_IMAGE),
@@ -352,11 +424,11 @@ fn no_device_message() -> String {
 pub fn list_devices(validation: bool) -> Result<Vec<DeviceInfo>> {
     let entry = load_entry()?;
     let log = Arc::new(MessageLog::default());
-    let (instance, mut messenger) = create_instance(&entry, validation, &[], &log)?;
+    let (instance, mut messenger) = create_instance(&entry, vk::API_VERSION_1_3, validation, &[], &log)?;
     // SAFETY: plain enumeration; the instance is destroyed right after.
     let pds = unsafe { instance.enumerate_physical_devices() };
     let out: std::result::Result<Vec<DeviceInfo>, vk::Result> =
-        pds.map(|pds| pds.iter().enumerate().map(|(i, &pd)| describe(&instance, i, pd)).collect());
+        pds.map(|pds| pds.iter().enumerate().map(|(i, &pd)| describe(&instance, vk::API_VERSION_1_3, i, pd)).collect());
     // SAFETY: nothing else was created from the instance.
     unsafe {
         if let Some(m) = &mut messenger {
@@ -384,7 +456,12 @@ impl Context {
     ) -> Result<Self> {
         let entry = load_entry()?;
         let log = Arc::new(MessageLog::default());
-        let (instance, mut messenger) = create_instance(&entry, options.validation, instance_extensions, &log)?;
+        // Restricted mode runs the Vulkan 1.1 path, on a 1.1 instance so that validation
+        // rejects anything newer.
+        let instance_version =
+            if options.restricted { ApiPath::Vulkan11 } else { ApiPath::Vulkan13 }.instance_version();
+        let (instance, mut messenger) =
+            create_instance(&entry, instance_version, options.validation, instance_extensions, &log)?;
         let cleanup = |instance: &ash::Instance, messenger: &mut Option<Messenger>| {
             // SAFETY: called only on failure paths, before any device exists.
             unsafe {
@@ -400,7 +477,8 @@ impl Context {
             if pds.is_empty() {
                 return Err(Error::NoDevice(no_device_message()));
             }
-            let infos: Vec<DeviceInfo> = pds.iter().enumerate().map(|(i, &pd)| describe(&instance, i, pd)).collect();
+            let infos: Vec<DeviceInfo> =
+                pds.iter().enumerate().map(|(i, &pd)| describe(&instance, instance_version, i, pd)).collect();
             let chosen = match &options.device {
                 Some(sel) => {
                     let by_index = sel.parse::<usize>().ok().filter(|&i| i < infos.len());
@@ -446,16 +524,18 @@ impl Context {
         let family = info.queue_family.expect("checked by missing()");
         let priorities = [1.0f32];
         let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
+        let api = ApiPath::for_device(&info, options.restricted);
+        // No optional Vulkan 1.0 feature is enabled on either path.
+        let base = vk::PhysicalDeviceFeatures::default();
         let mut f13 = vk::PhysicalDeviceVulkan13Features::default().synchronization2(true).dynamic_rendering(true);
-        let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
-        let base = vk::PhysicalDeviceFeatures::default().shader_storage_image_extended_formats(true);
         let dev_ext = cstr_list(device_extensions);
-        let dinfo = vk::DeviceCreateInfo::default()
+        let mut dinfo = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)
             .enabled_features(&base)
-            .enabled_extension_names(&dev_ext)
-            .push_next(&mut f13)
-            .push_next(&mut f12);
+            .enabled_extension_names(&dev_ext);
+        if api == ApiPath::Vulkan13 {
+            dinfo = dinfo.push_next(&mut f13);
+        }
         // SAFETY: physical comes from this instance; every pointer lives for the call.
         let device = match unsafe { instance.create_device(physical, &dinfo, None) } {
             Ok(d) => d,
@@ -515,6 +595,8 @@ impl Context {
             fence_timeout: options.fence_timeout,
             restricted: options.restricted,
             workgroup,
+            api,
+            render_passes: Mutex::new(Vec::new()),
             recording_ns: Default::default(),
         };
         shared.namer.name(shared.device.handle(), "vkdeform device");
@@ -540,6 +622,11 @@ impl Context {
     /// vkEndCommandBuffer, the recording closures included; submission and waits excluded).
     pub fn recording_time(&self) -> Duration {
         Duration::from_nanos(self.shared.recording_ns.load(std::sync::atomic::Ordering::Relaxed))
+    }
+
+    /// The feature level commands are recorded for.
+    pub fn api_path(&self) -> ApiPath {
+        self.shared.api
     }
 
     /// Workgroup shape of the grid kernels.

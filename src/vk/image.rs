@@ -6,8 +6,9 @@ use ash::vk;
 use gpu_allocator::vulkan::Allocation;
 use gpu_allocator::MemoryLocation;
 
-use super::context::{Context, Shared};
+use super::context::{ApiPath, Context, Shared};
 use super::memory;
+use super::render_pass;
 use crate::error::{Error, Result, VkResultExt};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -20,6 +21,8 @@ pub struct Image {
     shared: Arc<Shared>,
     pub(crate) raw: vk::Image,
     pub(crate) view: vk::ImageView,
+    /// The Vulkan 1.1 path's framebuffer of a 2D colour attachment (null otherwise).
+    pub(crate) framebuffer: vk::Framebuffer,
     allocation: Option<Allocation>,
     extent: [u32; 3],
     format: vk::Format,
@@ -115,7 +118,26 @@ impl Image {
         };
         shared.namer.name(raw, name);
         shared.namer.name(view, &format!("{name} view"));
-        Ok(Self { shared, raw, view, allocation: Some(allocation), extent, format, dim, name: name.to_string() })
+        let mut image = Self {
+            shared,
+            raw,
+            view,
+            framebuffer: vk::Framebuffer::null(),
+            allocation: Some(allocation),
+            extent,
+            format,
+            dim,
+            name: name.to_string(),
+        };
+        let needs_framebuffer = usage.contains(vk::ImageUsageFlags::COLOR_ATTACHMENT)
+            && dim == Dim::D2
+            && image.shared.api == ApiPath::Vulkan11;
+        if needs_framebuffer {
+            // On failure `image` drops and frees what was made so far.
+            let pass = image.shared.render_pass(format)?;
+            image.framebuffer = render_pass::framebuffer(&image.shared, pass, view, extent, name)?;
+        }
+        Ok(image)
     }
 
     /// A 3D storage image that can also be sampled and copied.
@@ -173,6 +195,9 @@ impl Drop for Image {
     fn drop(&mut self) {
         // SAFETY: every submission is waited for before it returns, so the GPU no longer uses it.
         unsafe {
+            if self.framebuffer != vk::Framebuffer::null() {
+                self.shared.device.destroy_framebuffer(self.framebuffer, None);
+            }
             self.shared.device.destroy_image_view(self.view, None);
             self.shared.device.destroy_image(self.raw, None);
         }

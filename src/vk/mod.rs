@@ -8,14 +8,15 @@ pub mod image;
 mod memory;
 pub mod pipeline;
 pub mod query;
+mod render_pass;
 pub mod sync;
 
 pub use ash::vk;
 pub use buffer::{Buffer, MemoryLocation};
 pub use command::{Barrier, Recorder};
 pub use context::{
-    check_workgroup, list_devices, restricted_from_env, validation_from_env, workgroup_for, Context, ContextOptions,
-    DeviceInfo, RESTRICTED_WORKGROUP,
+    check_workgroup, list_devices, restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context,
+    ContextOptions, DeviceInfo, RESTRICTED_WORKGROUP,
 };
 pub use image::{Dim, Image, Sampler};
 pub use pipeline::{BindingKind, Blend, Bound, ComputePipeline, DescriptorSet, GraphicsPipeline};

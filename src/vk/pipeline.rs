@@ -8,7 +8,7 @@ use std::sync::Arc;
 use ash::vk;
 
 use super::buffer::Buffer;
-use super::context::{Context, Shared};
+use super::context::{ApiPath, Context, Shared};
 use super::image::{Image, Sampler};
 use crate::error::{Error, Result, VkResultExt};
 
@@ -403,7 +403,21 @@ impl GraphicsPipeline {
         let dynamic = vk::PipelineDynamicStateCreateInfo::default().dynamic_states(&dynamic_states);
         let formats = [color_format];
         let mut rendering = vk::PipelineRenderingCreateInfo::default().color_attachment_formats(&formats);
-        let info = [vk::GraphicsPipelineCreateInfo::default()
+        let render_pass = match shared.api {
+            ApiPath::Vulkan13 => vk::RenderPass::null(),
+            ApiPath::Vulkan11 => match shared.render_pass(color_format) {
+                Ok(p) => p,
+                Err(e) => {
+                    unsafe {
+                        shared.device.destroy_shader_module(vs, None);
+                        shared.device.destroy_shader_module(fs, None);
+                        destroy_layout(&shared, &layout);
+                    }
+                    return Err(e);
+                }
+            },
+        };
+        let info = vk::GraphicsPipelineCreateInfo::default()
             .stages(&shader_stages)
             .vertex_input_state(&vertex_input)
             .input_assembly_state(&assembly)
@@ -412,8 +426,11 @@ impl GraphicsPipeline {
             .multisample_state(&multisample)
             .color_blend_state(&color_blend)
             .dynamic_state(&dynamic)
-            .layout(layout.layout)
-            .push_next(&mut rendering)];
+            .layout(layout.layout);
+        let info = [match shared.api {
+            ApiPath::Vulkan13 => info.push_next(&mut rendering),
+            ApiPath::Vulkan11 => info.render_pass(render_pass).subpass(0),
+        }];
         // SAFETY: every referenced struct lives until the call returns; modules are destroyed after.
         let result = unsafe { shared.device.create_graphics_pipelines(vk::PipelineCache::null(), &info, None) };
         unsafe {

@@ -161,6 +161,58 @@ pub fn plan(prev: &[Access], next: &[Access], image: bool) -> Option<BarrierPlan
     Some(p)
 }
 
+/// The same barrier in Vulkan 1.0 terms (`vkCmdPipelineBarrier`), for the Vulkan 1.1 path.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LegacyPlan {
+    pub src_stage: vk::PipelineStageFlags,
+    pub src_access: vk::AccessFlags,
+    pub dst_stage: vk::PipelineStageFlags,
+    pub dst_access: vk::AccessFlags,
+}
+
+/// Stages of the access table in Vulkan 1.0 flags: the legacy bits keep their values in
+/// `VkPipelineStageFlags2` (ALL_TRANSFER is TRANSFER); an empty mask (no earlier or later
+/// work) becomes TOP_OF_PIPE as a source and BOTTOM_OF_PIPE as a destination.
+fn legacy_stage(s: vk::PipelineStageFlags2, empty: vk::PipelineStageFlags) -> vk::PipelineStageFlags {
+    if s.is_empty() {
+        return empty;
+    }
+    let raw = s.as_raw();
+    assert_eq!(raw >> 32, 0, "stage {s:?} has no Vulkan 1.0 equivalent");
+    vk::PipelineStageFlags::from_raw(raw as u32)
+}
+
+/// Accesses in Vulkan 1.0 flags: the split shader reads (sampled, storage) are SHADER_READ,
+/// storage writes SHADER_WRITE; the legacy bits keep their values.
+fn legacy_access(a: vk::AccessFlags2) -> vk::AccessFlags {
+    use vk::AccessFlags2 as A2;
+    let split = A2::SHADER_SAMPLED_READ | A2::SHADER_STORAGE_READ | A2::SHADER_STORAGE_WRITE;
+    let mut out = vk::AccessFlags::from_raw((a & !split).as_raw() as u32);
+    assert_eq!((a & !split).as_raw() >> 32, 0, "access {a:?} has no Vulkan 1.0 equivalent");
+    if a.intersects(A2::SHADER_SAMPLED_READ | A2::SHADER_STORAGE_READ) {
+        out |= vk::AccessFlags::SHADER_READ;
+    }
+    if a.contains(A2::SHADER_STORAGE_WRITE) {
+        out |= vk::AccessFlags::SHADER_WRITE;
+    }
+    out
+}
+
+impl BarrierPlan {
+    pub fn legacy(&self) -> LegacyPlan {
+        LegacyPlan {
+            src_stage: legacy_stage(self.src_stage, vk::PipelineStageFlags::TOP_OF_PIPE),
+            src_access: legacy_access(self.src_access),
+            dst_stage: legacy_stage(self.dst_stage, vk::PipelineStageFlags::BOTTOM_OF_PIPE),
+            dst_access: legacy_access(self.dst_access),
+        }
+    }
+}
+
+/// The stage at which a timestamp is written after all earlier work: ALL_COMMANDS in
+/// synchronization2, BOTTOM_OF_PIPE in Vulkan 1.0 terms.
+pub const LEGACY_TIMESTAMP_STAGE: vk::PipelineStageFlags = vk::PipelineStageFlags::BOTTOM_OF_PIPE;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -220,5 +272,51 @@ mod tests {
         let p = plan(&[Access::ComputeRead], &[Access::FragmentSampled], true).unwrap();
         assert_eq!((p.old_layout, p.new_layout), (L::GENERAL, L::SHADER_READ_ONLY_OPTIMAL));
         assert_eq!(p.dst_access, A::SHADER_SAMPLED_READ);
+    }
+
+    #[test]
+    fn every_access_has_a_vulkan_1_0_form() {
+        use vk::AccessFlags as A1;
+        use vk::PipelineStageFlags as S1;
+        let all = [
+            Access::Nothing,
+            Access::ComputeRead,
+            Access::ComputeWrite,
+            Access::ComputeReadWrite,
+            Access::ComputeSampled,
+            Access::IndirectRead,
+            Access::TransferRead,
+            Access::TransferWrite,
+            Access::HostRead,
+            Access::HostWrite,
+            Access::FragmentSampled,
+            Access::VertexRead,
+            Access::FragmentRead,
+            Access::UniformRead,
+            Access::ColorAttachmentWrite,
+            Access::Present,
+        ];
+        for a in all {
+            for b in all {
+                if let Some(p) = plan(&[a], &[b], false) {
+                    let l = p.legacy();
+                    assert!(!l.src_stage.is_empty() && !l.dst_stage.is_empty(), "{a:?} -> {b:?}");
+                    // Nothing an access names is dropped: each 2-bit maps onto a 1.0 bit.
+                    assert_eq!(p.src_access.is_empty(), l.src_access.is_empty(), "{a:?} -> {b:?}");
+                    assert_eq!(p.dst_access.is_empty(), l.dst_access.is_empty(), "{a:?} -> {b:?}");
+                }
+            }
+        }
+        let p = plan(&[Access::ComputeWrite], &[Access::ComputeSampled], true).unwrap().legacy();
+        assert_eq!(p.src_stage, S1::COMPUTE_SHADER);
+        assert_eq!(p.src_access, A1::SHADER_WRITE);
+        assert_eq!(p.dst_access, A1::SHADER_READ);
+        let p = plan(&[Access::Nothing], &[Access::TransferWrite], true).unwrap().legacy();
+        assert_eq!(p.src_stage, S1::TOP_OF_PIPE);
+        assert_eq!(p.dst_stage, S1::TRANSFER);
+        assert_eq!(p.dst_access, A1::TRANSFER_WRITE);
+        let p = plan(&[Access::ColorAttachmentWrite], &[Access::Present], true).unwrap().legacy();
+        assert_eq!(p.dst_stage, S1::BOTTOM_OF_PIPE);
+        assert_eq!(p.src_access, A1::COLOR_ATTACHMENT_READ | A1::COLOR_ATTACHMENT_WRITE);
     }
 }
