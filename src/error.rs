@@ -43,8 +43,17 @@ pub enum Error {
     #[error("the Vulkan device was lost during {call}; the GPU driver reset or crashed, no results were written")]
     DeviceLost { call: &'static str },
 
-    #[error("timed out after {seconds} s waiting for {what}")]
+    /// A submission outran the fence timeout. The device may still be running it, so nothing
+    /// it uses can be freed: the context is unusable from then on.
+    #[error(
+        "timed out after {seconds} s waiting for {what}; the device may still be running it, so vkdeform stops \
+         using it (raise --fence-timeout for large grids on slow devices)"
+    )]
     Timeout { what: String, seconds: f64 },
+
+    /// Work was submitted after an earlier timeout.
+    #[error("the device is unusable after an earlier timeout ({earlier}); no more work is submitted")]
+    Unusable { earlier: String },
 
     #[error("{call} failed: {result}")]
     Vulkan { call: &'static str, result: vk::Result },

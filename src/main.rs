@@ -34,6 +34,10 @@ struct Cli {
     /// default: chosen from the device).
     #[arg(long, global = true)]
     workgroup: Option<String>,
+    /// Longest wait for one GPU submission, in seconds (default 120). A timeout ends the run
+    /// with an error: the device may still be busy, so nothing more is submitted.
+    #[arg(long, global = true, value_name = "SECONDS")]
+    fence_timeout: Option<f64>,
     #[command(subcommand)]
     command: Command,
 }
@@ -278,7 +282,27 @@ fn options(cli: &Cli) -> ContextOptions {
         device: cli.device.clone(),
         restricted: cli.restricted || vk::restricted_from_env(),
         workgroup: cli.workgroup.as_deref().and_then(|w| parse_workgroup(w).ok()),
+        fence_timeout: cli
+            .fence_timeout
+            .and_then(|s| parse_fence_timeout(s).ok())
+            .unwrap_or(ContextOptions::default().fence_timeout),
         ..ContextOptions::default()
+    }
+}
+
+/// Longest sane fence wait: one day.
+const MAX_FENCE_TIMEOUT_S: f64 = 86_400.0;
+
+/// `--fence-timeout`: positive, finite, at most a day.
+fn parse_fence_timeout(s: f64) -> anyhow::Result<std::time::Duration> {
+    if s.is_finite() && s > 0.0 && s <= MAX_FENCE_TIMEOUT_S {
+        Ok(std::time::Duration::from_secs_f64(s))
+    } else {
+        Err(vkdeform::Error::input(
+            "--fence-timeout",
+            format!("{s} s must be a positive number of seconds, at most {MAX_FENCE_TIMEOUT_S}"),
+        )
+        .into())
     }
 }
 
@@ -696,7 +720,12 @@ fn validation_verdict(ctx: &Context) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let checked = cli.workgroup.as_deref().map(parse_workgroup).transpose();
+    let checked = cli
+        .workgroup
+        .as_deref()
+        .map(parse_workgroup)
+        .transpose()
+        .and_then(|_| cli.fence_timeout.map(parse_fence_timeout).transpose());
     let result = if let Err(e) = checked { Err(e) } else { dispatch(&cli) };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -551,3 +551,22 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
         assert!(String::from_utf8_lossy(&o.stderr).contains("--workgroup"));
     }
 }
+
+/// A submission that outruns the fence timeout ends the run with a clear error and exit code 1:
+/// no signal (nothing the device may still use is freed), nothing written, and the message says
+/// which submission and how to raise the limit. A nonsensical timeout is refused with code 2.
+#[test]
+fn a_fence_timeout_ends_the_run_cleanly_and_bad_timeouts_are_refused() {
+    let out = tmp("fence-timeout");
+    let o = vkdeform(&["--fence-timeout", "0.01", "demo", "--grid", "32", "--out", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "a timeout is a runtime failure, not a crash: {stderr}");
+    assert!(stderr.contains("timed out after 0.01 s waiting for submission `"), "{stderr}");
+    assert!(stderr.contains("raise --fence-timeout"), "{stderr}");
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "nothing written after a timeout");
+    for bad in ["0", "-3", "nan", "inf", "1e9", "soon"] {
+        let o = vkdeform(&[&format!("--fence-timeout={bad}"), "info"]);
+        assert_eq!(o.status.code(), Some(2), "--fence-timeout {bad}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("fence-timeout"), "{bad}");
+    }
+}

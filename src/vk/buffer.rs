@@ -126,6 +126,9 @@ impl Buffer {
 
 impl Drop for Buffer {
     fn drop(&mut self) {
+        if self.shared.abandoned().is_some() {
+            return; // a timed-out submission may still use it (Shared::abandon)
+        }
         // SAFETY: submissions are waited for before they return, so the GPU no longer uses it.
         unsafe { self.shared.device.destroy_buffer(self.raw, None) };
         if let Some(a) = self.allocation.take() {

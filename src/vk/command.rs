@@ -390,6 +390,9 @@ impl Context {
     /// Records with `record`, submits, and waits for completion (at most the fence timeout).
     pub fn submit<R>(&self, label: &str, record: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
         let shared = &self.shared;
+        if let Some(earlier) = shared.abandoned() {
+            return Err(Error::Unusable { earlier });
+        }
         let pool = *shared.command_pool.lock().unwrap_or_else(|p| p.into_inner());
         let ainfo = vk::CommandBufferAllocateInfo::default()
             .command_pool(pool)
@@ -472,8 +475,11 @@ impl Context {
         match unsafe { shared.device.wait_for_fences(&[fence], true, timeout.as_nanos() as u64) } {
             Ok(()) => {}
             Err(vk::Result::TIMEOUT) => {
-                // The work may still run: leak the command buffer and fence rather than free them.
-                return Err(Error::Timeout { what: format!("submission `{label}`"), seconds: timeout.as_secs_f64() });
+                // The work may still run: leak the command buffer and fence, and every resource
+                // from now on (their Drops check `abandoned`), rather than free what it uses.
+                let what = format!("submission `{label}`");
+                shared.abandon(&what);
+                return Err(Error::Timeout { what, seconds: timeout.as_secs_f64() });
             }
             Err(r) => return Err(Error::vk("vkWaitForFences", r)),
         }

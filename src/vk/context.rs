@@ -169,6 +169,9 @@ pub(crate) struct Shared {
     pub workgroup: [u32; 3],
     /// The feature level commands are recorded for.
     pub api: ApiPath,
+    /// Set when a submission timed out while the device may still run it: from then on no
+    /// resource is freed (its memory may still be in use) and no work is submitted.
+    pub abandoned: Mutex<Option<String>>,
     /// Vulkan 1.1 path: one render pass per colour format, made on first use.
     pub render_passes: Mutex<Vec<(vk::Format, vk::RenderPass)>>,
     /// Host time spent recording command buffers (from begin to end), summed.
@@ -177,6 +180,11 @@ pub(crate) struct Shared {
 
 impl Drop for Shared {
     fn drop(&mut self) {
+        if self.abandoned().is_some() {
+            // The device may still run the timed-out work: destroying it (or the allocator's
+            // memory) now could pull memory from under it. Leave it all to process exit.
+            return;
+        }
         // SAFETY: every resource holds an Arc<Shared>, so none is alive here; the device is idle
         // after the wait, the allocator is dropped before the device, the device before the instance.
         unsafe {
@@ -196,6 +204,16 @@ impl Drop for Shared {
 }
 
 impl Shared {
+    /// After a timeout: what timed out. Resources then leak rather than free memory the
+    /// device may still use (the process is expected to exit; the OS reclaims it all).
+    pub(crate) fn abandoned(&self) -> Option<String> {
+        self.abandoned.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    pub(crate) fn abandon(&self, what: &str) {
+        self.abandoned.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert_with(|| what.to_string());
+    }
+
     /// The Vulkan 1.1 path's render pass for a colour format (made once, kept until the end).
     pub(crate) fn render_pass(&self, format: vk::Format) -> Result<vk::RenderPass> {
         let mut passes = self.render_passes.lock().unwrap_or_else(|p| p.into_inner());
@@ -596,6 +614,7 @@ impl Context {
             restricted: options.restricted,
             workgroup,
             api,
+            abandoned: Mutex::new(None),
             render_passes: Mutex::new(Vec::new()),
             recording_ns: Default::default(),
         };
@@ -641,6 +660,11 @@ impl Context {
 
     pub fn clear_validation_messages(&self) {
         self.shared.log.clear()
+    }
+
+    /// What timed out, once a submission has (the context is then unusable).
+    pub fn abandoned(&self) -> Option<String> {
+        self.shared.abandoned()
     }
 
     pub fn wait_idle(&self) -> Result<()> {

@@ -193,6 +193,9 @@ pub(crate) fn color_range() -> vk::ImageSubresourceRange {
 
 impl Drop for Image {
     fn drop(&mut self) {
+        if self.shared.abandoned().is_some() {
+            return; // a timed-out submission may still use it (Shared::abandon)
+        }
         // SAFETY: every submission is waited for before it returns, so the GPU no longer uses it.
         unsafe {
             if self.framebuffer != vk::Framebuffer::null() {
@@ -233,6 +236,9 @@ impl Sampler {
 
 impl Drop for Sampler {
     fn drop(&mut self) {
+        if self.shared.abandoned().is_some() {
+            return; // a timed-out submission may still use it (Shared::abandon)
+        }
         // SAFETY: no submission using it is in flight (all are waited for).
         unsafe { self.shared.device.destroy_sampler(self.raw, None) };
     }

@@ -192,6 +192,9 @@ impl ComputePipeline {
 
 impl Drop for ComputePipeline {
     fn drop(&mut self) {
+        if self.shared.abandoned().is_some() {
+            return; // a timed-out submission may still use it (Shared::abandon)
+        }
         // SAFETY: no submission using it is in flight.
         unsafe {
             self.shared.device.destroy_pipeline(self.raw, None);
@@ -292,6 +295,9 @@ impl DescriptorSet {
 
 impl Drop for DescriptorSet {
     fn drop(&mut self) {
+        if self.shared.abandoned().is_some() {
+            return; // a timed-out submission may still use it (Shared::abandon)
+        }
         // SAFETY: no submission using it is in flight; destroying the pool frees the set.
         unsafe { self.shared.device.destroy_descriptor_pool(self.pool, None) };
     }
@@ -455,6 +461,9 @@ impl GraphicsPipeline {
 
 impl Drop for GraphicsPipeline {
     fn drop(&mut self) {
+        if self.shared.abandoned().is_some() {
+            return; // a timed-out submission may still use it (Shared::abandon)
+        }
         // SAFETY: no submission using it is in flight.
         unsafe {
             self.shared.device.destroy_pipeline(self.raw, None);

@@ -62,6 +62,9 @@ impl TimestampPool {
 
 impl Drop for TimestampPool {
     fn drop(&mut self) {
+        if self.shared.abandoned().is_some() {
+            return; // a timed-out submission may still use it (Shared::abandon)
+        }
         // SAFETY: no submission using it is in flight.
         unsafe { self.shared.device.destroy_query_pool(self.raw, None) };
     }
