@@ -22,7 +22,7 @@ use crate::stages::check::ConstraintCheck;
 use crate::stages::invert::InvertStage;
 use crate::stages::manipulate::{self, Grab, GrabStage, Pins};
 use crate::stages::relax::RelaxStage;
-use crate::stages::render::{RenderSettings, Renderer};
+use crate::stages::render::{RenderMode, RenderSettings, Renderer};
 use crate::stages::tissue::{self, TissueImage, VolumeImage};
 use crate::vk::{Context, TimestampPool};
 use crate::volume::transfer::OpticalTf;
@@ -469,6 +469,17 @@ impl Engine {
     pub fn render(&mut self, camera: &Camera, settings: &RenderSettings) -> Result<(RgbaImage, f64)> {
         let view = camera.view(self.geometry.model_box.extent, settings.width, settings.height);
         self.renderer.render(&self.ctx, &self.volume_image, &self.inverse, &view, settings)
+    }
+
+    /// Renders for display (no readback); the frame stays in [`Self::displayed`]. GPU ms.
+    pub fn render_for_display(&mut self, camera: &Camera, settings: &RenderSettings) -> Result<f64> {
+        let view = camera.view(self.geometry.model_box.extent, settings.width, settings.height);
+        self.renderer.render_for_display(&self.ctx, &self.volume_image, &self.inverse, &view, settings)
+    }
+
+    /// The last rendered frame on the GPU (in TransferRead), for the presenter.
+    pub fn displayed(&self, mode: RenderMode) -> Option<&crate::vk::Image> {
+        self.renderer.displayed(mode)
     }
 
     /// Builds the pre-integration table for `slab` if needed; returns its GPU ms.

@@ -14,6 +14,7 @@ pub mod reference;
 pub mod render;
 pub mod scene;
 pub mod stages;
+pub mod viewer;
 pub mod vk;
 pub mod volume;
 

@@ -112,6 +112,34 @@ enum Command {
         #[arg(long)]
         png: Option<PathBuf>,
     },
+    /// The interactive viewer: left drag deforms, right drag orbits, the wheel zooms (H lists
+    /// the keys). Needs a display (run it under `xvfb-run` on a headless machine).
+    View {
+        /// A scene file (TOML) for the volume, grid, materials, transfer function, camera and
+        /// render settings (its interactions are not run). Default: the head phantom.
+        scene: Option<PathBuf>,
+        /// A CT volume instead of the phantom (NIfTI, MetaImage, NRRD).
+        #[arg(long, conflicts_with = "scene")]
+        volume: Option<PathBuf>,
+        /// Deformation-grid elements per axis (G cycles 16, 32, 64).
+        #[arg(long, default_value_t = 32)]
+        grid: u32,
+        /// Render resolution (the frame is scaled to the window).
+        #[arg(long, default_value_t = 256)]
+        size: u32,
+        /// Window inner size, WxH (a replay's own size wins).
+        #[arg(long, default_value = "512x512")]
+        window: String,
+        /// Play back a recorded input sequence (JSON, docs/FORMATS.md), then quit.
+        #[arg(long)]
+        replay: Option<PathBuf>,
+        /// Record this session's input to a replay file.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Folder for screenshots (S).
+        #[arg(long, default_value = "out/view")]
+        out: PathBuf,
+    },
 }
 
 #[derive(clap::Args)]
@@ -707,6 +735,81 @@ fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
 }
 
 /// With validation on: prints the message count and fails on any message.
+#[allow(clippy::too_many_arguments)]
+fn view(
+    cli: &Cli,
+    scene: Option<&PathBuf>,
+    volume: Option<&PathBuf>,
+    grid: u32,
+    size: u32,
+    window: &str,
+    replay: &Option<PathBuf>,
+    record: &Option<PathBuf>,
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
+    for (k, v, lo, hi) in [("--grid", grid, 2, 512), ("--size", size, 16, 4096)] {
+        if !(lo..=hi).contains(&v) {
+            return Err(vkdeform::Error::input(k, format!("must lie in {lo}..={hi}, got {v}")).into());
+        }
+    }
+    let dims: Vec<Option<u32>> = window.split('x').map(|p| p.trim().parse().ok()).collect();
+    let window = match dims.as_slice() {
+        [Some(w), Some(h)] if (16..=8192).contains(w) && (16..=8192).contains(h) => [*w, *h],
+        _ => return Err(vkdeform::Error::input("--window", format!("`{window}` is not WxH of 16 to 8192")).into()),
+    };
+    let mut scene = match scene {
+        Some(p) => Scene::load(p)?,
+        None => {
+            let o = vkdeform::demo::DemoOptions {
+                volume: volume.cloned(),
+                phantom_size: 128,
+                grid,
+                width: size,
+                height: size,
+                illumination: true,
+                mode: RenderMode::Slices,
+                out: out.to_path_buf(),
+                verify: false,
+                progress: false,
+                storage: None,
+                memory_budget: None,
+            };
+            vkdeform::demo::scene_for(&o)
+        }
+    };
+    scene.interactions.clear();
+    apply_overrides(cli, &mut scene)?;
+    let o = vkdeform::viewer::ViewerOptions {
+        scene,
+        window,
+        replay: replay.clone(),
+        record: record.clone(),
+        out: out.to_path_buf(),
+    };
+    let mut ctx_options = options(cli);
+    // The viewer's session is judged as a whole: validation on when asked for, as elsewhere.
+    ctx_options.validation = ctx_options.validation || vk::validation_from_env();
+    let r = vkdeform::viewer::run(ctx_options, o)?;
+    println!(
+        "viewer: {} frames ({} presented), {} drag steps, {} ChainMail passes, {} swapchains made again",
+        r.frames, r.presented, r.drags, r.chainmail_passes, r.swapchains
+    );
+    println!("last title: {}", r.last_title);
+    for p in &r.screenshots {
+        println!("screenshot {}", p.display());
+    }
+    if let Some(p) = &r.recorded {
+        println!("recorded {}", p.display());
+    }
+    if options(cli).validation {
+        println!("validation messages: {}", r.validation_messages.len());
+        if !r.validation_messages.is_empty() {
+            anyhow::bail!("{} validation messages (see stderr)", r.validation_messages.len());
+        }
+    }
+    Ok(())
+}
+
 fn validation_verdict(ctx: &Context) -> anyhow::Result<()> {
     if ctx.validation_enabled() {
         let n = ctx.validation_messages().len();
@@ -745,6 +848,9 @@ fn dispatch(cli: &Cli) -> anyhow::Result<()> {
         Command::Info { json, scene } => info(&cli, *json, scene.as_ref()),
         Command::Bench(a) => bench(&cli, a),
         Command::Tradeoff(a) => tradeoff(&cli, a),
+        Command::View { scene, volume, grid, size, window, replay, record, out } => {
+            view(cli, scene.as_ref(), volume.as_ref(), *grid, *size, window, replay, record, out)
+        }
         Command::Run { scenes, export, verify, json, png } => {
             run(cli, scenes, export.as_ref(), *verify, *json, png.as_ref())
         }

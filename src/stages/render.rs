@@ -389,6 +389,43 @@ impl Renderer {
         view: &View,
         s: &RenderSettings,
     ) -> Result<(RgbaImage, f64)> {
+        let (image, ms) = self.render_into(ctx, volume, inverse, view, s, true)?;
+        Ok((image.expect("read back"), ms))
+    }
+
+    /// Renders one frame for display: no readback. The frame stays in [`Self::displayed`]
+    /// (in TransferRead) for the presenter to copy. Returns the GPU milliseconds.
+    pub fn render_for_display(
+        &mut self,
+        ctx: &Context,
+        volume: &VolumeImage,
+        inverse: &InverseGrid,
+        view: &View,
+        s: &RenderSettings,
+    ) -> Result<f64> {
+        Ok(self.render_into(ctx, volume, inverse, view, s, false)?.1)
+    }
+
+    /// The image the last render wrote (in TransferRead): the slice target's colour image or
+    /// the ray caster's storage image.
+    pub fn displayed(&self, mode: RenderMode) -> Option<&Image> {
+        let t = self.target.as_ref()?;
+        match mode {
+            RenderMode::Slices if t.color_used => Some(&t.color),
+            RenderMode::Raycast if t.storage_used => Some(&t.storage),
+            _ => None,
+        }
+    }
+
+    fn render_into(
+        &mut self,
+        ctx: &Context,
+        volume: &VolumeImage,
+        inverse: &InverseGrid,
+        view: &View,
+        s: &RenderSettings,
+        read: bool,
+    ) -> Result<(Option<RgbaImage>, f64)> {
         if s.width == 0 || s.height == 0 || s.width > 16384 || s.height > 16384 {
             return Err(Error::input("render.viewport", format!("{}x{} is not a usable viewport", s.width, s.height)));
         }
@@ -462,21 +499,26 @@ impl Renderer {
                     },
                     Barrier::Image { image: color, from: &[Access::ColorAttachmentWrite], to: &[Access::TransferRead] },
                 ]);
-                rec.copy_image_to_buffer(color, readback);
-                rec.buffer_barrier(readback, &[Access::TransferWrite], &[Access::HostRead]);
+                if read {
+                    rec.copy_image_to_buffer(color, readback);
+                    rec.buffer_barrier(readback, &[Access::TransferWrite], &[Access::HostRead]);
+                }
                 rec.end_label();
                 Ok(())
             })?;
             target.color_used = true;
+            let t = self.timestamps.ticks(2)?;
+            let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
+            if !read {
+                return Ok((None, ms));
+            }
             let half: Vec<u16> = target.readback.read()?;
             let pixels = half
                 .chunks_exact(4)
                 .take((s.width * s.height) as usize)
                 .map(|c| [f16_to_f32(c[0]), f16_to_f32(c[1]), f16_to_f32(c[2]), f16_to_f32(c[3])])
                 .collect();
-            let t = self.timestamps.ticks(2)?;
-            let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
-            return Ok((RgbaImage { width: s.width, height: s.height, pixels }, ms));
+            return Ok((Some(RgbaImage { width: s.width, height: s.height, pixels }), ms));
         }
         let set = compute_set(
             ctx,
@@ -506,17 +548,22 @@ impl Renderer {
                 Barrier::Image { image: &inverse.image, from: &[Access::ComputeSampled], to: &[Access::ComputeWrite] },
                 Barrier::Image { image: storage, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
             ]);
-            rec.copy_image_to_buffer(storage, readback);
-            rec.buffer_barrier(readback, &[Access::TransferWrite], &[Access::HostRead]);
+            if read {
+                rec.copy_image_to_buffer(storage, readback);
+                rec.buffer_barrier(readback, &[Access::TransferWrite], &[Access::HostRead]);
+            }
             rec.end_label();
             Ok(())
         })?;
         target.storage_used = true;
-        let px: Vec<[f32; 4]> = target.readback.read()?;
-        let pixels = px.into_iter().take((s.width * s.height) as usize).collect();
         let t = self.timestamps.ticks(2)?;
         let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
-        Ok((RgbaImage { width: s.width, height: s.height, pixels }, ms))
+        if !read {
+            return Ok((None, ms));
+        }
+        let px: Vec<[f32; 4]> = target.readback.read()?;
+        let pixels = px.into_iter().take((s.width * s.height) as usize).collect();
+        Ok((Some(RgbaImage { width: s.width, height: s.height, pixels }), ms))
     }
 
     /// The deformed volume resampled on the volume's own grid (voxel centres), with the inverse

@@ -32,12 +32,40 @@ pub enum Barrier<'a> {
         from: &'a [Access],
         to: &'a [Access],
     },
+    /// An image vkdeform does not own (a swapchain image).
+    SwapchainImage {
+        image: vk::Image,
+        from: &'a [Access],
+        to: &'a [Access],
+    },
+}
+
+fn raw_image(b: &Barrier<'_>) -> vk::Image {
+    match b {
+        Barrier::Image { image, .. } => image.raw,
+        Barrier::SwapchainImage { image, .. } => *image,
+        _ => vk::Image::null(),
+    }
 }
 
 pub struct Recorder<'c> {
     ctx: &'c Context,
     pub(crate) cmd: vk::CommandBuffer,
     labels: u32,
+}
+
+impl<'c> Recorder<'c> {
+    /// Records into `cmd` (begun by the caller), for submissions `Context::submit` does not make.
+    pub(crate) fn wrap(ctx: &'c Context, cmd: vk::CommandBuffer) -> Self {
+        Self { ctx, cmd, labels: 0 }
+    }
+
+    /// Closes any labels left open.
+    pub(crate) fn close_labels(&mut self) {
+        while self.labels > 0 {
+            self.end_label();
+        }
+    }
 }
 
 impl Recorder<'_> {
@@ -64,7 +92,7 @@ impl Recorder<'_> {
             .filter_map(|b| {
                 let p = match b {
                     Barrier::Global { from, to } | Barrier::Buffer { from, to, .. } => plan(from, to, false),
-                    Barrier::Image { from, to, .. } => plan(from, to, true),
+                    Barrier::Image { from, to, .. } | Barrier::SwapchainImage { from, to, .. } => plan(from, to, true),
                 };
                 p.map(|p| (b, p))
             })
@@ -104,7 +132,7 @@ impl Recorder<'_> {
                         .offset(0)
                         .size(vk::WHOLE_SIZE),
                 ),
-                Barrier::Image { image, .. } => images.push(
+                Barrier::Image { .. } | Barrier::SwapchainImage { .. } => images.push(
                     vk::ImageMemoryBarrier2::default()
                         .src_stage_mask(p.src_stage)
                         .src_access_mask(p.src_access)
@@ -114,7 +142,7 @@ impl Recorder<'_> {
                         .new_layout(p.new_layout)
                         .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
                         .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                        .image(image.raw)
+                        .image(raw_image(b))
                         .subresource_range(color_range()),
                 ),
             }
@@ -149,7 +177,7 @@ impl Recorder<'_> {
                         .offset(0)
                         .size(vk::WHOLE_SIZE),
                 ),
-                Barrier::Image { image, .. } => images.push(
+                Barrier::Image { .. } | Barrier::SwapchainImage { .. } => images.push(
                     vk::ImageMemoryBarrier::default()
                         .src_access_mask(l.src_access)
                         .dst_access_mask(l.dst_access)
@@ -157,7 +185,7 @@ impl Recorder<'_> {
                         .new_layout(p.new_layout)
                         .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
                         .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                        .image(image.raw)
+                        .image(raw_image(b))
                         .subresource_range(color_range()),
                 ),
             }

@@ -153,7 +153,8 @@ impl DeviceInfo {
 }
 
 pub(crate) struct Shared {
-    _entry: ash::Entry,
+    entry: ash::Entry,
+    pub physical: vk::PhysicalDevice,
     pub instance: ash::Instance,
     messenger: Option<Messenger>,
     pub device: ash::Device,
@@ -204,6 +205,10 @@ impl Drop for Shared {
 }
 
 impl Shared {
+    pub(crate) fn entry(&self) -> &ash::Entry {
+        &self.entry
+    }
+
     /// After a timeout: what timed out. Resources then leak rather than free memory the
     /// device may still use (the process is expected to exit; the OS reclaims it all).
     pub(crate) fn abandoned(&self) -> Option<String> {
@@ -599,7 +604,8 @@ impl Context {
         let namer =
             Namer { loader: messenger.as_ref().map(|_| ash::ext::debug_utils::Device::new(&instance, &device)) };
         let shared = Shared {
-            _entry: entry,
+            entry,
+            physical,
             instance,
             messenger,
             device,

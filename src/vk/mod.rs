@@ -9,6 +9,7 @@ mod memory;
 pub mod pipeline;
 pub mod query;
 mod render_pass;
+pub mod swapchain;
 pub mod sync;
 
 pub use ash::vk;

@@ -41,6 +41,9 @@ pub enum Access {
     ColorAttachmentWrite,
     /// Handed to the presentation engine.
     Present,
+    /// A swapchain image just acquired: its semaphore is waited for at the transfer stage and
+    /// its old contents are discarded (the frame's copy overwrites all of it).
+    Acquired,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -82,6 +85,7 @@ impl Access {
                 true,
             ),
             Access::Present => (S::NONE, A::NONE, L::PRESENT_SRC_KHR, false),
+            Access::Acquired => (S::ALL_TRANSFER, A::NONE, L::UNDEFINED, false),
         };
         AccessInfo { stage, access, layout, writes }
     }
@@ -295,6 +299,7 @@ mod tests {
             Access::UniformRead,
             Access::ColorAttachmentWrite,
             Access::Present,
+            Access::Acquired,
         ];
         for a in all {
             for b in all {
