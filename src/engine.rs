@@ -361,10 +361,14 @@ impl Engine {
         let mut inverse = if forward.is_bricked() {
             let brick = forward.pool.as_ref().map(|p| p.layout.brick).unwrap_or(8);
             let (_, cap) = scene.grid.capacities(brick);
-            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap, scene.grid.precision())?
+            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap, scene.grid.precision())
         } else {
-            InverseGrid::new(&ctx, inverse_geometry, scene.grid.precision())?
-        };
+            InverseGrid::new(&ctx, inverse_geometry, scene.grid.precision())
+        }
+        .map_err(|e| {
+            let texel = scene.grid.precision().inverse_texel_bytes();
+            grid_oom(e, "inverse grid", &scene, inverse_geometry.dims, texel)
+        })?;
         let renderer = Renderer::new(&ctx, &tf, &inverse)?;
         let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;
         let grab = GrabStage::new(&ctx, &forward)?;
@@ -818,11 +822,54 @@ pub fn max_diff_h_with(a: &DisplacementField, b: &DisplacementField, h: f32) -> 
 
 /// The forward grid the scene asks for: dense, or bricked with the budget's capacity.
 fn make_forward(ctx: &Context, scene: &Scene, geometry: GridGeometry) -> Result<ForwardGrid> {
-    if scene.grid.bricked() {
+    let made = if scene.grid.bricked() {
         let brick = scene.grid.brick_for(ctx.info());
         let (cap, _) = scene.grid.capacities(brick);
         ForwardGrid::new_bricked(ctx, geometry, brick, cap)
     } else {
         ForwardGrid::new(ctx, geometry)
+    };
+    // Dense: A, B and the deformation start, RGBA32F each.
+    made.map_err(|e| grid_oom(e, "forward grid", scene, geometry.dims, 48))
+}
+
+/// Turns an out-of-memory error while making a grid into one that names the grid, its size
+/// and what would fit: a grid of half the resolution, or bricks (or a smaller budget).
+fn grid_oom(e: Error, grid: &str, scene: &Scene, dims: UVec3, bytes_per_element: u64) -> Error {
+    let what = match e {
+        Error::OutOfDeviceMemory { what, .. } => what,
+        e => return e,
+    };
+    let n = |d: UVec3| d.x as u64 * d.y as u64 * d.z as u64;
+    let mib = |b: u64| b as f64 / 1048576.0;
+    let dense = n(dims) * bytes_per_element;
+    let half = (dims / 2).max(UVec3::ONE);
+    let half_mib = mib(n(half) * bytes_per_element);
+    let (storage, advice) = if scene.grid.bricked() {
+        let budget = scene.grid.budget_mib();
+        (
+            format!("bricked, pool budget {budget:.0} MiB"),
+            format!(
+                "lower `grid.memory_budget` (--memory-budget) below {budget:.0} MiB, or use a {}x{}x{} grid",
+                half.x, half.y, half.z
+            ),
+        )
+    } else {
+        (
+            "dense".to_string(),
+            format!(
+                "a {}x{}x{} grid needs {half_mib:.1} MiB; or `grid.storage = \"bricked\"` (--storage bricked) keeps \
+                 memory only for the bricks the deformation reaches",
+                half.x, half.y, half.z
+            ),
+        )
+    };
+    Error::GridOutOfMemory {
+        grid: grid.to_string(),
+        dims: format!("{}x{}x{} elements", dims.x, dims.y, dims.z),
+        storage,
+        mib: mib(dense),
+        what,
+        advice,
     }
 }

@@ -40,6 +40,10 @@ pub enum Error {
     #[error("out of device memory while allocating {what} ({bytes} bytes); use a coarser grid or a smaller volume")]
     OutOfDeviceMemory { what: String, bytes: u64 },
 
+    /// A deformation grid did not fit: names the grid, its size and a setting that would fit.
+    #[error("out of device memory for the {grid} ({dims}, {mib:.1} MiB {storage}; the allocation that failed: {what}); {advice}")]
+    GridOutOfMemory { grid: String, dims: String, storage: String, mib: f64, what: String, advice: String },
+
     #[error("the Vulkan device was lost during {call}; the GPU driver reset or crashed, no results were written")]
     DeviceLost { call: &'static str },
 

@@ -421,6 +421,12 @@ impl Context {
         if let Some(earlier) = shared.abandoned() {
             return Err(Error::Unusable { earlier });
         }
+        if shared.is_lost() {
+            return Err(Error::DeviceLost { call: "an earlier call" });
+        }
+        if shared.faults.loses_device(label) {
+            return Err(shared.note(Error::DeviceLost { call: "vkQueueSubmit (injected)" }));
+        }
         let pool = *shared.command_pool.lock().unwrap_or_else(|p| p.into_inner());
         let ainfo = vk::CommandBufferAllocateInfo::default()
             .command_pool(pool)
@@ -496,7 +502,7 @@ impl Context {
         if let Err((call, r)) = submitted {
             unsafe { shared.device.destroy_fence(fence, None) };
             free_cmd();
-            return Err(Error::vk(call, r));
+            return Err(shared.note(Error::vk(call, r)));
         }
         let timeout = shared.fence_timeout;
         // SAFETY: the fence belongs to this device.
@@ -509,7 +515,7 @@ impl Context {
                 shared.abandon(&what);
                 return Err(Error::Timeout { what, seconds: timeout.as_secs_f64() });
             }
-            Err(r) => return Err(Error::vk("vkWaitForFences", r)),
+            Err(r) => return Err(shared.note(Error::vk("vkWaitForFences", r))),
         }
         // SAFETY: the fence signalled, so the command buffer is no longer pending.
         unsafe { shared.device.destroy_fence(fence, None) };

@@ -30,6 +30,8 @@ pub struct ContextOptions {
     pub restricted: bool,
     /// Workgroup shape of the grid kernels (default: chosen from the device).
     pub workgroup: Option<[u32; 3]>,
+    /// Injected faults (tests; `VKDEFORM_INJECT`, see `vk::fault`).
+    pub inject: super::fault::FaultPlan,
 }
 
 impl Default for ContextOptions {
@@ -40,6 +42,8 @@ impl Default for ContextOptions {
             fence_timeout: Duration::from_secs(120),
             restricted: restricted_from_env(),
             workgroup: None,
+            // A bad VKDEFORM_INJECT is refused by Context::new (it parses the variable again).
+            inject: super::fault::FaultPlan::from_env().unwrap_or_default(),
         }
     }
 }
@@ -173,6 +177,10 @@ pub(crate) struct Shared {
     /// Set when a submission timed out while the device may still run it: from then on no
     /// resource is freed (its memory may still be in use) and no work is submitted.
     pub abandoned: Mutex<Option<String>>,
+    /// Set once a call reported VK_ERROR_DEVICE_LOST (or one was injected): nothing more is
+    /// submitted. Unlike a timeout, destroying objects of a lost device is allowed.
+    pub lost: std::sync::atomic::AtomicBool,
+    pub faults: super::fault::FaultPlan,
     /// Vulkan 1.1 path: one render pass per colour format, made on first use.
     pub render_passes: Mutex<Vec<(vk::Format, vk::RenderPass)>>,
     /// Host time spent recording command buffers (from begin to end), summed.
@@ -213,6 +221,18 @@ impl Shared {
     /// device may still use (the process is expected to exit; the OS reclaims it all).
     pub(crate) fn abandoned(&self) -> Option<String> {
         self.abandoned.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    pub(crate) fn is_lost(&self) -> bool {
+        self.lost.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Records a lost device (from any call's VK_ERROR_DEVICE_LOST).
+    pub(crate) fn note(&self, e: Error) -> Error {
+        if matches!(e, Error::DeviceLost { .. }) {
+            self.lost.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+        e
     }
 
     pub(crate) fn abandon(&self, what: &str) {
@@ -477,6 +497,8 @@ impl Context {
         instance_extensions: &[&'static CStr],
         device_extensions: &[&'static CStr],
     ) -> Result<Self> {
+        // Refuse a malformed VKDEFORM_INJECT rather than run without the faults asked for.
+        super::fault::FaultPlan::from_env()?;
         let entry = load_entry()?;
         let log = Arc::new(MessageLog::default());
         // Restricted mode runs the Vulkan 1.1 path, on a 1.1 instance so that validation
@@ -621,6 +643,8 @@ impl Context {
             workgroup,
             api,
             abandoned: Mutex::new(None),
+            lost: Default::default(),
+            faults: options.inject.clone(),
             render_passes: Mutex::new(Vec::new()),
             recording_ns: Default::default(),
         };

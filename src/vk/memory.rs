@@ -14,6 +14,9 @@ pub(crate) fn allocate(
     location: MemoryLocation,
     linear: bool,
 ) -> Result<Allocation> {
+    if shared.faults.fails_allocation(name) {
+        return Err(Error::OutOfDeviceMemory { what: format!("{name} (injected)"), bytes: requirements.size });
+    }
     let max = shared.info.max_memory_allocation_size;
     if max > 0 && requirements.size > max {
         return Err(Error::OutOfDeviceMemory { what: name.to_string(), bytes: requirements.size });

@@ -4,6 +4,7 @@ pub mod buffer;
 pub mod command;
 pub mod context;
 pub mod debug;
+pub mod fault;
 pub mod image;
 mod memory;
 pub mod pipeline;
