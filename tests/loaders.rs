@@ -1,6 +1,8 @@
 //! Volume file loaders and writers (NIfTI-1, MetaImage, NRRD), CPU only: round trips, hand-built
 //! files, refusals with their messages, and random corruptions that must never panic.
 
+mod common;
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -12,6 +14,8 @@ use proptest::prelude::*;
 use vkdeform::volume::metaimage::{self, MetaType};
 use vkdeform::volume::{load_file, nifti, nrrd, Volume};
 use vkdeform::Error;
+
+use common::fuzz::{apply, edit_strategy};
 
 // ---- helpers -------------------------------------------------------------------------------------
 
@@ -620,47 +624,6 @@ fn seeds() -> Vec<(&'static str, Vec<u8>)> {
         ("s.nrrd", nrrd),
         ("z.nrrd", nrrdz),
     ]
-}
-
-#[derive(Debug, Clone)]
-enum Edit {
-    Set(usize, u8),
-    Flip(usize, u8),
-    Truncate(usize),
-    Insert(usize, Vec<u8>),
-}
-
-fn edit_strategy() -> impl Strategy<Value = Edit> {
-    prop_oneof![
-        4 => (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Edit::Set(i, b)),
-        4 => (any::<usize>(), 1u8..=255).prop_map(|(i, b)| Edit::Flip(i, b)),
-        1 => any::<usize>().prop_map(Edit::Truncate),
-        1 => (any::<usize>(), prop::collection::vec(any::<u8>(), 1..8)).prop_map(|(i, b)| Edit::Insert(i, b)),
-    ]
-}
-
-fn apply(mut bytes: Vec<u8>, edits: &[Edit]) -> Vec<u8> {
-    for e in edits {
-        let n = bytes.len().max(1);
-        match e {
-            Edit::Set(i, b) => {
-                if let Some(x) = bytes.get_mut(i % n) {
-                    *x = *b;
-                }
-            }
-            Edit::Flip(i, b) => {
-                if let Some(x) = bytes.get_mut(i % n) {
-                    *x ^= *b;
-                }
-            }
-            Edit::Truncate(i) => bytes.truncate(i % n),
-            Edit::Insert(i, b) => {
-                let at = (i % n).min(bytes.len());
-                bytes.splice(at..at, b.iter().copied());
-            }
-        }
-    }
-    bytes
 }
 
 /// 300 cases per property; `LOADERS_FUZZ_CASES=100000` for a longer run.

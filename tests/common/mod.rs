@@ -1,6 +1,8 @@
 //! Shared helpers of the GPU tests: a validated context and the validation canary.
 #![allow(dead_code)]
 
+pub mod fuzz;
+
 use glam::UVec3;
 use vkdeform::grid::{Coefficients, Material, ModelBox, TissueCoefficients};
 use vkdeform::scene::{GridSpec, Interaction, PipelineSpec, Scene, VolumeSpec};
