@@ -151,6 +151,10 @@ struct BenchArgs {
     /// Bricked against dense grids: the same local grab at several sizes.
     #[arg(long)]
     bricks: bool,
+    /// Soak: this many consecutive grabs (and an idle relaxation every 50) on the head phantom
+    /// at `--grid` (16 suits lavapipe); fails if memory or passes grow or anything is NaN.
+    #[arg(long, value_name = "GRABS")]
+    soak: Option<u32>,
     /// Output folder for the JSON, CSV and Markdown files.
     #[arg(long, default_value = "out/bench")]
     out: PathBuf,
@@ -665,8 +669,33 @@ fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
         println!("wrote {}", p.display());
         Ok(())
     };
-    if a.table1 && a.bricks {
-        return Err(vkdeform::Error::input("--table1", "choose one of --table1 and --bricks").into());
+    if [a.table1, a.bricks, a.soak.is_some()].iter().filter(|&&b| b).count() > 1 {
+        return Err(vkdeform::Error::input("--table1", "choose one of --table1, --bricks and --soak").into());
+    }
+    if let Some(n) = a.soak {
+        let s = bench::soak::Soak { drags: n, grid: a.grid, ..Default::default() };
+        s.validate()?;
+        let ctx = Context::new(&options(cli))?;
+        let report = s.run(&ctx, |done| eprintln!("soak: {done} of {n} grabs"))?;
+        write("soak.json", serde_json::to_string_pretty(&report)?.as_bytes())?;
+        write("soak.csv", &bench::soak::csv(&report)?)?;
+        println!(
+            "soak: {} grabs in {:.0} s, ChainMail passes {} in all (at most {} per frame, cap {}), \
+             {} frames with NaN/Inf, {} at the pass cap, host memory {:+.1} MiB and device memory {:+} bytes after the warm-up",
+            report.drags,
+            report.wall_s,
+            report.chainmail_passes_total,
+            report.chainmail_passes_max,
+            report.pass_cap,
+            report.non_finite_frames,
+            report.pass_cap_frames,
+            report.host_rss_growth_mib,
+            report.device_growth_bytes
+        );
+        if !report.failures.is_empty() {
+            anyhow::bail!("soak failed: {}", report.failures.join("; "));
+        }
+        return validation_verdict(&ctx);
     }
     let mode = match a.mode.as_str() {
         "slices" => RenderMode::Slices,

@@ -570,3 +570,25 @@ fn a_fence_timeout_ends_the_run_cleanly_and_bad_timeouts_are_refused() {
         assert!(String::from_utf8_lossy(&o.stderr).contains("fence-timeout"), "{bad}");
     }
 }
+
+/// A short soak writes its files and holds its checks; nonsense counts are refused.
+#[test]
+fn a_short_soak_holds_its_checks_and_writes_its_files() {
+    let out = tmp("soak");
+    let o = vkdeform(&["bench", "--soak", "12", "--grid", "8", "--out", out.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("soak: 12 grabs in "), "{stdout}");
+    assert!(stdout.contains("0 frames with NaN/Inf, 0 at the pass cap"), "{stdout}");
+    assert!(stdout.contains("device memory +0 bytes after the warm-up"), "{stdout}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("soak.json")).unwrap()).unwrap();
+    assert_eq!(json["drags"], 12);
+    assert!(json["chainmail_passes_total"].as_u64().unwrap() > 0);
+    assert_eq!(json["failures"].as_array().unwrap().len(), 0);
+    let csv = std::fs::read_to_string(out.join("soak.csv")).unwrap();
+    assert!(csv.starts_with("device,driver,profile,command,drag,host_rss_mib"), "{csv}");
+    for bad in ["0", "-1", "x"] {
+        let o = vkdeform(&["bench", "--soak", bad, "--out", out.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "--soak {bad}");
+    }
+}

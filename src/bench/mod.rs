@@ -5,6 +5,7 @@
 pub mod bricks;
 pub mod copy;
 pub mod profile;
+pub mod soak;
 pub mod table1;
 pub mod tradeoff;
 

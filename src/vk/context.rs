@@ -692,6 +692,11 @@ impl Context {
         self.shared.log.clear()
     }
 
+    /// Device memory the allocator holds (its blocks), bytes.
+    pub fn device_bytes(&self) -> u64 {
+        self.shared.allocator.lock().unwrap_or_else(|p| p.into_inner()).generate_report().total_capacity_bytes
+    }
+
     /// What timed out, once a submission has (the context is then unusable).
     pub fn abandoned(&self) -> Option<String> {
         self.shared.abandoned()
