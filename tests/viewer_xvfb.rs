@@ -32,6 +32,25 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+fn path(p: &Path) -> &str {
+    p.to_str().expect("a UTF-8 temporary path")
+}
+
+/// Runs `vkdeform ARGS` under `xvfb-run` with validation on; asserts success and returns
+/// stdout and stderr.
+fn view_under_xvfb(args: &[&str]) -> (String, String) {
+    let run = Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 640x480x24", env!("CARGO_BIN_EXE_vkdeform")])
+        .args(args)
+        .env("VKDEFORM_VALIDATION", "1")
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run xvfb-run ({e}): apt-get install xvfb"));
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
+    assert!(run.status.success(), "viewer failed:\n{stdout}\n{stderr}");
+    (stdout, stderr)
+}
+
 fn rgb(path: &Path) -> (u32, u32, Vec<u8>) {
     let decoder = png::Decoder::new(std::fs::File::open(path).unwrap());
     let mut reader = decoder.read_info().unwrap();
@@ -49,20 +68,8 @@ fn a_replayed_drag_deforms_the_head_where_it_was_dragged() {
     std::fs::write(&replay, REPLAY).unwrap();
     let recorded = dir.join("recorded.json");
     let shots = dir.join("shots");
-    let run = Command::new("xvfb-run")
-        .args(["-a", "-s", "-screen 0 640x480x24", env!("CARGO_BIN_EXE_vkdeform"), "view", "--size", "128"])
-        .arg("--replay")
-        .arg(&replay)
-        .arg("--record")
-        .arg(&recorded)
-        .arg("--out")
-        .arg(&shots)
-        .env("VKDEFORM_VALIDATION", "1")
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run xvfb-run ({e}): apt-get install xvfb"));
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(run.status.success(), "viewer failed:\n{stdout}\n{stderr}");
+    let args = ["view", "--size", "128", "--replay", path(&replay), "--record", path(&recorded), "--out", path(&shots)];
+    let (stdout, stderr) = view_under_xvfb(&args);
     assert!(stdout.contains("viewer: 7 frames (7 presented)"), "{stdout}");
     assert!(stdout.contains("validation messages: 0"), "{stdout}\n{stderr}");
     // Two drag steps (the cursor moved in frames 3 and 4) and ChainMail ran in both.
@@ -147,18 +154,8 @@ fn every_key_orbit_zoom_resize_and_grid_change_run_clean() {
     let replay = dir.join("keys.json");
     std::fs::write(&replay, include_str!("data/viewer_all_keys.json")).unwrap();
     let shots = dir.join("shots");
-    let run = Command::new("xvfb-run")
-        .args(["-a", "-s", "-screen 0 640x480x24", env!("CARGO_BIN_EXE_vkdeform"), "--storage", "bricked"])
-        .args(["view", "--size", "96", "--replay"])
-        .arg(&replay)
-        .arg("--out")
-        .arg(&shots)
-        .env("VKDEFORM_VALIDATION", "1")
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run xvfb-run ({e}): apt-get install xvfb"));
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(run.status.success(), "viewer failed:\n{stdout}\n{stderr}");
+    let args = ["--storage", "bricked", "view", "--size", "96", "--replay", path(&replay), "--out", path(&shots)];
+    let (stdout, stderr) = view_under_xvfb(&args);
     for line in [
         "Backspace        reset the deformation",
         "illumination off",

@@ -42,4 +42,3 @@ pub fn apply(mut bytes: Vec<u8>, edits: &[Edit]) -> Vec<u8> {
     }
     bytes
 }
-
