@@ -631,12 +631,21 @@ fn fuzz_cases() -> u32 {
     std::env::var("LOADERS_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(300)
 }
 
+/// The seed files fuzzed: all six, or the one `LOADERS_FUZZ_SEED=N` names (0 s.nii, 1 s.nii.gz,
+/// 2 s.mha, 3 z.mha, 4 s.nrrd, 5 z.nrrd), so that a long run can give each loader its own time.
+fn fuzz_seeds() -> std::ops::Range<usize> {
+    match std::env::var("LOADERS_FUZZ_SEED").ok().and_then(|v| v.parse::<usize>().ok()) {
+        Some(i) if i < 6 => i..i + 1,
+        _ => 0..6,
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: fuzz_cases(), failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn corrupted_files_are_refused_or_loaded_never_panic(
-        seed in 0usize..6,
+        seed in fuzz_seeds(),
         edits in prop::collection::vec(edit_strategy(), 1..6),
         gzip_after in any::<bool>(),
     ) {
