@@ -1,10 +1,21 @@
 #!/usr/bin/env bash
-# The soak: 10 000 consecutive grabs on the head phantom (16^3 grid, an idle relaxation every
-# 50), checking that host and device memory and the passes per grab stay bounded and that no
-# element is ever NaN or infinite. Writes out/soak/soak.json and soak.csv; exits non-zero if any
-# check failed. About 10 minutes on lavapipe (2 cores). docs/ROBUSTNESS.md has the last result.
+# The soak: consecutive grabs on the head phantom's face (pushed and pulled in turn at four
+# points, an idle relaxation every 50), checking every frame (no link over 1e-4 h after
+# ChainMail or relaxation, no fold, no NaN, never the pass cap) and that host and device memory
+# stay flat. Writes out/soak/soak.json and soak.csv (a sample per 50 grabs, with the resident
+# forward and inverse bricks); exits non-zero, naming the frame, if any check failed.
+# docs/ROBUSTNESS.md has the last results. Usage:
+#   scripts/soak.sh [GRABS] [bench options...]     e.g.
+#   scripts/soak.sh 1000 --grid 32
+#   scripts/soak.sh 1000 --grid 32 --storage bricked --memory-budget 8
 set -euo pipefail
 cd "$(dirname "$0")/.."
-grabs="${1:-10000}"
+grabs="${1:-1000}"
+shift || true
+args=("$@")
+if [ ${#args[@]} -eq 0 ]; then args=(--grid 32); fi
 cargo build --release --locked
-target/release/vkdeform bench --soak "$grabs" --grid 16 --out out/soak
+# Whole-process wall time and peak RSS from outside (Debian package `time`).
+timer=()
+if [ -x /usr/bin/time ]; then timer=(/usr/bin/time -v); else echo "no /usr/bin/time (apt-get install time): no peak RSS" >&2; fi
+"${timer[@]}" target/release/vkdeform bench --soak "$grabs" "${args[@]}" --out out/soak

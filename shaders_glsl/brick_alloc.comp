@@ -2,8 +2,10 @@
 // The allocation step of a bricked grid, between passes: takes a slot from the free stack for
 // every requested brick that is not resident, writes the page table, appends the brick to the
 // resident list and to the fresh list (for brick_init.comp), and sets the init pass's indirect
-// arguments. When the free stack runs dry the brick stays non-resident and `full` is set: the
-// deformation stops growing there. One workgroup.
+// arguments. When the free stack runs dry the brick stays non-resident, `full` is set and the
+// brick's request flag stays at 2 until the frame ends (BrickPool::record_begin_frame clears
+// it), so a brick is refused, and counted in `refused`, once per frame however many passes ask
+// for it: the deformation stops growing there. One workgroup.
 #define PAGE_BINDING 0
 #define BRICKS_BINDING 1
 #include "bricks.glsl"
@@ -32,6 +34,7 @@ void main() {
         if (k >= free0) {
             atomicAdd(bs.refused, 1u);
             bs.full = 1u;
+            data[bs.off_request_flag + b] = 2u;  // refused: not asked for again this frame
             continue;
         }
         uint slot = data[free0 - 1u - k];

@@ -17,8 +17,8 @@ struct BrickState {
     uint fresh;         // bricks the last allocation step made resident; with the next two,
     uint one_f1;        // indirect arguments (fresh, 1, 1) of the pass that initialises them
     uint one_f2;
-    uint full;          // 1 once an allocation was refused for want of a free slot
-    uint refused;       // allocations refused, in total
+    uint full;          // 1 once an allocation was refused in this frame for want of a free slot
+    uint refused;       // bricks refused, in total (each at most once per frame)
     uint released;      // bricks released, in total
     uint allocated;     // bricks made resident, in total
     uint brick_count;   // bricks in the brick grid
@@ -29,7 +29,8 @@ struct BrickState {
     uint off_request_list;
 };
 // data: free stack [capacity], resident list [capacity] (brick indices), fresh list [capacity]
-// (slots), slot -> brick [capacity], request flags [brick_count], request list [brick_count].
+// (slots), slot -> brick [capacity], request flags [brick_count] (0 free to ask, 1 asked since
+// the last allocation step, 2 refused this frame), request list [brick_count].
 layout(set = 0, binding = BRICKS_BINDING, std430) coherent buffer Bricks {
     BrickState bs;
     uint data[];

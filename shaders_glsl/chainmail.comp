@@ -10,6 +10,10 @@
 // The first time an element moves in a deformation it saves that start into `start`. Corrections
 // of at most eps * h are dropped: the element keeps its old texel bit for bit and does not count.
 //
+// Repair (dims.w = 1): in the run's first pass every element of the region is awake, so links
+// left violated by an earlier frame (pins that pulled against each other, since released) are
+// ruled on again; the engine asks for it when the last frame ended with violated links.
+//
 // Dense: one invocation per element of the active region. BRICKED: one workgroup per resident
 // brick, neighbours across brick faces through the page table, and a moved (or pinned) element
 // on a brick face requests the brick across it for the next pass.
@@ -34,7 +38,7 @@ layout(set = 0, binding = 4, rgba32f) uniform image3D start;
 GRID_LOADER(load_src, src)
 
 layout(push_constant) uniform Push {
-    ivec4 dims;   // xyz = grid dims
+    ivec4 dims;   // xyz = grid dims, w = 1: repair (every element awake in the first pass)
     vec4 h;       // xyz = rest spacing, w = eps (relative to h)
 } pc;
 
@@ -53,7 +57,7 @@ float process(ivec3 e, uint sl, uint pass) {
     float move_h = -1.0;
     if ((flags & HELD_BITS) == 0u) {
         vec4 n_tex[6];
-        bool awake = false;
+        bool awake = pc.dims.w == 1 && pass == s.first_pass;
         for (int k = 0; k < 6; k++) {
             ivec3 n = e + (((k & 1) == 0) ? -AXIS_STEP[k >> 1] : AXIS_STEP[k >> 1]);
             bool exists = all(greaterThanEqual(n, ivec3(0))) && all(lessThan(n, pc.dims.xyz));

@@ -1,9 +1,9 @@
 #version 460
 // The inverse grid's residency: inverse bricks are needed where deformed tissue can map to,
 // i.e. around every resident forward brick, dilated by the largest displacement. One workgroup
-// per resident forward brick requests the inverse bricks overlapping its model-space box (grown
-// by half an element and the largest displacement component, plus one inverse element for the
-// renderer's interpolation); brick_alloc.comp on the inverse pool then makes them resident.
+// per resident forward brick requests the inverse bricks it reaches (inverse_reach.glsl);
+// brick_alloc.comp on the inverse pool then makes them resident. inverse_release.comp, run
+// before this, gives back the resident inverse bricks that no forward brick reaches any more.
 #define PAGE_BINDING 0
 #define BRICKS_BINDING 1
 #include "bricks.glsl"
@@ -21,20 +21,13 @@ layout(push_constant) uniform Push {
     vec4 box;       // xyz = model box
 } pc;
 
+#include "inverse_reach.glsl"
+
 void main() {
-    ivec3 fbd = brick_dims(pc.fwd_dims.xyz);
     ivec3 ibd = brick_dims(pc.inv_dims.xyz);
     uint b = fwd_words[20u + fwd_words[15] + gl_WorkGroupID.x];
-    ivec3 bc = brick_coord(b, fbd);
-    vec3 hf = pc.box.xyz / vec3(pc.fwd_dims.xyz);
-    vec3 hi = pc.box.xyz / vec3(pc.inv_dims.xyz);
-    float reach = uintBitsToFloat(check_words[4]);
-    vec3 lo = (vec3(bc * BRICK) - 0.5) * hf - reach;
-    vec3 up = (vec3((bc + 1) * BRICK) + 0.5) * hf + reach;
-    ivec3 j0 = max(ivec3(floor(lo / hi - 0.5)) - 1, ivec3(0));
-    ivec3 j1 = min(ivec3(ceil(up / hi - 0.5)) + 1, pc.inv_dims.xyz - 1);
-    ivec3 b0 = j0 / BRICK;
-    ivec3 b1 = j1 / BRICK;
+    ivec3 b0, b1;
+    inverse_bricks_reached(b, b0, b1);
     ivec3 n = b1 - b0 + 1;
     uint count = uint(n.x * n.y * n.z);
     for (uint i = gl_LocalInvocationIndex; i < count; i += 64u) {

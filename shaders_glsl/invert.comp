@@ -36,7 +36,8 @@ layout(set = 0, binding = 2, std430) buffer Stats {
     float sum_residual;      // written by invert_reduce.comp
     float mean_residual;     // written by invert_reduce.comp
     uint evaluated;          // elements this dispatch inverted
-    uint _p0, _p1, _p2;
+    uint iterations_total_hi;  // carries of iterations_total: the sum is 64-bit
+    uint _p1, _p2;
     uint hist[176];
 } stats;
 layout(set = 0, binding = 3, std430) writeonly buffer Partials { float partial_sum[]; };
@@ -135,6 +136,10 @@ bool newton_step(mat3 g, vec3 f, out vec3 x) {
     return true;
 }
 
+// Warm starts read last frame's u; a slot made resident this frame holds no state of its brick
+// (it may be a released brick's slot), so it starts from u = 0 (bricked: `warm_slot`).
+bool warm_slot = true;
+
 // Inverts element j, stored at texel t of the inverse image (or atlas).
 void process(ivec3 j, ivec3 t) {
     atomicAdd(stats.evaluated, 1u);
@@ -145,7 +150,7 @@ void process(ivec3 j, ivec3 t) {
         base[a] = b; frac[a] = f;
     }
     vec3 u = vec3(0.0);
-    if (pc.params.y != 0.0) u = imageLoad(inverse_grid, t).xyz;
+    if (pc.params.y != 0.0 && warm_slot) u = imageLoad(inverse_grid, t).xyz;
     vec3 f; float r; mat3 grad;
     evaluate(base, frac, u, f, r, grad);
     uint k = 0u;
@@ -205,6 +210,10 @@ void main() {
     uint brick = inv_words[20u + inv_words[15] + gl_WorkGroupID.x];
     ivec3 bc = ivec3(int(brick % uint(ibd.x)), int((brick / uint(ibd.x)) % uint(ibd.y)), int(brick / uint(ibd.x * ibd.y)));
     uint sl = imageLoad(inverse_page, bc).r;
+    // The fresh list (header word 7: its length, word 16: its offset) of this frame's allocation.
+    for (uint i = 0u; i < inv_words[7]; i++) {
+        if (inv_words[20u + inv_words[16] + i] == sl) warm_slot = false;
+    }
     ivec3 ls = ivec3(gl_WorkGroupSize);
     for (int z = 0; z < BRICK; z += ls.z)
         for (int y = 0; y < BRICK; y += ls.y)
@@ -230,7 +239,9 @@ void main() {
         if (g_nc > 0u) atomicAdd(stats.not_converged, g_nc);
         if (g_nan > 0u) atomicAdd(stats.non_finite, g_nan);
         atomicMax(stats.iterations_max, g_itmax);
-        atomicAdd(stats.iterations_total, g_ittot);
+        // 64-bit sum in two words: each add that wraps the low word carries one into the high.
+        uint before = atomicAdd(stats.iterations_total, g_ittot);
+        if (before + g_ittot < before) atomicAdd(stats.iterations_total_hi, 1u);
     }
     for (uint b = lid; b < BINS; b += gl_WorkGroupSize.x * gl_WorkGroupSize.y * gl_WorkGroupSize.z) {
         if (g_hist[b] > 0u) atomicAdd(stats.hist[b], g_hist[b]);

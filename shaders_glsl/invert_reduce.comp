@@ -12,7 +12,8 @@ layout(set = 0, binding = 0, std430) buffer Stats {
     float sum_residual;
     float mean_residual;
     uint evaluated;
-    uint _p0, _p1, _p2;
+    uint iterations_total_hi;  // carries of iterations_total: the sum is 64-bit
+    uint _p1, _p2;
     uint hist[176];
 } stats;
 layout(set = 0, binding = 1, std430) readonly buffer Partials { float partial_sum[]; };

@@ -19,7 +19,7 @@ struct PassState {
     uint region_max_y;
     uint region_max_z;
     uint passes_run;      // passes of this run that had work
-    uint moved_total;     // sum of moved counts
+    uint moved_total;     // sum of moved counts, low word (moved_total_hi holds the carries)
     uint converged;       // 1 once a pass moved nothing
     uint last_moved;      // moved count of the last pass that ran
     uint max_passes;      // the pass cap: no pass runs beyond it
@@ -29,6 +29,7 @@ struct PassState {
     uint peak_max_move_bits;  // ... largest over the run
     uint first_pass;      // number of this run's first pass: flags >= it mean "moved in this run"
     uint processed;       // elements the current pass processed (atomic; logged by the step)
+    uint moved_total_hi;  // high word of moved_total: the sum is 64-bit
 };
 
 // Folds a thread's move (units of h, non-negative) into the workgroup's shared maximum.

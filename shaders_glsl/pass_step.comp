@@ -2,8 +2,10 @@
 // variants: BRICKED
 // The one-thread step after each pass of a GPU-driven loop (ChainMail, relaxation): logs the
 // pass's moved count and largest move, grows the active region (union of all regions so far,
-// grown by one element) and writes the next pass's vkCmdDispatchIndirect arguments. When nothing
-// moved, or the pass cap is reached, the next pass gets zero groups. The host reads this state
+// grown by one element) and writes the next pass's vkCmdDispatchIndirect arguments. The loop has
+// converged after `dims.w` consecutive passes that moved nothing (1 for ChainMail and Jacobi
+// relaxation, 2 for red-black relaxation: one pass of each colour); then, or when the pass cap
+// is reached, the next pass gets zero groups. The host reads this state
 // once per batch of passes, never per pass. BRICKED: the next pass runs over every resident
 // brick (the allocation step before this made the requested ones resident).
 #include "pass_state.glsl"
@@ -21,7 +23,7 @@ layout(set = 0, binding = 0, std430) coherent buffer State { PassState s; };
 layout(set = 0, binding = 1, std430) buffer PassLog { uvec4 pass_log[]; };
 
 layout(push_constant) uniform Push {
-    uvec4 dims;        // xyz = grid dims
+    uvec4 dims;        // xyz = grid dims, w = consecutive passes that move nothing to converge
     uvec4 local_size;  // xyz = the ChainMail pass's workgroup size
 } pc;
 
@@ -29,17 +31,21 @@ void main() {
     bool ran = s.dispatch_x > 0u && s.dispatch_y > 0u && s.dispatch_z > 0u;
     if (ran) {
         uint moved = s.moved;
+        // The previous pass of this run moved nothing too (read before this pass is logged).
+        bool quiet_before = s.passes_run > 0u && s.last_moved == 0u;
         if (s.passes_run < s.log_capacity) {
             pass_log[s.passes_run] = uvec4(moved, s.max_move_bits, s.processed, 0u);
         }
         s.last_max_move_bits = s.max_move_bits;
         s.peak_max_move_bits = max(s.peak_max_move_bits, s.max_move_bits);
         s.passes_run += 1u;
-        s.moved_total += moved;
+        uint before = s.moved_total;
+        s.moved_total = before + moved;
+        if (s.moved_total < before) s.moved_total_hi += 1u;
         s.last_moved = moved;
         s.pass += 1u;
         if (moved == 0u) {
-            s.converged = 1u;
+            if (pc.dims.w <= 1u || quiet_before) s.converged = 1u;
         } else {
             uvec3 bmin = uvec3(s.bbox_min_x, s.bbox_min_y, s.bbox_min_z);
             uvec3 bmax = uvec3(s.bbox_max_x, s.bbox_max_y, s.bbox_max_z) + 1u;

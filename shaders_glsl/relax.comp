@@ -7,8 +7,15 @@
 //   Gibson's rule (1): its displacement plus the mean of its neighbours' violations of the
 //                    equilibrium box (on-axis [1 - band, 1 + band] h, lateral band h).
 // When constrained (the default), the result is then clamped into the box the ChainMail links to
-// all six neighbours allow (an empty axis takes the bound farther from rest, as in ChainMail), so
-// relaxation smooths within the tissue's limits instead of undoing them.
+// all six neighbours allow, so relaxation smooths within the tissue's limits instead of undoing
+// them. A component whose box is empty (links already violated on entry) stays where it is.
+// Schedule (red-black, the default): a pass relaxes only the elements of one colour, colour
+// (x + y + z) & 1 == (pass - first_pass) & 1, and copies the others. The six neighbours of an
+// element all have the other colour, so none of them moves in the same pass and the clamp holds
+// against the positions they keep: a pass cannot break a link that held when it began. Two
+// consecutive passes that move nothing (one of each colour) are a fixed point of the rule.
+// The Jacobi schedule (every element every pass, each clamped against its neighbours' old
+// positions while they move too) is kept for measurement; it can break links.
 // Corrections of at most eps * h are dropped (the texel is kept bit for bit). Flags are kept.
 // CPU reference: reference::relax.
 #include "common.glsl"
@@ -31,7 +38,7 @@ layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
 GRID_LOADER(load_src, src)
 
 layout(push_constant) uniform Push {
-    ivec4 dims;   // xyz = grid dims, w = rule (0 median, 1 gibson) | 2 if constrained
+    ivec4 dims;   // xyz = grid dims, w = rule (0 median, 1 gibson) | 2 if constrained | 4 if red-black
     vec4 h;       // xyz = rest spacing, w = eps (relative to h)
     vec4 band;    // x = Gibson equilibrium band (units of h)
 } pc;
@@ -62,7 +69,9 @@ float process(ivec3 e, uint sl) {
     vec4 old = GRID_LOAD_IN(src, sl, e);
     uint flags = floatBitsToUint(old.w);
     vec4 outv = old;
-    if ((flags & HELD_BITS) == 0u) {
+    bool red_black = (pc.dims.w & 4) != 0;
+    bool my_turn = !red_black || uint((e.x + e.y + e.z) & 1) == ((s.pass - s.first_pass) & 1u);
+    if ((flags & HELD_BITS) == 0u && my_turn) {
         vec3 d = old.xyz;
         vec3 nd = d;
         float vx[6]; float vy[6]; float vz[6];
@@ -112,7 +121,8 @@ float process(ivec3 e, uint sl) {
             if (constrained) {
                 for (int c = 0; c < 3; c++) {
                     if (lo[c] <= hi[c]) nd[c] = min(max(nd[c], lo[c]), hi[c]);
-                    else nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];
+                    else if (red_black) nd[c] = d[c];
+                    else nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];  // Jacobi: as before
                 }
             }
         }

@@ -43,6 +43,13 @@ pub enum FrameStatus {
     /// Bricked: the pool ran out of slots, so the deformation could not reach where it had to,
     /// and the grab was undone: the grid keeps the state from before it.
     PoolFull,
+    /// ChainMail left every link held but links were violated after relaxation: only the
+    /// Jacobi schedule or unconstrained relaxation can do this.
+    RelaxationViolations,
+    /// One pinned set only, but the frame started from links an earlier frame left violated
+    /// (pins that pulled against each other, since released) and ChainMail's repair pass could
+    /// not restore them all.
+    InheritedViolations,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -253,6 +260,8 @@ pub struct Engine {
     /// The CPU references' state, when verifying.
     cpu: Option<CpuMirror>,
     frames: usize,
+    /// The last frame's final constraint check (what the next idle frame starts from).
+    last_violation: ViolationReport,
 }
 
 struct CpuMirror {
@@ -373,7 +382,7 @@ impl Engine {
         let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;
         let grab = GrabStage::new(&ctx, &forward)?;
         let chainmail = ChainMailStage::new(&ctx, &forward, &tissue, p.max_passes)?;
-        let relax = RelaxStage::new(&ctx, &forward, &tissue, p.relax_steps.max(p.relax_idle_max_passes))?;
+        let relax = RelaxStage::new(&ctx, &forward, &tissue, p.relax_passes_per_frame().max(p.relax_idle_max_passes))?;
         let check = ConstraintCheck::new(&ctx, &forward, &tissue)?;
         inverse.attach(&ctx, &forward, check.result())?;
         let invert = InvertStage::new(&ctx, &forward, &inverse)?;
@@ -400,6 +409,7 @@ impl Engine {
             deformed: Region::EMPTY,
             cpu,
             frames: 0,
+            last_violation: ViolationReport::default(),
         })
     }
 
@@ -516,15 +526,17 @@ impl Engine {
         }
         let pins_before = self.pins.clone();
         let entries = self.pins.entries_for(&self.geometry, &g);
+        // Held pins of earlier grabs besides this grab's own: pins that can pull against each other.
+        let own = self.geometry.nearest_eight(g.at);
+        let several_sets = self.pins.pinned.iter().any(|(e, _)| !own.contains(e));
+        let entering_violated = self.last_violation.violated_links > 0;
+        self.forward.begin_frame(&self.ctx)?;
         let refused_before = self.forward.refused(&self.ctx)?;
         if self.forward.is_bricked() {
-            // The pins' bricks, and those across the faces they touch, must be resident.
-            let mut pins = Region::EMPTY;
-            for &(e, _) in &self.pins.pinned {
-                pins.include(e);
-            }
-            let grown = pins.grown(self.geometry.dims);
-            self.forward.make_resident(&self.ctx, grown.min, grown.max)?;
+            // Each pin's brick, and those across the faces it touches, must be resident (per
+            // pin: two pinned sets far apart do not ask for the bricks between them).
+            let pins: Vec<UVec3> = self.pins.pinned.iter().map(|&(e, _)| e).collect();
+            self.forward.make_resident_around(&self.ctx, &pins)?;
             let refused = self.forward.refused(&self.ctx)? - refused_before;
             if refused > 0 {
                 // Not even the grabbed elements fit: nothing was grabbed.
@@ -548,9 +560,16 @@ impl Engine {
         for &e in &pinned {
             initial.include(e);
         }
-        let initial = initial.grown(self.geometry.dims);
+        let mut initial = initial.grown(self.geometry.dims);
         let p = self.scene.pipeline.clone();
-        let cm = self.chainmail.run(&self.ctx, &mut self.forward, initial, &p.chainmail(), p.batch)?;
+        let mut cm_settings = p.chainmail();
+        if entering_violated {
+            // Links an earlier frame left violated (pins that pulled against each other): rule on
+            // every element they can touch again, so that a single grab does not inherit them.
+            cm_settings.repair = true;
+            initial = initial.union(&self.deformed.grown(self.geometry.dims));
+        }
+        let cm = self.chainmail.run(&self.ctx, &mut self.forward, initial, &cm_settings, p.batch)?;
         let cm_violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
         let cm_check_ms = self.check.last_ms;
         let refused = self.forward.refused(&self.ctx)? - refused_before;
@@ -568,11 +587,27 @@ impl Engine {
         if let Some(m) = &mut self.cpu {
             manipulate::apply_cpu(&mut m.field, &entries, g.mv);
             let t0 = std::time::Instant::now();
-            let r = reference::parallel_chainmail(&mut m.field, &m.coeff.coeff, &p.chainmail(), &mut m.pass_counter);
+            let r = reference::parallel_chainmail_over(
+                &mut m.field,
+                &m.coeff.coeff,
+                &cm_settings,
+                &mut m.pass_counter,
+                initial,
+            );
             cpu_cm = Some((r.passes, t0.elapsed().as_secs_f64() * 1e3));
         }
-        let mut report =
-            self.finish_frame(FrameKind::Grab, p.relax_steps, cm.report, cm_violation, cm.batches, cm.gpu_ms, cpu_cm)?;
+        let mut report = self.finish_frame(
+            FrameKind::Grab,
+            p.relax_passes_per_frame(),
+            cm.report,
+            cm_violation,
+            cm.batches,
+            cm.gpu_ms,
+            cpu_cm,
+        )?;
+        if report.status == FrameStatus::StuckWithViolations && !several_sets && entering_violated {
+            report.status = FrameStatus::InheritedViolations;
+        }
         report.at = g.at.to_array();
         report.mv = g.mv.to_array();
         report.manipulation_gpu_ms = grab_ms;
@@ -613,10 +648,14 @@ impl Engine {
 
     /// A frame without interaction: up to `relax_passes` relaxation passes (0: none), then
     /// the constraint and fold check and the inversion.
+    /// Its `chainmail_violation` is the state it started from (the last frame's final check), so
+    /// links broken before it are reported as stuck, not as broken by this relaxation.
     pub fn relax_and_invert(&mut self, relax_passes: u32) -> Result<FrameReport> {
         let passes = relax_passes;
+        self.forward.begin_frame(&self.ctx)?;
         let idle = PassReport { converged: true, ..Default::default() };
-        self.finish_frame(FrameKind::IdleRelaxation, passes, idle, ViolationReport::default(), 0, 0.0, None)
+        let entering = self.last_violation;
+        self.finish_frame(FrameKind::IdleRelaxation, passes, idle, entering, 0, 0.0, None)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -654,9 +693,12 @@ impl Engine {
             FrameStatus::PassCap
         } else if chainmail_violation.violated_links > 0 {
             FrameStatus::StuckWithViolations
+        } else if violation.violated_links > 0 {
+            FrameStatus::RelaxationViolations
         } else {
             FrameStatus::Equilibrium
         };
+        self.last_violation = violation;
         let verification = match &mut self.cpu {
             None => None,
             Some(m) => {
@@ -775,11 +817,22 @@ impl Engine {
         self.inverse.clear(&self.ctx)?;
         self.pins = Pins::default();
         self.deformed = Region::EMPTY;
+        self.last_violation = ViolationReport::default();
         if let Some(m) = &mut self.cpu {
             m.field = rest;
             m.inverse = DisplacementField::at_rest(self.inverse.geometry);
         }
         Ok(())
+    }
+
+    /// Tests only: every later ChainMail, relaxation and inversion run starts its 64-bit totals
+    /// (moves, iterations) at `bias` instead of 0 and takes it off again, so that a test on a
+    /// small grid crosses the 2^32 boundary the totals of a 512³ grid cross.
+    #[doc(hidden)]
+    pub fn set_total_bias(&mut self, bias: u64) {
+        self.chainmail.set_total_bias(bias);
+        self.relax.set_total_bias(bias);
+        self.invert.set_iterations_bias(bias);
     }
 
     /// Both grids' memory now (one small read-back each when bricked).

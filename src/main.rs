@@ -152,7 +152,9 @@ struct BenchArgs {
     #[arg(long)]
     bricks: bool,
     /// Soak: this many consecutive grabs (and an idle relaxation every 50) on the head phantom
-    /// at `--grid` (16 suits lavapipe); fails if memory or passes grow or anything is NaN.
+    /// (or `--volume`) at `--grid` (16 suits lavapipe), honouring --storage and
+    /// --memory-budget; fails, naming the frame, on a link over tolerance, a fold, a NaN or the
+    /// pass cap, and if memory grows.
     #[arg(long, value_name = "GRABS")]
     soak: Option<u32>,
     /// Output folder for the JSON, CSV and Markdown files.
@@ -461,6 +463,14 @@ fn print_frame(f: &FrameReport) {
             "POOL FULL: {} brick allocations refused, the deformation could not spread; the grab was undone and the state before it kept",
             f.bricks_refused
         ),
+        FrameStatus::InheritedViolations => format!(
+            "INHERITED: {} links an earlier frame left violated (pins that pulled against each other) could not all be restored",
+            f.chainmail_violation.violated_links
+        ),
+        FrameStatus::RelaxationViolations => format!(
+            "LINKS BROKEN by relaxation: {} links over tolerance after it (Jacobi schedule or unconstrained relaxation)",
+            f.violation.violated_links
+        ),
     };
     match f.kind {
         FrameKind::Grab => println!(
@@ -673,7 +683,14 @@ fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
         return Err(vkdeform::Error::input("--table1", "choose one of --table1, --bricks and --soak").into());
     }
     if let Some(n) = a.soak {
-        let s = bench::soak::Soak { drags: n, grid: a.grid, ..Default::default() };
+        let s = bench::soak::Soak {
+            drags: n,
+            grid: a.grid,
+            volume: a.volume.clone(),
+            storage: cli.storage.as_deref().map(parse_storage).transpose()?,
+            memory_budget: cli.memory_budget,
+            ..Default::default()
+        };
         s.validate()?;
         let ctx = Context::new(&options(cli))?;
         let report = s.run(&ctx, |done| eprintln!("soak: {done} of {n} grabs"))?;
@@ -681,7 +698,8 @@ fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
         write("soak.csv", &bench::soak::csv(&report)?)?;
         println!(
             "soak: {} grabs in {:.0} s, ChainMail passes {} in all (at most {} per frame, cap {}), \
-             {} frames with NaN/Inf, {} at the pass cap, host memory {:+.1} MiB and device memory {:+} bytes after the warm-up",
+             {} frames with NaN/Inf, {} at the pass cap, {} with a link over tolerance, {} with a fold, \
+             {} grabs refused by the full pool ({} grid), host memory {:+.1} MiB and device memory {:+} bytes after the warm-up",
             report.drags,
             report.wall_s,
             report.chainmail_passes_total,
@@ -689,6 +707,10 @@ fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
             report.pass_cap,
             report.non_finite_frames,
             report.pass_cap_frames,
+            report.violated_frames,
+            report.folded_frames,
+            report.pool_full_frames,
+            report.storage,
             report.host_rss_growth_mib,
             report.device_growth_bytes
         );
@@ -822,6 +844,10 @@ fn view(
     println!(
         "viewer: {} frames ({} presented), {} drag steps, {} ChainMail passes, {} swapchains made again",
         r.frames, r.presented, r.drags, r.chainmail_passes, r.swapchains
+    );
+    println!(
+        "links: {} frames ended with a link over 1e-4 h; largest violation {:.3e} h",
+        r.frames_over_tolerance, r.max_violation_h
     );
     println!("last title: {}", r.last_title);
     for p in &r.screenshots {

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::grid::coefficients::validate_materials;
 use crate::grid::{GridGeometry, Material, ModelBox};
 use crate::reference::invert::{InvertMethod, InvertSettings};
-use crate::reference::relax::{RelaxRule, RelaxSettings};
+use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
 use crate::reference::ChainMailSettings;
 use crate::render::Camera;
 use crate::stages::render::{InverseFilter, RenderMode, RenderSettings};
@@ -292,9 +292,14 @@ pub struct PipelineSpec {
     /// `median` (the paper's) or `gibson`.
     #[serde(default)]
     pub relax_rule: RelaxRule,
-    /// Relaxation passes per frame (the paper uses 5; 0 switches relaxation off).
+    /// Relaxation steps per frame (the paper uses 5; 0 switches relaxation off). A step relaxes
+    /// every element once: two passes (one per colour) when red-black, one when Jacobi.
     #[serde(default = "default_relax_steps")]
     pub relax_steps: u32,
+    /// `red_black` (default: no two neighbours move in the same pass, so a constrained pass
+    /// cannot break a link) or `jacobi` (the old schedule, which can; kept for measurement).
+    #[serde(default)]
+    pub relax_schedule: RelaxSchedule,
     /// Gibson's equilibrium band, in units of h.
     #[serde(default = "default_relax_band")]
     pub relax_band: f32,
@@ -305,8 +310,8 @@ pub struct PipelineSpec {
     /// element moves more.
     #[serde(default = "default_relax_epsilon")]
     pub relax_epsilon: f32,
-    /// Idle relaxation after the last interaction, until the largest move is at most
-    /// relax_epsilon or this many passes ran (0: none).
+    /// Idle relaxation after the last interaction, until no element moves more than
+    /// relax_epsilon (two quiet passes when red-black) or this many passes ran (0: none).
     #[serde(default = "default_relax_idle")]
     pub relax_idle_max_passes: u32,
     /// Inversion iterations per element.
@@ -342,7 +347,7 @@ fn default_true() -> bool {
     true
 }
 fn default_relax_epsilon() -> f32 {
-    1e-4
+    1e-5
 }
 fn default_relax_steps() -> u32 {
     5
@@ -371,6 +376,7 @@ impl Default for PipelineSpec {
             epsilon: default_epsilon(),
             relax_rule: RelaxRule::default(),
             relax_steps: default_relax_steps(),
+            relax_schedule: RelaxSchedule::default(),
             relax_band: default_relax_band(),
             relax_constrained: true,
             relax_epsilon: default_relax_epsilon(),
@@ -386,7 +392,7 @@ impl Default for PipelineSpec {
 
 impl PipelineSpec {
     pub fn chainmail(&self) -> ChainMailSettings {
-        ChainMailSettings { max_passes: self.max_passes, epsilon: self.epsilon }
+        ChainMailSettings { max_passes: self.max_passes, epsilon: self.epsilon, repair: false }
     }
 
     pub fn relax(&self) -> RelaxSettings {
@@ -395,7 +401,17 @@ impl PipelineSpec {
             band: self.relax_band,
             constrained: self.relax_constrained,
             epsilon: self.relax_epsilon,
+            schedule: self.relax_schedule,
         }
+    }
+
+    /// Relaxation passes of one frame: `relax_steps` steps of the schedule's passes each.
+    pub fn relax_passes_per_frame(&self) -> u32 {
+        let per_step = match self.relax_schedule {
+            RelaxSchedule::RedBlack => 2,
+            RelaxSchedule::Jacobi => 1,
+        };
+        self.relax_steps.saturating_mul(per_step)
     }
 
     pub fn invert(&self) -> InvertSettings {

@@ -396,9 +396,15 @@ fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
     assert_eq!(f1.verification.as_ref().unwrap().forward_max_diff_h, 0.0);
     let m = e.memory().unwrap();
     assert!(m.forward.bricks_peak <= 24 && m.forward.bricks_refused > 0, "{m:?}");
+    // Refusals count bricks, each at most once per frame (not once per pass that asked): at most
+    // the 64 - 24 bricks that could not be resident.
+    assert!(f1.bricks_refused <= 64 - 24, "{} refusals for at most 40 bricks", f1.bricks_refused);
     // The next grab runs normally and matches a dense engine that never saw the refused grab.
     let f2 = e.interact(&interactions[2]).unwrap();
     assert_eq!(f2.status, FrameStatus::Equilibrium);
+    // `full` is per frame: the next frame, which needed no refused brick, does not report it.
+    assert_eq!(f2.bricks_refused, 0);
+    assert!(!e.forward.pool.as_mut().unwrap().stats(&ctx).unwrap().full, "full carried over a frame");
     let mut dense_scene = common::scene(dims, vec![interactions[0].clone(), interactions[2].clone()], 2000);
     dense_scene.pipeline.relax_steps = 2;
     let mut d = Engine::with_coefficients(ctx.clone(), dense_scene, unit, coeff, false).unwrap();
@@ -449,5 +455,127 @@ fn release_after_relaxation_returns_slots_to_the_pool() {
     assert!(f.verification.as_ref().unwrap().forward_max_diff_h <= release as f64 * 1.0001);
     let m2 = e.memory().unwrap();
     assert!(m2.forward.bricks_resident > allocated, "{m2:?}");
+    common::assert_clean(&ctx);
+}
+
+/// A long bricked session under a small budget, on the head phantom rendered with the `ct-head`
+/// transfer function but deformed as one soft material (so that a grab stays local on a 32³
+/// grid: the phantom's bone carries a push into every brick): a push and its pull-back at each
+/// of eight places spread over the head, each followed by idle relaxation, so each
+/// place's tissue comes back to rest and its forward bricks are released. Their inverse bricks
+/// must be released too: otherwise the inverse pool fills and later places render undeformed.
+/// Every frame is checked for refusals; the last state (one grab left deformed) is compared with
+/// a dense engine's: inverse grid and image.
+#[test]
+fn a_long_session_under_a_small_budget_releases_inverse_bricks_and_renders_the_last_grab() {
+    use vkdeform::demo::{self, DemoOptions};
+    let ctx = common::gpu();
+    let engine = |storage: Storage, budget: Option<f64>| {
+        let o = DemoOptions {
+            phantom_size: 64,
+            grid: 32,
+            width: 96,
+            height: 96,
+            storage: Some(storage),
+            memory_budget: budget,
+            progress: false,
+            ..Default::default()
+        };
+        let mut scene = demo::scene_for(&o);
+        scene.interactions.clear();
+        scene.grid.brick = Some(8);
+        scene.grid.release_epsilon = 1e-3;
+        scene.grid.precision = Some(vkdeform::scene::Precision::F32);
+        scene.pipeline.relax_idle_max_passes = 600;
+        let c = soft();
+        scene.materials = vec![vkdeform::grid::Material {
+            name: "soft".into(),
+            range: None,
+            amin: c.amin,
+            amax: c.amax,
+            shear: c.shear,
+            fixed: false,
+        }];
+        let volume = scene.load_volume().unwrap();
+        Engine::with_volume(ctx.clone(), scene, volume, false).unwrap()
+    };
+    let h = 1.0 / 32.0;
+    let mut grabs = Vec::new();
+    for &x in &[0.3f32, 0.7] {
+        for &y in &[0.3f32, 0.7] {
+            for &z in &[0.3f32, 0.7] {
+                grabs.push(common::grab([x, y, z], [0.0, 0.0, 1.5 * h], false));
+                grabs.push(common::grab([x, y, z], [0.0, 0.0, -1.5 * h], false));
+            }
+        }
+    }
+    // The last place stays deformed: that is what the last render must show.
+    grabs.push(common::grab([0.3, 0.7, 0.3], [1.5 * h, 0.0, 0.0], false));
+    let mut d = engine(Storage::Dense, None);
+    // One place needs 8 forward and 27 inverse bricks (measured): the inverse pool holds one
+    // place at a time, not two.
+    let cap = 30;
+    let mut b = engine(Storage::Bricked, Some(budget_for(cap)));
+    assert_eq!(b.memory().unwrap().inverse.bricks_capacity, cap);
+    let mut resident = Vec::new();
+    for (i, g) in grabs.iter().enumerate() {
+        for e in [&mut d, &mut b] {
+            let f = e.interact(g).unwrap();
+            assert_eq!(f.status, FrameStatus::Equilibrium, "grab {i}");
+            assert_eq!((f.bricks_refused, f.inverse_bricks_refused), (0, 0), "grab {i}: refusals");
+            if i % 2 == 1 && i + 1 < grabs.len() {
+                let idle = e.idle_relaxation().unwrap();
+                assert_eq!((idle.bricks_refused, idle.inverse_bricks_refused), (0, 0), "idle after {i}");
+            }
+        }
+        let m = b.memory().unwrap();
+        resident.push((m.forward.bricks_resident, m.inverse.bricks_resident));
+    }
+    let stats = b.inverse.brick_stats(&ctx).unwrap().unwrap();
+    eprintln!("resident (forward, inverse) after each grab: {resident:?}; inverse pool {stats:?}");
+    assert!(stats.released > 0, "{stats:?}");
+    assert!(stats.allocated > stats.capacity, "slots were reused: {stats:?}");
+    // The last grab shows: the inverse grids agree (released elements jumped to rest by at
+    // most the release epsilon, 1e-3 h), and so do the renders.
+    let (di, bi) = (d.read_inverse().unwrap(), b.read_inverse().unwrap());
+    let moved = (0..di.texels.len()).map(|i| di.displacement(i).length()).fold(0.0f32, f32::max);
+    assert!(moved > 1.0 * h, "the last grab deformed the dense inverse grid ({moved})");
+    let diff = max_diff_h(&di, &bi);
+    assert!(diff <= 2e-3, "bricked inverse {diff} h from the dense one");
+    let (cam, rs) = (d.scene.camera, d.scene.render.settings());
+    let (dimg, _) = d.render(&cam, &rs).unwrap();
+    let (bimg, _) = b.render(&cam, &rs).unwrap();
+    let (undeformed, _) = {
+        b.reset().unwrap();
+        b.render(&cam, &rs).unwrap()
+    };
+    assert!(dimg.psnr(&bimg) > 40.0, "bricked and dense renders differ: PSNR {:.1} dB", dimg.psnr(&bimg));
+    assert!(dimg.psnr(&undeformed) < dimg.psnr(&bimg), "the render shows the deformation");
+    common::assert_clean(&ctx);
+}
+
+/// Two held grabs in opposite corners: each pinned set asks for its own bricks, not for the
+/// box between them (which is the whole grid).
+#[test]
+fn held_grabs_far_apart_make_only_their_own_bricks_resident() {
+    let ctx = common::gpu();
+    let dims = [32, 32, 32];
+    let h = 1.0 / 32.0;
+    let grabs = vec![
+        common::grab([0.1, 0.1, 0.1], [0.3 * h, 0.0, 0.0], true),
+        common::grab([0.9, 0.9, 0.9], [0.0, 0.3 * h, 0.0], true),
+    ];
+    let scene = bricked(common::scene(dims, grabs.clone(), 2000), 8);
+    let coeff = common::uniform(dims, soft());
+    let mut e = Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff, true).unwrap();
+    for g in &grabs {
+        let f = e.interact(g).unwrap();
+        assert_eq!(f.status, FrameStatus::Equilibrium);
+        assert!(f.verification.as_ref().unwrap().forward_max_diff_h <= TOL_H);
+    }
+    assert_eq!(e.pinned().len(), 16);
+    let m = e.memory().unwrap();
+    // Each corner's push stays inside its corner brick and its face neighbours: at most 2 x 4.
+    assert!(m.forward.bricks_peak <= 8, "{} bricks resident at peak of 64", m.forward.bricks_peak);
     common::assert_clean(&ctx);
 }

@@ -60,7 +60,8 @@ fn run_exports_the_documented_files() {
     assert_eq!(frames.len(), 2);
     assert_eq!(frames[0]["kind"], "grab");
     assert_eq!(frames[1]["kind"], "idle_relaxation");
-    assert_eq!(frames[0]["relax"]["passes"], 5);
+    // relax_steps = 5: five red-black steps of two passes (one per colour).
+    assert_eq!(frames[0]["relax"]["passes"], 10);
     assert_eq!(frames[1]["relax"]["converged"], true);
     let last = &frames[1]["inverse"];
     for key in ["p50_residual_h", "p99_residual_h", "max_residual_h", "not_converged"] {

@@ -24,7 +24,8 @@ fn assert_finite(f: &DisplacementField, what: &str) {
 fn assert_sane(engine: &Engine, f: &FrameReport, max_passes: u32) {
     // Bounded: ChainMail stops at its cap, relaxation at its steps.
     assert!(f.chainmail.passes <= max_passes, "{} passes over the cap {max_passes}", f.chainmail.passes);
-    assert!(f.relax.passes <= engine.scene.pipeline.relax_steps.max(engine.scene.pipeline.relax_idle_max_passes));
+    let p = &engine.scene.pipeline;
+    assert!(f.relax.passes <= p.relax_passes_per_frame().max(p.relax_idle_max_passes));
     // The converged flag: converged exactly when a pass moved nothing before the cap.
     if f.chainmail.passes > 0 {
         let last = *f.chainmail.moved_per_pass.last().unwrap_or(&0);
@@ -35,6 +36,11 @@ fn assert_sane(engine: &Engine, f: &FrameReport, max_passes: u32) {
         FrameStatus::Equilibrium => assert_eq!(f.chainmail_violation.violated_links, 0),
         FrameStatus::StuckWithViolations => assert!(f.chainmail_violation.violated_links > 0),
         FrameStatus::PoolFull => {}
+        FrameStatus::InheritedViolations => assert!(f.chainmail_violation.violated_links > 0),
+        FrameStatus::RelaxationViolations => {
+            assert_eq!(f.chainmail_violation.violated_links, 0);
+            assert!(f.violation.violated_links > 0);
+        }
     }
     assert_eq!(f.violation.non_finite, 0, "forward grid: non-finite elements");
     assert_eq!(f.inverse.non_finite, 0, "inverse grid: non-finite elements");

@@ -110,7 +110,7 @@ fn core_grabs_after_relaxation_invert_to_p99_1e_4_h_with_default_iterations() {
             scene.pipeline.invert_method = method;
             let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff, true).unwrap();
             for f in run_checked(&mut engine) {
-                assert_eq!(f.relax.passes, 5, "five relaxation passes per frame");
+                assert_eq!(f.relax.passes, 10, "five red-black relaxation steps (two passes each) per frame");
                 assert!(f.relax.moved_total > 0);
                 assert!(f.inverse.p99_residual_h <= 1e-4, "{method:?} {rule:?}: p99 {} h", f.inverse.p99_residual_h);
                 assert_eq!(f.inverse.non_finite, 0);

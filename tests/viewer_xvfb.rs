@@ -74,6 +74,8 @@ fn a_replayed_drag_deforms_the_head_where_it_was_dragged() {
     assert!(stdout.contains("validation messages: 0"), "{stdout}\n{stderr}");
     // Two drag steps (the cursor moved in frames 3 and 4) and ChainMail ran in both.
     assert!(stdout.contains(", 2 drag steps, "), "{stdout}");
+    // Every frame of the replayed session ends with its links held.
+    assert!(stdout.contains("links: 0 frames ended with a link over 1e-4 h"), "{stdout}");
 
     let (w, h, before) = rgb(&shots.join("screenshot-000.png"));
     let (w2, h2, after) = rgb(&shots.join("screenshot-001.png"));

@@ -301,6 +301,26 @@ impl BrickPool {
         Ok(())
     }
 
+    /// Records the start of a frame: every brick may be asked for again (the request flags of
+    /// bricks refused in the last frame go back to 0) and `full` is cleared. No allocation step
+    /// is pending at a frame's start, so every flag is 0 or 2 here.
+    pub fn record_begin_frame(&self, rec: &mut Recorder<'_>) {
+        let flags = (STATE_WORDS + 4 * self.layout.capacity) as u64 * 4;
+        let full = std::mem::offset_of!(BrickState, full) as u64;
+        rec.buffer_barrier(&self.bricks, &POOL_REST, &[Access::TransferWrite]);
+        rec.fill_buffer_range(&self.bricks, flags, self.layout.brick_count() as u64 * 4, 0);
+        rec.fill_buffer_range(&self.bricks, full, 4, 0);
+        rec.buffer_barrier(&self.bricks, &[Access::TransferWrite], &POOL_REST);
+    }
+
+    /// [`Self::record_begin_frame`] in a submission of its own.
+    pub fn begin_frame(&self, ctx: &Context) -> Result<()> {
+        ctx.submit("brick pool: begin frame", |rec| {
+            self.record_begin_frame(rec);
+            Ok(())
+        })
+    }
+
     /// Reads the bookkeeping header (after the submissions that changed it).
     pub fn state(&mut self, ctx: &Context) -> Result<BrickState> {
         let (bricks, readback) = (&self.bricks, &self.readback);

@@ -205,21 +205,40 @@ impl ForwardGrid {
         Ok(())
     }
 
-    /// Bricked: makes the bricks covering the element box [min, max) resident (a grab's pins and
-    /// their neighbours), in one submission.
-    pub fn make_resident(&self, ctx: &Context, min: glam::UVec3, max: glam::UVec3) -> Result<()> {
+    /// Bricked: makes resident the bricks that each element of `elements` and its six
+    /// neighbours lie in (a grab's pins), and no others: two pinned sets far apart request their
+    /// own bricks, not the box between them. One submission.
+    pub fn make_resident_around(&self, ctx: &Context, elements: &[glam::UVec3]) -> Result<()> {
         let Some(pool) = &self.pool else { return Ok(()) };
         let l = &pool.layout;
-        let (b0, b1) = (min / l.brick, (max.max(min + 1) - 1) / l.brick);
-        let mut bricks = Vec::new();
-        for z in b0.z..=b1.z {
-            for y in b0.y..=b1.y {
-                for x in b0.x..=b1.x {
-                    bricks.push(x + l.brick_dims[0] * (y + l.brick_dims[1] * z));
+        let d = self.geometry.dims;
+        let mut bricks = std::collections::BTreeSet::new();
+        for &e in elements {
+            bricks.insert(l.brick_of(e));
+            let lo = e.saturating_sub(glam::UVec3::ONE);
+            let hi = (e + 1).min(d - 1);
+            for c in [lo, hi] {
+                for a in 0..3 {
+                    let mut q = e;
+                    q[a] = c[a];
+                    bricks.insert(l.brick_of(q));
                 }
             }
         }
-        self.make_resident_bricks(ctx, &bricks)
+        let bricks: Vec<u32> = bricks.into_iter().collect();
+        for chunk in bricks.chunks(16384) {
+            self.make_resident_bricks(ctx, chunk)?;
+        }
+        Ok(())
+    }
+
+    /// Bricked: the start of a frame for the pool (bricks refused last frame may be asked for
+    /// again; `full` is cleared).
+    pub fn begin_frame(&self, ctx: &Context) -> Result<()> {
+        match &self.pool {
+            Some(p) => p.begin_frame(ctx),
+            None => Ok(()),
+        }
     }
 
     /// Bricked: makes the given bricks (indices, each once, at most 16384) resident.

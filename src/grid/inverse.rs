@@ -19,8 +19,21 @@ pub struct InverseGrid {
     pub geometry: GridGeometry,
     pub image: Image,
     pub pool: Option<BrickPool>,
-    request: Option<(ComputePipeline, Option<DescriptorSet>)>,
+    /// Bricked: the residency step (release, then request) and its descriptor set, bound by
+    /// [`InverseGrid::attach`].
+    residency: Option<Residency>,
 }
+
+struct Residency {
+    release: ComputePipeline,
+    request: ComputePipeline,
+    /// The same bindings serve both pipelines (same layout).
+    set: Option<DescriptorSet>,
+}
+
+/// The bindings of `inverse_release.comp` and `inverse_request.comp`.
+const RESIDENCY_BINDINGS: [BindingKind; 4] =
+    [BindingKind::StorageImage, BindingKind::StorageBuffer, BindingKind::StorageBuffer, BindingKind::StorageBuffer];
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -34,7 +47,7 @@ impl InverseGrid {
     pub fn new(ctx: &Context, geometry: GridGeometry, precision: Precision) -> Result<Self> {
         let image = Image::storage_3d(ctx, "inverse grid", geometry.dims.to_array(), format_of(precision))?;
         clear(ctx, &image, Access::Nothing)?;
-        Ok(Self { geometry, image, pool: None, request: None })
+        Ok(Self { geometry, image, pool: None, residency: None })
     }
 
     /// A bricked inverse grid with room for `capacity` resident bricks.
@@ -49,30 +62,32 @@ impl InverseGrid {
         let image = Image::storage_3d(ctx, "inverse pool", layout.atlas_extent(), format_of(precision))?;
         clear(ctx, &image, Access::Nothing)?;
         let pool = BrickPool::new(ctx, "inverse", layout, 1)?;
-        let request = ComputePipeline::new(
-            ctx,
-            "inverse residency",
-            shaders::INVERSE_REQUEST_COMP,
-            &[
-                BindingKind::StorageImage,
-                BindingKind::StorageBuffer,
-                BindingKind::StorageBuffer,
-                BindingKind::StorageBuffer,
-            ],
-            std::mem::size_of::<RequestPush>() as u32,
-            &layout.spec([1, 1, 1]),
-        )?;
-        Ok(Self { geometry, image, pool: Some(pool), request: Some((request, None)) })
+        let pipeline = |name: &str, code: &[u8]| {
+            ComputePipeline::new(
+                ctx,
+                name,
+                code,
+                &RESIDENCY_BINDINGS,
+                std::mem::size_of::<RequestPush>() as u32,
+                &layout.spec([1, 1, 1]),
+            )
+        };
+        let residency = Residency {
+            release: pipeline("inverse release", shaders::INVERSE_RELEASE_COMP)?,
+            request: pipeline("inverse residency", shaders::INVERSE_REQUEST_COMP)?,
+            set: None,
+        };
+        Ok(Self { geometry, image, pool: Some(pool), residency: Some(residency) })
     }
 
     /// Binds the residency step to the forward pool and the constraint check's result.
     pub fn attach(&mut self, ctx: &Context, forward: &ForwardGrid, check_result: &Buffer) -> Result<()> {
-        let (Some(pool), Some((pipeline, set)), Some(fpool)) = (&self.pool, &mut self.request, &forward.pool) else {
+        let (Some(pool), Some(r), Some(fpool)) = (&self.pool, &mut self.residency, &forward.pool) else {
             return Ok(());
         };
-        *set = Some(DescriptorSet::new(
+        r.set = Some(DescriptorSet::new(
             ctx,
-            pipeline,
+            &r.request,
             "inverse residency set",
             &[
                 Bound::StorageImage(&pool.page),
@@ -84,42 +99,51 @@ impl InverseGrid {
         Ok(())
     }
 
-    /// Bricked: makes resident the inverse bricks that the forward grid's resident bricks can
-    /// map to (after the constraint check measured the largest displacement). Inverse bricks are
-    /// never released, so warm starts keep their state.
+    /// Bricked, once per frame: the inverse bricks that no resident forward brick reaches any
+    /// more are released (u = 0 there, as for a brick that is not resident), then those the
+    /// forward grid's resident bricks can map to are made resident (after the constraint check
+    /// measured the largest displacement). Refusals are counted once per brick per frame.
     pub fn update_residency(&self, ctx: &Context, forward: &ForwardGrid, check_result: &Buffer) -> Result<()> {
-        let (Some(pool), Some((pipeline, Some(set))), Some(fpool)) = (&self.pool, &self.request, &forward.pool) else {
+        let (Some(pool), Some(Residency { release, request, set: Some(set) }), Some(fpool)) =
+            (&self.pool, &self.residency, &forward.pool)
+        else {
             return Ok(());
         };
         let f = forward.geometry.dims;
         let i = self.geometry.dims;
         let b = self.geometry.model_box.extent;
-        let push = RequestPush {
+        let push = |mode: i32| RequestPush {
             fwd_dims: [f.x as i32, f.y as i32, f.z as i32, 0],
-            inv_dims: [i.x as i32, i.y as i32, i.z as i32, 0],
+            inv_dims: [i.x as i32, i.y as i32, i.z as i32, mode],
             model_box: [b.x, b.y, b.z, 0.0],
         };
         ctx.submit("inverse grid residency", |rec| {
             rec.begin_label("inverse grid residency");
-            rec.barrier(&[
-                Barrier::Buffer { buffer: check_result, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-                Barrier::Buffer {
-                    buffer: &pool.bricks,
-                    from: &super::bricks::POOL_REST,
-                    to: &[Access::ComputeReadWrite],
-                },
-            ]);
-            rec.bind_compute(pipeline, set);
-            rec.push(pipeline, &push);
+            pool.record_begin_frame(rec);
+            rec.barrier(&[Barrier::Buffer {
+                buffer: check_result,
+                from: &[Access::ComputeWrite],
+                to: &[Access::ComputeRead],
+            }]);
+            pool.record_settle(rec);
+            // Release: mark per resident inverse brick, then compact.
+            rec.bind_compute(release, set);
+            rec.push(release, &push(0));
+            rec.dispatch_indirect(&pool.bricks, RESIDENT_ARGS);
+            pool.record_settle(rec);
+            rec.push(release, &push(1));
+            rec.dispatch([1, 1, 1]);
+            pool.record_settle(rec);
+            // Request around every resident forward brick, then allocate.
+            rec.bind_compute(request, set);
+            rec.push(request, &push(0));
             rec.dispatch_indirect(&fpool.bricks, RESIDENT_ARGS);
-            rec.barrier(&[
-                Barrier::Buffer {
-                    buffer: &pool.bricks,
-                    from: &[Access::ComputeReadWrite],
-                    to: &super::bricks::POOL_REST,
-                },
-                Barrier::Buffer { buffer: check_result, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-            ]);
+            pool.record_settle(rec);
+            rec.barrier(&[Barrier::Buffer {
+                buffer: check_result,
+                from: &[Access::ComputeRead],
+                to: &[Access::ComputeWrite],
+            }]);
             pool.record_alloc(rec);
             rec.end_label();
             Ok(())

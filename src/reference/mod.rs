@@ -25,4 +25,6 @@ pub mod sample;
 pub mod tissue;
 
 pub use constraints::{violations, ViolationReport};
-pub use parallel::{parallel_chainmail, run_passes, ChainMailReport, ChainMailSettings, PassReport};
+pub use parallel::{
+    parallel_chainmail, parallel_chainmail_over, run_passes, ChainMailReport, ChainMailSettings, PassReport,
+};

@@ -14,11 +14,14 @@ pub struct ChainMailSettings {
     pub max_passes: u32,
     /// Corrections of at most `epsilon * h` are dropped.
     pub epsilon: f32,
+    /// Every element of the initial region is awake in the first pass (the engine sets it
+    /// when the last frame ended with violated links, so that they are ruled on again).
+    pub repair: bool,
 }
 
 impl Default for ChainMailSettings {
     fn default() -> Self {
-        Self { max_passes: 10_000, epsilon: 1e-6 }
+        Self { max_passes: 10_000, epsilon: 1e-6, repair: false }
     }
 }
 
@@ -47,7 +50,7 @@ pub struct PassReport {
 pub type ChainMailReport = PassReport;
 
 impl PassReport {
-    /// Accounts one pass that ran.
+    /// Accounts one pass that ran (convergence is the loop's to decide).
     pub fn record_pass(&mut self, moved: u32, max_move_h: f32) {
         self.passes += 1;
         self.moved_per_pass.push(moved);
@@ -56,9 +59,6 @@ impl PassReport {
         self.last_moved = moved;
         self.last_max_move_h = max_move_h;
         self.peak_max_move_h = self.peak_max_move_h.max(max_move_h);
-        if moved == 0 {
-            self.converged = true;
-        }
     }
 }
 
@@ -81,8 +81,10 @@ pub fn initial_region(field: &DisplacementField) -> Region {
 }
 
 /// The new texel of element `e` for pass `pass`, reading `src`, with its move in units of h;
-/// `None` when it does not move.
+/// `None` when it does not move. `awake` wakes the element whatever its neighbours did (the
+/// first pass of a repair).
 #[inline]
+#[allow(clippy::too_many_arguments)]
 pub fn update_element(
     src: &DisplacementField,
     start: &DisplacementField,
@@ -90,6 +92,7 @@ pub fn update_element(
     e: UVec3,
     pass: u32,
     epsilon: f32,
+    awake: bool,
 ) -> Option<([f32; 4], f32)> {
     let g = src.geometry;
     let idx = g.index(e);
@@ -97,11 +100,12 @@ pub fn update_element(
     if flags & HELD_BITS != 0 {
         return None;
     }
-    let active = g.neighbours(e).any(|(_, _, n)| {
-        let nf = src.flags(g.index(n));
-        let np = nf & PASS_MASK;
-        nf & PINNED_BIT != 0 || (np != 0 && np.wrapping_add(1) == pass)
-    });
+    let active = awake
+        || g.neighbours(e).any(|(_, _, n)| {
+            let nf = src.flags(g.index(n));
+            let np = nf & PASS_MASK;
+            nf & PINNED_BIT != 0 || (np != 0 && np.wrapping_add(1) == pass)
+        });
     if !active {
         return None;
     }
@@ -149,20 +153,36 @@ pub fn parallel_chainmail(
     pass_counter: &mut u32,
 ) -> ChainMailReport {
     let initial = initial_region(field);
+    parallel_chainmail_over(field, coeff, settings, pass_counter, initial)
+}
+
+/// [`parallel_chainmail`] from a given initial region (the engine's: the pins grown by one,
+/// and for a repair the whole deformed region too).
+pub fn parallel_chainmail_over(
+    field: &mut DisplacementField,
+    coeff: &[Coefficients],
+    settings: &ChainMailSettings,
+    pass_counter: &mut u32,
+    initial: Region,
+) -> ChainMailReport {
     let eps = settings.epsilon;
     let start = field.clone();
-    run_passes(field, initial, settings.max_passes, pass_counter, |src, e, pass| {
-        update_element(src, &start, coeff, e, pass, eps)
+    let first = *pass_counter;
+    let repair = settings.repair;
+    run_passes(field, initial, settings.max_passes, pass_counter, 1, |src, e, pass| {
+        update_element(src, &start, coeff, e, pass, eps, repair && pass == first)
     })
 }
 
-/// The CPU twin of the GPU pass loop: ping-pong over a growing region until a pass moves
-/// nothing or `max_passes` ran. `update(src, e, pass)` gives an element's new texel and move.
+/// The CPU twin of the GPU pass loop: ping-pong over a growing region until
+/// `quiet_to_converge` consecutive passes move nothing or `max_passes` ran.
+/// `update(src, e, pass)` gives an element's new texel and move.
 pub fn run_passes(
     field: &mut DisplacementField,
     initial: Region,
     max_passes: u32,
     pass_counter: &mut u32,
+    quiet_to_converge: u32,
     update: impl Fn(&DisplacementField, UVec3, u32) -> Option<([f32; 4], f32)>,
 ) -> PassReport {
     let g = field.geometry;
@@ -173,6 +193,7 @@ pub fn run_passes(
         return report;
     }
     let mut dst = field.clone();
+    let mut quiet = 0u32;
     while report.passes < max_passes {
         let pass = *pass_counter;
         let mut moved = 0u32;
@@ -199,8 +220,14 @@ pub fn run_passes(
         report.record_pass(moved, max_move);
         *pass_counter = pass.wrapping_add(1);
         if moved == 0 {
-            break;
+            quiet += 1;
+            if quiet >= quiet_to_converge.max(1) {
+                report.converged = true;
+                break;
+            }
+            continue;
         }
+        quiet = 0;
         region = region.union(&bbox.grown(g.dims));
     }
     report.region = [region.min.to_array(), region.max.to_array()];

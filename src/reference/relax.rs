@@ -10,6 +10,15 @@
 //! When constrained (the default) the result is clamped into the ChainMail box that the links to
 //! all neighbours allow, so relaxation smooths within the tissue's limits. Pinned and fixed
 //! elements stay; corrections of at most `epsilon * h` are dropped.
+//!
+//! Schedule. Red-black (the default): a pass relaxes only the elements of one colour,
+//! `(x + y + z) & 1 == (pass - first_pass) & 1`, and keeps the others. All six neighbours of an
+//! element have the other colour, so the box it is clamped into is the one its neighbours keep
+//! during the pass: a constrained pass cannot break a link that held when it began, and a
+//! component whose box is empty (a link already broken on entry) stays where it is. The run has
+//! converged after two consecutive passes that move nothing. Jacobi (the old schedule, kept to
+//! measure against): every element every pass, clamped against neighbours that move in the
+//! same pass, so together they can leave a link violated.
 
 use glam::{UVec3, Vec3};
 use serde::{Deserialize, Serialize};
@@ -25,6 +34,36 @@ pub enum RelaxRule {
     Gibson,
 }
 
+/// Which elements a relaxation pass updates.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RelaxSchedule {
+    /// One colour of the checkerboard per pass: no two neighbours move in the same pass.
+    #[default]
+    RedBlack,
+    /// Every element every pass (the old schedule): can break links; kept for measurement.
+    Jacobi,
+}
+
+impl RelaxSchedule {
+    /// Consecutive passes that move nothing before the run has converged.
+    pub fn quiet_to_converge(self) -> u32 {
+        match self {
+            RelaxSchedule::RedBlack => 2,
+            RelaxSchedule::Jacobi => 1,
+        }
+    }
+
+    /// Whether element `e` is relaxed in the pass `pass_in_run` passes after the run's first.
+    #[inline]
+    pub fn updates(self, e: UVec3, pass_in_run: u32) -> bool {
+        match self {
+            RelaxSchedule::RedBlack => (e.x + e.y + e.z) & 1 == pass_in_run & 1,
+            RelaxSchedule::Jacobi => true,
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct RelaxSettings {
     pub rule: RelaxRule,
@@ -33,6 +72,7 @@ pub struct RelaxSettings {
     /// Clamp the result into the ChainMail box of the neighbours' links.
     pub constrained: bool,
     pub epsilon: f32,
+    pub schedule: RelaxSchedule,
 }
 
 /// Median of the first `n` values (1..=6), as `relax.comp` computes it.
@@ -46,16 +86,18 @@ pub fn median(values: &mut [f32]) -> f32 {
     }
 }
 
-/// The new texel of element `e` and its move in units of h, or `None` when it stays.
+/// The new texel of element `e` in the pass `pass_in_run` passes after the run's first, and its
+/// move in units of h, or `None` when it stays.
 pub fn relax_element(
     src: &DisplacementField,
     coeff: &[Coefficients],
     e: UVec3,
+    pass_in_run: u32,
     s: &RelaxSettings,
 ) -> Option<([f32; 4], f32)> {
     let g = src.geometry;
     let idx = g.index(e);
-    if src.is_held(idx) {
+    if src.is_held(idx) || !s.schedule.updates(e, pass_in_run) {
         return None;
     }
     let h = g.spacing();
@@ -101,6 +143,8 @@ pub fn relax_element(
         for c in 0..3 {
             nd[c] = if lo[c] <= hi[c] {
                 nd[c].max(lo[c]).min(hi[c])
+            } else if s.schedule == RelaxSchedule::RedBlack {
+                d[c]
             } else if lo[c].abs() >= hi[c].abs() {
                 lo[c]
             } else {
@@ -118,7 +162,7 @@ pub fn relax_element(
 }
 
 /// Runs up to `max_passes` relaxation passes over `initial` (growing by one per pass where
-/// elements moved), stopping early when a pass moves nothing.
+/// elements moved), stopping early once the schedule's quiet passes moved nothing.
 pub fn relax(
     field: &mut DisplacementField,
     coeff: &[Coefficients],
@@ -126,8 +170,11 @@ pub fn relax(
     settings: &RelaxSettings,
     max_passes: u32,
 ) -> PassReport {
-    let mut counter = 1;
-    run_passes(field, initial, max_passes, &mut counter, |src, e, _| relax_element(src, coeff, e, settings))
+    let first = 1;
+    let mut counter = first;
+    run_passes(field, initial, max_passes, &mut counter, settings.schedule.quiet_to_converge(), |src, e, pass| {
+        relax_element(src, coeff, e, pass.wrapping_sub(first), settings)
+    })
 }
 
 #[cfg(test)]

@@ -30,6 +30,12 @@ pub struct ChainMailStage {
 }
 
 impl ChainMailStage {
+    /// Tests only: see [`PassLoop::set_total_bias`].
+    #[doc(hidden)]
+    pub fn set_total_bias(&mut self, bias: u64) {
+        self.passes.set_total_bias(bias);
+    }
+
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
         let pool = grid.pool.as_ref();
         let (code, spec) = grid_kernel(ctx, pool, shaders::CHAINMAIL_COMP, shaders::CHAINMAIL_BRICKED_COMP);
@@ -85,10 +91,12 @@ impl ChainMailStage {
     ) -> Result<GpuPassReport> {
         let dims = grid.geometry.dims;
         let h = grid.geometry.spacing();
-        let push =
-            PassPush { dims: [dims.x as i32, dims.y as i32, dims.z as i32, 0], h: [h.x, h.y, h.z, settings.epsilon] };
+        let push = PassPush {
+            dims: [dims.x as i32, dims.y as i32, dims.z as i32, settings.repair as i32],
+            h: [h.x, h.y, h.z, settings.epsilon],
+        };
         let (pipeline, sets) = (&self.pass, &self.sets);
-        self.passes.run(ctx, grid, initial, settings.max_passes, batch, true, |rec, src| {
+        self.passes.run(ctx, grid, initial, settings.max_passes, batch, true, 1, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })

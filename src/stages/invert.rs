@@ -44,6 +44,8 @@ pub struct InvertStage {
     groups: [u32; 3],
     group_count: u32,
     used: bool,
+    /// Tests of the 64-bit sum: the iteration total starts here (and is taken off again).
+    iterations_bias: u64,
 }
 
 /// One inversion's statistics and timing.
@@ -132,7 +134,14 @@ impl InvertStage {
             groups,
             group_count: group_count as u32,
             used: false,
+            iterations_bias: 0,
         })
+    }
+
+    /// Tests only: start the iteration total of every run at `bias`.
+    #[doc(hidden)]
+    pub fn set_iterations_bias(&mut self, bias: u64) {
+        self.iterations_bias = bias;
     }
 
     pub fn run(
@@ -164,6 +173,12 @@ impl InvertStage {
             rec.begin_label("stage 4: inversion");
             rec.buffer_barrier(&self.stats, home, &[Access::TransferWrite]);
             rec.fill_buffer(&self.stats, 0);
+            if self.iterations_bias != 0 {
+                let b = self.iterations_bias;
+                rec.buffer_barrier(&self.stats, &[Access::TransferWrite], &[Access::TransferWrite]);
+                rec.update_buffer(&self.stats, 16, bytemuck::bytes_of(&(b as u32)));
+                rec.update_buffer(&self.stats, 36, bytemuck::bytes_of(&((b >> 32) as u32)));
+            }
             rec.barrier(&[
                 Barrier::Buffer {
                     buffer: &self.stats,
@@ -238,7 +253,7 @@ impl InvertStage {
             not_converged: w[1],
             non_finite: w[2],
             iterations_max: w[3],
-            iterations_total: w[4] as u64,
+            iterations_total: ((w[9] as u64) << 32 | w[4] as u64).wrapping_sub(self.iterations_bias),
             histogram: hist,
         };
         Ok(GpuInverseReport { stats, gpu_ms })

@@ -39,13 +39,15 @@ pub struct PassState {
     pub peak_max_move_bits: u32,
     pub first_pass: u32,
     pub processed: u32,
+    /// High word of `moved_total` (the sum is 64-bit).
+    pub moved_total_hi: u32,
 }
 
 pub const STATE_WORDS: usize = std::mem::size_of::<PassState>() / 4;
 const STATE_BYTES: u64 = std::mem::size_of::<PassState>() as u64;
 /// One pass-log entry: moved, largest move bits, processed, 0.
 const LOG_ENTRY_BYTES: u64 = 16;
-const _: () = assert!(STATE_WORDS == 28);
+const _: () = assert!(STATE_WORDS == 29);
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -78,6 +80,9 @@ pub struct PassLoop {
     log_capacity: u32,
     next_pass: u32,
     initialised: bool,
+    /// Tests of the 64-bit sums: the run's moved total starts here instead of 0 (and is taken
+    /// off again in the report), so a run can cross 2^32 on a small grid.
+    total_bias: u64,
 }
 
 impl PassLoop {
@@ -137,6 +142,7 @@ impl PassLoop {
             log_capacity,
             next_pass: 1,
             initialised: false,
+            total_bias: 0,
         })
     }
 
@@ -163,6 +169,12 @@ impl PassLoop {
         ]
     }
 
+    /// Tests only: start the moved total of every run at `bias` (see `total_bias`).
+    #[doc(hidden)]
+    pub fn set_total_bias(&mut self, bias: u64) {
+        self.total_bias = bias;
+    }
+
     /// The control block, for binding into the stage's pass shader.
     pub fn state(&self) -> &Buffer {
         &self.state
@@ -178,7 +190,9 @@ impl PassLoop {
     /// push constants of one pass; the loop dispatches it indirectly. The images rest in
     /// ComputeWrite and agree on entry, and agree again on return. With `uses_start` every pass
     /// also reads and writes the grid's deformation-start image (ChainMail), which rests in
-    /// ComputeWrite too.
+    /// ComputeWrite too. The loop has converged after `quiet_to_converge` consecutive passes
+    /// that moved nothing (1, or 2 for red-black relaxation: one pass of each colour).
+    #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
         ctx: &Context,
@@ -187,6 +201,7 @@ impl PassLoop {
         max_passes: u32,
         batch: u32,
         uses_start: bool,
+        quiet_to_converge: u32,
         mut bind_pass: impl FnMut(&mut Recorder<'_>, usize),
     ) -> Result<GpuPassReport> {
         let mut out = GpuPassReport::default();
@@ -206,10 +221,12 @@ impl PassLoop {
             region_max: initial.max.to_array(),
             max_passes,
             log_capacity: self.log_capacity,
+            moved_total: self.total_bias as u32,
+            moved_total_hi: (self.total_bias >> 32) as u32,
             ..Default::default()
         };
         let step_push = StepPush {
-            dims: [dims.x, dims.y, dims.z, 0],
+            dims: [dims.x, dims.y, dims.z, quiet_to_converge.max(1)],
             local_size: {
                 let w = ctx.workgroup();
                 [w[0], w[1], w[2], 0]
@@ -352,7 +369,7 @@ impl PassLoop {
         let r = &mut out.report;
         r.passes = state.passes_run;
         r.converged = state.converged != 0;
-        r.moved_total = state.moved_total as u64;
+        r.moved_total = ((state.moved_total_hi as u64) << 32 | state.moved_total as u64).wrapping_sub(self.total_bias);
         r.last_moved = state.last_moved;
         r.last_max_move_h = f32::from_bits(state.last_max_move_bits);
         r.peak_max_move_h = f32::from_bits(state.peak_max_move_bits);

@@ -1,6 +1,7 @@
-//! Stage 3, relaxation on the GPU (`relax.comp`), driven by the shared pass loop: `steps`
-//! passes per frame over the active region (growing by one element per pass where elements
-//! moved), with the same GPU-side counters as ChainMail (moved elements, largest move).
+//! Stage 3, relaxation on the GPU (`relax.comp`), driven by the shared pass loop: passes over
+//! the active region (growing by one element per pass where elements moved), one colour of the
+//! checkerboard each (red-black, the default) or every element (Jacobi), with the same
+//! GPU-side counters as ChainMail (moved elements, largest move).
 //!
 //! CPU reference: `reference::relax`.
 
@@ -10,7 +11,7 @@ use super::passes::{GpuPassReport, PassLoop};
 use super::{grid_kernel, with_pool, with_pool_kinds};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
-use crate::reference::relax::{RelaxRule, RelaxSettings};
+use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
 use crate::shaders;
 use crate::stages::tissue::TissueImage;
 use crate::vk::{BindingKind, Bound, ComputePipeline, Context, DescriptorSet};
@@ -30,6 +31,12 @@ pub struct RelaxStage {
 }
 
 impl RelaxStage {
+    /// Tests only: see [`PassLoop::set_total_bias`].
+    #[doc(hidden)]
+    pub fn set_total_bias(&mut self, bias: u64) {
+        self.passes.set_total_bias(bias);
+    }
+
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
         let pool = grid.pool.as_ref();
         let (code, spec) = grid_kernel(ctx, pool, shaders::RELAX_COMP, shaders::RELAX_BRICKED_COMP);
@@ -79,14 +86,16 @@ impl RelaxStage {
         let rule = match settings.rule {
             RelaxRule::Median => 0,
             RelaxRule::Gibson => 1,
-        } | if settings.constrained { 2 } else { 0 };
+        } | if settings.constrained { 2 } else { 0 }
+            | if settings.schedule == RelaxSchedule::RedBlack { 4 } else { 0 };
         let push = Push {
             dims: [dims.x as i32, dims.y as i32, dims.z as i32, rule],
             h: [h.x, h.y, h.z, settings.epsilon],
             band: [settings.band, 0.0, 0.0, 0.0],
         };
         let (pipeline, sets) = (&self.pass, &self.sets);
-        self.passes.run(ctx, grid, initial, max_passes, batch, false, |rec, src| {
+        let quiet = settings.schedule.quiet_to_converge();
+        self.passes.run(ctx, grid, initial, max_passes, batch, false, quiet, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })

@@ -68,6 +68,10 @@ pub struct ViewerReport {
     pub last_title: String,
     pub recorded: Option<PathBuf>,
     pub validation_messages: Vec<String>,
+    /// Frames (drag steps and idle relaxations) that ended with a link over 1e-4 h, and the
+    /// largest violation any frame ended with, in h.
+    pub frames_over_tolerance: u64,
+    pub max_violation_h: f32,
 }
 
 /// Figures for the title.
@@ -286,6 +290,7 @@ impl App {
     fn after_drag(&mut self) -> Result<()> {
         if self.relax_on && self.engine().scene.pipeline.relax_idle_max_passes > 0 {
             let f = self.engine().idle_relaxation()?;
+            self.note_links(&f);
             self.figures.relax_ms = f.relax_gpu_ms;
             self.figures.invert_ms = f.invert_gpu_ms;
         }
@@ -322,7 +327,15 @@ impl App {
         Ok(())
     }
 
+    /// The session's link figures: a frame counts when it ended with a link over tolerance.
+    fn note_links(&mut self, f: &FrameReport) {
+        let v = &f.violation;
+        self.report.frames_over_tolerance += u64::from(v.violated_links > 0);
+        self.report.max_violation_h = self.report.max_violation_h.max(v.max_violation_h);
+    }
+
     fn note_drag(&mut self, f: &FrameReport) {
+        self.note_links(f);
         self.report.drags += 1;
         self.report.chainmail_passes += u64::from(f.chainmail.passes);
         self.figures.drag_passes += u64::from(f.chainmail.passes);

@@ -259,6 +259,13 @@ impl Recorder<'_> {
         unsafe { self.dev().cmd_fill_buffer(self.cmd, buffer.raw, 0, vk::WHOLE_SIZE, value) };
     }
 
+    /// `vkCmdFillBuffer` over `size` bytes from `offset` (both multiples of 4).
+    pub fn fill_buffer_range(&mut self, buffer: &Buffer, offset: u64, size: u64, value: u32) {
+        assert!(offset % 4 == 0 && size % 4 == 0 && size > 0 && offset + size <= buffer.size());
+        // SAFETY: range checked above.
+        unsafe { self.dev().cmd_fill_buffer(self.cmd, buffer.raw, offset, size, value) };
+    }
+
     pub fn copy_buffer(&mut self, src: &Buffer, dst: &Buffer, src_offset: u64, dst_offset: u64, size: u64) {
         assert!(src_offset + size <= src.size() && dst_offset + size <= dst.size());
         let region = vk::BufferCopy { src_offset, dst_offset, size };

@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 pub mod fuzz;
+pub mod links;
 
 use glam::UVec3;
 use vkdeform::grid::{Coefficients, Material, ModelBox, TissueCoefficients};
