@@ -139,6 +139,9 @@ bool newton_step(mat3 g, vec3 f, out vec3 x) {
 // Warm starts read last frame's u; a slot made resident this frame holds no state of its brick
 // (it may be a released brick's slot), so it starts from u = 0 (bricked: `warm_slot`).
 bool warm_slot = true;
+#ifdef BRICKED
+shared uint g_fresh_slot;
+#endif
 
 // Inverts element j, stored at texel t of the inverse image (or atlas).
 void process(ivec3 j, ivec3 t) {
@@ -210,10 +213,18 @@ void main() {
     uint brick = inv_words[20u + inv_words[15] + gl_WorkGroupID.x];
     ivec3 bc = ivec3(int(brick % uint(ibd.x)), int((brick / uint(ibd.x)) % uint(ibd.y)), int(brick / uint(ibd.x * ibd.y)));
     uint sl = imageLoad(inverse_page, bc).r;
-    // The fresh list (header word 7: its length, word 16: its offset) of this frame's allocation.
-    for (uint i = 0u; i < inv_words[7]; i++) {
-        if (inv_words[20u + inv_words[16] + i] == sl) warm_slot = false;
+    // Warm start: is this slot on the fresh list (header word 7: its length, word 16: its
+    // offset) of this frame's allocation? One invocation looks, the workgroup shares the answer.
+    if (lid == 0u) {
+        g_fresh_slot = 0u;
+        if (pc.params.y != 0.0) {
+            for (uint i = 0u; i < inv_words[7]; i++) {
+                if (inv_words[20u + inv_words[16] + i] == sl) g_fresh_slot = 1u;
+            }
+        }
     }
+    barrier();
+    warm_slot = g_fresh_slot == 0u;
     ivec3 ls = ivec3(gl_WorkGroupSize);
     for (int z = 0; z < BRICK; z += ls.z)
         for (int y = 0; y < BRICK; y += ls.y)

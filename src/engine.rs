@@ -47,8 +47,8 @@ pub enum FrameStatus {
     /// Jacobi schedule or unconstrained relaxation can do this.
     RelaxationViolations,
     /// One pinned set only, but the frame started from links an earlier frame left violated
-    /// (pins that pulled against each other, since released) and ChainMail's repair pass could
-    /// not restore them all.
+    /// (conflicting pins whose un-held set has been released since, a Jacobi or unconstrained
+    /// relaxation, a loaded field) and ChainMail's repair pass could not restore them all.
     InheritedViolations,
 }
 

@@ -464,7 +464,7 @@ fn print_frame(f: &FrameReport) {
             f.bricks_refused
         ),
         FrameStatus::InheritedViolations => format!(
-            "INHERITED: {} links an earlier frame left violated (pins that pulled against each other) could not all be restored",
+            "INHERITED: {} links an earlier frame left violated could not all be restored",
             f.chainmail_violation.violated_links
         ),
         FrameStatus::RelaxationViolations => format!(

@@ -592,4 +592,33 @@ fn a_short_soak_holds_its_checks_and_writes_its_files() {
         let o = vkdeform(&["bench", "--soak", bad, "--out", out.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(2), "--soak {bad}");
     }
+    // The soak honours --storage and --memory-budget (bricked, with resident bricks sampled),
+    // --grid up to 256 and --volume.
+    let o = vkdeform(&[
+        "--storage",
+        "bricked",
+        "--memory-budget",
+        "4",
+        "bench",
+        "--soak",
+        "6",
+        "--grid",
+        "16",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("0 with a link over tolerance, 0 with a fold"), "{stdout}");
+    assert!(stdout.contains("(bricked grid)"), "{stdout}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("soak.json")).unwrap()).unwrap();
+    assert_eq!(json["storage"], "bricked");
+    assert!(json["samples"][0]["forward_bricks_resident"].as_u64().unwrap() > 0, "{json}");
+    let o = vkdeform(&["bench", "--soak", "5", "--grid", "257", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("2..=256"));
+    let missing = out.join("no-such-volume.nii");
+    let o = vkdeform(&["bench", "--soak", "5", "--volume", missing.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no-such-volume.nii"));
 }

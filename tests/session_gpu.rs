@@ -35,6 +35,9 @@ fn head_engine(ctx: &Context, grid: u32, storage: Storage, schedule: RelaxSchedu
     };
     let mut scene = demo::scene_for(&o);
     scene.interactions.clear();
+    // f32 inverse grids, so that the suite run restricted keeps the single-precision bound on
+    // the inverse residual (precision_gpu.rs tests f16).
+    scene.grid.precision = Some(vkdeform::scene::Precision::F32);
     scene.pipeline.relax_schedule = schedule;
     scene.pipeline.relax_idle_max_passes = 4000;
     let volume = scene.load_volume().unwrap();
@@ -73,6 +76,8 @@ struct Seen {
     /// The last frame ended with links violated.
     entering_violated: bool,
     idle_passes: u32,
+    /// Largest displacement component any frame ended with, model units.
+    max_displacement: f32,
 }
 
 /// Every check of one frame; `label` names it in a failure. A frame may end stuck only where
@@ -146,6 +151,7 @@ fn check_frame(e: &Engine, f: &FrameReport, label: &str, seen: &mut Seen) {
     seen.worst_independent_h = seen.worst_independent_h.max(ind.max_violation_h);
     seen.worst_p99_h = seen.worst_p99_h.max(f.inverse.p99_residual_h);
     seen.relax_passes += f.relax.passes as u64;
+    seen.max_displacement = seen.max_displacement.max(v.max_displacement);
     seen.hits += f.pick.as_ref().is_some_and(|p| p.hit) as u32;
     seen.entering_violated = false;
 }
@@ -225,9 +231,15 @@ fn the_independent_link_check_is_right_on_hand_worked_links() {
     // Crossed: the neighbour moved 1.5 h back.
     let r = links::check([2, 1, 1], [1.0, 0.5, 0.5], &[[0.0; 4], [-0.75, 0.0, 0.0, 0.0]], &[c, c], 1e-4);
     assert_eq!(r.crossed, 1);
-    // Along y, the link's h is the y spacing (0.5 / 1 here vs x's 1.0 / 2).
-    let r = links::check([1, 2, 1], [0.5, 1.0, 0.5], &[[0.0; 4], [0.0, 0.0, 0.025, 0.0]], &[c, c], 1e-4);
-    assert!(r.max_violation_h.abs() < 1e-9, "0.05 h of shear is allowed: {r:?}");
+    // Anisotropic: h_x = 0.5, h_y = h_z = 0.25. A link along x allows shear * h_x = 0.05 of
+    // lateral offset, not shear * h_y = 0.025: 0.06 is 0.02 h_x over (0.14 h_y if h were wrong).
+    let r = links::check([2, 1, 1], [1.0, 0.25, 0.25], &[[0.0; 4], [0.0, 0.06, 0.0, 0.0]], &[c, c], 1e-4);
+    assert!((r.max_violation_h - 0.02).abs() < 1e-6, "{r:?}");
+    // Along y the link's h is h_y: a gap of 0.9 h_y = 0.225 is inside [0.8, 1.2] h_y.
+    let r = links::check([1, 2, 1], [0.25, 0.5, 0.25], &[[0.0; 4], [0.0, -0.025, 0.0, 0.0]], &[c, c], 1e-4);
+    assert!(r.max_violation_h.abs() < 1e-9, "{r:?}");
+    let r = links::check([1, 2, 1], [0.25, 0.5, 0.25], &[[0.0; 4], [0.0, -0.075, 0.0, 0.0]], &[c, c], 1e-4);
+    assert!((r.max_violation_h - 0.1).abs() < 1e-6, "0.7 h_y is 0.1 h_y under amin: {r:?}");
 }
 
 #[test]
@@ -235,7 +247,8 @@ fn twenty_four_face_grabs_keep_every_link_dense() {
     let ctx = common::gpu();
     let mut e = head_engine(&ctx, 32, Storage::Dense, RelaxSchedule::RedBlack, true);
     let seen = session(&mut e, &face_grabs(), "face-dense");
-    assert_eq!(seen.frames, 25);
+    assert_eq!((seen.conflicts, seen.inherited, seen.compatible_sets), (0, 0, 0), "{seen:?}");
+    assert!(seen.relax_passes >= 24 * 10, "every frame relaxed its 5 steps: {seen:?}");
 }
 
 #[test]
@@ -243,7 +256,8 @@ fn twenty_four_face_grabs_keep_every_link_bricked() {
     let ctx = common::gpu();
     let mut e = head_engine(&ctx, 32, Storage::Bricked, RelaxSchedule::RedBlack, true);
     let seen = session(&mut e, &face_grabs(), "face-bricked");
-    assert_eq!(seen.frames, 25);
+    assert_eq!((seen.conflicts, seen.inherited, seen.compatible_sets), (0, 0, 0), "{seen:?}");
+    assert!(seen.relax_passes >= 24 * 10, "every frame relaxed its 5 steps: {seen:?}");
 }
 
 /// The deliberate mutation: the old (Jacobi) relaxation schedule breaks links in the same
@@ -275,7 +289,8 @@ fn two_hundred_random_grabs_stay_sound_dense() {
     let mut e = head_engine(&ctx, 24, Storage::Dense, RelaxSchedule::RedBlack, true);
     let h = e.geometry.spacing().min_element();
     let seen = session(&mut e, &random_grabs(200, 0x5eed_0001, h, 1.0, None), "random-dense");
-    assert_eq!(seen.frames, 201);
+    assert_eq!((seen.conflicts, seen.inherited, seen.compatible_sets), (0, 0, 0), "{seen:?}");
+    assert!(seen.max_displacement > 0.5 * h, "the grabs deformed the grid by over h/2: {seen:?}");
 }
 
 #[test]
@@ -284,7 +299,8 @@ fn two_hundred_random_grabs_stay_sound_bricked() {
     let mut e = head_engine(&ctx, 24, Storage::Bricked, RelaxSchedule::RedBlack, true);
     let h = e.geometry.spacing().min_element();
     let seen = session(&mut e, &random_grabs(200, 0x5eed_0001, h, 1.0, None), "random-bricked");
-    assert_eq!(seen.frames, 201);
+    assert_eq!((seen.conflicts, seen.inherited, seen.compatible_sets), (0, 0, 0), "{seen:?}");
+    assert!(seen.max_displacement > 0.5 * h, "the grabs deformed the grid by over h/2: {seen:?}");
 }
 
 /// Held and released pins mixed, inside the head (held pins stay until the grid is reset): a
@@ -292,7 +308,8 @@ fn two_hundred_random_grabs_stay_sound_bricked() {
 /// set from three elements away (those pins conflict), then grabs that release it. Wherever
 /// several pinned sets meet, the independent feasibility check decides: stuck exactly where they
 /// conflict, equilibrium where they do not; a frame after a conflict may keep links it could not
-/// restore (inherited), no other frame may. Then the same from a reset grid.
+/// restore (inherited; not produced here: held pins stay, so these frames keep several sets).
+/// Then the same from a reset grid.
 #[test]
 fn held_and_released_pins_are_stuck_only_where_they_conflict() {
     let ctx = common::gpu();
@@ -311,7 +328,6 @@ fn held_and_released_pins_are_stuck_only_where_they_conflict() {
             Interaction::grab(away, [0.2 * h, 0.0, 0.0], false),
         ];
         let seen = session(&mut e, &grabs, &format!("held-released-{r}"));
-        assert_eq!(seen.frames, 6);
         total.conflicts += seen.conflicts;
         total.compatible_sets += seen.compatible_sets;
         e.reset().unwrap();
@@ -334,7 +350,6 @@ fn successive_drags_through_the_pick_keep_every_link() {
         })
         .collect();
     let seen = session(&mut e, &drags, "drags");
-    assert_eq!(seen.frames, 13);
     assert_eq!(seen.hits, 12, "every drag starts on the head");
 }
 

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use super::Provenance;
 use crate::demo::{self, DemoOptions};
-use crate::engine::{Engine, FrameReport, FrameStatus, VIOLATION_TOL_H};
+use crate::engine::{Engine, FrameKind, FrameReport, FrameStatus, VIOLATION_TOL_H};
 use crate::error::{Error, Result};
 use crate::reference::relax::RelaxSchedule;
 use crate::scene::{Interaction, Storage};
@@ -277,7 +277,10 @@ pub fn frame_faults(f: &FrameReport) -> Vec<Fault> {
     if f.status == FrameStatus::PassCap {
         out.push(Fault::PassCap);
     }
-    if v.violated_links > 0 || f.chainmail_violation.violated_links > 0 {
+    // An idle frame's `chainmail_violation` is the state it started from (the last frame's
+    // final check), already judged with that frame.
+    let after_chainmail = if f.kind == FrameKind::IdleRelaxation { 0 } else { f.chainmail_violation.violated_links };
+    if v.violated_links > 0 || after_chainmail > 0 {
         out.push(Fault::Violated);
     }
     if v.folded > 0 {

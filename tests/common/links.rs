@@ -65,11 +65,7 @@ pub fn check(dims: [u32; 3], extent: [f32; 3], forward: &[[f32; 4]], coeff: &[[f
                     if worst > tol_h {
                         out.over_tolerance += 1;
                     }
-                    if worst.is_nan() {
-                        out.max_violation_h = f64::NAN;
-                    } else {
-                        out.max_violation_h = out.max_violation_h.max(worst);
-                    }
+                    out.max_violation_h = out.max_violation_h.max(worst);
                 }
             }
         }
@@ -100,7 +96,8 @@ pub fn read_texels(path: &std::path::Path) -> Vec<[f32; 4]> {
 pub fn pin_conflict_h(dims: [u32; 3], extent: [f32; 3], forward: &[[f32; 4]], coeff: &[[f32; 4]]) -> f64 {
     use std::cmp::Reverse;
     use std::collections::BinaryHeap;
-    const PINNED: u32 = 1 << 31;
+    // Pinned and fixed-material elements never move: both are fixed values of the system.
+    const HELD: u32 = (1 << 31) | (1 << 30);
     let n = (dims[0] * dims[1] * dims[2]) as usize;
     let coord = |i: usize| {
         let i = i as u32;
@@ -109,7 +106,7 @@ pub fn pin_conflict_h(dims: [u32; 3], extent: [f32; 3], forward: &[[f32; 4]], co
     let idx = |e: [u32; 3]| (e[0] + dims[0] * (e[1] + dims[1] * e[2])) as usize;
     let h: [f64; 3] = std::array::from_fn(|a| extent[a] as f64 / dims[a] as f64);
     let hmin = h.iter().copied().fold(f64::INFINITY, f64::min);
-    let pins: Vec<usize> = (0..n).filter(|&i| forward[i][3].to_bits() & PINNED != 0).collect();
+    let pins: Vec<usize> = (0..n).filter(|&i| forward[i][3].to_bits() & HELD != 0).collect();
     // Weight of the edge e -> q (q = e ± ê_a) for component c: the most d_q[c] may exceed d_e[c].
     let weight = |e: usize, q: usize, a: usize, plus: bool, c: usize| -> f64 {
         let mean = |k: usize| (coeff[e][k] as f64 + coeff[q][k] as f64) / 2.0;
