@@ -176,6 +176,8 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
         img.write_png(&p)?;
         written.push(p);
     }
+    // The pull-back transform, for ITK and 3D Slicer (docs/FORMATS.md).
+    written.extend(crate::export::write_transform(&o.out, &mut engine)?);
     let memory = engine.memory()?;
     Ok(DemoReport { frames, before, after, render_ms, preintegration_ms, written, engine, memory })
 }

@@ -243,6 +243,8 @@ pub struct Engine {
     pub volume_dims: UVec3,
     /// Voxel size of the volume in millimetres.
     pub volume_spacing: glam::DVec3,
+    /// Where the volume sits in the world (LPS), for exports.
+    pub volume_frame: crate::volume::Frame,
     pub tissue: TissueImage,
     pub forward: ForwardGrid,
     pub inverse: InverseGrid,
@@ -302,6 +304,7 @@ impl Engine {
         };
         let mut e = Self::assemble(ctx, scene, forward, inverse_geometry, volume.dims, volume_image, tissue, cpu)?;
         e.volume_spacing = volume.spacing;
+        e.volume_frame = volume.frame;
         Ok(e)
     }
 
@@ -394,6 +397,7 @@ impl Engine {
             geometry,
             volume_dims,
             volume_spacing: glam::DVec3::ONE,
+            volume_frame: crate::volume::Frame::default(),
             tissue,
             forward,
             inverse,

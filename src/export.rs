@@ -1,5 +1,7 @@
-//! `--export DIR`: `grid.json`, `forward.f32`, `coeff.f32` and `inverse.f32` (see docs/FORMATS.md).
-//! Every file is written to a temporary name and renamed into place.
+//! `--export DIR`: `grid.json`, `forward.f32`, `coeff.f32`, `inverse.f32`, the deformed volume,
+//! the pull-back transform that ITK and 3D Slicer apply (`transform.nii.gz`, `transform.mha`)
+//! and the forward displacement field (see docs/FORMATS.md). Every file is written to a temporary
+//! name and renamed into place.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -13,7 +15,11 @@ pub const FORWARD_FILE: &str = "forward.f32";
 pub const COEFF_FILE: &str = "coeff.f32";
 pub const INVERSE_FILE: &str = "inverse.f32";
 pub const DEFORMED_FILE: &str = "deformed.nii.gz";
-pub const DISPLACEMENT_FILE: &str = "displacement.nii.gz";
+/// The forward field (rest → deformed), on the deformation grid.
+pub const FORWARD_DISPLACEMENT_FILE: &str = "forward_displacement.nii.gz";
+/// The pull-back field (deformed → rest) on the inverse grid: what resampling needs.
+pub const TRANSFORM_FILE: &str = "transform.nii.gz";
+pub const TRANSFORM_MHA_FILE: &str = "transform.mha";
 pub const GRID_FILE: &str = "grid.json";
 
 #[derive(Serialize)]
@@ -87,7 +93,9 @@ pub fn export(dir: &Path, engine: &mut Engine, frames: &[FrameReport]) -> Result
             "coeff": COEFF_FILE,
             "inverse": INVERSE_FILE,
             "deformed_volume": DEFORMED_FILE,
-            "displacement_field": DISPLACEMENT_FILE,
+            "transform": TRANSFORM_FILE,
+            "transform_mha": TRANSFORM_MHA_FILE,
+            "forward_displacement": FORWARD_DISPLACEMENT_FILE,
         }),
         device: engine.ctx.info().name.clone(),
         passes: frames.iter().map(|f| f.chainmail.passes).sum(),
@@ -102,22 +110,83 @@ pub fn export(dir: &Path, engine: &mut Engine, frames: &[FrameReport]) -> Result
     let co = texels_le(&coeff.texels());
     let inv = texels_le(&inverse.texels);
     let deformed = engine.resample_deformed()?;
-    // The displacement field in mm, in the volume's frame: voxel (0, 0, 0)'s centre at the origin,
-    // grid element j's centre at (j + 0.5) h - 0.5 voxel.
-    let mm = engine.mm_per_model_unit();
-    let h_mm = g.spacing().as_dvec3() * mm;
-    let origin = h_mm * 0.5 - engine.volume_spacing * 0.5;
-    let vectors: Vec<[f32; 3]> =
-        (0..forward.texels.len()).map(|i| (forward.displacement(i) * mm as f32).to_array()).collect();
+    let fields = Fields::of(engine, &forward, &inverse);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    crate::volume::nifti::write_scalar(&dir.join(DEFORMED_FILE), engine.volume_dims, engine.volume_spacing, &deformed)?;
-    crate::volume::nifti::write_vector_at(&dir.join(DISPLACEMENT_FILE), g.dims, h_mm, origin, &vectors)?;
+    let frame = engine.volume_frame;
+    crate::volume::nifti::write_scalar_in(
+        &dir.join(DEFORMED_FILE),
+        engine.volume_dims,
+        engine.volume_spacing,
+        &frame,
+        &deformed,
+    )?;
+    let (t, f) = (&fields.transform, &fields.forward);
+    use crate::volume::{metaimage, nifti};
+    nifti::write_displacement_in(&dir.join(TRANSFORM_FILE), t.dims, t.spacing_mm, &t.frame, &t.vectors)?;
+    metaimage::write_vectors(&dir.join(TRANSFORM_MHA_FILE), t.dims, t.spacing_mm, &t.frame, &t.vectors)?;
+    nifti::write_displacement_in(&dir.join(FORWARD_DISPLACEMENT_FILE), f.dims, f.spacing_mm, &f.frame, &f.vectors)?;
     Ok(vec![
         write_atomic(dir, FORWARD_FILE, &fwd)?,
         write_atomic(dir, COEFF_FILE, &co)?,
         write_atomic(dir, INVERSE_FILE, &inv)?,
         write_atomic(dir, GRID_FILE, text.as_bytes())?,
         dir.join(DEFORMED_FILE),
-        dir.join(DISPLACEMENT_FILE),
+        dir.join(TRANSFORM_FILE),
+        dir.join(TRANSFORM_MHA_FILE),
+        dir.join(FORWARD_DISPLACEMENT_FILE),
     ])
+}
+
+/// Only the pull-back transform, `transform.nii.gz` and `transform.mha` (the demo's `--out`).
+pub fn write_transform(dir: &Path, engine: &mut Engine) -> Result<Vec<PathBuf>> {
+    let forward = engine.read_forward()?;
+    let inverse = engine.read_inverse()?;
+    let t = Fields::of(engine, &forward, &inverse).transform;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let (nii, mha) = (dir.join(TRANSFORM_FILE), dir.join(TRANSFORM_MHA_FILE));
+    crate::volume::nifti::write_displacement_in(&nii, t.dims, t.spacing_mm, &t.frame, &t.vectors)?;
+    crate::volume::metaimage::write_vectors(&mha, t.dims, t.spacing_mm, &t.frame, &t.vectors)?;
+    Ok(vec![nii, mha])
+}
+
+/// A vector field on a grid of its own, placed in the world: LPS mm vectors.
+pub struct WorldField {
+    pub dims: glam::UVec3,
+    pub spacing_mm: glam::DVec3,
+    pub frame: crate::volume::Frame,
+    pub vectors: Vec<[f32; 3]>,
+}
+
+/// The two displacement fields of the current state, in the volume's world.
+pub struct Fields {
+    /// Pull-back `u(y) = x − y` at the inverse grid's elements: ITK's DisplacementFieldTransform
+    /// maps a point `y` of the deformed volume to `y + u(y)`, where the original is sampled.
+    pub transform: WorldField,
+    /// Forward `d(x)` at the deformation grid's elements (rest → deformed).
+    pub forward: WorldField,
+}
+
+impl Fields {
+    pub fn of(
+        engine: &Engine,
+        forward: &crate::grid::DisplacementField,
+        inverse: &crate::grid::DisplacementField,
+    ) -> Self {
+        // Model units → the volume's index-aligned frame in mm (voxel (0, 0, 0)'s centre at 0):
+        // p_local = p_model · mm − voxel / 2; element j of a grid sits at (j + ½) h.
+        let mm = engine.mm_per_model_unit();
+        let place = |field: &crate::grid::DisplacementField| {
+            let g = field.geometry;
+            let h_mm = g.spacing().as_dvec3() * mm;
+            let frame = engine.volume_frame.shifted(h_mm * 0.5 - engine.volume_spacing * 0.5);
+            let vectors = (0..field.texels.len())
+                .map(|i| {
+                    let local = field.displacement(i).as_dvec3() * mm;
+                    engine.volume_frame.vector_to_world(local).as_vec3().to_array()
+                })
+                .collect();
+            WorldField { dims: g.dims, spacing_mm: h_mm, frame, vectors }
+        };
+        Self { transform: place(inverse), forward: place(forward) }
+    }
 }

@@ -97,18 +97,25 @@ fn run_exports_the_documented_files() {
     let original = vkdeform::volume::phantom::generate("head", glam::UVec3::splat(64), glam::DVec3::ONE).unwrap();
     let changed = deformed.data.iter().zip(&original.data).filter(|(a, b)| (*a - *b).abs() > 1.0).count();
     assert!(changed > 100, "the deformed volume differs from the original in {changed} voxels");
-    let head = nifti::ReaderOptions::new().read_file(out_dir.join("displacement.nii.gz")).unwrap();
+    let transform = nifti::ReaderOptions::new().read_file(out_dir.join("transform.nii.gz")).unwrap();
+    let t = nifti::NiftiObject::header(&transform);
+    assert_eq!(t.intent_code, 1006, "NIFTI_INTENT_DISPVECT");
+    assert_eq!(&t.dim[..6], &[5, 32, 32, 32, 1, 3], "the inverse grid's dims (the grid's by default)");
+    assert!(out_dir.join("transform.mha").is_file());
+    let head = nifti::ReaderOptions::new().read_file(out_dir.join("forward_displacement.nii.gz")).unwrap();
     let h = nifti::NiftiObject::header(&head);
-    assert_eq!(h.intent_code, 1007, "NIFTI_INTENT_VECTOR");
+    assert_eq!(h.intent_code, 1006, "NIFTI_INTENT_DISPVECT");
     assert_eq!(&h.dim[..6], &[5, 32, 32, 32, 1, 3]);
     assert_eq!(h.pixdim[1], 2.0, "32 elements over 64 mm");
     let bytes = nifti::NiftiObject::volume(&head).raw_data().to_vec();
     let comps: Vec<f32> = bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-    // Component-major: all x, then all y (mm), then all z; the pinned elements moved -0.06 * 64 mm in y.
+    // Component-major: all x, then all y (mm), then all z, in RAS (NIfTI's world; the phantom's
+    // frame is ITK's default, index axes along L, P, S): the pinned elements moved -0.06 * 64 mm
+    // along index y, which is +P, so +0.06 * 64 mm towards A.
     let (p0, n) = (&pinned[0], 32 * 32 * 32);
     let i = (p0[2].as_u64().unwrap() as usize * 32 + p0[1].as_u64().unwrap() as usize) * 32
         + p0[0].as_u64().unwrap() as usize;
-    assert!((comps[n + i] + 0.06 * 64.0).abs() < 1e-4, "{}", comps[n + i]);
+    assert!((comps[n + i] - 0.06 * 64.0).abs() < 1e-4, "{}", comps[n + i]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

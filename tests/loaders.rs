@@ -178,7 +178,7 @@ fn nifti_round_trips_float_plain_and_gzipped() {
 }
 
 #[test]
-fn nifti_header_geometry_is_diag_spacing_in_mm() {
+fn nifti_header_geometry_is_the_default_lps_frame_in_ras() {
     let dir = TempDir::new("nii-geom");
     let p = dir.path("g.nii");
     nifti::write_scalar(&p, UVec3::new(2, 2, 2), DVec3::new(0.5, 0.75, 2.5), &[0.0; 8]).unwrap();
@@ -187,9 +187,90 @@ fn nifti_header_geometry_is_diag_spacing_in_mm() {
     let i = |at: usize| i16::from_le_bytes(b[at..at + 2].try_into().unwrap());
     assert_eq!((i(70), i(72), f(108), b[123]), (16, 32, 352.0, 2));
     assert_eq!((i(252), i(254)), (1, 1), "qform and sform set");
-    assert_eq!([f(256), f(260), f(264)], [0.0; 3], "identity quaternion");
+    // ITK's default frame (index axes along L, P, S) is diag(-1, -1, 1) in NIfTI's RAS: a half
+    // turn about z, quaternion (b, c, d) = (0, 0, 1), qfac 1.
+    assert_eq!([f(76), f(256), f(260), f(264)], [1.0, 0.0, 0.0, 1.0], "qfac and quaternion");
     let srow: Vec<f32> = (0..12).map(|k| f(280 + 4 * k)).collect();
-    assert_eq!(srow, vec![0.5, 0.0, 0.0, 0.0, 0.0, 0.75, 0.0, 0.0, 0.0, 0.0, 2.5, 0.0]);
+    assert_eq!(srow, vec![-0.5, 0.0, 0.0, 0.0, 0.0, -0.75, 0.0, 0.0, 0.0, 0.0, 2.5, 0.0]);
+    let v = load_file(&p).unwrap();
+    assert_eq!(v.frame, vkdeform::volume::Frame::default());
+}
+
+fn oblique_frame() -> vkdeform::volume::Frame {
+    let r = glam::DMat3::from_rotation_x(0.4) * glam::DMat3::from_rotation_z(-0.7);
+    // Left-handed (the third axis flipped), as many scanners write.
+    vkdeform::volume::Frame::new(DVec3::new(-20.5, 13.25, 7.0), [r.x_axis, r.y_axis, -r.z_axis]).unwrap()
+}
+
+fn assert_frame_near(a: &vkdeform::volume::Frame, b: &vkdeform::volume::Frame, tol: f64) {
+    let d = a.direction - b.direction;
+    let worst = [d.x_axis, d.y_axis, d.z_axis].iter().map(|c| c.abs().max_element()).fold(0.0, f64::max);
+    assert!(worst < tol && (a.origin - b.origin).abs().max_element() < tol, "{a:?} against {b:?}");
+}
+
+#[test]
+fn oblique_frames_round_trip_through_every_writer() {
+    let dir = TempDir::new("frames");
+    let v = sample_volume().with_frame(oblique_frame());
+    let nii = dir.path("o.nii.gz");
+    nifti::write_scalar_in(&nii, v.dims, v.spacing, &v.frame, &v.data).unwrap();
+    let mha = dir.path("o.mha");
+    metaimage::write(&mha, &v, MetaType::Float).unwrap();
+    let nrrd_path = dir.path("o.nrrd");
+    nrrd::write(&nrrd_path, &v).unwrap();
+    // NIfTI holds f32 (qform and sform); MetaImage and NRRD hold decimal text.
+    for (p, tol) in [(&nii, 1e-6), (&mha, 1e-12), (&nrrd_path, 1e-12)] {
+        let back = load_file(p).unwrap();
+        assert_frame_near(&back.frame, &v.frame, tol);
+        assert_eq!(back.data, v.data, "{}", p.display());
+        assert!((back.spacing - v.spacing).abs().max_element() < 1e-6, "{}", p.display());
+    }
+}
+
+#[test]
+fn hand_written_orientations_read_as_itk_reads_them() {
+    let dir = TempDir::new("hand-frames");
+    // MetaImage: TransformMatrix lists axis 0's direction first; Offset is LPS.
+    let mha = dir.file(
+        "t.mha",
+        &[
+            b"ObjectType = Image\nNDims = 3\nDimSize = 1 1 1\nElementType = MET_UCHAR\n\
+              TransformMatrix = 0 1 0 -1 0 0 0 0 1\nOffset = 1 2 3\nElementDataFile = LOCAL\n"
+                .as_slice(),
+            &[7u8],
+        ]
+        .concat(),
+    );
+    let f = load_file(&mha).unwrap().frame;
+    assert_eq!((f.direction.x_axis, f.direction.y_axis, f.origin), (DVec3::Y, -DVec3::X, DVec3::new(1.0, 2.0, 3.0)));
+    // NRRD in RAS: x and y negated into LPS; the spacing is each direction's length.
+    let nrrd_path = dir.file(
+        "t.nrrd",
+        &[
+            b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 1 1 1\nencoding: raw\n\
+              space: right-anterior-superior\nspace directions: (2,0,0) (0,3,0) (0,0,4)\n\
+              space origin: (10,20,30)\n\n"
+                .as_slice(),
+            &[7u8],
+        ]
+        .concat(),
+    );
+    let v = load_file(&nrrd_path).unwrap();
+    assert_eq!(v.spacing, DVec3::new(2.0, 3.0, 4.0));
+    assert_eq!(v.frame.origin, DVec3::new(-10.0, -20.0, 30.0));
+    assert_eq!(v.frame.direction, glam::DMat3::from_diagonal(DVec3::new(-1.0, -1.0, 1.0)));
+    // Sheared axes are refused, naming the problem.
+    let sheared = dir.file(
+        "s.mha",
+        &[
+            b"ObjectType = Image\nNDims = 3\nDimSize = 1 1 1\nElementType = MET_UCHAR\n\
+              TransformMatrix = 1 0 0 1 1 0 0 0 1\nElementDataFile = LOCAL\n"
+                .as_slice(),
+            &[7u8],
+        ]
+        .concat(),
+    );
+    refused(&sheared, &["TransformMatrix is not orthogonal"]);
 }
 
 #[test]

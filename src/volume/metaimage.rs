@@ -8,9 +8,11 @@
 //! `BinaryDataByteOrderMSB` / `ElementByteOrderMSB` (default False), `CompressedData` (zlib, or
 //! gzip detected by its magic) with an optional `CompressedDataSize`, `ElementNumberOfChannels`
 //! (must be 1), `HeaderSize` (bytes skipped before the data; -1 means the data is the end of the
-//! file, uncompressed only), `BinaryData` (must be True), `ObjectType` (must be Image). Other
-//! keys (TransformMatrix, Offset, AnatomicalOrientation, ...) are ignored: the volume is taken in
-//! index order. Not supported: ASCII data, `LIST` and file-pattern data files, multi-channel
+//! file, uncompressed only), `BinaryData` (must be True), `ObjectType` (must be Image),
+//! `Offset` (or `Position`, `Origin`: voxel (0, 0, 0)'s centre, LPS mm) and `TransformMatrix`
+//! (or `Rotation`, `Orientation`: nine numbers, the direction of index axis 0, then 1, then 2,
+//! as ITK reads them; it must be orthogonal), kept as the volume's frame. Other keys
+//! (AnatomicalOrientation, CenterOfRotation, ...) are ignored, as ITK ignores them. Not supported: ASCII data, `LIST` and file-pattern data files, multi-channel
 //! and 64-bit integer elements.
 //!
 //! Uncompressed data must hold exactly the bytes DimSize and ElementType imply; compressed data
@@ -25,7 +27,7 @@ use flate2::read::{MultiGzDecoder, ZlibDecoder};
 use glam::{DVec3, UVec3};
 
 use super::nifti::{decode, inflate, write_atomic, Sample};
-use super::Volume;
+use super::{Frame, Volume};
 use crate::error::{Error, Result};
 
 /// The element types [`write`] can produce.
@@ -77,7 +79,7 @@ pub fn load(path: &Path) -> Result<Volume> {
         payload(&raw, &h, needed, &name, &format!("{file_name} holds"))?
     };
     let values = decode(&data, h.sample, h.big_endian, 1.0, 0.0, &name)?;
-    Volume::new(h.dims, h.spacing, values, name)
+    Ok(Volume::new(h.dims, h.spacing, values, name)?.with_frame(h.frame))
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -89,6 +91,7 @@ enum Skip {
 struct Header {
     dims: UVec3,
     spacing: DVec3,
+    frame: Frame,
     sample: Sample,
     type_name: String,
     big_endian: bool,
@@ -188,6 +191,24 @@ fn parse_header(bytes: &[u8], name: &str) -> Result<Header> {
         (None, Some(v)) => spacing(v, "ElementSize", name)?,
         (None, None) => DVec3::ONE,
     };
+    let one_of = |keys: [&'static str; 3]| keys.iter().find_map(|&k| get(k).map(|v| (k, v)));
+    let origin = match one_of(["Offset", "Position", "Origin"]) {
+        Some((k, v)) => DVec3::from_array(numbers::<f64, 3>(v, k, name)?),
+        None => DVec3::ZERO,
+    };
+    let axes = match one_of(["TransformMatrix", "Rotation", "Orientation"]) {
+        Some((k, v)) => {
+            let m: [f64; 9] = numbers(v, k, name)?;
+            [DVec3::new(m[0], m[1], m[2]), DVec3::new(m[3], m[4], m[5]), DVec3::new(m[6], m[7], m[8])]
+        }
+        None => [DVec3::X, DVec3::Y, DVec3::Z],
+    };
+    let frame = Frame::new(origin, axes).ok_or_else(|| {
+        bad(
+            name,
+            "TransformMatrix is not orthogonal, or Offset is not finite; vkdeform needs an orthogonal orientation",
+        )
+    })?;
     let msb = get("BinaryDataByteOrderMSB").map(|v| boolean(v, "BinaryDataByteOrderMSB", name)).transpose()?;
     let element_msb = get("ElementByteOrderMSB").map(|v| boolean(v, "ElementByteOrderMSB", name)).transpose()?;
     if let (Some(a), Some(b)) = (msb, element_msb) {
@@ -207,6 +228,7 @@ fn parse_header(bytes: &[u8], name: &str) -> Result<Header> {
     Ok(Header {
         dims,
         spacing,
+        frame,
         sample,
         type_name,
         big_endian: msb.or(element_msb).unwrap_or(false),
@@ -320,19 +342,13 @@ pub fn write(path: &Path, volume: &Volume, element_type: MetaType) -> Result<()>
             format!("{name}: {} values do not fill dims {} ({count} voxels)", volume.data.len(), volume.dims),
         ));
     }
-    let (d, s) = (volume.dims, volume.spacing);
     let type_name = match element_type {
         MetaType::UChar => "MET_UCHAR",
         MetaType::Short => "MET_SHORT",
         MetaType::UShort => "MET_USHORT",
         MetaType::Float => "MET_FLOAT",
     };
-    let header = format!(
-        "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\nCompressedData = False\n\
-         TransformMatrix = 1 0 0 0 1 0 0 0 1\nOffset = 0 0 0\nCenterOfRotation = 0 0 0\nAnatomicalOrientation = RAI\n\
-         ElementSpacing = {} {} {}\nDimSize = {} {} {}\nElementType = {type_name}\nElementDataFile = LOCAL\n",
-        s.x, s.y, s.z, d.x, d.y, d.z
-    );
+    let header = header_text(volume.dims, volume.spacing, &volume.frame, type_name, 1);
     write_atomic(path, |w| {
         w.write_all(header.as_bytes())?;
         let mut buf = Vec::with_capacity(1 << 18);
@@ -345,6 +361,57 @@ pub fn write(path: &Path, volume: &Volume, element_type: MetaType) -> Result<()>
                     MetaType::UShort => buf.extend_from_slice(&(v.round() as u16).to_le_bytes()),
                     MetaType::Float => buf.extend_from_slice(&v.to_le_bytes()),
                 }
+            }
+            w.write_all(&buf)?;
+        }
+        Ok(())
+    })
+}
+
+/// The header of what we write: the frame as `Offset` and `TransformMatrix` (axis 0's
+/// direction first, as ITK reads it), `channels` per voxel.
+fn header_text(d: UVec3, s: DVec3, frame: &Frame, type_name: &str, channels: u32) -> String {
+    let m = frame.direction;
+    let o = frame.origin;
+    let matrix: Vec<String> =
+        [m.x_axis, m.y_axis, m.z_axis].iter().flat_map(|c| c.to_array()).map(|v| format!("{v}")).collect();
+    let channels = if channels > 1 { format!("ElementNumberOfChannels = {channels}\n") } else { String::new() };
+    format!(
+        "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\nCompressedData = False\n\
+         TransformMatrix = {}\nOffset = {} {} {}\nCenterOfRotation = 0 0 0\n\
+         ElementSpacing = {} {} {}\nDimSize = {} {} {}\n{channels}ElementType = {type_name}\nElementDataFile = LOCAL\n",
+        matrix.join(" "),
+        o.x,
+        o.y,
+        o.z,
+        s.x,
+        s.y,
+        s.z,
+        d.x,
+        d.y,
+        d.z
+    )
+}
+
+/// Writes a vector field (3 float32 channels per voxel, interleaved, x fastest) placed by
+/// `frame`: what 3D Slicer loads as a grid transform and ITK as a displacement field when the
+/// vectors are LPS mm.
+pub fn write_vectors(path: &Path, dims: UVec3, spacing: DVec3, frame: &Frame, vectors: &[[f32; 3]]) -> Result<()> {
+    let name = path.display();
+    super::check_dims(dims, "volume")?;
+    super::check_spacing(spacing, "volume")?;
+    let count = super::voxel_count(dims, "volume")?;
+    if vectors.len() as u64 != count {
+        return Err(Error::input("volume", format!("{name}: {} vectors do not fill dims {dims}", vectors.len())));
+    }
+    let header = header_text(dims, spacing, frame, "MET_FLOAT", 3);
+    write_atomic(path, |w| {
+        w.write_all(header.as_bytes())?;
+        let mut buf = Vec::with_capacity(1 << 18);
+        for chunk in vectors.chunks(1 << 14) {
+            buf.clear();
+            for v in chunk.iter().flatten() {
+                buf.extend_from_slice(&v.to_le_bytes());
             }
             w.write_all(&buf)?;
         }

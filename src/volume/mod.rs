@@ -1,5 +1,6 @@
 //! Volumes: intensities on a regular grid with a physical spacing, from files or phantoms.
 
+pub mod frame;
 pub mod metaimage;
 pub mod nifti;
 pub mod nrrd;
@@ -13,6 +14,7 @@ use glam::{DVec3, UVec3};
 
 use crate::error::{Error, Result};
 use crate::grid::ModelBox;
+pub use frame::Frame;
 
 /// A scalar volume, x fastest, in its own units (Hounsfield units for CT and the phantoms).
 #[derive(Clone, Debug, PartialEq)]
@@ -23,6 +25,10 @@ pub struct Volume {
     pub data: Vec<f32>,
     /// Where it came from, for reports.
     pub source: String,
+    /// Where it sits in the world (LPS mm): from the file's orientation (NIfTI qform/sform,
+    /// MetaImage `Offset`/`TransformMatrix`, NRRD `space origin`/`space directions`), else
+    /// ITK's default (origin 0, axes along L, P, S). Exports carry it.
+    pub frame: Frame,
 }
 
 impl Volume {
@@ -36,7 +42,12 @@ impl Volume {
                 format!("{} values do not fill dims {dims} ({expected} voxels)", data.len()),
             ));
         }
-        Ok(Self { dims, spacing, data, source: source.into() })
+        Ok(Self { dims, spacing, data, source: source.into(), frame: Frame::default() })
+    }
+
+    pub fn with_frame(mut self, frame: Frame) -> Self {
+        self.frame = frame;
+        self
     }
 
     /// Physical size in millimetres.

@@ -5,8 +5,10 @@
 //! order, gzipped or not (detected from the gzip magic, not the name). `scl_slope`/`scl_inter`
 //! are applied (a slope of 0 or a non-finite slope means unscaled, as nibabel reads it); voxel
 //! sizes come from `pixdim[1..=3]`, converted to millimetres from `xyzt_units` (metres, microns;
-//! unknown units are taken as mm). The orientation (qform/sform) is not applied: the volume is
-//! taken in index order. Refused with a message naming the file and the problem: NIfTI-2,
+//! unknown units are taken as mm). The orientation is kept as the volume's `Frame` (LPS, as ITK
+//! reads it): the sform when `sform_code` > 0 and it is orthogonal, else the qform when
+//! `qform_code` > 0, else ITK's "method 1" (index axes along R, A, S from 0); a sheared sform with
+//! no qform to fall back on is refused. The data stays in index order. Refused with a message naming the file and the problem: NIfTI-2,
 //! `.hdr`/`.img` pairs, other datatypes (complex, RGB, int64, ...), vector/4D images, zero or
 //! negative dims, bad voxel sizes, a data size that contradicts the header (shorter or longer),
 //! corrupt gzip streams and non-finite voxels.
@@ -15,7 +17,8 @@
 //! the sizes are checked here before any data is read, and the data is decoded here.
 //!
 //! Writing produces little-endian float32 `.nii` (gzipped when the name ends in `.gz`), with
-//! qform and sform = diag(spacing), so that voxel (i, j, k) is centred at (i sx, j sy, k sz) mm.
+//! qform and sform both holding the frame (codes 1, scanner anatomical), so that ITK and 3D Slicer
+//! place voxel (i, j, k) at `origin + direction · (i sx, j sy, k sz)`.
 //!
 //! The end of this file holds the sample decoding, decompression and atomic writing that
 //! `metaimage.rs` and `nrrd.rs` share.
@@ -30,13 +33,15 @@ use flate2::Compression;
 use glam::{DVec3, UVec3};
 use nifti::{NiftiHeader, NiftiType};
 
-use super::Volume;
+use super::{Frame, Volume};
 use crate::error::{Error, Result};
 
 const HEADER_LEN: usize = 348;
 /// Header plus the 4-byte extension flag: where the data starts in what we write.
 const DATA_OFFSET: usize = 352;
 const INTENT_VECTOR: i16 = 1007;
+/// NIFTI_INTENT_DISPVECT: a displacement field, as ITK's and Slicer's transform readers want it.
+pub const INTENT_DISPVECT: i16 = 1006;
 const UNITS_MM: u8 = 2;
 const XFORM_SCANNER_ANAT: i16 = 1;
 
@@ -122,12 +127,13 @@ struct Layout {
     data_bytes: u64,
     slope: f64,
     inter: f64,
+    frame: Frame,
 }
 
 impl Layout {
     fn into_volume(self, data: &[u8], name: String) -> Result<Volume> {
         let values = decode(data, self.sample, self.big_endian, self.slope, self.inter, &name)?;
-        Volume::new(self.dims, self.spacing, values, name)
+        Ok(Volume::new(self.dims, self.spacing, values, name)?.with_frame(self.frame))
     }
 }
 
@@ -206,6 +212,8 @@ fn parse_header(head: &[u8], name: &str) -> Result<Layout> {
     let spacing = DVec3::from_array(spacing) * to_mm;
     super::check_spacing(spacing, "volume").map_err(|_| bad(name, format!("voxel size {spacing} mm is unusable")))?;
 
+    let frame = frame_of(&h, to_mm).map_err(|m| bad(name, m))?;
+
     let offset = h.vox_offset;
     if !offset.is_finite() || offset < DATA_OFFSET as f32 || offset.fract() != 0.0 || offset > 1e9 {
         return Err(bad(name, format!("vox_offset is {offset}; it must be a whole number of at least 352")));
@@ -225,7 +233,30 @@ fn parse_header(head: &[u8], name: &str) -> Result<Layout> {
         data_bytes,
         slope,
         inter,
+        frame,
     })
+}
+
+/// The volume's frame from the header: sform, else qform, else method 1 (see the module notes).
+fn frame_of(h: &NiftiHeader, to_mm: f64) -> std::result::Result<Frame, String> {
+    let col = |c: usize| DVec3::new(h.srow_x[c] as f64, h.srow_y[c] as f64, h.srow_z[c] as f64);
+    let sform =
+        (h.sform_code > 0).then(|| Frame::from_ras(glam::DMat3::from_cols(col(0), col(1), col(2)), col(3) * to_mm));
+    let qform = (h.qform_code > 0).then(|| {
+        let qfac = if h.pixdim[0] < 0.0 { -1.0 } else { 1.0 };
+        let r = Frame::rotation_from_quaternion(h.quatern_b as f64, h.quatern_c as f64, h.quatern_d as f64, qfac);
+        let t = DVec3::new(h.quatern_x as f64, h.quatern_y as f64, h.quatern_z as f64) * to_mm;
+        Frame::from_ras(r, t)
+    });
+    match (sform, qform) {
+        (Some(Some(f)), _) => Ok(f),
+        (_, Some(Some(f))) => Ok(f),
+        (Some(None), _) => Err("the sform is sheared or degenerate and there is no usable qform to fall back on; \
+             vkdeform needs an orthogonal orientation (resample the volume, e.g. with c3d or ITK)"
+            .into()),
+        (None, Some(None)) => Err("the qform does not give an orthogonal orientation".into()),
+        (None, None) => Ok(Frame::from_ras(glam::DMat3::IDENTITY, DVec3::ZERO).expect("the identity is orthonormal")),
+    }
 }
 
 const AXES: [&str; 3] = ["x", "y", "z"];
@@ -251,39 +282,52 @@ fn sample_of(h: &NiftiHeader) -> std::result::Result<(Sample, &'static str), Str
     })
 }
 
-/// Writes a float32 scalar volume, x fastest; gzipped when `path` ends in `.gz`.
+/// Writes a float32 scalar volume, x fastest, in ITK's default frame; gzipped when `path` ends
+/// in `.gz`.
 pub fn write_scalar(path: &Path, dims: UVec3, spacing_mm: DVec3, data: &[f32]) -> Result<()> {
-    write_scalar_at(path, dims, spacing_mm, DVec3::ZERO, data)
+    write_scalar_in(path, dims, spacing_mm, &Frame::default(), data)
 }
 
-/// As `write_scalar`, with voxel (0, 0, 0)'s centre at `origin_mm`.
-pub fn write_scalar_at(path: &Path, dims: UVec3, spacing_mm: DVec3, origin_mm: DVec3, data: &[f32]) -> Result<()> {
+/// As `write_scalar`, placed by `frame` (voxel (0, 0, 0)'s centre at its origin).
+pub fn write_scalar_in(path: &Path, dims: UVec3, spacing_mm: DVec3, frame: &Frame, data: &[f32]) -> Result<()> {
     let count = check_output(path, dims, spacing_mm, data.len())?;
-    let header = header_bytes([3, dims.x, dims.y, dims.z, 1, 1, 1, 1], spacing_mm, origin_mm, 0);
+    let header = header_bytes([3, dims.x, dims.y, dims.z, 1, 1, 1, 1], spacing_mm, frame, 0);
     write_nifti(path, &header, |w| write_f32_le(w, data.iter().copied(), count))
 }
 
-/// Writes a displacement field as a NIfTI vector image: intent VECTOR, dim = [5, nx, ny, nz, 1,
-/// 3, 1, 1], float32, components in mm along the voxel axes, stored component-major (all x
-/// components, then all y, then all z), the layout ITK and 3D Slicer read as a vector image.
-///
-/// ITK takes the values of a VECTOR image as they are, in its LPS world, while it reads the
-/// diag(spacing) sform as RAS (voxel axes i, j along -L, -P): a consumer that wants the vectors
-/// in ITK's world must negate their first two components.
+/// Writes a vector field as a NIfTI vector image: intent VECTOR, dim = [5, nx, ny, nz, 1, 3, 1,
+/// 1], float32, stored component-major (all x components, then all y, then all z), the layout
+/// ITK and 3D Slicer read as a vector image, in ITK's default frame. ITK takes the values as
+/// they are, in its LPS world.
 pub fn write_vector(path: &Path, dims: UVec3, spacing_mm: DVec3, vectors: &[[f32; 3]]) -> Result<()> {
-    write_vector_at(path, dims, spacing_mm, DVec3::ZERO, vectors)
+    write_vector_in(path, dims, spacing_mm, &Frame::default(), vectors, INTENT_VECTOR)
 }
 
-/// As `write_vector`, with voxel (0, 0, 0)'s centre at `origin_mm`.
-pub fn write_vector_at(
+/// A displacement field placed by `frame`: intent DISPVECT, the vectors given in LPS mm and
+/// stored in RAS, NIfTI's world, as ITK (which negates their first two components on reading)
+/// and 3D Slicer expect.
+pub fn write_displacement_in(
     path: &Path,
     dims: UVec3,
     spacing_mm: DVec3,
-    origin_mm: DVec3,
+    frame: &Frame,
+    vectors_lps: &[[f32; 3]],
+) -> Result<()> {
+    let ras: Vec<[f32; 3]> = vectors_lps.iter().map(|v| [-v[0], -v[1], v[2]]).collect();
+    write_vector_in(path, dims, spacing_mm, frame, &ras, INTENT_DISPVECT)
+}
+
+/// As `write_vector`, placed by `frame`, with `intent`; the values are written as given.
+pub fn write_vector_in(
+    path: &Path,
+    dims: UVec3,
+    spacing_mm: DVec3,
+    frame: &Frame,
     vectors: &[[f32; 3]],
+    intent: i16,
 ) -> Result<()> {
     let count = check_output(path, dims, spacing_mm, vectors.len())?;
-    let header = header_bytes([5, dims.x, dims.y, dims.z, 1, 3, 1, 1], spacing_mm, origin_mm, INTENT_VECTOR);
+    let header = header_bytes([5, dims.x, dims.y, dims.z, 1, 3, 1, 1], spacing_mm, frame, intent);
     write_nifti(path, &header, |w| {
         let components = (0..3).flat_map(|c| vectors.iter().map(move |v| v[c]));
         write_f32_le(w, components, count * 3)
@@ -320,7 +364,7 @@ fn write_nifti(path: &Path, header: &[u8], body: impl FnOnce(&mut dyn Write) -> 
 }
 
 /// The 348-byte little-endian header plus the 4 zero bytes that say "no extensions".
-fn header_bytes(dim: [u32; 8], spacing: DVec3, origin: DVec3, intent: i16) -> Vec<u8> {
+fn header_bytes(dim: [u32; 8], spacing: DVec3, frame: &Frame, intent: i16) -> Vec<u8> {
     let mut b = vec![0u8; DATA_OFFSET];
     let put = |b: &mut Vec<u8>, at: usize, bytes: &[u8]| b[at..at + bytes.len()].copy_from_slice(bytes);
     let s = spacing.as_vec3();
@@ -332,7 +376,8 @@ fn header_bytes(dim: [u32; 8], spacing: DVec3, origin: DVec3, intent: i16) -> Ve
     put(&mut b, 68, &intent.to_le_bytes());
     put(&mut b, 70, &16i16.to_le_bytes()); // datatype float32
     put(&mut b, 72, &32i16.to_le_bytes()); // bitpix
-    let pixdim = [1.0, s.x, s.y, s.z, 1.0, 1.0, 1.0, 1.0];
+    let ([qb, qc, qd], qfac) = frame.nifti_quaternion();
+    let pixdim = [qfac as f32, s.x, s.y, s.z, 1.0, 1.0, 1.0, 1.0];
     for (i, p) in pixdim.iter().enumerate() {
         put(&mut b, 76 + 4 * i, &p.to_le_bytes());
     }
@@ -340,16 +385,18 @@ fn header_bytes(dim: [u32; 8], spacing: DVec3, origin: DVec3, intent: i16) -> Ve
     put(&mut b, 112, &1.0f32.to_le_bytes()); // scl_slope
     b[123] = UNITS_MM;
     put(&mut b, 148, b"vkdeform");
-    put(&mut b, 252, &XFORM_SCANNER_ANAT.to_le_bytes()); // qform_code: quaternion 0 = identity
+    put(&mut b, 252, &XFORM_SCANNER_ANAT.to_le_bytes()); // qform_code
     put(&mut b, 254, &XFORM_SCANNER_ANAT.to_le_bytes()); // sform_code
-    let o = origin.as_vec3();
-    for (i, v) in [o.x, o.y, o.z].iter().enumerate() {
-        put(&mut b, 268 + 4 * i, &v.to_le_bytes()); // qoffset
+    let o = frame.origin_ras();
+    for (i, v) in [qb, qc, qd, o.x, o.y, o.z].iter().enumerate() {
+        put(&mut b, 256 + 4 * i, &(*v as f32).to_le_bytes()); // quatern_b, c, d, qoffset_x, y, z
     }
-    let rows = [[s.x, 0.0, 0.0, o.x], [0.0, s.y, 0.0, o.y], [0.0, 0.0, s.z, o.z]];
-    for (r, row) in rows.iter().enumerate() {
+    // srow: RAS = direction_ras · diag(spacing) · index + origin_ras.
+    let d = frame.direction_ras();
+    for r in 0..3 {
+        let row = [d.x_axis[r] * spacing.x, d.y_axis[r] * spacing.y, d.z_axis[r] * spacing.z, o[r]];
         for (c, v) in row.iter().enumerate() {
-            put(&mut b, 280 + 16 * r + 4 * c, &v.to_le_bytes());
+            put(&mut b, 280 + 16 * r + 4 * c, &(*v as f32).to_le_bytes());
         }
     }
     put(&mut b, 344, b"n+1\0");
@@ -510,7 +557,7 @@ mod tests {
 
     #[test]
     fn header_round_trips_through_the_crate() {
-        let b = header_bytes([3, 4, 5, 6, 1, 1, 1, 1], DVec3::new(0.5, 1.0, 2.5), DVec3::ZERO, 0);
+        let b = header_bytes([3, 4, 5, 6, 1, 1, 1, 1], DVec3::new(0.5, 1.0, 2.5), &Frame::default(), 0);
         let h = NiftiHeader::from_reader(&b[..HEADER_LEN]).unwrap();
         assert_eq!(h.dim, [3, 4, 5, 6, 1, 1, 1, 1]);
         assert_eq!(h.datatype, 16);

@@ -8,15 +8,19 @@
 //! `sizes`; `encoding` raw or gzip (`gz`); `endian` little or big (required for multi-byte
 //! types); the voxel size from `space directions` (the length of each vector) or `spacings`
 //! (else 1 mm; `none`/`nan` refused for a 3D axis); `byte skip` (-1 = the data is the end of the
-//! file, raw only); `line skip`; `data file` (one file; `LIST` and patterns refused). Other
-//! fields (space, space origin, kinds, ...) are ignored: the volume is taken in index order.
+//! file, raw only); `line skip`; `data file` (one file; `LIST` and patterns refused). With a
+//! `space` of left-posterior-superior, right-anterior-superior or left-anterior-superior (or
+//! their short names), `space directions` (which must be orthogonal) and `space origin` are kept
+//! as the volume's frame, converted to LPS; without `space` the frame is ITK's default. Other
+//! fields (kinds, ...) are ignored. The data stays in index order.
 //! Not supported: ascii/hex/bzip2 encodings, 64-bit integers, `block`.
 //!
 //! Raw data must hold exactly the bytes `sizes` and `type` imply after the skips; gzip data must
 //! inflate to exactly that.
 //!
 //! Writing produces `NRRD0004`, float, raw, little endian, attached, with `space:
-//! left-posterior-superior` and `space directions` diag(spacing), atomically.
+//! left-posterior-superior`, and the volume's frame as `space directions` (each axis's direction
+//! times its voxel size) and `space origin`, atomically.
 
 use std::path::Path;
 
@@ -24,7 +28,7 @@ use flate2::read::MultiGzDecoder;
 use glam::{DVec3, UVec3};
 
 use super::nifti::{decode, inflate, write_atomic, write_f32_le, Sample};
-use super::Volume;
+use super::{Frame, Volume};
 use crate::error::{Error, Result};
 
 const MAX_HEADER_LINES: usize = 1000;
@@ -56,12 +60,13 @@ pub fn load(path: &Path) -> Result<Volume> {
         }
     };
     let values = decode(&data, h.sample, h.big_endian, 1.0, 0.0, &name)?;
-    Volume::new(h.dims, h.spacing, values, name)
+    Ok(Volume::new(h.dims, h.spacing, values, name)?.with_frame(h.frame))
 }
 
 struct Header {
     dims: UVec3,
     spacing: DVec3,
+    frame: Frame,
     sample: Sample,
     type_name: String,
     big_endian: bool,
@@ -186,6 +191,7 @@ fn parse_header(bytes: &[u8], name: &str) -> Result<Header> {
         (None, Some(v)) => spacings(v, rank, name)?,
         (None, None) => DVec3::ONE,
     };
+    let frame = frame_of(get("space"), get("space directions"), get("space origin"), name)?;
     let byte_skip = match get("byte skip") {
         None => 0,
         Some(v) => v
@@ -209,7 +215,62 @@ fn parse_header(bytes: &[u8], name: &str) -> Result<Header> {
         }
         Some(v) => Some(v.to_string()),
     };
-    Ok(Header { dims, spacing, sample, type_name, big_endian, gzip, byte_skip, line_skip, data_file, end })
+    Ok(Header { dims, spacing, frame, sample, type_name, big_endian, gzip, byte_skip, line_skip, data_file, end })
+}
+
+/// The frame from `space`, `space directions` and `space origin` (see the module notes).
+fn frame_of(space: Option<&str>, directions: Option<&str>, origin: Option<&str>, name: &str) -> Result<Frame> {
+    let Some(space) = space else { return Ok(Frame::default()) };
+    // To LPS: the signs that turn this space's axes into L, P, S.
+    let to_lps = match space.trim().to_ascii_lowercase().as_str() {
+        "left-posterior-superior" | "lps" => DVec3::new(1.0, 1.0, 1.0),
+        "right-anterior-superior" | "ras" => DVec3::new(-1.0, -1.0, 1.0),
+        "left-anterior-superior" | "las" => DVec3::new(1.0, -1.0, 1.0),
+        other => {
+            return Err(bad(
+                name,
+                format!("space `{other}` is not supported; use left-posterior-superior, right-anterior-superior or left-anterior-superior"),
+            ))
+        }
+    };
+    let vectors = |value: &str| -> Option<Vec<Option<DVec3>>> {
+        let mut out = Vec::new();
+        let mut rest = value.trim();
+        while !rest.is_empty() {
+            if let Some(after) = rest.strip_prefix("none") {
+                out.push(None);
+                rest = after.trim_start();
+                continue;
+            }
+            let (v, after) = rest.strip_prefix('(').and_then(|r| r.split_once(')'))?;
+            let c: Vec<f64> = v.split(',').map(|c| c.trim().parse::<f64>().ok()).collect::<Option<_>>()?;
+            out.push(Some(DVec3::from_slice(c.get(..3).filter(|_| c.len() == 3)?)));
+            rest = after.trim_start();
+        }
+        Some(out)
+    };
+    let axes = match directions {
+        None => [DVec3::X, DVec3::Y, DVec3::Z],
+        Some(d) => {
+            let v = vectors(d)
+                .ok_or_else(|| bad(name, format!("space directions `{d}` are not 3-vectors in a 3D space")))?;
+            let spatial: Option<Vec<DVec3>> = v.iter().rev().take(3).rev().copied().collect();
+            match spatial.as_deref() {
+                Some([a, b, c]) => [*a, *b, *c],
+                _ => return Err(bad(name, format!("space directions `{d}` lack three spatial axes"))),
+            }
+        }
+    };
+    let origin = match origin {
+        None => DVec3::ZERO,
+        Some(o) => match vectors(o).as_deref() {
+            Some([Some(p)]) => *p,
+            _ => return Err(bad(name, format!("space origin `{o}` is not one (x,y,z) vector"))),
+        },
+    };
+    Frame::new(origin * to_lps, axes.map(|a| a * to_lps)).ok_or_else(|| {
+        bad(name, "space directions are not orthogonal (or space origin is not finite); vkdeform needs an orthogonal orientation")
+    })
 }
 
 fn sample_of(type_name: &str) -> Option<Sample> {
@@ -356,13 +417,20 @@ pub fn write(path: &Path, volume: &Volume) -> Result<()> {
             ),
         ));
     }
-    let (d, s) = (volume.dims, volume.spacing);
+    let (d, s, f) = (volume.dims, volume.spacing, volume.frame);
+    let v = |a: DVec3| format!("({},{},{})", a.x, a.y, a.z);
     let header = format!(
         "NRRD0004\n# Complete NRRD file format specification at:\n# http://teem.sourceforge.net/nrrd/format.html\n\
          # written by vkdeform\ntype: float\ndimension: 3\nspace: left-posterior-superior\nsizes: {} {} {}\n\
-         space directions: ({},0,0) (0,{},0) (0,0,{})\nkinds: domain domain domain\nendian: little\n\
-         encoding: raw\nspace origin: (0,0,0)\n\n",
-        d.x, d.y, d.z, s.x, s.y, s.z
+         space directions: {} {} {}\nkinds: domain domain domain\nendian: little\n\
+         encoding: raw\nspace origin: {}\n\n",
+        d.x,
+        d.y,
+        d.z,
+        v(f.direction.x_axis * s.x),
+        v(f.direction.y_axis * s.y),
+        v(f.direction.z_axis * s.z),
+        v(f.origin)
     );
     write_atomic(path, |w| {
         w.write_all(header.as_bytes())?;
