@@ -14,6 +14,13 @@ cd "$(dirname "$0")/.."
 echo "== release build"
 cargo build --release --locked --bin vkdeform
 
+# What the GPU machine cannot tell (it has no .git): the commit and the binary's checksum.
+{
+  echo "built: $(date -u +%Y-%m-%dT%H:%M:%SZ) on $(uname -srm)"
+  echo "commit: $(git rev-parse HEAD)$(git diff --quiet HEAD -- src shaders_glsl build.rs Cargo.toml Cargo.lock || echo ' (with uncommitted changes)')"
+  echo "binary sha256: $(sha256sum target/release/vkdeform | cut -d' ' -f1)"
+} >/tmp/gpu-bench-build.txt
+
 echo "== the Cranium CT"
 bash scripts/fetch-ct-head.sh
 
@@ -25,6 +32,7 @@ apt-get "${o[@]}" update -qq
 rm -f .gl/*.deb .gl/layers/*.deb
 (cd .gl && apt-get "${o[@]}" download libvulkan1 libegl1 libglvnd0 libopengl0 libgl1 libglx0 libgles2)
 (cd .gl/layers && apt-get "${o[@]}" download vulkan-validationlayers)
+mv /tmp/gpu-bench-build.txt .gl/build.txt
 ls -l .gl .gl/layers
 
 tree_bytes=$(git ls-files -z --cached --others --exclude-standard | du -cb --files0-from=- 2>/dev/null | tail -n 1 | cut -f1)
@@ -40,10 +48,10 @@ echo "== the dry run of the same steps on this machine's device"
 bash scripts/gpu-bench.sh --dry-run --bin target/release/vkdeform --out target/gpu-bench-dry
 
 cat <<'EOF'
-== ready. The device tool's call (one call; the script keeps to 480 s):
+== ready. The device tool's call (one call; the script keeps to 420 s):
   run(command="bash scripts/gpu-bench.sh",
       carry=[".gl", "target/release/vkdeform", "data/cranium.mha"],
-      timeout_s=570)
+      timeout_s=480)
 Its files come back under the reply's files_at: gpu-bench.tar.gz (everything), steps.tsv and
 summary.md (the tables; or run scripts/gpu-bench-report.py on the archive). Then give_back.
 EOF

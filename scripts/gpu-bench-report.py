@@ -99,10 +99,10 @@ def median(xs):
 
 
 def profile_section(root, st):
-    names = sorted(d for d in os.listdir(root) if d.startswith("profile-") and os.path.isdir(os.path.join(root, d)))
-    names += sorted(
-        n[:-4] for n in os.listdir(root) if n.startswith("profile-") and n.endswith(".log") and n[:-4] not in names
-    )
+    # Every profile step that ran, wrote a folder or a log, or was skipped.
+    names = [d for d in os.listdir(root) if d.startswith("profile-") and os.path.isdir(os.path.join(root, d))]
+    names += [n[:-4] for n in os.listdir(root) if n.startswith("profile-") and n.endswith(".log")]
+    names += [n for n in st if n.startswith("profile-")]
     rows, provs, notes = [], [], []
     for n in sorted(set(names)):
         r = load_json(os.path.join(root, n, "bench.json"))

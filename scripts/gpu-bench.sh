@@ -27,7 +27,7 @@
 # Defaults: --bin target/release/vkdeform; --cranium data/cranium.mha; --out out/gpu-bench, or
 # /tmp/gpu-bench when $OUT is set (the device tool's folder): then the folder is also packed
 # into $OUT/gpu-bench.tar.gz after every step, with steps.tsv and summary.md beside it, because
-# only a few files come back from there; --deadline 480 (real) or 600 (dry run).
+# only a few files come back from there; --deadline 420 (real) or 600 (dry run).
 #
 # On the device tool's GPU machine (docs/PERFORMANCE.md, "Real GPU"), prepared by
 # scripts/gpu-bench-prepare.sh: the Vulkan loader comes from .gl/*.deb, the validation layer
@@ -66,12 +66,13 @@ if [ -n "${OUT:-}" ]; then
   if [ -z "$out" ]; then out=/tmp/gpu-bench; fi
 fi
 if [ -z "$out" ]; then out=out/gpu-bench; fi
+chmod +x "$bin" 2>/dev/null || true # a carried file may lose its execute bit
 if [ ! -x "$bin" ]; then
   echo "gpu-bench.sh: no vkdeform binary at '$bin' (build it with 'cargo build --release', or pass --bin)" >&2
   exit 2
 fi
 case "$deadline" in
-  "") if [ $dry_run = 1 ]; then deadline=600; else deadline=480; fi ;;
+  "") if [ $dry_run = 1 ]; then deadline=600; else deadline=420; fi ;;
   *[!0-9]*) echo "gpu-bench.sh: --deadline must be whole seconds, got '$deadline'" >&2; exit 2 ;;
 esac
 bin=$(cd "$(dirname "$bin")" && pwd)/$(basename "$bin")
@@ -94,7 +95,7 @@ else
   TRADEOFF_ARGS=(--grids 64,128 --relax 0,5 --iterations 1,3 --precision f32,f16 --filter hardware,manual --size 1024 --frames 3)
   DEMO_ARGS=(--size 1024)
   PROFILE_EXTRA=(--iterations 10 --warmup 2)
-  T_INFO=30; T_PROFILE=50; T_TABLE1=90; T_BRICKS=90; T_TRADEOFF=90; T_DEMO=90
+  T_INFO=30; T_PROFILE=30; T_TABLE1=90; T_BRICKS=90; T_TRADEOFF=90; T_DEMO=90
 fi
 MODES=(slices raycast)
 
@@ -133,7 +134,8 @@ pack_results() {
 # The Vulkan loader, the driver and the validation layer on a machine that lacks them (the
 # device tool's GPU machine); on a machine that has them (here, CI) nothing changes.
 setup_vulkan() {
-  if ! ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1'; then
+  # (grep without -q: with pipefail, -q can stop ldconfig by SIGPIPE and read as "missing")
+  if ! ldconfig -p 2>/dev/null | grep 'libvulkan\.so\.1' >/dev/null; then
     if ls .gl/*.deb >/dev/null 2>&1; then
       echo "no libvulkan.so.1: unpacking the carried loader debs (.gl/*.deb)"
       for f in .gl/*.deb; do dpkg -x "$f" /; done
@@ -165,13 +167,17 @@ write_env() {
   {
     echo "date: $(date -u +%Y-%m-%dT%H:%M:%SZ)"
     echo "mode: $([ $dry_run = 1 ] && echo dry-run || echo real)"
-    echo "binary: $bin ($("$bin" --version 2>&1))"
+    echo "binary: $bin ($("$bin" --version 2>&1)), sha256 $(sha256sum "$bin" | cut -d' ' -f1)"
+    if git rev-parse --git-dir >/dev/null 2>&1; then
+      echo "source: commit $(git rev-parse HEAD)$(git diff --quiet HEAD -- src shaders_glsl build.rs Cargo.toml Cargo.lock || echo ' (with uncommitted changes)')"
+    fi
+    if [ -f .gl/build.txt ]; then echo "--- .gl/build.txt (written where the binary was built)"; cat .gl/build.txt; fi
     echo "uname: $(uname -srm)"
     echo "cpus: $(nproc)"
     grep -m1 'model name' /proc/cpuinfo 2>/dev/null
     grep MemTotal /proc/meminfo 2>/dev/null
     echo "--- nvidia-smi"
-    nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv 2>&1 || echo "(no nvidia-smi)"
+    timeout 20 nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv 2>&1 || echo "(no nvidia-smi)"
     echo "--- Vulkan loader"
     ldconfig -p 2>/dev/null | grep libvulkan || echo "(no libvulkan in ldconfig)"
     echo "--- Vulkan environment"
@@ -188,9 +194,10 @@ step() {
   local name=$1 limit=$2; shift 2
   local remaining; remaining=$(left)
   if [ "$remaining" -lt "$limit" ]; then limit=$remaining; fi
-  if [ "$limit" -le 0 ]; then
+  # Under 20 s left: a step that cannot finish writes nothing useful.
+  if [ "$limit" -lt 20 ]; then
     printf '%s\t%s\t%s\t%s\t%s\n' "$name" skipped 0 0 "$*" >>"$out/steps.tsv"
-    echo "== $name: skipped, the deadline of ${deadline} s has passed"
+    echo "== $name: skipped, ${remaining} s left of the ${deadline} s deadline"
     status=1
     return
   fi
@@ -217,12 +224,18 @@ printf 'step\texit\tseconds\ttimeout\tcommand\n' >"$out/steps.tsv"
 mkdir -p "$out/info"
 step info "$T_INFO" bash -c "'$bin' info >'$out/info/info.txt' && '$bin' info --json >'$out/info/info.json' && cat '$out/info/info.txt'"
 
-# The validation verdict first, then the figures, the slowest last.
+# The validation verdict first, then the goal figures (Table 1), then the rest.
 step demo "$T_DEMO" env VKDEFORM_VALIDATION=1 "$bin" demo "${DEMO_ARGS[@]}" --out "$out/demo"
 if ! grep -q '^validation messages: 0$' "$out/demo.log"; then
   echo "the demo did not end with 'validation messages: 0' (see demo.log)"
   status=1
 fi
+
+if [ ! -f "$cranium" ]; then
+  echo "note: no CT at $cranium (scripts/fetch-ct-head.sh fetches it); Table 1 will have the phantom only" | tee -a "$out/env.txt"
+fi
+step table1-goal "$T_TABLE1" "$bin" bench --table1 "${TABLE1_GOAL[@]}" --cranium "$cranium" --out "$out/table1-goal"
+step table1 "$T_TABLE1" "$bin" bench --table1 --grids "$TABLE1_GRIDS" --size "$TABLE1_VIEW" --cranium "$cranium" --out "$out/table1"
 
 for m in "${MODES[@]}"; do
   for i in 1 2; do
@@ -234,11 +247,6 @@ for m in "${MODES[@]}"; do
   done
 done
 
-if [ ! -f "$cranium" ]; then
-  echo "note: no CT at $cranium (scripts/fetch-ct-head.sh fetches it); Table 1 will have the phantom only" | tee -a "$out/env.txt"
-fi
-step table1 "$T_TABLE1" "$bin" bench --table1 --grids "$TABLE1_GRIDS" --size "$TABLE1_VIEW" --cranium "$cranium" --out "$out/table1"
-step table1-goal "$T_TABLE1" "$bin" bench --table1 "${TABLE1_GOAL[@]}" --cranium "$cranium" --out "$out/table1-goal"
 step bricks "$T_BRICKS" "$bin" bench --bricks --sizes "$BRICK_SIZES" --uniform "${BRICK_ARGS[@]}" --out "$out/bricks"
 step tradeoff "$T_TRADEOFF" "$bin" tradeoff "${TRADEOFF_ARGS[@]}" --out "$out/tradeoff"
 
