@@ -9,10 +9,9 @@ use serde::Serialize;
 
 use crate::scene::{Precision, Scene};
 use crate::stages::render::InverseFilter;
-use crate::vk::{ApiPath, Context, DeviceInfo};
+use crate::vk::{ApiPath, Context, DeviceInfo, DeviceType};
 
-/// Pool budget when the device does not suggest a smaller one, MiB.
-pub const DEFAULT_MEMORY_BUDGET_MIB: f64 = 512.0;
+pub use crate::grid::bricks::DEFAULT_MEMORY_BUDGET_MIB;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct DeviceSettings {
@@ -37,12 +36,13 @@ impl DeviceSettings {
 
     pub fn choose(info: &DeviceInfo, restricted: bool, workgroup: [u32; 3]) -> Self {
         let mib = info.device_local_bytes as f64 / 1048576.0;
-        let small = info.device_type == "INTEGRATED_GPU" || (mib > 0.0 && mib < 4096.0 && info.device_type != "CPU");
+        let small = info.device_type == DeviceType::IntegratedGpu
+            || (mib > 0.0 && mib < 4096.0 && info.device_type != DeviceType::Cpu);
         let class = if restricted {
             "restricted (forced)"
-        } else if info.device_type == "DISCRETE_GPU" && !small {
+        } else if info.device_type == DeviceType::DiscreteGpu && !small {
             "discrete"
-        } else if info.device_type == "CPU" {
+        } else if info.device_type == DeviceType::Cpu {
             "cpu"
         } else {
             "integrated or embedded"

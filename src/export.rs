@@ -3,7 +3,6 @@
 //! and the forward displacement field (see docs/FORMATS.md). Every file is written to a temporary
 //! name and renamed into place.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
@@ -47,22 +46,7 @@ pub struct GridJson<'a> {
     pub frames: &'a [FrameReport],
 }
 
-/// Writes `bytes` to `dir/name` atomically (temporary file, then rename).
-pub fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf> {
-    let target = dir.join(name);
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let write = || -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, &target)
-    };
-    write().map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(&target, e)
-    })?;
-    Ok(target)
-}
+pub use crate::files::write_atomic;
 
 pub fn texels_le(texels: &[[f32; 4]]) -> Vec<u8> {
     let mut out = Vec::with_capacity(texels.len() * 16);

@@ -1,5 +1,7 @@
 //! The `vkdeform` command line.
 
+#![forbid(unsafe_code)]
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -93,23 +93,7 @@ pub struct GridSpec {
     pub precision: Option<Precision>,
 }
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Precision {
-    #[default]
-    F32,
-    F16,
-}
-
-impl Precision {
-    /// Bytes of one texel of the inverse grid.
-    pub fn inverse_texel_bytes(self) -> u64 {
-        match self {
-            Precision::F32 => 16,
-            Precision::F16 => 8,
-        }
-    }
-}
+pub use crate::grid::Precision;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -152,7 +136,7 @@ impl GridSpec {
 
     /// The pool budget in MiB (512 until the device's choice is applied).
     pub fn budget_mib(&self) -> f64 {
-        self.memory_budget.unwrap_or(crate::device_settings::DEFAULT_MEMORY_BUDGET_MIB)
+        self.memory_budget.unwrap_or(crate::grid::bricks::DEFAULT_MEMORY_BUDGET_MIB)
     }
 
     /// Whether the grids are bricked.
@@ -169,7 +153,7 @@ impl GridSpec {
 
     /// Brick side for a device.
     pub fn brick_for(&self, info: &DeviceInfo) -> u32 {
-        self.brick.unwrap_or(if info.device_type == "DISCRETE_GPU" { 16 } else { 8 })
+        self.brick.unwrap_or(if info.device_type == crate::vk::DeviceType::DiscreteGpu { 16 } else { 8 })
     }
 
     /// (forward, inverse) pool capacities in bricks from the budget.

@@ -38,7 +38,7 @@ impl Provenance {
         let i = ctx.info();
         Self {
             device: i.name.clone(),
-            device_type: i.device_type.clone(),
+            device_type: i.device_type.to_string(),
             driver: format!("{} {}", i.driver_name, i.driver_info),
             api_version: i.api_version.clone(),
             profile: if cfg!(debug_assertions) { "debug" } else { "release" },

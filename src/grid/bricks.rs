@@ -18,6 +18,9 @@ use crate::vk::{
 
 pub const NOT_RESIDENT: u32 = u32::MAX;
 
+/// Pool budget when neither the scene nor the device suggests a smaller one, MiB.
+pub const DEFAULT_MEMORY_BUDGET_MIB: f64 = 512.0;
+
 /// Where the page table and the bookkeeping buffer rest between uses: read and written by
 /// compute shaders, and the bookkeeping also read as indirect arguments.
 pub const POOL_REST: [Access; 2] = [Access::ComputeReadWrite, Access::IndirectRead];

@@ -8,10 +8,10 @@ use bytemuck::{Pod, Zeroable};
 
 use ash::vk;
 
+use super::Precision;
 use crate::error::Result;
 use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, RESIDENT_ARGS};
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry};
-use crate::scene::Precision;
 use crate::shaders;
 use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image};
 

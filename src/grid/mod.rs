@@ -237,3 +237,24 @@ mod tests {
         assert!(e.to_string().contains("grid.dims"), "{e}");
     }
 }
+
+/// Storage of the inverse grid's texels (a scene's `grid.precision`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// RGBA32F.
+    #[default]
+    F32,
+    /// RGBA16F.
+    F16,
+}
+
+impl Precision {
+    /// Bytes of one texel of the inverse grid.
+    pub fn inverse_texel_bytes(self) -> u64 {
+        match self {
+            Precision::F32 => 16,
+            Precision::F16 => 8,
+        }
+    }
+}

@@ -52,7 +52,7 @@ impl RgbaImage {
         let bytes = self.png_bytes()?;
         let dir = path.parent().unwrap_or(Path::new("."));
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("image.png");
-        crate::export::write_atomic(dir, name, &bytes)?;
+        crate::files::write_atomic(dir, name, &bytes)?;
         Ok(())
     }
 

@@ -48,6 +48,7 @@ impl Buffer {
         };
         // SAFETY: the allocation satisfies `req` and is bound once.
         if let Err(r) = unsafe { shared.device.bind_buffer_memory(raw, allocation.memory(), allocation.offset()) } {
+            // SAFETY: the buffer was just created, never bound or used; nothing else holds it.
             unsafe { shared.device.destroy_buffer(raw, None) };
             memory::free(&shared, allocation);
             return Err(Error::vk("vkBindBufferMemory", r));

@@ -402,8 +402,8 @@ impl Recorder<'_> {
     }
 
     pub fn reset_queries(&mut self, pool: &TimestampPool, first: u32, count: u32) {
-        // SAFETY: range within the pool.
         assert!(first + count <= pool.count());
+        // SAFETY: the range lies within the pool (asserted above); the command buffer is recording.
         unsafe { self.dev().cmd_reset_query_pool(self.cmd, pool.raw, first, count) };
     }
 
@@ -507,6 +507,7 @@ impl Context {
             }
         };
         if let Err((call, r)) = submitted {
+            // SAFETY: the submission failed, so no queue operation will signal or wait on this fence.
             unsafe { shared.device.destroy_fence(fence, None) };
             free_cmd();
             return Err(shared.note(Error::vk(call, r)));

@@ -88,12 +88,57 @@ pub fn validation_from_env() -> bool {
     std::env::var("VKDEFORM_VALIDATION").map(|v| v == "1" || v.eq_ignore_ascii_case("true")).unwrap_or(false)
 }
 
+/// The kind of a physical device, as Vulkan reports it; prints and serialises as Vulkan's
+/// names (`DISCRETE_GPU`, ...), which `info` and the benches' provenance show.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum DeviceType {
+    DiscreteGpu,
+    IntegratedGpu,
+    VirtualGpu,
+    Cpu,
+    Other,
+}
+
+impl DeviceType {
+    pub fn from_vk(t: vk::PhysicalDeviceType) -> Self {
+        match t {
+            vk::PhysicalDeviceType::DISCRETE_GPU => Self::DiscreteGpu,
+            vk::PhysicalDeviceType::INTEGRATED_GPU => Self::IntegratedGpu,
+            vk::PhysicalDeviceType::VIRTUAL_GPU => Self::VirtualGpu,
+            vk::PhysicalDeviceType::CPU => Self::Cpu,
+            _ => Self::Other,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::DiscreteGpu => "DISCRETE_GPU",
+            Self::IntegratedGpu => "INTEGRATED_GPU",
+            Self::VirtualGpu => "VIRTUAL_GPU",
+            Self::Cpu => "CPU",
+            Self::Other => "OTHER",
+        }
+    }
+}
+
+impl std::fmt::Display for DeviceType {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl serde::Serialize for DeviceType {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
 /// What vkdeform knows and checks about a physical device.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct DeviceInfo {
     pub index: usize,
     pub name: String,
-    pub device_type: String,
+    pub device_type: DeviceType,
     pub driver_name: String,
     pub driver_info: String,
     pub api_version: String,
@@ -416,7 +461,7 @@ fn describe(instance: &ash::Instance, instance_version: u32, index: usize, pd: v
         DeviceInfo {
             index,
             name: props.device_name_as_c_str().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
-            device_type: format!("{:?}", props.device_type),
+            device_type: DeviceType::from_vk(props.device_type),
             driver_name: driver.driver_name_as_c_str().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
             driver_info: driver.driver_info_as_c_str().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
             api_version: format!(
@@ -447,14 +492,9 @@ fn describe(instance: &ash::Instance, instance_version: u32, index: usize, pd: v
     }
 }
 
-fn rank(info: &DeviceInfo) -> u32 {
-    match info.device_type.as_str() {
-        "DISCRETE_GPU" => 0,
-        "INTEGRATED_GPU" => 1,
-        "VIRTUAL_GPU" => 2,
-        "CPU" => 3,
-        _ => 4,
-    }
+/// Preference when no device is named: discrete, integrated, virtual, CPU, other (the enum's order).
+fn rank(info: &DeviceInfo) -> DeviceType {
+    info.device_type
 }
 
 fn no_device_message() -> String {
@@ -710,5 +750,31 @@ impl Context {
 
     pub(crate) fn namer(&self) -> &Namer {
         &self.shared.namer
+    }
+}
+
+#[cfg(test)]
+mod device_type_tests {
+    use super::*;
+
+    #[test]
+    fn device_types_rank_and_print_as_vulkan_names() {
+        let all = [
+            vk::PhysicalDeviceType::CPU,
+            vk::PhysicalDeviceType::OTHER,
+            vk::PhysicalDeviceType::VIRTUAL_GPU,
+            vk::PhysicalDeviceType::DISCRETE_GPU,
+            vk::PhysicalDeviceType::INTEGRATED_GPU,
+        ];
+        let mut types: Vec<DeviceType> = all.iter().map(|&t| DeviceType::from_vk(t)).collect();
+        types.sort();
+        let names: Vec<String> = types.iter().map(|t| t.to_string()).collect();
+        assert_eq!(names, ["DISCRETE_GPU", "INTEGRATED_GPU", "VIRTUAL_GPU", "CPU", "OTHER"]);
+        // Each prints as Vulkan's own name for it (the `{:?}` of ash's enum, which the
+        // provenance strings used before).
+        for t in all.iter().filter(|&&t| t != vk::PhysicalDeviceType::OTHER) {
+            assert_eq!(DeviceType::from_vk(*t).name(), format!("{t:?}"));
+        }
+        assert_eq!(serde_json::to_string(&DeviceType::Cpu).unwrap(), "\"CPU\"");
     }
 }

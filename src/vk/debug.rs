@@ -41,6 +41,7 @@ pub(crate) struct Messenger {
 
 // SAFETY: the raw pointer is only dereferenced by the driver's callback and in `destroy`.
 unsafe impl Send for Messenger {}
+// SAFETY: as for Send: the log behind the pointer is a MessageLog, which is Sync.
 unsafe impl Sync for Messenger {}
 
 pub(crate) fn messenger_info<'a>(user_data: *const MessageLog) -> vk::DebugUtilsMessengerCreateInfoEXT<'a> {
@@ -74,8 +75,12 @@ impl Messenger {
     /// # Safety
     /// Called once, after every object of the instance except the instance itself is destroyed.
     pub unsafe fn destroy(&mut self) {
-        self.loader.destroy_debug_utils_messenger(self.handle, None);
-        drop(Arc::from_raw(self.user_data));
+        // SAFETY: the caller guarantees the messenger is no longer used (see # Safety); the
+        // Arc was leaked once in `new` and is reclaimed once here.
+        unsafe {
+            self.loader.destroy_debug_utils_messenger(self.handle, None);
+            drop(Arc::from_raw(self.user_data));
+        }
     }
 }
 
@@ -85,14 +90,14 @@ unsafe extern "system" fn callback(
     data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
     user_data: *mut c_void,
 ) -> vk::Bool32 {
-    // SAFETY: the layer passes valid callback data for the duration of the call.
-    let data = &*data;
-    let text = data.message_as_c_str().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    // SAFETY: the layer passes valid callback data, whose message is a NUL-terminated string,
+    // for the duration of the call.
+    let text = unsafe { (*data).message_as_c_str() }.map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let message = format!("[{severity:?} {kind:?}] {text}");
     eprintln!("vulkan: {message}");
     if !user_data.is_null() {
         // SAFETY: user_data is the MessageLog leaked in Messenger::new, alive until destroy.
-        let log = &*(user_data as *const MessageLog);
+        let log = unsafe { &*(user_data as *const MessageLog) };
         log.push(message);
     }
     vk::FALSE

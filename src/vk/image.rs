@@ -98,6 +98,7 @@ impl Image {
         // SAFETY: the allocation satisfies `req`; bound once.
         let bound = unsafe { shared.device.bind_image_memory(raw, allocation.memory(), allocation.offset()) };
         if let Err(r) = bound {
+            // SAFETY: the image was just created, its binding failed; nothing else holds it.
             unsafe { shared.device.destroy_image(raw, None) };
             memory::free(&shared, allocation);
             return Err(Error::vk("vkBindImageMemory", r));
@@ -111,6 +112,7 @@ impl Image {
         let view = match unsafe { shared.device.create_image_view(&view_info, None) } {
             Ok(v) => v,
             Err(r) => {
+                // SAFETY: the view failed, so the image has no view and was never used; nothing else holds it.
                 unsafe { shared.device.destroy_image(raw, None) };
                 memory::free(&shared, allocation);
                 return Err(Error::vk("vkCreateImageView", r));

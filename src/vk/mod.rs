@@ -1,4 +1,9 @@
-//! The Vulkan layer: one file per concept. All `unsafe` of the crate lives here.
+//! The Vulkan layer: one file per concept. All `unsafe` of the crate lives here: the crate
+//! root denies `unsafe_code` everywhere else. Here every unsafe operation sits in an `unsafe`
+//! block, also inside an `unsafe fn`, and every block says why it is sound in a `// SAFETY:`
+//! comment (checked by tests/unsafe_blocks.rs, and by clippy's `undocumented_unsafe_blocks`).
+#![deny(unsafe_op_in_unsafe_fn)]
+#![warn(clippy::undocumented_unsafe_blocks)]
 
 pub mod buffer;
 pub mod command;
@@ -18,7 +23,7 @@ pub use buffer::{Buffer, MemoryLocation};
 pub use command::{Barrier, Recorder};
 pub use context::{
     check_workgroup, list_devices, restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context,
-    ContextOptions, DeviceInfo, RESTRICTED_WORKGROUP,
+    ContextOptions, DeviceInfo, DeviceType, RESTRICTED_WORKGROUP,
 };
 pub use image::{Dim, Image, Sampler};
 pub use pipeline::{BindingKind, Blend, Bound, ComputePipeline, DescriptorSet, GraphicsPipeline};

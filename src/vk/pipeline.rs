@@ -90,6 +90,7 @@ pub(crate) fn create_layout(
     let info = vk::DescriptorSetLayoutCreateInfo::default().bindings(&b);
     // SAFETY: valid create info.
     let set_layout =
+        // SAFETY: valid create info; `b` outlives the call.
         unsafe { shared.device.create_descriptor_set_layout(&info, None) }.vk("vkCreateDescriptorSetLayout")?;
     shared.namer.name(set_layout, &format!("{name} set layout"));
     let ranges = [vk::PushConstantRange { stage_flags: stages, offset: 0, size: push_size }];
@@ -102,6 +103,7 @@ pub(crate) fn create_layout(
     let layout = match unsafe { shared.device.create_pipeline_layout(&linfo, None) } {
         Ok(l) => l,
         Err(r) => {
+            // SAFETY: the set layout was just created and nothing uses it yet.
             unsafe { shared.device.destroy_descriptor_set_layout(set_layout, None) };
             return Err(Error::vk("vkCreatePipelineLayout", r));
         }
@@ -110,9 +112,14 @@ pub(crate) fn create_layout(
     Ok(Layout { set_layout, layout, bindings: bindings.to_vec(), push_size, stages })
 }
 
+/// # Safety
+/// No pipeline or descriptor set made with `l` is in use on the device, and `l` is destroyed once.
 pub(crate) unsafe fn destroy_layout(shared: &Shared, l: &Layout) {
-    shared.device.destroy_pipeline_layout(l.layout, None);
-    shared.device.destroy_descriptor_set_layout(l.set_layout, None);
+    // SAFETY: the caller guarantees the layouts are idle and destroyed once (see # Safety).
+    unsafe {
+        shared.device.destroy_pipeline_layout(l.layout, None);
+        shared.device.destroy_descriptor_set_layout(l.set_layout, None);
+    }
 }
 
 pub(crate) fn shader_module(shared: &Shared, name: &str, spirv: &[u8]) -> Result<vk::ShaderModule> {
@@ -150,6 +157,7 @@ impl ComputePipeline {
         let module = match shader_module(&shared, name, spirv) {
             Ok(m) => m,
             Err(e) => {
+                // SAFETY: the layout was just made and no pipeline or set uses it.
                 unsafe { destroy_layout(&shared, &layout) };
                 return Err(e);
             }
@@ -169,10 +177,12 @@ impl ComputePipeline {
         let info = [vk::ComputePipelineCreateInfo::default().stage(stage).layout(layout.layout)];
         // SAFETY: module and layout are valid; the module is destroyed after creation.
         let result = unsafe { shared.device.create_compute_pipelines(vk::PipelineCache::null(), &info, None) };
+        // SAFETY: pipeline creation has returned; a module may be destroyed once no creation uses it.
         unsafe { shared.device.destroy_shader_module(module, None) };
         let raw = match result {
             Ok(p) => p[0],
             Err((_, r)) => {
+                // SAFETY: the pipeline was not created, so nothing uses the layout.
                 unsafe { destroy_layout(&shared, &layout) };
                 return Err(Error::vk("vkCreateComputePipelines", r));
             }
@@ -242,6 +252,7 @@ impl DescriptorSet {
         let raw = match unsafe { shared.device.allocate_descriptor_sets(&ainfo) } {
             Ok(s) => s[0],
             Err(r) => {
+                // SAFETY: the pool was just created and holds no set.
                 unsafe { shared.device.destroy_descriptor_pool(pool, None) };
                 return Err(Error::vk("vkAllocateDescriptorSets", r));
             }
@@ -340,6 +351,7 @@ impl GraphicsPipeline {
         let vs = match shader_module(&shared, &format!("{name} vertex"), vertex_spirv) {
             Ok(m) => m,
             Err(e) => {
+                // SAFETY: the pipeline was not created, so nothing uses the layout.
                 unsafe { destroy_layout(&shared, &layout) };
                 return Err(e);
             }
@@ -347,6 +359,7 @@ impl GraphicsPipeline {
         let fs = match shader_module(&shared, &format!("{name} fragment"), fragment_spirv) {
             Ok(m) => m,
             Err(e) => {
+                // SAFETY: creation stopped before any pipeline used these modules or the layout.
                 unsafe {
                     shared.device.destroy_shader_module(vs, None);
                     destroy_layout(&shared, &layout);
@@ -414,6 +427,7 @@ impl GraphicsPipeline {
             ApiPath::Vulkan11 => match shared.render_pass(color_format) {
                 Ok(p) => p,
                 Err(e) => {
+                    // SAFETY: creation stopped before any pipeline used these modules or the layout.
                     unsafe {
                         shared.device.destroy_shader_module(vs, None);
                         shared.device.destroy_shader_module(fs, None);
@@ -439,6 +453,7 @@ impl GraphicsPipeline {
         }];
         // SAFETY: every referenced struct lives until the call returns; modules are destroyed after.
         let result = unsafe { shared.device.create_graphics_pipelines(vk::PipelineCache::null(), &info, None) };
+        // SAFETY: pipeline creation has returned; the modules are no longer needed.
         unsafe {
             shared.device.destroy_shader_module(vs, None);
             shared.device.destroy_shader_module(fs, None);
@@ -446,6 +461,7 @@ impl GraphicsPipeline {
         let raw = match result {
             Ok(p) => p[0],
             Err((_, r)) => {
+                // SAFETY: the pipeline was not created, so nothing uses the layout.
                 unsafe { destroy_layout(&shared, &layout) };
                 return Err(Error::vk("vkCreateGraphicsPipelines", r));
             }

@@ -128,10 +128,12 @@ impl Presenter {
             let finfo = vk::FenceCreateInfo::default().flags(vk::FenceCreateFlags::SIGNALED);
             // SAFETY: valid create infos.
             let fence = unsafe { d.create_fence(&finfo, None) }.vk("vkCreateFence")?;
+            // SAFETY: valid create info.
             let acquired = unsafe { d.create_semaphore(&vk::SemaphoreCreateInfo::default(), None) };
             let acquired = match acquired {
                 Ok(s) => s,
                 Err(r) => {
+                    // SAFETY: the fence was just created and never submitted.
                     unsafe { d.destroy_fence(fence, None) };
                     return Err(Error::vk("vkCreateSemaphore", r));
                 }
