@@ -404,7 +404,7 @@ fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
     assert_eq!(f2.status, FrameStatus::Equilibrium);
     // `full` is per frame: the next frame, which needed no refused brick, does not report it.
     assert_eq!(f2.bricks_refused, 0);
-    assert!(!e.forward.pool.as_mut().unwrap().stats(&ctx).unwrap().full, "full carried over a frame");
+    assert!(!e.forward.pool_mut().unwrap().stats(&ctx).unwrap().full, "full carried over a frame");
     let mut dense_scene = common::scene(dims, vec![interactions[0].clone(), interactions[2].clone()], 2000);
     dense_scene.pipeline.relax_steps = 2;
     let mut d = Engine::with_coefficients(ctx.clone(), dense_scene, unit, coeff, false).unwrap();
@@ -443,7 +443,7 @@ fn release_after_relaxation_returns_slots_to_the_pool() {
     assert!(m.forward.bricks_resident < m.forward.bricks_peak, "{m:?}");
     assert_eq!(m.forward.resident_bytes, m.forward.bricks_resident as u64 * 3 * 8192);
     // The free stack holds exactly the slots not resident.
-    let state = e.forward.pool.as_mut().unwrap().state(&e.ctx).unwrap();
+    let state = e.forward.pool_mut().unwrap().state(&e.ctx).unwrap();
     assert_eq!(state.free_count + state.resident, state.capacity);
     // What is left is what the CPU reference (no bricks) has.
     let v = idle.verification.as_ref().unwrap();

@@ -86,8 +86,10 @@ fn layers_point_one_way() {
     let mut problems = Vec::new();
     for f in &files {
         let module = module_of(&src, f);
-        if module == "lib" || module == "main" {
-            continue; // the crate root declares the modules; the binary uses `vkdeform::`
+        if module == "lib" || module == "main" || module == "cli" {
+            // The crate root declares the modules; the binary (main.rs and its cli/ modules)
+            // uses the library as `vkdeform::`, and its `crate::` is the binary's own.
+            continue;
         }
         let Some(from) = layer_of(&module) else {
             problems.push(format!("{}: module `{module}` is in no layer of tests/layers.rs", f.display()));

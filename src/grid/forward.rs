@@ -25,12 +25,31 @@ pub struct ForwardGrid {
     /// first time it moves in that deformation (ChainMail's conflict rule measures from it).
     start: Image,
     current: usize,
-    /// Bricked storage: the page table, the bookkeeping and the brick initialiser.
-    pub pool: Option<BrickPool>,
-    init: Option<(ComputePipeline, DescriptorSet)>,
-    /// Bricked: undoing a deformation (`brick_restore.comp`) and releasing bricks at rest
+    storage: Storage,
+}
+
+/// Dense, or bricked with everything bricks need: one value, so that a bricked grid without
+/// its pool or upkeep cannot be built.
+enum Storage {
+    Dense,
+    Bricked(Box<Bricked>),
+}
+
+struct Bricked {
+    /// The page table and the bookkeeping.
+    pool: BrickPool,
+    /// Undoing a deformation (`brick_restore.comp`) and releasing bricks at rest
     /// (`brick_release.comp`).
-    upkeep: Option<Upkeep>,
+    upkeep: Upkeep,
+    /// The initialiser of fresh bricks, which reads the tissue: made by `attach_tissue`, right
+    /// after the grid (the tissue needs the grid's geometry first).
+    init: Option<(ComputePipeline, DescriptorSet)>,
+}
+
+impl Bricked {
+    fn init(&self) -> Result<&(ComputePipeline, DescriptorSet)> {
+        self.init.as_ref().ok_or_else(|| Error::Check("bricked grid without tissue (attach_tissue)".into()))
+    }
 }
 
 struct Upkeep {
@@ -70,7 +89,7 @@ impl ForwardGrid {
             }
             Ok(())
         })?;
-        Ok(Self { geometry, images, start, current: 0, pool: None, init: None, upkeep: None })
+        Ok(Self { geometry, images, start, current: 0, storage: Storage::Dense })
     }
 
     /// A bricked grid with room for `capacity` resident bricks of `brick`³ elements; nothing is
@@ -130,16 +149,30 @@ impl ForwardGrid {
             &[Bound::StorageImage(&pool.page), Bound::StorageBuffer(&pool.bricks), Bound::StorageImage(&images[0])],
         )?;
         let upkeep = Upkeep { restore, restore_set, release, release_set };
-        Ok(Self { geometry, images, start, current: 0, pool: Some(pool), init: None, upkeep: Some(upkeep) })
+        let storage = Storage::Bricked(Box::new(Bricked { pool, upkeep, init: None }));
+        Ok(Self { geometry, images, start, current: 0, storage })
     }
 
     pub fn is_bricked(&self) -> bool {
-        self.pool.is_some()
+        matches!(self.storage, Storage::Bricked(_))
+    }
+
+    /// Bricked: the pool (page table, bookkeeping); None when dense.
+    pub fn pool(&self) -> Option<&BrickPool> {
+        self.bricked().map(|b| &b.pool)
+    }
+
+    fn bricked(&self) -> Option<&Bricked> {
+        match &self.storage {
+            Storage::Dense => None,
+            Storage::Bricked(b) => Some(b),
+        }
     }
 
     /// Creates the initialiser of fresh bricks, which reads the material index for fixed flags.
     pub fn attach_tissue(&mut self, ctx: &Context, index: &Image, sampler: &Sampler, table: &Buffer) -> Result<()> {
-        let Some(pool) = &self.pool else { return Ok(()) };
+        let Storage::Bricked(bricked) = &self.storage else { return Ok(()) };
+        let pool = &bricked.pool;
         let pipeline = ComputePipeline::new(
             ctx,
             "forward brick init",
@@ -170,15 +203,17 @@ impl ForwardGrid {
                 Bound::StorageImage(&self.start),
             ],
         )?;
-        self.init = Some((pipeline, set));
+        if let Storage::Bricked(b) = &mut self.storage {
+            b.init = Some((pipeline, set));
+        }
         Ok(())
     }
 
     /// Bricked: records the allocation step and the initialisation of the bricks it made
     /// resident (both ping-pong atlases, rest texels with the fixed flags). No-op when dense.
     pub fn record_grow(&self, rec: &mut Recorder<'_>) -> Result<()> {
-        let Some(pool) = &self.pool else { return Ok(()) };
-        let (pipeline, set) = self.init.as_ref().ok_or_else(|| Error::Check("bricked grid without tissue".into()))?;
+        let Some(b) = self.bricked() else { return Ok(()) };
+        let (pool, (pipeline, set)) = (&b.pool, b.init()?);
         pool.record_alloc(rec);
         rec.barrier(&[
             Barrier::Image {
@@ -209,7 +244,7 @@ impl ForwardGrid {
     /// neighbours lie in (a grab's pins), and no others: two pinned sets far apart request their
     /// own bricks, not the box between them. One submission.
     pub fn make_resident_around(&self, ctx: &Context, elements: &[glam::UVec3]) -> Result<()> {
-        let Some(pool) = &self.pool else { return Ok(()) };
+        let Some(pool) = self.pool() else { return Ok(()) };
         let l = &pool.layout;
         let d = self.geometry.dims;
         let mut bricks = std::collections::BTreeSet::new();
@@ -235,7 +270,7 @@ impl ForwardGrid {
     /// Bricked: the start of a frame for the pool (bricks refused last frame may be asked for
     /// again; `full` is cleared).
     pub fn begin_frame(&self, ctx: &Context) -> Result<()> {
-        match &self.pool {
+        match self.pool() {
             Some(p) => p.begin_frame(ctx),
             None => Ok(()),
         }
@@ -243,12 +278,12 @@ impl ForwardGrid {
 
     /// Bricked: makes the given bricks (indices, each once, at most 16384) resident.
     fn make_resident_bricks(&self, ctx: &Context, bricks: &[u32]) -> Result<()> {
-        let Some(pool) = &self.pool else { return Ok(()) };
+        let Some(b) = self.bricked() else { return Ok(()) };
+        let pool = &b.pool;
         ctx.submit("make bricks resident", |rec| {
             pool.record_host_requests(rec, bricks)?;
             // record_grow without the second allocation: run the initialiser.
-            let (pipeline, set) =
-                self.init.as_ref().ok_or_else(|| Error::Check("bricked grid without tissue".into()))?;
+            let (pipeline, set) = b.init()?;
             rec.bind_compute(pipeline, set);
             let d = self.geometry.dims;
             rec.push(pipeline, &GridPush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, 0] });
@@ -266,7 +301,7 @@ impl ForwardGrid {
     /// Bricked: undoes the deformation whose first pass is `first_pass` (and the grab before it)
     /// in every resident brick, both ping-pong atlases (see `brick_restore.comp`).
     pub fn restore(&self, ctx: &Context, first_pass: u32) -> Result<()> {
-        let (Some(pool), Some(u)) = (&self.pool, &self.upkeep) else { return Ok(()) };
+        let Some(Bricked { pool, upkeep: u, .. }) = self.bricked() else { return Ok(()) };
         let d = self.geometry.dims;
         ctx.submit("restore the state before the deformation", |rec| {
             rec.barrier(&[
@@ -306,7 +341,7 @@ impl ForwardGrid {
     /// Bricked: releases every resident brick whose elements, and those just across its faces,
     /// are unpinned and within `tol_h` * h of rest; their slots return to the free stack.
     pub fn release_at_rest(&self, ctx: &Context, tol_h: f32) -> Result<()> {
-        let (Some(pool), Some(u)) = (&self.pool, &self.upkeep) else { return Ok(()) };
+        let Some(Bricked { pool, upkeep: u, .. }) = self.bricked() else { return Ok(()) };
         let d = self.geometry.dims;
         let h = self.geometry.spacing() * tol_h;
         let push =
@@ -335,11 +370,18 @@ impl ForwardGrid {
 
     /// Bricked: allocations the pool has refused so far (0 when dense).
     pub fn refused(&mut self, ctx: &Context) -> Result<u32> {
-        BrickPool::refused_of(self.pool.as_mut(), ctx)
+        BrickPool::refused_of(self.pool_mut(), ctx)
     }
 
     pub fn brick_stats(&mut self, ctx: &Context) -> Result<Option<BrickStats>> {
-        BrickPool::stats_of(self.pool.as_mut(), ctx)
+        BrickPool::stats_of(self.pool_mut(), ctx)
+    }
+
+    pub fn pool_mut(&mut self) -> Option<&mut BrickPool> {
+        match &mut self.storage {
+            Storage::Dense => None,
+            Storage::Bricked(b) => Some(&mut b.pool),
+        }
     }
 
     /// The image holding the latest state.
@@ -379,7 +421,7 @@ impl ForwardGrid {
     /// displaced or pinned element is made resident first (the pool must have room), then the
     /// atlases are written whole.
     pub fn upload(&self, ctx: &Context, field: &DisplacementField) -> Result<()> {
-        let Some(pool) = &self.pool else {
+        let Some(pool) = self.pool() else {
             for img in &self.images {
                 ctx.upload_image(img, &field.texels, Access::ComputeWrite)?;
             }
@@ -415,7 +457,7 @@ impl ForwardGrid {
 
     pub fn read(&self, ctx: &Context) -> Result<DisplacementField> {
         let texels: Vec<[f32; 4]> = ctx.read_image(self.current(), Access::ComputeWrite)?;
-        let Some(pool) = &self.pool else { return Ok(DisplacementField::from_texels(self.geometry, texels)) };
+        let Some(pool) = self.pool() else { return Ok(DisplacementField::from_texels(self.geometry, texels)) };
         Ok(scatter(&pool.layout, self.geometry, &texels, &pool.resident(ctx)?))
     }
 

@@ -18,10 +18,20 @@ use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Co
 pub struct InverseGrid {
     pub geometry: GridGeometry,
     pub image: Image,
-    pub pool: Option<BrickPool>,
-    /// Bricked: the residency step (release, then request) and its descriptor set, bound by
-    /// [`InverseGrid::attach`].
-    residency: Option<Residency>,
+    storage: Storage,
+}
+
+/// Dense, or bricked with its pool and residency step: one value, so that a bricked grid
+/// without either cannot be built.
+enum Storage {
+    Dense,
+    Bricked(Box<Bricked>),
+}
+
+struct Bricked {
+    pool: BrickPool,
+    /// The residency step (release, then request); its set is bound by [`InverseGrid::attach`].
+    residency: Residency,
 }
 
 struct Residency {
@@ -47,7 +57,7 @@ impl InverseGrid {
     pub fn new(ctx: &Context, geometry: GridGeometry, precision: Precision) -> Result<Self> {
         let image = Image::storage_3d(ctx, "inverse grid", geometry.dims.to_array(), format_of(precision))?;
         clear(ctx, &image, Access::Nothing)?;
-        Ok(Self { geometry, image, pool: None, residency: None })
+        Ok(Self { geometry, image, storage: Storage::Dense })
     }
 
     /// A bricked inverse grid with room for `capacity` resident bricks.
@@ -77,14 +87,30 @@ impl InverseGrid {
             request: pipeline("inverse residency", shaders::INVERSE_REQUEST_COMP)?,
             set: None,
         };
-        Ok(Self { geometry, image, pool: Some(pool), residency: Some(residency) })
+        Ok(Self { geometry, image, storage: Storage::Bricked(Box::new(Bricked { pool, residency })) })
+    }
+
+    /// Bricked: the pool (page table, bookkeeping); None when dense.
+    pub fn pool(&self) -> Option<&BrickPool> {
+        match &self.storage {
+            Storage::Dense => None,
+            Storage::Bricked(b) => Some(&b.pool),
+        }
+    }
+
+    pub fn pool_mut(&mut self) -> Option<&mut BrickPool> {
+        match &mut self.storage {
+            Storage::Dense => None,
+            Storage::Bricked(b) => Some(&mut b.pool),
+        }
     }
 
     /// Binds the residency step to the forward pool and the constraint check's result.
     pub fn attach(&mut self, ctx: &Context, forward: &ForwardGrid, check_result: &Buffer) -> Result<()> {
-        let (Some(pool), Some(r), Some(fpool)) = (&self.pool, &mut self.residency, &forward.pool) else {
+        let (Storage::Bricked(b), Some(fpool)) = (&mut self.storage, forward.pool()) else {
             return Ok(());
         };
+        let (pool, r) = (&b.pool, &mut b.residency);
         r.set = Some(DescriptorSet::new(
             ctx,
             &r.request,
@@ -104,11 +130,11 @@ impl InverseGrid {
     /// forward grid's resident bricks can map to are made resident (after the constraint check
     /// measured the largest displacement). Refusals are counted once per brick per frame.
     pub fn update_residency(&self, ctx: &Context, forward: &ForwardGrid, check_result: &Buffer) -> Result<()> {
-        let (Some(pool), Some(Residency { release, request, set: Some(set) }), Some(fpool)) =
-            (&self.pool, &self.residency, &forward.pool)
-        else {
+        let (Storage::Bricked(b), Some(fpool)) = (&self.storage, forward.pool()) else {
             return Ok(());
         };
+        let Bricked { pool, residency: Residency { release, request, set } } = &**b;
+        let set = set.as_ref().ok_or_else(|| crate::error::Error::Check("bricked inverse grid not attached".into()))?;
         let f = forward.geometry.dims;
         let i = self.geometry.dims;
         let b = self.geometry.model_box.extent;
@@ -156,7 +182,7 @@ impl InverseGrid {
     }
 
     pub fn is_bricked(&self) -> bool {
-        self.pool.is_some()
+        matches!(self.storage, Storage::Bricked(_))
     }
 
     /// Half precision (RGBA16F).
@@ -179,7 +205,7 @@ impl InverseGrid {
         } else {
             ctx.read_image(&self.image, Access::ComputeWrite)?
         };
-        let Some(pool) = &self.pool else { return Ok(DisplacementField::from_texels(self.geometry, texels)) };
+        let Some(pool) = self.pool() else { return Ok(DisplacementField::from_texels(self.geometry, texels)) };
         Ok(super::forward::scatter(&pool.layout, self.geometry, &texels, &pool.resident(ctx)?))
     }
 
@@ -194,11 +220,11 @@ impl InverseGrid {
 
     /// Bricked: allocations the pool has refused so far (0 when dense).
     pub fn refused(&mut self, ctx: &Context) -> Result<u32> {
-        BrickPool::refused_of(self.pool.as_mut(), ctx)
+        BrickPool::refused_of(self.pool_mut(), ctx)
     }
 
     pub fn brick_stats(&mut self, ctx: &Context) -> Result<Option<BrickStats>> {
-        BrickPool::stats_of(self.pool.as_mut(), ctx)
+        BrickPool::stats_of(self.pool_mut(), ctx)
     }
 }
 

@@ -37,7 +37,7 @@ impl ChainMailStage {
     }
 
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
-        let pool = grid.pool.as_ref();
+        let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, shaders::CHAINMAIL_COMP, shaders::CHAINMAIL_BRICKED_COMP);
         let kinds = with_pool_kinds(
             pool,

@@ -35,7 +35,7 @@ pub struct ConstraintCheck {
 
 impl ConstraintCheck {
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage) -> Result<Self> {
-        let pool = grid.pool.as_ref();
+        let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, shaders::VIOLATION_COMP, shaders::VIOLATION_BRICKED_COMP);
         let kinds = with_pool_kinds(
             pool,
@@ -104,7 +104,7 @@ impl ConstraintCheck {
             rec.write_timestamp(&self.timestamps, 0);
             rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
             rec.push(&self.pipeline, &push);
-            match &grid.pool {
+            match grid.pool() {
                 None => rec.dispatch(groups_for(dims, ctx.workgroup())),
                 Some(p) => rec.dispatch_indirect(&p.bricks, RESIDENT_ARGS),
             }

@@ -66,7 +66,7 @@ impl InvertStage {
             BindingKind::StorageBuffer,
             BindingKind::StorageBuffer,
         ];
-        let (code, spec) = match (&forward.pool, &inverse.pool) {
+        let (code, spec) = match (forward.pool(), inverse.pool()) {
             (Some(f), Some(i)) => {
                 kinds.extend([BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer]);
                 let mut spec = f.layout.spec(ctx.workgroup()).to_vec();
@@ -90,7 +90,7 @@ impl InvertStage {
             &[],
         )?;
         let groups = groups_for(inverse.geometry.dims, ctx.workgroup());
-        let group_count = match &inverse.pool {
+        let group_count = match inverse.pool() {
             None => groups.iter().map(|&g| g as u64).product::<u64>(),
             Some(p) => p.layout.capacity as u64,
         };
@@ -105,7 +105,7 @@ impl InvertStage {
                 Bound::StorageBuffer(&stats),
                 Bound::StorageBuffer(&partials),
             ];
-            if let (Some(f), Some(i)) = (&forward.pool, &inverse.pool) {
+            if let (Some(f), Some(i)) = (forward.pool(), inverse.pool()) {
                 bound.extend([
                     Bound::StorageImage(&f.page),
                     Bound::StorageImage(&i.page),
@@ -200,7 +200,7 @@ impl InvertStage {
             ]);
             rec.bind_compute(&self.pipeline, &self.sets[forward.current_index()]);
             rec.push(&self.pipeline, &push);
-            match &inverse.pool {
+            match inverse.pool() {
                 None => rec.dispatch(self.groups),
                 Some(p) => rec.dispatch_indirect(&p.bricks, RESIDENT_ARGS),
             }

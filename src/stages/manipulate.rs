@@ -99,7 +99,7 @@ pub const MAX_ENTRIES: usize = 256;
 
 impl GrabStage {
     pub fn new(ctx: &Context, grid: &ForwardGrid) -> Result<Self> {
-        let pool = grid.pool.as_ref();
+        let pool = grid.pool();
         let mut kinds = vec![BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer];
         let (code, spec) = match pool {
             None => (shaders::GRAB_COMP, vec![]),

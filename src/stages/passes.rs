@@ -89,7 +89,7 @@ impl PassLoop {
     /// A loop over `grid`: its step grows the region (dense) or dispatches every resident brick
     /// after the allocation step (bricked).
     pub fn new(ctx: &Context, name: &str, log_capacity: u32, grid: &ForwardGrid) -> Result<Self> {
-        let bricked = grid.pool.as_ref();
+        let bricked = grid.pool();
         let (code, bindings, spec): (&[u8], Vec<BindingKind>, Vec<u32>) = match bricked {
             None => (shaders::PASS_STEP_COMP, vec![BindingKind::StorageBuffer, BindingKind::StorageBuffer], vec![]),
             Some(p) => (
@@ -152,7 +152,7 @@ impl PassLoop {
         rec.bind_compute(&self.step, &self.step_set);
         rec.push(&self.step, push);
         rec.dispatch([1, 1, 1]);
-        if let Some(p) = &grid.pool {
+        if let Some(p) = grid.pool() {
             p.record_settle(rec);
         }
     }

@@ -38,7 +38,7 @@ impl RelaxStage {
     }
 
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
-        let pool = grid.pool.as_ref();
+        let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, shaders::RELAX_COMP, shaders::RELAX_BRICKED_COMP);
         let kinds = with_pool_kinds(
             pool,

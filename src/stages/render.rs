@@ -147,7 +147,7 @@ impl Renderer {
     }
 
     pub fn new(ctx: &Context, tf: &OpticalTf, inverse: &InverseGrid) -> Result<Self> {
-        let pool = inverse.pool.as_ref();
+        let pool = inverse.pool();
         let spec: Vec<u32> = pool.map(|p| p.layout.spec([1, 1, 1]).to_vec()).unwrap_or_default();
         let pick_code = |dense: &'static [u8], bricked: &'static [u8]| if pool.is_some() { bricked } else { dense };
         let page = |mut kinds: Vec<BindingKind>| {
@@ -455,7 +455,7 @@ impl Renderer {
             let n = tris.len() as u32;
             let shared = shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint);
             let mut bound: Vec<Bound<'_>> = shared.iter().map(Bound::reborrow).collect();
-            if let Some(p) = &inverse.pool {
+            if let Some(p) = inverse.pool() {
                 bound.push(Bound::StorageImage(&p.page));
             }
             let set = DescriptorSet::for_graphics(ctx, &self.slices, "render slices set", &bound)?;
@@ -478,7 +478,7 @@ impl Renderer {
                     },
                     Barrier::Image { image: color, from: color_from, to: &[Access::ColorAttachmentWrite] },
                 ]);
-                if let Some(p) = &inverse.pool {
+                if let Some(p) = inverse.pool() {
                     rec.image_barrier(&p.page, &[Access::ComputeReadWrite], &[Access::FragmentRead]);
                 }
                 rec.write_timestamp(ts, 0);
@@ -488,7 +488,7 @@ impl Renderer {
                 rec.draw(n, 0);
                 rec.end_rendering();
                 rec.write_timestamp(ts, 1);
-                if let Some(p) = &inverse.pool {
+                if let Some(p) = inverse.pool() {
                     rec.image_barrier(&p.page, &[Access::FragmentRead], &[Access::ComputeReadWrite]);
                 }
                 rec.barrier(&[
@@ -731,7 +731,7 @@ fn compute_set(
 ) -> Result<DescriptorSet> {
     let mut bound: Vec<Bound<'_>> = shared.iter().map(Bound::reborrow).collect();
     bound.extend(extra.iter().map(Bound::reborrow));
-    if let Some(p) = &inverse.pool {
+    if let Some(p) = inverse.pool() {
         bound.push(Bound::StorageImage(&p.page));
     }
     DescriptorSet::new(ctx, pipeline, name, &bound)

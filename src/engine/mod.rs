@@ -1,0 +1,383 @@
+//! The engine: a scene's resources on one device and the stages that run on them, frame by
+//! frame. A frame is one interaction: manipulation, ChainMail to equilibrium, `relax_steps`
+//! relaxation passes, the constraint and fold check, and inversion. After the last interaction,
+//! idle relaxation runs until the largest move is at most epsilon (an extra frame). With
+//! `verify`, the CPU references run every frame beside the GPU.
+
+use glam::{UVec3, Vec3};
+
+mod frame;
+mod report;
+mod verify;
+
+pub use report::*;
+use verify::CpuMirror;
+pub use verify::{max_diff_h, max_diff_h_with};
+
+use crate::device_settings::DeviceSettings;
+use crate::error::{Error, Result};
+use crate::grid::Material;
+use crate::grid::{DisplacementField, ForwardGrid, GridGeometry, InverseGrid, ModelBox, Region, TissueCoefficients};
+use crate::reference::invert::InvertSettings;
+use crate::reference::raymarch::PickHit;
+use crate::reference::{self, PassReport, ViolationReport};
+use crate::render::png::RgbaImage;
+use crate::render::Camera;
+use crate::scene::{Interaction, Scene};
+use crate::stages::chainmail::ChainMailStage;
+use crate::stages::check::ConstraintCheck;
+use crate::stages::invert::InvertStage;
+use crate::stages::manipulate::{self, Grab, GrabStage, Pins};
+use crate::stages::relax::RelaxStage;
+use crate::stages::render::{RenderMode, RenderSettings, Renderer};
+use crate::stages::tissue::{self, TissueImage, VolumeImage};
+use crate::vk::{Context, TimestampPool};
+use crate::volume::transfer::OpticalTf;
+use crate::volume::Volume;
+
+pub struct Engine {
+    pub ctx: Context,
+    pub scene: Scene,
+    pub materials: Vec<Material>,
+    pub tf: OpticalTf,
+    pub geometry: GridGeometry,
+    pub volume_dims: UVec3,
+    /// Voxel size of the volume in millimetres.
+    pub volume_spacing: glam::DVec3,
+    /// Where the volume sits in the world (LPS), for exports.
+    pub volume_frame: crate::volume::Frame,
+    pub tissue: TissueImage,
+    pub forward: ForwardGrid,
+    pub inverse: InverseGrid,
+    pub volume_image: VolumeImage,
+    renderer: Renderer,
+    timer: TimestampPool,
+    grab: GrabStage,
+    chainmail: ChainMailStage,
+    relax: RelaxStage,
+    check: ConstraintCheck,
+    invert: InvertStage,
+    pins: Pins,
+    /// Every element displaced so far lies inside (union of all ChainMail and relaxation regions).
+    deformed: Region,
+    /// The CPU references' state, when verifying.
+    cpu: Option<CpuMirror>,
+    frames: usize,
+    /// The last frame's final constraint check (what the next idle frame starts from).
+    last_violation: ViolationReport,
+}
+
+impl Engine {
+    /// Validates the scene against the device and builds every resource.
+    pub fn new(ctx: Context, scene: Scene, verify: bool) -> Result<Self> {
+        scene.validate()?;
+        scene.validate_for_device(ctx.info())?;
+        let volume = scene.load_volume()?;
+        Self::with_volume(ctx, scene, volume, verify)
+    }
+
+    pub fn with_volume(ctx: Context, mut scene: Scene, volume: Volume, verify: bool) -> Result<Self> {
+        DeviceSettings::for_context(&ctx).apply(&mut scene);
+        scene.validate()?;
+        scene.validate_for_device(ctx.info())?;
+        let model_box = volume.model_box()?;
+        scene.validate_interactions(&model_box)?;
+        let geometry = scene.geometry(model_box)?;
+        let inverse_geometry = scene.inverse_geometry(model_box)?;
+        let volume_image = VolumeImage::upload(&ctx, &volume)?;
+        let mut forward = make_forward(&ctx, &scene, geometry)?;
+        let (_, materials) = scene.transfer_functions()?;
+        let tissue = tissue::compute(&ctx, &volume_image, volume.dims, &forward, &materials)?;
+        forward.attach_tissue(&ctx, &tissue.index, &tissue.sampler, &tissue.table)?;
+        let cpu = if verify {
+            let means = reference::tissue::box_filter(&volume.data, volume.dims, geometry.dims);
+            let coeff = TissueCoefficients::classify(&means, &materials);
+            Some(CpuMirror::new(geometry, inverse_geometry, coeff))
+        } else {
+            None
+        };
+        let mut e = Self::assemble(ctx, scene, forward, inverse_geometry, volume.dims, volume_image, tissue, cpu)?;
+        e.volume_spacing = volume.spacing;
+        e.volume_frame = volume.frame;
+        Ok(e)
+    }
+
+    /// An engine over given tissue coefficients (tests and synthetic materials): the volume is
+    /// a single voxel and the coefficients (with their fixed flags) are uploaded directly.
+    pub fn with_coefficients(
+        ctx: Context,
+        scene: Scene,
+        model_box: ModelBox,
+        coeff: TissueCoefficients,
+        verify: bool,
+    ) -> Result<Self> {
+        let mut scene = scene;
+        DeviceSettings::for_context(&ctx).apply(&mut scene);
+        scene.validate()?;
+        scene.validate_for_device(ctx.info())?;
+        scene.validate_interactions(&model_box)?;
+        let geometry = scene.geometry(model_box)?;
+        let inverse_geometry = scene.inverse_geometry(model_box)?;
+        if coeff.coeff.len() != geometry.len() {
+            return Err(Error::Check(format!("{} coefficients for {} elements", coeff.coeff.len(), geometry.len())));
+        }
+        let dummy = Volume::new(UVec3::ONE, glam::DVec3::ONE, vec![0.0], "synthetic")?;
+        let volume_image = VolumeImage::upload(&ctx, &dummy)?;
+        let tissue = TissueImage::upload(&ctx, &geometry, &coeff)?;
+        let mut forward = make_forward(&ctx, &scene, geometry)?;
+        forward.attach_tissue(&ctx, &tissue.index, &tissue.sampler, &tissue.table)?;
+        if !forward.is_bricked() {
+            let mut rest = DisplacementField::at_rest(geometry);
+            rest.set_fixed(&coeff.fixed);
+            forward.upload(&ctx, &rest)?;
+        }
+        let cpu = verify.then(|| CpuMirror::new(geometry, inverse_geometry, coeff));
+        Self::assemble(ctx, scene, forward, inverse_geometry, UVec3::ONE, volume_image, tissue, cpu)
+    }
+
+    /// Replaces the forward grid's state (both images), e.g. with a hand-made field. Pins are
+    /// taken from the field's flags; the CPU mirror gets the same field.
+    pub fn set_forward(&mut self, field: &DisplacementField) -> Result<()> {
+        if field.geometry != self.geometry {
+            return Err(Error::Check("field geometry differs from the engine's grid".into()));
+        }
+        self.forward.upload(&self.ctx, field)?;
+        self.pins = Pins { pinned: field.pinned().into_iter().map(|e| (e, true)).collect() };
+        self.deformed = Region { min: UVec3::ZERO, max: self.geometry.dims };
+        if let Some(m) = &mut self.cpu {
+            m.field = field.clone();
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        ctx: Context,
+        scene: Scene,
+        forward: ForwardGrid,
+        inverse_geometry: GridGeometry,
+        volume_dims: UVec3,
+        volume_image: VolumeImage,
+        tissue: TissueImage,
+        cpu: Option<CpuMirror>,
+    ) -> Result<Self> {
+        let geometry = forward.geometry;
+        let (tf, materials) = scene.transfer_functions()?;
+        let p = &scene.pipeline;
+        let mut inverse = if forward.is_bricked() {
+            let brick = forward.pool().map(|p| p.layout.brick).unwrap_or(8);
+            let (_, cap) = scene.grid.capacities(brick);
+            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap, scene.grid.precision())
+        } else {
+            InverseGrid::new(&ctx, inverse_geometry, scene.grid.precision())
+        }
+        .map_err(|e| {
+            let texel = scene.grid.precision().inverse_texel_bytes();
+            grid_oom(e, "inverse grid", &scene, inverse_geometry.dims, texel)
+        })?;
+        let renderer = Renderer::new(&ctx, &tf, &inverse)?;
+        let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;
+        let grab = GrabStage::new(&ctx, &forward)?;
+        let chainmail = ChainMailStage::new(&ctx, &forward, &tissue, p.max_passes)?;
+        let relax = RelaxStage::new(&ctx, &forward, &tissue, p.relax_passes_per_frame().max(p.relax_idle_max_passes))?;
+        let check = ConstraintCheck::new(&ctx, &forward, &tissue)?;
+        inverse.attach(&ctx, &forward, check.result())?;
+        let invert = InvertStage::new(&ctx, &forward, &inverse)?;
+        Ok(Self {
+            ctx,
+            scene,
+            materials,
+            tf,
+            geometry,
+            volume_dims,
+            volume_spacing: glam::DVec3::ONE,
+            volume_frame: crate::volume::Frame::default(),
+            tissue,
+            forward,
+            inverse,
+            volume_image,
+            renderer,
+            timer,
+            grab,
+            chainmail,
+            relax,
+            check,
+            invert,
+            pins: Pins::default(),
+            deformed: Region::EMPTY,
+            cpu,
+            frames: 0,
+            last_violation: ViolationReport::default(),
+        })
+    }
+
+    /// The collision pick at `pixel` (the drag's start), marching at half the slab.
+    pub fn pick(
+        &mut self,
+        view: &crate::render::camera::View,
+        settings: &RenderSettings,
+        pixel: glam::Vec2,
+    ) -> Result<(Option<PickHit>, f64)> {
+        self.renderer.pick(&self.ctx, &self.volume_image, &self.inverse, view, settings, pixel, settings.slab * 0.5)
+    }
+
+    /// Renders the deformed volume (stage 5) with `camera`; returns the image and GPU ms.
+    pub fn render(&mut self, camera: &Camera, settings: &RenderSettings) -> Result<(RgbaImage, f64)> {
+        let view = camera.view(self.geometry.model_box.extent, settings.width, settings.height);
+        self.renderer.render(&self.ctx, &self.volume_image, &self.inverse, &view, settings)
+    }
+
+    /// Renders for display (no readback); the frame stays in [`Self::displayed`]. GPU ms.
+    pub fn render_for_display(&mut self, camera: &Camera, settings: &RenderSettings) -> Result<f64> {
+        let view = camera.view(self.geometry.model_box.extent, settings.width, settings.height);
+        self.renderer.render_for_display(&self.ctx, &self.volume_image, &self.inverse, &view, settings)
+    }
+
+    /// The last rendered frame on the GPU (in TransferRead), for the presenter.
+    pub fn displayed(&self, mode: RenderMode) -> Option<&crate::vk::Image> {
+        self.renderer.displayed(mode)
+    }
+
+    /// Builds the pre-integration table for `slab` if needed; returns its GPU ms.
+    pub fn prepare_render(&mut self, slab: f32) -> Result<f64> {
+        self.renderer.ensure_table(&self.ctx, slab)
+    }
+
+    pub fn renderer(&self) -> &Renderer {
+        &self.renderer
+    }
+
+    /// The deformed volume resampled on the volume's own grid (for export).
+    pub fn resample_deformed(&mut self) -> Result<Vec<f32>> {
+        self.renderer.resample(&self.ctx, &self.volume_image, &self.inverse)
+    }
+
+    /// Millimetres per model unit: the volume's longest physical axis.
+    pub fn mm_per_model_unit(&self) -> f64 {
+        (self.volume_dims.as_dvec3() * self.volume_spacing).max_element()
+    }
+
+    pub fn read_forward(&self) -> Result<DisplacementField> {
+        self.forward.read(&self.ctx)
+    }
+
+    pub fn read_inverse(&self) -> Result<DisplacementField> {
+        self.inverse.read(&self.ctx)
+    }
+
+    pub fn read_tissue(&self) -> Result<TissueCoefficients> {
+        self.tissue.read(&self.ctx)
+    }
+
+    /// The CPU reference's forward field, when verifying.
+    pub fn cpu_field(&self) -> Option<&DisplacementField> {
+        self.cpu.as_ref().map(|m| &m.field)
+    }
+
+    /// The CPU reference's inverse field, when verifying.
+    pub fn cpu_inverse(&self) -> Option<&DisplacementField> {
+        self.cpu.as_ref().map(|m| &m.inverse)
+    }
+
+    pub fn pinned(&self) -> Vec<UVec3> {
+        self.pins.elements()
+    }
+
+    /// Switches the CPU references off (after a verified frame, so that timing runs alone).
+    pub fn set_verify(&mut self, on: bool) {
+        if !on {
+            self.cpu = None;
+        }
+    }
+
+    /// Back to rest: both grids at rest (fixed flags kept), no pins, no deformed region; the CPU
+    /// mirror too. The pass numbers go on. (Benchmarks repeat the same frame from here.)
+    pub fn reset(&mut self) -> Result<()> {
+        let tissue = self.read_tissue()?;
+        let mut rest = DisplacementField::at_rest(self.geometry);
+        rest.set_fixed(&tissue.fixed);
+        self.forward.upload(&self.ctx, &rest)?;
+        self.inverse.clear(&self.ctx)?;
+        self.pins = Pins::default();
+        self.deformed = Region::EMPTY;
+        self.last_violation = ViolationReport::default();
+        if let Some(m) = &mut self.cpu {
+            m.field = rest;
+            m.inverse = DisplacementField::at_rest(self.inverse.geometry);
+        }
+        Ok(())
+    }
+
+    /// Tests only: every later ChainMail, relaxation and inversion run starts its 64-bit totals
+    /// (moves, iterations) at `bias` instead of 0 and takes it off again, so that a test on a
+    /// small grid crosses the 2^32 boundary the totals of a 512³ grid cross.
+    #[doc(hidden)]
+    pub fn set_total_bias(&mut self, bias: u64) {
+        self.chainmail.set_total_bias(bias);
+        self.relax.set_total_bias(bias);
+        self.invert.set_iterations_bias(bias);
+    }
+
+    /// Both grids' memory now (one small read-back each when bricked).
+    pub fn memory(&mut self) -> Result<MemoryReport> {
+        let total = |p: Option<&crate::grid::bricks::BrickPool>| p.map(|p| p.layout.brick_count()).unwrap_or(0);
+        let (ft, it) = (total(self.forward.pool()), total(self.inverse.pool()));
+        let forward = GridMemory::of(self.forward.brick_stats(&self.ctx)?, self.forward.dense_bytes(), ft);
+        let inverse = GridMemory::of(self.inverse.brick_stats(&self.ctx)?, self.inverse.dense_bytes(), it);
+        Ok(MemoryReport { forward, inverse })
+    }
+}
+
+/// The forward grid the scene asks for: dense, or bricked with the budget's capacity.
+fn make_forward(ctx: &Context, scene: &Scene, geometry: GridGeometry) -> Result<ForwardGrid> {
+    let made = if scene.grid.bricked() {
+        let brick = scene.grid.brick_for(ctx.info());
+        let (cap, _) = scene.grid.capacities(brick);
+        ForwardGrid::new_bricked(ctx, geometry, brick, cap)
+    } else {
+        ForwardGrid::new(ctx, geometry)
+    };
+    // Dense: A, B and the deformation start, RGBA32F each.
+    made.map_err(|e| grid_oom(e, "forward grid", scene, geometry.dims, 48))
+}
+
+/// Turns an out-of-memory error while making a grid into one that names the grid, its size
+/// and what would fit: a grid of half the resolution, or bricks (or a smaller budget).
+fn grid_oom(e: Error, grid: &str, scene: &Scene, dims: UVec3, bytes_per_element: u64) -> Error {
+    let what = match e {
+        Error::OutOfDeviceMemory { what, .. } => what,
+        e => return e,
+    };
+    let n = |d: UVec3| d.x as u64 * d.y as u64 * d.z as u64;
+    let mib = |b: u64| b as f64 / 1048576.0;
+    let dense = n(dims) * bytes_per_element;
+    let half = (dims / 2).max(UVec3::ONE);
+    let half_mib = mib(n(half) * bytes_per_element);
+    let (storage, advice) = if scene.grid.bricked() {
+        let budget = scene.grid.budget_mib();
+        (
+            format!("bricked, pool budget {budget:.0} MiB"),
+            format!(
+                "lower `grid.memory_budget` (--memory-budget) below {budget:.0} MiB, or use a {}x{}x{} grid",
+                half.x, half.y, half.z
+            ),
+        )
+    } else {
+        (
+            "dense".to_string(),
+            format!(
+                "a {}x{}x{} grid needs {half_mib:.1} MiB; or `grid.storage = \"bricked\"` (--storage bricked) keeps \
+                 memory only for the bricks the deformation reaches",
+                half.x, half.y, half.z
+            ),
+        )
+    };
+    Error::GridOutOfMemory {
+        grid: grid.to_string(),
+        dims: format!("{}x{}x{} elements", dims.x, dims.y, dims.z),
+        storage,
+        mib: mib(dense),
+        what,
+        advice,
+    }
+}
