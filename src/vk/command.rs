@@ -52,12 +52,24 @@ pub struct Recorder<'c> {
     ctx: &'c Context,
     pub(crate) cmd: vk::CommandBuffer,
     labels: u32,
+    /// Reused by every barrier call of this recording: no allocation per barrier.
+    scratch: BarrierScratch,
+}
+
+/// The vectors one `barrier` call fills; they keep their capacity across calls.
+#[derive(Default)]
+struct BarrierScratch {
+    /// (index into the call's barriers, its plan) for the barriers that need one.
+    planned: Vec<(usize, BarrierPlan)>,
+    memory: Vec<vk::MemoryBarrier2<'static>>,
+    buffers: Vec<vk::BufferMemoryBarrier2<'static>>,
+    images: Vec<vk::ImageMemoryBarrier2<'static>>,
 }
 
 impl<'c> Recorder<'c> {
     /// Records into `cmd` (begun by the caller), for submissions `Context::submit` does not make.
     pub(crate) fn wrap(ctx: &'c Context, cmd: vk::CommandBuffer) -> Self {
-        Self { ctx, cmd, labels: 0 }
+        Self { ctx, cmd, labels: 0, scratch: BarrierScratch::default() }
     }
 
     /// Closes any labels left open.
@@ -87,31 +99,34 @@ impl Recorder<'_> {
 
     /// Records one `vkCmdPipelineBarrier2` holding every transition that needs a barrier.
     pub fn barrier(&mut self, barriers: &[Barrier<'_>]) {
-        let planned: Vec<(&Barrier<'_>, BarrierPlan)> = barriers
-            .iter()
-            .filter_map(|b| {
-                let p = match b {
-                    Barrier::Global { from, to } | Barrier::Buffer { from, to, .. } => plan(from, to, false),
-                    Barrier::Image { from, to, .. } | Barrier::SwapchainImage { from, to, .. } => plan(from, to, true),
-                };
-                p.map(|p| (b, p))
-            })
-            .collect();
-        if planned.is_empty() {
-            return;
+        let mut s = std::mem::take(&mut self.scratch);
+        s.planned.clear();
+        for (i, b) in barriers.iter().enumerate() {
+            let p = match b {
+                Barrier::Global { from, to } | Barrier::Buffer { from, to, .. } => plan(from, to, false),
+                Barrier::Image { from, to, .. } | Barrier::SwapchainImage { from, to, .. } => plan(from, to, true),
+            };
+            if let Some(p) = p {
+                s.planned.push((i, p));
+            }
         }
-        match self.ctx.api_path() {
-            ApiPath::Vulkan13 => self.barrier2(&planned),
-            ApiPath::Vulkan11 => self.barrier1(&planned),
+        if !s.planned.is_empty() {
+            match self.ctx.api_path() {
+                ApiPath::Vulkan13 => self.barrier2(barriers, &mut s),
+                ApiPath::Vulkan11 => self.barrier1(barriers, &s.planned),
+            }
         }
+        self.scratch = s;
     }
 
     /// synchronization2: one `vkCmdPipelineBarrier2` with per-barrier stages.
-    fn barrier2(&mut self, planned: &[(&Barrier<'_>, BarrierPlan)]) {
-        let mut memory = Vec::new();
-        let mut buffers = Vec::new();
-        let mut images = Vec::new();
-        for (b, p) in planned {
+    fn barrier2(&mut self, barriers: &[Barrier<'_>], s: &mut BarrierScratch) {
+        let BarrierScratch { planned, memory, buffers, images } = s;
+        memory.clear();
+        buffers.clear();
+        images.clear();
+        for &(i, ref p) in planned.iter() {
+            let b = &barriers[i];
             match b {
                 Barrier::Global { .. } => memory.push(
                     vk::MemoryBarrier2::default()
@@ -148,9 +163,9 @@ impl Recorder<'_> {
             }
         }
         let dep = vk::DependencyInfo::default()
-            .memory_barriers(&memory)
-            .buffer_memory_barriers(&buffers)
-            .image_memory_barriers(&images);
+            .memory_barriers(memory)
+            .buffer_memory_barriers(buffers)
+            .image_memory_barriers(images);
         // SAFETY: every handle is live for the submission (borrowed by the recording closure).
         unsafe { self.dev().cmd_pipeline_barrier2(self.cmd, &dep) };
     }
@@ -158,36 +173,42 @@ impl Recorder<'_> {
     /// Vulkan 1.0 barriers: `vkCmdPipelineBarrier` takes one pair of stage masks for all its
     /// barriers, so each planned barrier is its own call (exactly the stages it names, no
     /// wider than the synchronization2 form).
-    fn barrier1(&mut self, planned: &[(&Barrier<'_>, BarrierPlan)]) {
-        for (b, p) in planned {
+    fn barrier1(&mut self, barriers: &[Barrier<'_>], planned: &[(usize, BarrierPlan)]) {
+        for &(i, ref p) in planned {
+            let b = &barriers[i];
             let l = p.legacy();
-            let mut memory = Vec::new();
-            let mut buffers = Vec::new();
-            let mut images = Vec::new();
+            // One barrier per call, so no vectors: at most one of the three slices is non-empty.
+            let (mut memory, mut buffers, mut images) = (None, None, None);
             match b {
-                Barrier::Global { .. } => memory
-                    .push(vk::MemoryBarrier::default().src_access_mask(l.src_access).dst_access_mask(l.dst_access)),
-                Barrier::Buffer { buffer, .. } => buffers.push(
-                    vk::BufferMemoryBarrier::default()
-                        .src_access_mask(l.src_access)
-                        .dst_access_mask(l.dst_access)
-                        .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                        .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                        .buffer(buffer.raw)
-                        .offset(0)
-                        .size(vk::WHOLE_SIZE),
-                ),
-                Barrier::Image { .. } | Barrier::SwapchainImage { .. } => images.push(
-                    vk::ImageMemoryBarrier::default()
-                        .src_access_mask(l.src_access)
-                        .dst_access_mask(l.dst_access)
-                        .old_layout(p.old_layout)
-                        .new_layout(p.new_layout)
-                        .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                        .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                        .image(raw_image(b))
-                        .subresource_range(color_range()),
-                ),
+                Barrier::Global { .. } => {
+                    memory =
+                        Some(vk::MemoryBarrier::default().src_access_mask(l.src_access).dst_access_mask(l.dst_access))
+                }
+                Barrier::Buffer { buffer, .. } => {
+                    buffers = Some(
+                        vk::BufferMemoryBarrier::default()
+                            .src_access_mask(l.src_access)
+                            .dst_access_mask(l.dst_access)
+                            .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                            .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                            .buffer(buffer.raw)
+                            .offset(0)
+                            .size(vk::WHOLE_SIZE),
+                    )
+                }
+                Barrier::Image { .. } | Barrier::SwapchainImage { .. } => {
+                    images = Some(
+                        vk::ImageMemoryBarrier::default()
+                            .src_access_mask(l.src_access)
+                            .dst_access_mask(l.dst_access)
+                            .old_layout(p.old_layout)
+                            .new_layout(p.new_layout)
+                            .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                            .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                            .image(raw_image(b))
+                            .subresource_range(color_range()),
+                    )
+                }
             }
             // SAFETY: every handle is live for the submission (borrowed by the recording closure).
             unsafe {
@@ -196,9 +217,9 @@ impl Recorder<'_> {
                     l.src_stage,
                     l.dst_stage,
                     vk::DependencyFlags::empty(),
-                    &memory,
-                    &buffers,
-                    &images,
+                    memory.as_slice(),
+                    buffers.as_slice(),
+                    images.as_slice(),
                 )
             };
         }
@@ -457,7 +478,7 @@ impl Context {
             return Err(Error::vk("vkBeginCommandBuffer", r));
         }
         let t0 = std::time::Instant::now();
-        let mut rec = Recorder { ctx: self, cmd, labels: 0 };
+        let mut rec = Recorder::wrap(self, cmd);
         rec.begin_label(label);
         let out = record(&mut rec);
         while rec.labels > 0 {
