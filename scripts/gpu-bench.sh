@@ -82,7 +82,8 @@ mkdir -p "$out"
 # The sizes. Per step: a timeout (seconds) of its own, cut to what is left of the deadline.
 if [ $dry_run = 1 ]; then
   GRIDS=(8 16); VIEWS=(64 96)
-  TABLE1_GRIDS=8,16; TABLE1_VIEW=64; TABLE1_GOAL=(--grids 16 --size 96)
+  # (the goal step on the phantom only: the same files, a minute less on lavapipe)
+  TABLE1_GRIDS=8,16; TABLE1_VIEW=64; TABLE1_GOAL=(--grids 16 --size 96); GOAL_CRANIUM=no-ct-in-the-dry-run
   BRICK_SIZES=16,32; BRICK_ARGS=(--brick 8 --dense-up-to 32)
   TRADEOFF_ARGS=(--grids 8,16 --relax 0,2 --iterations 1,3 --precision f32,f16 --filter hardware --size 64 --frames 1)
   DEMO_ARGS=(--size 64 --grid 8 --phantom-size 64)
@@ -90,7 +91,7 @@ if [ $dry_run = 1 ]; then
   T_INFO=60; T_PROFILE=120; T_TABLE1=240; T_BRICKS=240; T_TRADEOFF=240; T_DEMO=240
 else
   GRIDS=(64 128); VIEWS=(512 1024)
-  TABLE1_GRIDS=16,32,64,128,256; TABLE1_VIEW=512; TABLE1_GOAL=(--grids 256 --size 1024)
+  TABLE1_GRIDS=16,32,64,128,256; TABLE1_VIEW=512; TABLE1_GOAL=(--grids 256 --size 1024); GOAL_CRANIUM=$cranium
   BRICK_SIZES=64,256,512,1024; BRICK_ARGS=()
   TRADEOFF_ARGS=(--grids 64,128 --relax 0,5 --iterations 1,3 --precision f32,f16 --filter hardware,manual --size 1024 --frames 3)
   DEMO_ARGS=(--size 1024)
@@ -234,7 +235,7 @@ fi
 if [ ! -f "$cranium" ]; then
   echo "note: no CT at $cranium (scripts/fetch-ct-head.sh fetches it); Table 1 will have the phantom only" | tee -a "$out/env.txt"
 fi
-step table1-goal "$T_TABLE1" "$bin" bench --table1 "${TABLE1_GOAL[@]}" --cranium "$cranium" --out "$out/table1-goal"
+step table1-goal "$T_TABLE1" "$bin" bench --table1 "${TABLE1_GOAL[@]}" --cranium "$GOAL_CRANIUM" --out "$out/table1-goal"
 step table1 "$T_TABLE1" "$bin" bench --table1 --grids "$TABLE1_GRIDS" --size "$TABLE1_VIEW" --cranium "$cranium" --out "$out/table1"
 
 for m in "${MODES[@]}"; do

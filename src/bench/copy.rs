@@ -7,7 +7,7 @@ use serde::Serialize;
 use crate::error::Result;
 use crate::shaders;
 use crate::stages::groups_for;
-use crate::vk::{vk, Access, BindingKind, Bound, ComputePipeline, Context, DescriptorSet, Image, TimestampPool};
+use crate::vk::{vk, Access, Bound, ComputePipeline, Context, DescriptorSet, Image, TimestampPool};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -34,8 +34,7 @@ pub fn measure(ctx: &Context, size: u32, runs: u32) -> Result<CopyBandwidth> {
     let pipeline = ComputePipeline::new(
         ctx,
         "bandwidth copy",
-        shaders::COPY_COMP,
-        &[BindingKind::StorageImage, BindingKind::StorageImage],
+        &shaders::COPY_COMP,
         std::mem::size_of::<Push>() as u32,
         &ctx.workgroup(),
     )?;

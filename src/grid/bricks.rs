@@ -12,9 +12,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::shaders;
-use crate::vk::{
-    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, Image, Recorder,
-};
+use crate::vk::{vk, Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, Image, Recorder};
 
 pub const NOT_RESIDENT: u32 = u32::MAX;
 
@@ -242,8 +240,7 @@ impl BrickPool {
         let alloc = ComputePipeline::new(
             ctx,
             &format!("{name} allocation"),
-            shaders::BRICK_ALLOC_COMP,
-            &[BindingKind::StorageImage, BindingKind::StorageBuffer],
+            &shaders::BRICK_ALLOC_COMP,
             std::mem::size_of::<GridPush>() as u32,
             &layout.spec([1, 1, 1]),
         )?;

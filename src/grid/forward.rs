@@ -13,7 +13,7 @@ use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, FRESH_ARGS, POOL_R
 use crate::grid::{DisplacementField, GridGeometry};
 use crate::shaders;
 use crate::vk::{
-    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Recorder, Sampler,
+    vk, Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Recorder, Sampler,
 };
 
 pub const FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
@@ -112,12 +112,10 @@ impl ForwardGrid {
         })?;
         let pool = BrickPool::new(ctx, "forward", layout, 3)?;
         let spec = pool.layout.spec([1, 1, 1]);
-        let img = BindingKind::StorageImage;
         let restore = ComputePipeline::new(
             ctx,
             "forward brick restore",
-            shaders::BRICK_RESTORE_COMP,
-            &[img, BindingKind::StorageBuffer, img, img, img],
+            &shaders::BRICK_RESTORE_COMP,
             std::mem::size_of::<GridPush>() as u32,
             &spec,
         )?;
@@ -136,8 +134,7 @@ impl ForwardGrid {
         let release = ComputePipeline::new(
             ctx,
             "forward brick release",
-            shaders::BRICK_RELEASE_COMP,
-            &[img, BindingKind::StorageBuffer, img],
+            &shaders::BRICK_RELEASE_COMP,
             std::mem::size_of::<ReleasePush>() as u32,
             &spec,
         )?;
@@ -176,16 +173,7 @@ impl ForwardGrid {
         let pipeline = ComputePipeline::new(
             ctx,
             "forward brick init",
-            shaders::BRICK_INIT_COMP,
-            &[
-                BindingKind::StorageImage,
-                BindingKind::StorageBuffer,
-                BindingKind::StorageImage,
-                BindingKind::StorageImage,
-                BindingKind::SampledImage,
-                BindingKind::StorageBuffer,
-                BindingKind::StorageImage,
-            ],
+            &shaders::BRICK_INIT_COMP,
             std::mem::size_of::<GridPush>() as u32,
             &pool.layout.spec([1, 1, 1]),
         )?;

@@ -13,7 +13,7 @@ use crate::error::Result;
 use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, RESIDENT_ARGS};
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry};
 use crate::shaders;
-use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image};
+use crate::vk::{Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image};
 
 pub struct InverseGrid {
     pub geometry: GridGeometry,
@@ -40,10 +40,6 @@ struct Residency {
     /// The same bindings serve both pipelines (same layout).
     set: Option<DescriptorSet>,
 }
-
-/// The bindings of `inverse_release.comp` and `inverse_request.comp`.
-const RESIDENCY_BINDINGS: [BindingKind; 4] =
-    [BindingKind::StorageImage, BindingKind::StorageBuffer, BindingKind::StorageBuffer, BindingKind::StorageBuffer];
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -72,19 +68,12 @@ impl InverseGrid {
         let image = Image::storage_3d(ctx, "inverse pool", layout.atlas_extent(), format_of(precision))?;
         clear(ctx, &image, Access::Nothing)?;
         let pool = BrickPool::new(ctx, "inverse", layout, 1)?;
-        let pipeline = |name: &str, code: &[u8]| {
-            ComputePipeline::new(
-                ctx,
-                name,
-                code,
-                &RESIDENCY_BINDINGS,
-                std::mem::size_of::<RequestPush>() as u32,
-                &layout.spec([1, 1, 1]),
-            )
+        let pipeline = |name: &str, shader: &crate::shaders::Shader| {
+            ComputePipeline::new(ctx, name, shader, std::mem::size_of::<RequestPush>() as u32, &layout.spec([1, 1, 1]))
         };
         let residency = Residency {
-            release: pipeline("inverse release", shaders::INVERSE_RELEASE_COMP)?,
-            request: pipeline("inverse residency", shaders::INVERSE_REQUEST_COMP)?,
+            release: pipeline("inverse release", &shaders::INVERSE_RELEASE_COMP)?,
+            request: pipeline("inverse residency", &shaders::INVERSE_REQUEST_COMP)?,
             set: None,
         };
         Ok(Self { geometry, image, storage: Storage::Bricked(Box::new(Bricked { pool, residency })) })

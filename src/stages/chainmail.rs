@@ -7,13 +7,13 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::passes::{GpuPassReport, PassLoop};
-use super::{grid_kernel, with_pool, with_pool_kinds};
+use super::{grid_kernel, with_pool};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::ChainMailSettings;
 use crate::shaders;
 use crate::stages::tissue::TissueImage;
-use crate::vk::{BindingKind, Bound, ComputePipeline, Context, DescriptorSet};
+use crate::vk::{Bound, ComputePipeline, Context, DescriptorSet};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -38,20 +38,8 @@ impl ChainMailStage {
 
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
         let pool = grid.pool();
-        let (code, spec) = grid_kernel(ctx, pool, shaders::CHAINMAIL_COMP, shaders::CHAINMAIL_BRICKED_COMP);
-        let kinds = with_pool_kinds(
-            pool,
-            vec![
-                BindingKind::StorageImage,
-                BindingKind::StorageImage,
-                BindingKind::SampledImage,
-                BindingKind::StorageBuffer,
-                BindingKind::StorageImage,
-                BindingKind::StorageBuffer,
-            ],
-        );
-        let pass =
-            ComputePipeline::new(ctx, "chainmail pass", code, &kinds, std::mem::size_of::<PassPush>() as u32, &spec)?;
+        let (code, spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
+        let pass = ComputePipeline::new(ctx, "chainmail pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 2: chainmail", log_capacity, grid)?;
         let (a, b) = grid.images();
         let start = grid.start();

@@ -4,7 +4,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{grid_kernel, groups_for, with_pool, with_pool_kinds};
+use super::{grid_kernel, groups_for, with_pool};
 use crate::grid::bricks::RESIDENT_ARGS;
 
 const RESULT_BYTES: u64 = 32;
@@ -13,7 +13,7 @@ use crate::grid::ForwardGrid;
 use crate::reference::ViolationReport;
 use crate::shaders;
 use crate::stages::tissue::TissueImage;
-use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
+use crate::vk::{Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -36,18 +36,8 @@ pub struct ConstraintCheck {
 impl ConstraintCheck {
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage) -> Result<Self> {
         let pool = grid.pool();
-        let (code, spec) = grid_kernel(ctx, pool, shaders::VIOLATION_COMP, shaders::VIOLATION_BRICKED_COMP);
-        let kinds = with_pool_kinds(
-            pool,
-            vec![
-                BindingKind::StorageImage,
-                BindingKind::SampledImage,
-                BindingKind::StorageBuffer,
-                BindingKind::StorageBuffer,
-            ],
-        );
-        let pipeline =
-            ComputePipeline::new(ctx, "constraint check", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
+        let (code, spec) = grid_kernel(ctx, pool, &shaders::VIOLATION_COMP, &shaders::VIOLATION_BRICKED_COMP);
+        let pipeline = ComputePipeline::new(ctx, "constraint check", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let result = Buffer::storage(ctx, "constraint check result", RESULT_BYTES)?;
         let readback = Buffer::readback(ctx, "constraint check readback", RESULT_BYTES)?;
         let (a, b) = grid.images();

@@ -12,7 +12,7 @@ use crate::grid::bricks::RESIDENT_ARGS;
 use crate::grid::{ForwardGrid, InverseGrid};
 use crate::reference::invert::{hist_quantile, InverseStats, InvertMethod, InvertSettings, HIST_BINS};
 use crate::shaders;
-use crate::vk::{Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
+use crate::vk::{Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -60,32 +60,24 @@ impl InvertStage {
         if forward.is_bricked() != inverse.is_bricked() {
             return Err(Error::Check("the forward and inverse grids must both be dense or both bricked".into()));
         }
-        let mut kinds = vec![
-            BindingKind::StorageImage,
-            BindingKind::StorageImage,
-            BindingKind::StorageBuffer,
-            BindingKind::StorageBuffer,
-        ];
         let (code, spec) = match (forward.pool(), inverse.pool()) {
             (Some(f), Some(i)) => {
-                kinds.extend([BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer]);
                 let mut spec = f.layout.spec(ctx.workgroup()).to_vec();
                 spec.extend([i.layout.atlas[0], i.layout.atlas[1]]);
                 let code =
-                    if inverse.is_half() { shaders::INVERT_BRICKED_F16_COMP } else { shaders::INVERT_BRICKED_COMP };
+                    if inverse.is_half() { &shaders::INVERT_BRICKED_F16_COMP } else { &shaders::INVERT_BRICKED_COMP };
                 (code, spec)
             }
             _ => (
-                if inverse.is_half() { shaders::INVERT_F16_COMP } else { shaders::INVERT_COMP },
+                if inverse.is_half() { &shaders::INVERT_F16_COMP } else { &shaders::INVERT_COMP },
                 ctx.workgroup().to_vec(),
             ),
         };
-        let pipeline = ComputePipeline::new(ctx, "invert", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
+        let pipeline = ComputePipeline::new(ctx, "invert", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let reduce = ComputePipeline::new(
             ctx,
             "invert reduce",
-            shaders::INVERT_REDUCE_COMP,
-            &[BindingKind::StorageBuffer, BindingKind::StorageBuffer],
+            &shaders::INVERT_REDUCE_COMP,
             std::mem::size_of::<ReducePush>() as u32,
             &[],
         )?;

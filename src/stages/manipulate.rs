@@ -8,7 +8,7 @@ use glam::{UVec3, Vec3};
 use crate::error::{Error, Result};
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry};
 use crate::shaders;
-use crate::vk::{vk, Access, Barrier, BindingKind, Bound, ComputePipeline, Context, DescriptorSet, Recorder};
+use crate::vk::{vk, Access, Barrier, Bound, ComputePipeline, Context, DescriptorSet, Recorder};
 
 /// One grab: pin the elements nearest `at` (rest model coordinates) and add `mv`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -100,15 +100,11 @@ pub const MAX_ENTRIES: usize = 256;
 impl GrabStage {
     pub fn new(ctx: &Context, grid: &ForwardGrid) -> Result<Self> {
         let pool = grid.pool();
-        let mut kinds = vec![BindingKind::StorageImage, BindingKind::StorageImage, BindingKind::StorageBuffer];
         let (code, spec) = match pool {
-            None => (shaders::GRAB_COMP, vec![]),
-            Some(p) => {
-                kinds.extend([BindingKind::StorageImage, BindingKind::StorageImage]);
-                (shaders::GRAB_BRICKED_COMP, p.layout.spec([1, 1, 1]).to_vec())
-            }
+            None => (&shaders::GRAB_COMP, vec![]),
+            Some(p) => (&shaders::GRAB_BRICKED_COMP, p.layout.spec([1, 1, 1]).to_vec()),
         };
-        let pipeline = ComputePipeline::new(ctx, "grab", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
+        let pipeline = ComputePipeline::new(ctx, "grab", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let entries = crate::vk::Buffer::new(
             ctx,
             "grab entries",

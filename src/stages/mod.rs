@@ -28,28 +28,20 @@ pub fn groups_for(extent: UVec3, local: [u32; 3]) -> [u32; 3] {
 }
 
 use crate::grid::bricks::BrickPool;
-use crate::vk::{BindingKind, Bound};
+use crate::vk::{Bound, Shader};
 
 /// A grid kernel's SPIR-V and specialization constants: the dense shader with the workgroup
 /// size, or its BRICKED variant with the pool's brick size and atlas layout too.
 pub(crate) fn grid_kernel(
     ctx: &crate::vk::Context,
     pool: Option<&BrickPool>,
-    dense: &'static [u8],
-    bricked: &'static [u8],
-) -> (&'static [u8], Vec<u32>) {
+    dense: &'static Shader,
+    bricked: &'static Shader,
+) -> (&'static Shader, Vec<u32>) {
     match pool {
         None => (dense, ctx.workgroup().to_vec()),
         Some(p) => (bricked, p.layout.spec(ctx.workgroup()).to_vec()),
     }
-}
-
-/// Binding kinds of a grid kernel, with the page table and bookkeeping appended when bricked.
-pub(crate) fn with_pool_kinds(pool: Option<&BrickPool>, mut kinds: Vec<BindingKind>) -> Vec<BindingKind> {
-    if pool.is_some() {
-        kinds.extend([BindingKind::StorageImage, BindingKind::StorageBuffer]);
-    }
-    kinds
 }
 
 /// Resources of a grid kernel, with the page table and bookkeeping appended when bricked.

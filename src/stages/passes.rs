@@ -13,8 +13,8 @@ use crate::grid::{ForwardGrid, Region};
 use crate::reference::PassReport;
 use crate::shaders;
 use crate::vk::{
-    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, MemoryLocation,
-    Recorder, TimestampPool,
+    vk, Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, MemoryLocation, Recorder,
+    TimestampPool,
 };
 
 /// Mirror of `PassState` in `shaders_glsl/pass_state.glsl`, field for field.
@@ -90,27 +90,12 @@ impl PassLoop {
     /// after the allocation step (bricked).
     pub fn new(ctx: &Context, name: &str, log_capacity: u32, grid: &ForwardGrid) -> Result<Self> {
         let bricked = grid.pool();
-        let (code, bindings, spec): (&[u8], Vec<BindingKind>, Vec<u32>) = match bricked {
-            None => (shaders::PASS_STEP_COMP, vec![BindingKind::StorageBuffer, BindingKind::StorageBuffer], vec![]),
-            Some(p) => (
-                shaders::PASS_STEP_BRICKED_COMP,
-                vec![
-                    BindingKind::StorageBuffer,
-                    BindingKind::StorageBuffer,
-                    BindingKind::StorageImage,
-                    BindingKind::StorageBuffer,
-                ],
-                p.layout.spec([1, 1, 1]).to_vec(),
-            ),
+        let (code, spec): (&crate::vk::Shader, Vec<u32>) = match bricked {
+            None => (&shaders::PASS_STEP_COMP, vec![]),
+            Some(p) => (&shaders::PASS_STEP_BRICKED_COMP, p.layout.spec([1, 1, 1]).to_vec()),
         };
-        let step = ComputePipeline::new(
-            ctx,
-            &format!("{name} step"),
-            code,
-            &bindings,
-            std::mem::size_of::<StepPush>() as u32,
-            &spec,
-        )?;
+        let step =
+            ComputePipeline::new(ctx, &format!("{name} step"), code, std::mem::size_of::<StepPush>() as u32, &spec)?;
         let state = Buffer::new(
             ctx,
             &format!("{name} state"),

@@ -8,13 +8,13 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::passes::{GpuPassReport, PassLoop};
-use super::{grid_kernel, with_pool, with_pool_kinds};
+use super::{grid_kernel, with_pool};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
 use crate::shaders;
 use crate::stages::tissue::TissueImage;
-use crate::vk::{BindingKind, Bound, ComputePipeline, Context, DescriptorSet};
+use crate::vk::{Bound, ComputePipeline, Context, DescriptorSet};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -39,18 +39,8 @@ impl RelaxStage {
 
     pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
         let pool = grid.pool();
-        let (code, spec) = grid_kernel(ctx, pool, shaders::RELAX_COMP, shaders::RELAX_BRICKED_COMP);
-        let kinds = with_pool_kinds(
-            pool,
-            vec![
-                BindingKind::StorageImage,
-                BindingKind::StorageImage,
-                BindingKind::StorageBuffer,
-                BindingKind::SampledImage,
-                BindingKind::StorageBuffer,
-            ],
-        );
-        let pass = ComputePipeline::new(ctx, "relax pass", code, &kinds, std::mem::size_of::<Push>() as u32, &spec)?;
+        let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
+        let pass = ComputePipeline::new(ctx, "relax pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
         let (a, b) = grid.images();
         let state = passes.state();

@@ -17,8 +17,8 @@ use crate::render::slices::slice_triangles;
 use crate::shaders;
 use crate::stages::tissue::VolumeImage;
 use crate::vk::{
-    vk, Access, Barrier, BindingKind, Blend, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim,
-    GraphicsPipeline, Image, MemoryLocation, Sampler, TimestampPool,
+    vk, Access, Barrier, Blend, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, GraphicsPipeline, Image,
+    MemoryLocation, Sampler, TimestampPool,
 };
 use crate::volume::transfer::{OpticalTf, OPACITY_UNIT_LENGTH};
 
@@ -133,10 +133,6 @@ struct Target {
 const COLOR_FORMAT: vk::Format = vk::Format::R16G16B16A16_SFLOAT;
 const PREINT_REST: [Access; 2] = [Access::ComputeSampled, Access::FragmentSampled];
 
-fn render_bindings() -> [BindingKind; 4] {
-    [BindingKind::UniformBuffer, BindingKind::SampledImage, BindingKind::SampledImage, BindingKind::SampledImage]
-}
-
 impl Renderer {
     /// The renderer for `inverse` (dense, or bricked: then the shaders look the inverse grid up
     /// through its page table).
@@ -149,59 +145,47 @@ impl Renderer {
     pub fn new(ctx: &Context, tf: &OpticalTf, inverse: &InverseGrid) -> Result<Self> {
         let pool = inverse.pool();
         let spec: Vec<u32> = pool.map(|p| p.layout.spec([1, 1, 1]).to_vec()).unwrap_or_default();
-        let pick_code = |dense: &'static [u8], bricked: &'static [u8]| if pool.is_some() { bricked } else { dense };
-        let page = |mut kinds: Vec<BindingKind>| {
+        let pick_code = |dense: &'static crate::vk::Shader, bricked: &'static crate::vk::Shader| {
             if pool.is_some() {
-                kinds.push(BindingKind::StorageImage);
+                bricked
+            } else {
+                dense
             }
-            kinds
         };
-        let b = render_bindings();
         let slices = GraphicsPipeline::new(
             ctx,
             "render slices",
-            shaders::SLICE_VERT,
-            pick_code(shaders::SLICE_FRAG, shaders::SLICE_BRICKED_FRAG),
-            &page(b.to_vec()),
+            (&shaders::SLICE_VERT, pick_code(&shaders::SLICE_FRAG, &shaders::SLICE_BRICKED_FRAG)),
             0,
             COLOR_FORMAT,
             Blend::PremultipliedOver,
             &spec,
         )?;
-        let mut rb = b.to_vec();
-        rb.push(BindingKind::StorageImage);
-        let rb = page(rb);
         let raycast = ComputePipeline::new(
             ctx,
             "render raycast",
-            pick_code(shaders::RAYCAST_COMP, shaders::RAYCAST_BRICKED_COMP),
-            &rb,
+            pick_code(&shaders::RAYCAST_COMP, &shaders::RAYCAST_BRICKED_COMP),
             0,
             &spec,
         )?;
-        let mut pb = b.to_vec();
-        pb.extend([BindingKind::StorageBuffer, BindingKind::StorageBuffer]);
         let pick = ComputePipeline::new(
             ctx,
             "manipulation pick",
-            pick_code(shaders::PICK_COMP, shaders::PICK_BRICKED_COMP),
-            &page(pb),
+            pick_code(&shaders::PICK_COMP, &shaders::PICK_BRICKED_COMP),
             0,
             &spec,
         )?;
         let resample = ComputePipeline::new(
             ctx,
             "resample deformed volume",
-            pick_code(shaders::RESAMPLE_COMP, shaders::RESAMPLE_BRICKED_COMP),
-            &rb,
+            pick_code(&shaders::RESAMPLE_COMP, &shaders::RESAMPLE_BRICKED_COMP),
             0,
             &spec,
         )?;
         let preint_pipeline = ComputePipeline::new(
             ctx,
             "pre-integration",
-            shaders::PREINTEGRATE_COMP,
-            &[BindingKind::StorageBuffer, BindingKind::StorageImage],
+            &shaders::PREINTEGRATE_COMP,
             std::mem::size_of::<PreintPush>() as u32,
             &[],
         )?;

@@ -8,9 +8,7 @@ use super::groups_for;
 use crate::error::{Error, Result};
 use crate::grid::{ForwardGrid, GridGeometry, Material, TissueCoefficients};
 use crate::shaders;
-use crate::vk::{
-    vk, Access, Barrier, BindingKind, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler,
-};
+use crate::vk::{vk, Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler};
 use crate::volume::Volume;
 
 #[repr(C)]
@@ -177,15 +175,7 @@ pub fn compute_in_slabs(
     let pipeline = ComputePipeline::new(
         ctx,
         "tissue coefficients",
-        if forward.is_bricked() { shaders::TISSUE_BRICKED_COMP } else { shaders::TISSUE_COMP },
-        &[
-            BindingKind::SampledImage,
-            BindingKind::StorageBuffer,
-            BindingKind::StorageBuffer,
-            BindingKind::StorageBuffer,
-            BindingKind::StorageImage,
-            BindingKind::StorageImage,
-        ],
+        if forward.is_bricked() { &shaders::TISSUE_BRICKED_COMP } else { &shaders::TISSUE_COMP },
         std::mem::size_of::<Push>() as u32,
         &ctx.workgroup(),
     )?;

@@ -26,6 +26,6 @@ pub use context::{
     ContextOptions, DeviceInfo, DeviceType, RESTRICTED_WORKGROUP,
 };
 pub use image::{Dim, Image, Sampler};
-pub use pipeline::{BindingKind, Blend, Bound, ComputePipeline, DescriptorSet, GraphicsPipeline};
+pub use pipeline::{Binding, BindingKind, Blend, Bound, ComputePipeline, DescriptorSet, GraphicsPipeline, Shader};
 pub use query::TimestampPool;
 pub use sync::Access;

@@ -1,7 +1,9 @@
 //! Compute pipelines and their descriptor sets.
 //!
-//! A pipeline is made from embedded SPIR-V and a list of binding kinds in binding order; a
-//! descriptor set is made by giving resources in the same order, and is checked against it.
+//! A pipeline is made from an embedded `Shader`: its SPIR-V and the descriptor bindings build.rs
+//! reflected from it (number, GLSL name, kind), which give the set layout. A descriptor set is
+//! made by giving resources in binding order, and is checked against the shader's bindings
+//! (a mismatch names the GLSL binding).
 
 use std::sync::Arc;
 
@@ -12,13 +14,7 @@ use super::context::{ApiPath, Context, Shared};
 use super::image::{Image, Sampler};
 use crate::error::{Error, Result, VkResultExt};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BindingKind {
-    StorageImage,
-    SampledImage,
-    StorageBuffer,
-    UniformBuffer,
-}
+pub use crate::shaders::{Binding, BindingKind, Shader};
 
 impl BindingKind {
     fn descriptor_type(self) -> vk::DescriptorType {
@@ -64,7 +60,7 @@ impl<'a> Bound<'a> {
 pub(crate) struct Layout {
     pub set_layout: vk::DescriptorSetLayout,
     pub layout: vk::PipelineLayout,
-    pub bindings: Vec<BindingKind>,
+    pub bindings: Vec<Binding>,
     pub push_size: u32,
     pub stages: vk::ShaderStageFlags,
 }
@@ -72,23 +68,21 @@ pub(crate) struct Layout {
 pub(crate) fn create_layout(
     shared: &Shared,
     name: &str,
-    bindings: &[BindingKind],
+    bindings: &[Binding],
     push_size: u32,
     stages: vk::ShaderStageFlags,
 ) -> Result<Layout> {
     let b: Vec<vk::DescriptorSetLayoutBinding> = bindings
         .iter()
-        .enumerate()
-        .map(|(i, k)| {
+        .map(|k| {
             vk::DescriptorSetLayoutBinding::default()
-                .binding(i as u32)
-                .descriptor_type(k.descriptor_type())
+                .binding(k.binding)
+                .descriptor_type(k.kind.descriptor_type())
                 .descriptor_count(1)
                 .stage_flags(stages)
         })
         .collect();
     let info = vk::DescriptorSetLayoutCreateInfo::default().bindings(&b);
-    // SAFETY: valid create info.
     let set_layout =
         // SAFETY: valid create info; `b` outlives the call.
         unsafe { shared.device.create_descriptor_set_layout(&info, None) }.vk("vkCreateDescriptorSetLayout")?;
@@ -141,14 +135,9 @@ pub struct ComputePipeline {
 
 impl ComputePipeline {
     /// `spec` gives specialization constants 0, 1, 2, ... (u32 each), e.g. the workgroup size.
-    pub fn new(
-        ctx: &Context,
-        name: &str,
-        spirv: &[u8],
-        bindings: &[BindingKind],
-        push_size: u32,
-        spec: &[u32],
-    ) -> Result<Self> {
+    /// The layout holds the shader's reflected bindings.
+    pub fn new(ctx: &Context, name: &str, shader: &Shader, push_size: u32, spec: &[u32]) -> Result<Self> {
+        let (spirv, bindings) = (shader.spirv, shader.bindings);
         let shared = ctx.shared.clone();
         if push_size > shared.info.max_push_constants_size {
             return Err(Error::Check(format!("{name}: {push_size} bytes of push constants exceed the device's limit")));
@@ -227,16 +216,10 @@ impl DescriptorSet {
 
     pub(crate) fn for_layout(ctx: &Context, layout: &Layout, name: &str, resources: &[Bound<'_>]) -> Result<Self> {
         let shared = ctx.shared.clone();
-        let kinds: Vec<BindingKind> = resources.iter().map(|r| r.kind()).collect();
-        if kinds != layout.bindings {
-            return Err(Error::Check(format!(
-                "descriptor set `{name}`: resources {kinds:?} do not match the shader's bindings {:?}",
-                layout.bindings
-            )));
-        }
+        check_resources(name, &layout.bindings, resources)?;
         let mut sizes: Vec<vk::DescriptorPoolSize> = Vec::new();
         for k in &layout.bindings {
-            let ty = k.descriptor_type();
+            let ty = k.kind.descriptor_type();
             match sizes.iter_mut().find(|s| s.ty == ty) {
                 Some(s) => s.descriptor_count += 1,
                 None => sizes.push(vk::DescriptorPoolSize { ty, descriptor_count: 1 }),
@@ -333,13 +316,12 @@ pub struct GraphicsPipeline {
 }
 
 impl GraphicsPipeline {
-    #[allow(clippy::too_many_arguments)]
+    /// The layout holds the union of both shaders' reflected bindings (a binding both declare
+    /// must have one kind).
     pub fn new(
         ctx: &Context,
         name: &str,
-        vertex_spirv: &[u8],
-        fragment_spirv: &[u8],
-        bindings: &[BindingKind],
+        (vertex, fragment): (&Shader, &Shader),
         push_size: u32,
         color_format: vk::Format,
         blend: Blend,
@@ -347,7 +329,9 @@ impl GraphicsPipeline {
     ) -> Result<Self> {
         let shared = ctx.shared.clone();
         let stages = vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT;
-        let layout = create_layout(&shared, name, bindings, push_size, stages)?;
+        let bindings = union_of(name, vertex.bindings, fragment.bindings)?;
+        let (vertex_spirv, fragment_spirv) = (vertex.spirv, fragment.spirv);
+        let layout = create_layout(&shared, name, &bindings, push_size, stages)?;
         let vs = match shader_module(&shared, &format!("{name} vertex"), vertex_spirv) {
             Ok(m) => m,
             Err(e) => {
@@ -497,4 +481,39 @@ impl DescriptorSet {
     ) -> Result<Self> {
         Self::for_layout(ctx, &pipeline.layout, name, resources)
     }
+}
+
+/// The resources of a descriptor set against the shader's bindings, in binding order.
+fn check_resources(set: &str, bindings: &[Binding], resources: &[Bound<'_>]) -> Result<()> {
+    let given: Vec<BindingKind> = resources.iter().map(|r| r.kind()).collect();
+    let wanted: Vec<BindingKind> = bindings.iter().map(|b| b.kind).collect();
+    if given == wanted {
+        return Ok(());
+    }
+    let shader: Vec<String> = bindings.iter().map(|b| format!("{} `{}`: {:?}", b.binding, b.name, b.kind)).collect();
+    let first = bindings.iter().zip(&given).find(|(b, k)| b.kind != **k);
+    let why = match first {
+        Some((b, k)) => format!("binding {} `{}` is a {:?}, given a {k:?}", b.binding, b.name, b.kind),
+        None => format!("{} resources given, the shader has {} bindings", given.len(), bindings.len()),
+    };
+    Err(Error::Check(format!("descriptor set `{set}`: {why} (the shader's bindings: {})", shader.join(", "))))
+}
+
+/// Both stages' bindings, merged by number.
+fn union_of(name: &str, a: &[Binding], b: &[Binding]) -> Result<Vec<Binding>> {
+    let mut all: Vec<Binding> = a.to_vec();
+    for x in b {
+        match all.iter().find(|y| y.binding == x.binding) {
+            Some(y) if y.kind != x.kind => {
+                return Err(Error::Check(format!(
+                    "{name}: binding {} is `{}` ({:?}) in one stage and `{}` ({:?}) in the other",
+                    x.binding, y.name, y.kind, x.name, x.kind
+                )))
+            }
+            Some(_) => {}
+            None => all.push(*x),
+        }
+    }
+    all.sort_by_key(|b| b.binding);
+    Ok(all)
 }

@@ -1,0 +1,68 @@
+//! The binding tables build.rs reflects from each shader's SPIR-V (issue 19): checked against
+//! the GLSL by hand for a few shaders, and a descriptor set that does not match its shader is
+//! refused naming the GLSL binding.
+//!
+//! Mutation seen to fail: reflecting the optimised SPIR-V instead of the unoptimised one (the
+//! optimiser drops names and unused bindings) fails the build itself: "shaders_glsl/pick.comp
+//! (pick.comp): bindings must be numbered 0, 1, 2, ...: `binding4` is binding 4, expected 3"
+//! (and `tables_match_the_glsl` checks the names that version loses).
+
+mod common;
+
+use vkdeform::shaders::{self, Binding, BindingKind};
+use vkdeform::vk::{vk, Bound, ComputePipeline, DescriptorSet, Image};
+
+fn table(bindings: &[Binding]) -> Vec<(u32, &str, BindingKind)> {
+    bindings.iter().map(|b| (b.binding, b.name, b.kind)).collect()
+}
+
+#[test]
+fn tables_match_the_glsl() {
+    use BindingKind::*;
+    // copy.comp: `binding = 0 ... image3D src`, `binding = 1 ... image3D dst`.
+    assert_eq!(table(shaders::COPY_COMP.bindings), [(0, "src", StorageImage), (1, "dst", StorageImage)]);
+    // pick.comp: render_common.glsl's uniform block P and three samplers, the TF and the result;
+    // preint_tex is unused by pick but declared, so the layout must hold it.
+    assert_eq!(
+        table(shaders::PICK_COMP.bindings),
+        [
+            (0, "P", UniformBuffer),
+            (1, "volume_tex", SampledImage),
+            (2, "inverse_tex", SampledImage),
+            (3, "preint_tex", SampledImage),
+            (4, "Tf", StorageBuffer),
+            (5, "result", StorageBuffer),
+        ]
+    );
+    // The bricked variant adds the page table after the dense bindings.
+    let bricked = table(shaders::PICK_BRICKED_COMP.bindings);
+    assert_eq!(&bricked[..6], &table(shaders::PICK_COMP.bindings)[..]);
+    assert_eq!(bricked.len(), 7);
+    assert_eq!(bricked[6].2, StorageImage);
+    // Every table numbers its bindings 0, 1, 2, ... and names each.
+    for s in [shaders::CHAINMAIL_COMP, shaders::INVERT_BRICKED_COMP, shaders::SLICE_FRAG, shaders::BRICK_INIT_COMP] {
+        for (i, b) in s.bindings.iter().enumerate() {
+            assert_eq!(b.binding, i as u32, "{}", s.name);
+            assert!(!b.name.is_empty() && !b.name.starts_with("binding"), "{}: unnamed binding {}", s.name, b.binding);
+        }
+    }
+}
+
+#[test]
+fn a_set_that_does_not_match_its_shader_names_the_binding() {
+    let ctx = common::gpu();
+    let f = vk::Format::R32G32B32A32_SFLOAT;
+    let a = Image::storage_3d(&ctx, "reflect test image", [2, 2, 2], f).unwrap();
+    let buf = vkdeform::vk::Buffer::storage(&ctx, "reflect test buffer", 16).unwrap();
+    let pipeline = ComputePipeline::new(&ctx, "reflect test copy", &shaders::COPY_COMP, 16, &ctx.workgroup()).unwrap();
+    let e = DescriptorSet::new(&ctx, &pipeline, "bad copy set", &[Bound::StorageImage(&a), Bound::StorageBuffer(&buf)])
+        .err()
+        .expect("a storage buffer where the shader has an image must be refused")
+        .to_string();
+    assert!(e.contains("binding 1 `dst` is a StorageImage, given a StorageBuffer"), "{e}");
+    let e =
+        DescriptorSet::new(&ctx, &pipeline, "short copy set", &[Bound::StorageImage(&a)]).err().unwrap().to_string();
+    assert!(e.contains("1 resources given, the shader has 2 bindings"), "{e}");
+    DescriptorSet::new(&ctx, &pipeline, "good copy set", &[Bound::StorageImage(&a), Bound::StorageImage(&a)]).unwrap();
+    common::assert_clean(&ctx);
+}
