@@ -483,15 +483,29 @@ fn tradeoff_writes_csv_json_and_a_plot_with_the_pareto_front() {
     assert_eq!((&*r[col("precision")], &*r[col("filter")]), ("f32", "manual"));
     assert_eq!(num(r, "rmse"), 0.0);
     assert_eq!(r[col("psnr_db")], "inf");
-    // The Pareto front: non-empty, and no row on it is dominated by any other row.
-    let front: Vec<&Vec<String>> = rows.iter().filter(|r| r[col("pareto")] == "true").collect();
-    assert!(!front.is_empty());
-    for f in &front {
-        let (t, e) = (num(f, "frame_ms"), num(f, "rmse"));
-        assert!(!rows.iter().any(|o| {
-            let (to, eo) = (num(o, "frame_ms"), num(o, "rmse"));
-            to <= t && eo <= e && (to < t || eo < e)
-        }));
+    // The Pareto front: non-empty, and no row on it is dominated by any other row. Judged on
+    // tradeoff.json's exact values: the CSV rounds frame_ms to 3 decimals and RMSE to 6, and
+    // rounding can make two distinct points look as if one dominated the other (a restricted
+    // CI run failed so, 2026-12-16).
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("tradeoff.json")).unwrap()).unwrap();
+    let exact: Vec<(f64, f64, bool)> = json["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["frame_ms"].as_f64().unwrap(), r["rmse"].as_f64().unwrap(), r["pareto"].as_bool().unwrap()))
+        .collect();
+    assert_eq!(exact.iter().filter(|r| r.2).count(), front_count(&rows, col("pareto")));
+    assert!(exact.iter().any(|r| r.2));
+    for &(t, e, _) in exact.iter().filter(|r| r.2) {
+        assert!(!exact.iter().any(|&(to, eo, _)| to <= t && eo <= e && (to < t || eo < e)), "({t}, {e}) is dominated");
+    }
+    // ... and every row off it is dominated by one on it (the front is not too small).
+    for &(t, e, _) in exact.iter().filter(|r| !r.2) {
+        assert!(
+            exact.iter().any(|&(to, eo, on)| on && to <= t && eo <= e && (to < t || eo < e)),
+            "({t}, {e}) off the front"
+        );
     }
     for row in &rows {
         assert!(num(row, "frame_ms") > 0.0 && num(row, "rmse").is_finite());
@@ -508,8 +522,6 @@ fn tradeoff_writes_csv_json_and_a_plot_with_the_pareto_front() {
     let png = std::fs::read(out.join("tradeoff.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(png.len() > 10_000, "a plot, not an empty image: {} bytes", png.len());
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("tradeoff.json")).unwrap()).unwrap();
     assert_eq!(json["rows"].as_array().unwrap().len(), rows.len());
     assert!(json["provenance"]["command"].as_str().unwrap().contains("tradeoff"));
 
@@ -628,4 +640,9 @@ fn a_short_soak_holds_its_checks_and_writes_its_files() {
     let o = vkdeform(&["bench", "--soak", "5", "--volume", missing.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no-such-volume.nii"));
+}
+
+/// Rows the CSV marks as on the Pareto front.
+fn front_count(rows: &[Vec<String>], pareto: usize) -> usize {
+    rows.iter().filter(|r| r[pareto] == "true").count()
 }
