@@ -8,7 +8,11 @@
 //! export (layer 7)".
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
+
+use common::sources::rust_files;
 
 /// Lowest first. Leaves: no `crate::` paths but to each other's lower layers.
 const LAYERS: &[&[&str]] = &[
@@ -38,17 +42,6 @@ const PLAIN: &[(&str, &[&str])] = &[("reference", &["error", "grid", "volume", "
 
 fn layer_of(module: &str) -> Option<usize> {
     LAYERS.iter().position(|l| l.contains(&module))
-}
-
-fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    for e in std::fs::read_dir(dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            rust_files(&p, out);
-        } else if p.extension().is_some_and(|x| x == "rs") {
-            out.push(p);
-        }
-    }
 }
 
 /// The top-level module a file belongs to (src/grid/bricks.rs → grid, src/engine/frame.rs → engine).

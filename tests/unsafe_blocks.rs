@@ -9,21 +9,14 @@
 //! Mutation seen to fail: deleting the `// SAFETY:` line above `destroy_buffer` in
 //! src/vk/buffer.rs fails `every_unsafe_block_says_why` naming buffer.rs:51.
 
+mod common;
+
 use std::path::{Path, PathBuf};
+
+use common::sources::rust_files;
 
 fn src() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("src")
-}
-
-fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    for e in std::fs::read_dir(dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            rust_files(&p, out);
-        } else if p.extension().is_some_and(|x| x == "rs") {
-            out.push(p);
-        }
-    }
 }
 
 /// The line without its `//` comment and without string literals' contents.

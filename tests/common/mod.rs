@@ -3,6 +3,7 @@
 
 pub mod fuzz;
 pub mod links;
+pub mod sources;
 
 use glam::UVec3;
 use vkdeform::grid::{Coefficients, Material, ModelBox, TissueCoefficients};
