@@ -1,5 +1,6 @@
 #version 460
-// Sums the per-workgroup residual sums of invert.comp and writes the mean residual.
+// Sums the per-workgroup residual sums of invert.comp and writes the mean residual over the
+// elements invert.comp evaluated (all on a dense grid, the resident bricks' on a bricked one).
 layout(local_size_x = 256) in;
 
 layout(set = 0, binding = 0, std430) buffer Stats {
@@ -35,6 +36,6 @@ void main() {
     if (lid == 0) {
         stats.sum_residual = g_sum[0];
         stats.elements = pc.counts.y;
-        stats.mean_residual = pc.counts.y > 0u ? g_sum[0] / float(pc.counts.y) : 0.0;
+        stats.mean_residual = stats.evaluated > 0u ? g_sum[0] / float(stats.evaluated) : 0.0;
     }
 }

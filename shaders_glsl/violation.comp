@@ -67,6 +67,11 @@ float jacobian_det(ivec3 e) {
 
 // The link from lower element `lo_e` to its +axis neighbour.
 void check_link(ivec3 lo_e, vec4 tl, vec4 tu, int axis) {
+    // A non-finite end breaks the link, said explicitly: GLSL's max() is undefined on NaN.
+    if (any(isnan(tl.xyz)) || any(isinf(tl.xyz)) || any(isnan(tu.xyz)) || any(isinf(tu.xyz))) {
+        atomicAdd(g_count, 1u);
+        return;
+    }
     vec3 link = link_coefficients(coeff_at(lo_e), coeff_at(lo_e + AXIS_STEP[axis]));
     float worst = 0.0;
     for (int c = 0; c < 3; c++) {

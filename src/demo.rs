@@ -244,8 +244,8 @@ pub fn table(r: &DemoReport) -> String {
             v.max_violation_h, v.violated_links, v.folded, v.non_finite
         );
         s += &format!(
-            "  inverse residual: p50 <= {:.2e} h, p99 <= {:.2e} h, max {:.3e} h; {} of {} not converged\n",
-            i.p50_residual_h, i.p99_residual_h, i.max_residual_h, i.not_converged, i.elements
+            "  inverse residual over {} evaluated of {} elements: p50 <= {:.2e} h, p99 <= {:.2e} h, max {:.3e} h; {} not converged\n",
+            i.evaluated, i.elements, i.p50_residual_h, i.p99_residual_h, i.max_residual_h, i.not_converged
         );
     }
     s

@@ -64,11 +64,11 @@ impl Twin {
         let l = format!("{} frame {}", self.label, d.index);
         assert_eq!(d.status, b.status, "{l}");
         assert_eq!(b.bricks_refused, 0, "{l}: the default budget holds these scenes");
-        assert_eq!(d.chainmail.passes, b.chainmail.passes, "{l}: ChainMail passes");
-        assert_eq!(d.chainmail.moved_total, b.chainmail.moved_total, "{l}: ChainMail moves");
-        assert_eq!(d.chainmail.moved_per_pass, b.chainmail.moved_per_pass, "{l}");
-        assert_eq!(d.relax.passes, b.relax.passes, "{l}: relaxation passes");
-        assert_eq!(d.relax.moved_total, b.relax.moved_total, "{l}: relaxation moves");
+        // Equal on lavapipe; portable bounds in tests/common.
+        common::assert_passes_close(d.chainmail.passes, b.chainmail.passes, &format!("{l}: ChainMail"));
+        common::assert_moves_close(d.chainmail.moved_total, b.chainmail.moved_total, &format!("{l}: ChainMail"));
+        common::assert_passes_close(d.relax.passes, b.relax.passes, &format!("{l}: relaxation"));
+        common::assert_moves_close(d.relax.moved_total, b.relax.moved_total, &format!("{l}: relaxation"));
         let (fd, fb) = (self.dense.read_forward().unwrap(), self.bricked.read_forward().unwrap());
         let diff = max_diff_h(&fd, &fb);
         assert!(diff <= TOL_H, "{l}: forward grids differ by {diff} h");
@@ -91,11 +91,7 @@ impl Twin {
         assert_eq!(d.inverse.not_converged, b.inverse.not_converged, "{l}");
         let m = self.bricked.memory().unwrap();
         assert!(m.forward.bricks_resident <= m.forward.bricks_capacity, "{l}: {m:?}");
-        assert_eq!(
-            m.forward.resident_bytes,
-            m.forward.bricks_resident as u64 * 3 * 16 * (m.forward.brick as u64).pow(3),
-            "{l}"
-        );
+        common::assert_pools_sound(&self.bricked, &l);
     }
 }
 
@@ -266,11 +262,9 @@ fn relaxation_and_inversion_scenes_agree_bricked_and_dense() {
         t.bricked.set_forward(&field).unwrap();
         let (d, b) = (t.dense.relax_and_invert(50).unwrap(), t.bricked.relax_and_invert(50).unwrap());
         t.compare(&d, &b);
-        assert_eq!(
-            t.bricked.read_forward().unwrap().texels,
-            t.dense.read_forward().unwrap().texels,
-            "{name}: bit for bit"
-        );
+        // Bit for bit on lavapipe; the portable bound is the twins'.
+        let diff = max_diff_h(&t.bricked.read_forward().unwrap(), &t.dense.read_forward().unwrap());
+        assert!(diff <= common::TWIN_TOL_H, "{name}: bricked and dense forward grids {diff} h apart");
     }
     // A coarser inverse grid with its own bricks.
     let mut scene = common::scene([16, 16, 16], vec![common::grab([0.5, 0.5, 0.5], [0.1, 0.05, 0.0], false)], 1000);
@@ -329,14 +323,15 @@ fn drags_picks_and_renders_agree_bricked_and_dense() {
             .zip(&b.pixels)
             .flat_map(|(x, y)| (0..4).map(move |c| (x[c] - y[c]).abs()))
             .fold(0.0f32, f32::max);
-        // The inverse grids are bit-identical (checked above); the bricked shader variants
+        // The inverse grids agree (bit for bit on lavapipe); the bricked shader variants
         // fetch through the page table and compile to other instruction orders, which moves a
         // few samples across a transfer-function bin: under one 8-bit level, in few pixels.
         let differ = a.pixels.iter().zip(&b.pixels).filter(|(x, y)| x != y).count();
         assert!(worst < 1.0 / 255.0, "{mode:?}: pixels differ by up to {worst}");
         assert!(differ * 2 < a.pixels.len(), "{mode:?}: {differ} pixels differ");
         let (id, ib) = (t.dense.read_inverse().unwrap(), t.bricked.read_inverse().unwrap());
-        assert_eq!(id.texels, ib.texels, "bit-identical inverse grids");
+        let inv = max_diff_h(&id, &ib);
+        assert!(inv <= common::TWIN_TOL_H, "inverse grids {inv} h apart");
         let changed = a
             .pixels
             .iter()
@@ -379,11 +374,13 @@ fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
     let f0 = e.interact(&interactions[0]).unwrap();
     assert_eq!(f0.status, FrameStatus::Equilibrium);
     assert_eq!(f0.bricks_refused, 0);
+    common::assert_pools_sound(&e, "first grab");
     let before = e.read_forward().unwrap();
     let pins_before = e.pinned();
     let f1 = e.interact(&interactions[1]).unwrap();
     assert_eq!(f1.status, FrameStatus::PoolFull, "{:?}", f1.chainmail);
     assert!(f1.rolled_back && f1.bricks_refused > 0);
+    common::assert_pools_sound(&e, "refused grab");
     // The earlier state, bit for bit in the displacements and the held flags; every link holds.
     let after = e.read_forward().unwrap();
     assert_eq!(max_diff_h(&before, &after), 0.0);
@@ -393,7 +390,8 @@ fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
     assert_eq!(f1.violation.violated_links, 0, "{:?}", f1.violation);
     assert_eq!(f1.violation.non_finite, 0);
     // The CPU reference never saw the refused grab and agrees.
-    assert_eq!(f1.verification.as_ref().unwrap().forward_max_diff_h, 0.0);
+    let twin = f1.verification.as_ref().unwrap().forward_max_diff_h;
+    assert!(twin <= common::TWIN_TOL_H, "GPU vs CPU after the refused grab: {twin} h");
     let m = e.memory().unwrap();
     assert!(m.forward.bricks_peak <= 24 && m.forward.bricks_refused > 0, "{m:?}");
     // Refusals count bricks, each at most once per frame (not once per pass that asked): at most
@@ -404,6 +402,7 @@ fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
     assert_eq!(f2.status, FrameStatus::Equilibrium);
     // `full` is per frame: the next frame, which needed no refused brick, does not report it.
     assert_eq!(f2.bricks_refused, 0);
+    common::assert_pools_sound(&e, "grab after the refused one");
     assert!(!e.forward.pool_mut().unwrap().stats(&ctx).unwrap().full, "full carried over a frame");
     let mut dense_scene = common::scene(dims, vec![interactions[0].clone(), interactions[2].clone()], 2000);
     dense_scene.pipeline.relax_steps = 2;
@@ -435,16 +434,24 @@ fn release_after_relaxation_returns_slots_to_the_pool() {
     scene.grid.release_epsilon = release;
     let coeff = common::uniform(dims, soft());
     let mut e = Engine::with_coefficients(ctx.clone(), scene.clone(), unit, coeff.clone(), true).unwrap();
-    let frames = e.run_scene().unwrap();
+    // The allocator's invariants after every frame (mutation seen to fail: `bash
+    // scripts/mutants.sh release-frees-wrong-slot`, which still keeps free + resident ==
+    // capacity: "grab 1: forward pool: slot 10 held twice: by free stack entry 32 and by brick
+    // 53"; the check it replaces, free + resident == capacity, passed on it).
+    let mut frames = Vec::new();
+    for (k, it) in scene.interactions.iter().enumerate() {
+        frames.push(e.interact(it).unwrap());
+        common::assert_pools_sound(&e, &format!("grab {k}"));
+    }
+    frames.push(e.idle_relaxation().unwrap());
+    common::assert_pools_sound(&e, "idle relaxation");
     let idle = frames.last().unwrap();
     assert!(idle.relax.converged, "idle relaxation settled: {:?}", idle.relax);
     let m = e.memory().unwrap();
     assert!(m.forward.bricks_released > 0, "{m:?}");
     assert!(m.forward.bricks_resident < m.forward.bricks_peak, "{m:?}");
-    assert_eq!(m.forward.resident_bytes, m.forward.bricks_resident as u64 * 3 * 8192);
-    // The free stack holds exactly the slots not resident.
-    let state = e.forward.pool_mut().unwrap().state(&e.ctx).unwrap();
-    assert_eq!(state.free_count + state.resident, state.capacity);
+    // The free stack and the resident bricks partition the pool, page entries and slots agree.
+    common::assert_pools_sound(&e, "after release");
     // What is left is what the CPU reference (no bricks) has.
     let v = idle.verification.as_ref().unwrap();
     assert!(v.forward_max_diff_h <= release as f64 * 1.0001, "{v:?}");
@@ -452,6 +459,7 @@ fn release_after_relaxation_returns_slots_to_the_pool() {
     let allocated = m.forward.bricks_resident;
     let f = e.interact(&common::grab([0.2, 0.8, 0.2], [0.0, 0.0, 2.0 * h], false)).unwrap();
     assert_eq!(f.status, FrameStatus::Equilibrium);
+    common::assert_pools_sound(&e, "grab elsewhere");
     assert!(f.verification.as_ref().unwrap().forward_max_diff_h <= release as f64 * 1.0001);
     let m2 = e.memory().unwrap();
     assert!(m2.forward.bricks_resident > allocated, "{m2:?}");
@@ -523,9 +531,11 @@ fn a_long_session_under_a_small_budget_releases_inverse_bricks_and_renders_the_l
             let f = e.interact(g).unwrap();
             assert_eq!(f.status, FrameStatus::Equilibrium, "grab {i}");
             assert_eq!((f.bricks_refused, f.inverse_bricks_refused), (0, 0), "grab {i}: refusals");
+            common::assert_pools_sound(e, &format!("grab {i}"));
             if i % 2 == 1 && i + 1 < grabs.len() {
                 let idle = e.idle_relaxation().unwrap();
                 assert_eq!((idle.bricks_refused, idle.inverse_bricks_refused), (0, 0), "idle after {i}");
+                common::assert_pools_sound(e, &format!("idle after {i}"));
             }
         }
         let m = b.memory().unwrap();

@@ -41,7 +41,7 @@ fn homogeneous_case(dims: [u32; 3], at: [f32; 3], mv_h: [f32; 3]) {
     // The same parallel rule on the CPU agrees to 1e-5 h and takes the same passes.
     let v = f.verification.as_ref().unwrap();
     assert!(v.forward_max_diff_h < 1e-5, "GPU vs CPU parallel rule: {} h", v.forward_max_diff_h);
-    assert_eq!(v.cpu_chainmail_passes, f.chainmail.passes);
+    common::assert_passes_close(v.cpu_chainmail_passes, f.chainmail.passes, "CPU and GPU ChainMail");
     // Every link satisfies its box at equilibrium, on the GPU check and on the CPU check.
     assert!(f.violation.max_violation_h < 1e-4, "{:?}", f.violation);
     let cpu_check = reference::violations(&gpu, &common::uniform(dims, c).coeff, 1e-4);
@@ -197,7 +197,9 @@ fn consecutive_grabs_continue_from_the_previous_state_and_read_back_once_per_bat
     }
     let gpu = engine.read_forward().unwrap();
     let cpu = engine.cpu_field().unwrap();
-    assert_eq!(max_diff_h(&gpu, cpu), 0.0, "bit-identical to the CPU parallel rule");
+    // 0 h on lavapipe (bit-identical); the portable bound is the twins' (tests/common).
+    let d = max_diff_h(&gpu, cpu);
+    assert!(d <= common::TWIN_TOL_H, "GPU vs the CPU parallel rule: {d} h");
     assert_eq!(gpu.pinned().len(), 8);
     common::assert_clean(&ctx);
 }

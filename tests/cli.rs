@@ -327,7 +327,22 @@ fn bricked_runs_report_memory_and_the_budget_is_checked() {
     assert_eq!(m["bricks_total"], 64);
     let resident = m["bricks_resident"].as_u64().unwrap();
     assert!(resident > 0 && resident <= m["bricks_peak"].as_u64().unwrap());
-    assert_eq!(m["resident_bytes"].as_u64().unwrap(), resident * 3 * 16 * 512);
+    // Judged from outside: every 8^3 brick of the exported grid that holds a displaced element
+    // must be among the resident ones (the memory report cannot claim fewer).
+    let bytes = std::fs::read(out_dir.join("forward.f32")).unwrap();
+    let mut displaced = std::collections::HashSet::new();
+    for (i, t) in bytes.chunks_exact(16).enumerate() {
+        if t[..12].iter().any(|&b| b != 0) {
+            let (x, y, z) = (i % 32, (i / 32) % 32, i / 1024);
+            displaced.insert((x / 8, y / 8, z / 8));
+        }
+    }
+    assert!(
+        !displaced.is_empty() && displaced.len() as u64 <= resident,
+        "{} bricks displaced, {resident} resident",
+        displaced.len()
+    );
+    assert!(m["reserved_bytes"].as_u64().unwrap() >= m["peak_bytes"].as_u64().unwrap());
     assert_eq!(m["dense_bytes"].as_u64().unwrap(), 32 * 32 * 32 * 16 * 3);
     // The same scene dense: the same deformation, all of it resident.
     let o = vkdeform(&["run", "examples/head-grab.toml", "--storage", "dense"]);

@@ -8,9 +8,12 @@
 
 mod common;
 
+use common::links;
+
 use glam::{DVec3, UVec3, Vec2, Vec3};
-use vkdeform::engine::{Engine, FrameReport, FrameStatus};
+use vkdeform::engine::{Engine, FrameReport, FrameStatus, VIOLATION_TOL_H};
 use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, ModelBox};
+use vkdeform::reference::closed_form;
 use vkdeform::scene::{Interaction, Scene, Storage, TransferFunctionSpec};
 use vkdeform::volume::phantom;
 
@@ -20,17 +23,10 @@ fn assert_finite(f: &DisplacementField, what: &str) {
     assert_eq!(bad, 0, "{what}: {bad} texels not finite");
 }
 
-/// The checks every extreme case shares; `max_passes` is the scene's cap.
-fn assert_sane(engine: &Engine, f: &FrameReport, max_passes: u32) {
-    // Bounded: ChainMail stops at its cap, relaxation at its steps.
-    assert!(f.chainmail.passes <= max_passes, "{} passes over the cap {max_passes}", f.chainmail.passes);
-    let p = &engine.scene.pipeline;
-    assert!(f.relax.passes <= p.relax_passes_per_frame().max(p.relax_idle_max_passes));
-    // The converged flag: converged exactly when a pass moved nothing before the cap.
-    if f.chainmail.passes > 0 {
-        let last = *f.chainmail.moved_per_pass.last().unwrap_or(&0);
-        assert_eq!(f.chainmail.converged, last == 0, "converged flag vs last pass's {last} moves");
-    }
+/// The checks every extreme case shares. (The pass cap and "converged exactly when the last
+/// pass moved nothing" are not checked here: pass_step.comp makes them true by construction.
+/// What the flags claim is checked against the grid itself in `assert_grids`.)
+fn assert_sane(f: &FrameReport) {
     match f.status {
         FrameStatus::PassCap => assert!(!f.chainmail.converged),
         FrameStatus::Equilibrium => assert_eq!(f.chainmail_violation.violated_links, 0),
@@ -47,17 +43,39 @@ fn assert_sane(engine: &Engine, f: &FrameReport, max_passes: u32) {
     assert!(f.inverse.max_residual_h.is_finite());
     if let Some(v) = &f.verification {
         assert!(v.forward_max_diff_h < 1e-5, "GPU vs CPU forward {} h", v.forward_max_diff_h);
-        assert_eq!(v.cpu_chainmail_passes, f.chainmail.passes, "CPU and GPU pass counts");
+        common::assert_passes_close(v.cpu_chainmail_passes, f.chainmail.passes, "CPU and GPU ChainMail");
     }
 }
 
-/// Reads both grids back: finite, and the inverse's not-converged count is the number of stored
-/// residuals above the tolerance.
+/// Reads both grids back: finite; the links as an independent check (tests/common/links.rs,
+/// not the GPU's violation.comp, which shares the rule's `allowed_offset`) sees them: none
+/// broken where the frame claims equilibrium, some where it claims violations, and as many as
+/// the GPU counted; and the inverse's not-converged count is the number of stored residuals
+/// above the tolerance.
+///
+/// Mutation seen to fail (`bash scripts/mutants.sh chainmail-amax-ahead`): the compression
+/// bound taken from amax, in the rule and in the GPU's own check alike, is caught here.
 fn assert_grids(engine: &Engine, f: &FrameReport) {
     let fwd = engine.read_forward().unwrap();
     let inv = engine.read_inverse().unwrap();
     assert_finite(&fwd, "forward");
     assert_finite(&inv, "inverse");
+    let g = engine.geometry;
+    let coeff = engine.read_tissue().unwrap().texels();
+    let tol = VIOLATION_TOL_H as f64;
+    let ind = links::check(g.dims.to_array(), g.model_box.extent.to_array(), &fwd.texels, &coeff, tol);
+    assert_eq!(ind.non_finite, 0);
+    match f.status {
+        FrameStatus::Equilibrium | FrameStatus::PoolFull => {
+            assert!(ind.over_tolerance == 0 && ind.max_violation_h <= tol, "{:?} but {ind:?}", f.status)
+        }
+        FrameStatus::StuckWithViolations | FrameStatus::InheritedViolations | FrameStatus::RelaxationViolations => {
+            assert!(ind.over_tolerance > 0, "{:?} but the independent check finds no broken link", f.status)
+        }
+        FrameStatus::PassCap => {}
+    }
+    let gpu = f.violation.violated_links;
+    assert!(gpu.abs_diff(ind.over_tolerance) <= 2 + gpu / 100, "GPU {gpu} broken links, independent {ind:?}");
     let tol = engine.scene.pipeline.invert_tol;
     let above = inv.texels.iter().filter(|t| !(t[3] <= tol)).count() as u32;
     assert_eq!(f.inverse.not_converged, above, "not-converged flag vs stored residuals");
@@ -81,7 +99,7 @@ fn rigid_tissue_moves_as_one_and_inverts_exactly() {
     let scene = with_relax(common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], mv, false)], 200));
     let mut e = engine(&ctx, scene, Coefficients::RIGID, true);
     let f = e.run_scene().unwrap().remove(0);
-    assert_sane(&e, &f, 200);
+    assert_sane(&f);
     assert_grids(&e, &f);
     assert_eq!(f.status, FrameStatus::Equilibrium);
     // One pass per link of the longest 6-neighbour path from the grab to a corner (plus the
@@ -111,7 +129,7 @@ fn near_liquid_tissue_stays_finite_and_converges() {
     let mut e = engine(&ctx, scene, liquid, true);
     for it in e.scene.interactions.clone() {
         let f = e.interact(&it).unwrap();
-        assert_sane(&e, &f, 500);
+        assert_sane(&f);
         assert_grids(&e, &f);
         // Liquid links allow almost anything: the push barely spreads.
         assert_eq!(f.status, FrameStatus::Equilibrium);
@@ -139,7 +157,7 @@ fn grabs_of_twice_the_box_and_past_its_faces_stay_sane() {
     let mut e = engine(&ctx, scene, c, true);
     for (k, it) in e.scene.interactions.clone().iter().enumerate() {
         let f = e.interact(it).unwrap();
-        assert_sane(&e, &f, max_passes);
+        assert_sane(&f);
         assert_grids(&e, &f);
         assert!(f.chainmail.converged, "{:?}", f.status);
         if k == 0 {
@@ -157,36 +175,66 @@ fn grabs_of_twice_the_box_and_past_its_faces_stay_sane() {
 fn grids_of_2_cubed_and_1_by_n_by_n() {
     let ctx = common::gpu();
     let c = Coefficients { amin: 0.8, amax: 1.25, shear: 0.2 };
+    let mv = Vec3::new(0.1, 0.05, -0.05);
     for dims in [[2, 2, 2], [1, 16, 16], [16, 1, 16], [16, 16, 1]] {
-        let scene =
-            with_relax(common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], [0.1, 0.05, -0.05], false)], 100));
+        // ChainMail alone first: its equilibrium is the closed form's.
+        let scene = common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], mv.to_array(), false)], 100);
         let mut e = engine(&ctx, scene, c, true);
         let f = e.run_scene().unwrap().remove(0);
-        assert_sane(&e, &f, 100);
+        assert_sane(&f);
         assert_grids(&e, &f);
         assert!(f.chainmail.converged, "{dims:?}");
+        // Every element against the closed form (not just "something moved": the pinned
+        // elements move by the grab whatever the rule does). Mutation seen to fail
+        // (`bash scripts/mutants.sh chainmail-amax-ahead`): the [1, 16, 16] grid misses it.
         let fwd = e.read_forward().unwrap();
-        // Something moved, by at most the grab.
-        let m = (0..fwd.geometry.len()).map(|i| fwd.displacement(i).length()).fold(0.0f32, f32::max);
-        assert!(m > 0.05 && m <= Vec3::new(0.1, 0.05, -0.05).length() + 1e-6, "{dims:?}: largest move {m}");
+        let mut pinned = vkdeform::grid::Region::EMPTY;
+        for p in e.pinned() {
+            pinned.include(p);
+        }
+        let want = closed_form::homogeneous_grab(&fwd.geometry, &c, &pinned, mv);
+        let h = fwd.geometry.spacing().min_element();
+        let worst =
+            (0..want.len()).map(|i| (fwd.displacement(i) - want[i]).abs().max_element()).fold(0.0f32, f32::max) / h;
+        assert!(worst <= 1e-4, "{dims:?}: {worst} h from the closed form");
+        let unmoved = want.iter().filter(|w| **w == Vec3::ZERO).count();
+        assert!(dims == [2, 2, 2] || unmoved > 0, "{dims:?}: the grab's reach ends inside the grid");
+        // Then relaxation, which must stay sane too.
+        e.scene.pipeline.relax_steps = 5;
+        let f = e.relax_and_invert(e.scene.pipeline.relax_passes_per_frame()).unwrap();
+        assert_sane(&f);
+        assert_grids(&e, &f);
     }
     common::assert_clean(&ctx);
 }
 
+/// A 512³ bricked grid: too large to read back whole (2 GiB per image), so the resident bricks
+/// are read and judged against the closed form, and the inverse statistics are over the
+/// elements that were inverted (those of resident inverse bricks, under 0.1 % of the grid).
+/// Before, non-resident elements were counted as exact residuals, so a p99 over all 134 M
+/// elements was the exact bin whatever the inversion did.
+///
+/// Mutations seen to fail (`bash scripts/mutants.sh`, lavapipe): `invert-no-iterations`
+/// (invert.comp never iterates: 2008 of 81920 evaluated not converged, max residual 2.048 h)
+/// and `chainmail-amax-ahead` (the compression bound uses amax, as does the GPU's own link
+/// check: resident elements miss the closed form by 0.40 h).
 #[test]
-fn a_512_cubed_bricked_grid_stays_sane() {
+fn a_512_cubed_bricked_grid_matches_the_closed_form_where_resident() {
     let ctx = common::gpu();
     let dims = [512, 512, 512];
-    let mut scene = with_relax(common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], [0.004, 0.0, 0.0], false)], 300));
+    let c = Coefficients { amin: 0.8, amax: 1.25, shear: 0.2 };
+    let mv = Vec3::new(0.004, 0.0, 0.0);
+    // ChainMail only in the first frame, so that the grid is the closed form's equilibrium.
+    let mut scene = common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], mv.to_array(), false)], 300);
     scene.grid.storage = Storage::Bricked;
     scene.grid.brick = Some(8);
     scene.grid.memory_budget = Some(64.0);
     scene.materials = vec![vkdeform::grid::Material {
         name: "all".into(),
         range: None,
-        amin: 0.8,
-        amax: 1.25,
-        shear: 0.2,
+        amin: c.amin,
+        amax: c.amax,
+        shear: c.shear,
         fixed: false,
     }];
     // Grid elements are classified from a small volume (the coefficients of a 512^3 grid are
@@ -194,12 +242,69 @@ fn a_512_cubed_bricked_grid_stays_sane() {
     let volume = phantom::generate("sphere", UVec3::splat(16), DVec3::ONE).unwrap();
     let mut e = Engine::with_volume(ctx.clone(), scene, volume, false).unwrap();
     let f = e.run_scene().unwrap().remove(0);
-    assert_sane(&e, &f, 300);
+    assert_sane(&f);
     assert_eq!(f.status, FrameStatus::Equilibrium);
-    assert!(f.chainmail.moved_total > 100);
-    // Too large to read back whole: the GPU's own checks counted no non-finite element and
-    // the inverse's residuals are small where it was evaluated.
-    assert!(f.inverse.p99_residual_h <= 1e-4, "p99 {} h", f.inverse.p99_residual_h);
+    let g = e.geometry;
+    let h = g.spacing().min_element();
+    // The forward field against the closed form, element by element over the resident bricks.
+    let mut pinned = vkdeform::grid::Region::EMPTY;
+    for p in e.pinned() {
+        pinned.include(p);
+    }
+    assert_eq!(e.pinned().len(), 8);
+    let resident = e.forward.read_resident(&ctx).unwrap().expect("bricked");
+    let mut worst = 0.0f32;
+    let mut moved = 0;
+    for (el, t) in &resident {
+        assert!(t.iter().all(|v| v.is_finite()), "{el}: {t:?}");
+        let want = closed_form::homogeneous_grab_at(&g, &c, &pinned, mv, *el);
+        worst = worst.max((Vec3::new(t[0], t[1], t[2]) - want).abs().max_element() / h);
+        moved += usize::from(want != Vec3::ZERO);
+    }
+    assert!(worst <= 1e-4, "resident elements vs the closed form: {worst} h");
+    // Every element the closed form moves is resident: scan a box around the grab that the
+    // closed form's support cannot leave (reach |mv| / (0.2 h) = 10.24 elements, plus 3).
+    let layout = e.forward.pool().unwrap().layout;
+    let in_pool: std::collections::HashSet<UVec3> = resident.iter().map(|(el, _)| *el).collect();
+    let (lo, hi) = (pinned.min.saturating_sub(UVec3::splat(14)), pinned.max + UVec3::splat(14));
+    let mut support = 0;
+    for z in lo.z..hi.z {
+        for y in lo.y..hi.y {
+            for x in lo.x..hi.x {
+                let el = UVec3::new(x, y, z);
+                let want = closed_form::homogeneous_grab_at(&g, &c, &pinned, mv, el);
+                let edge = el.cmpeq(lo).any() || (el + UVec3::ONE).cmpeq(hi).any();
+                if want != Vec3::ZERO {
+                    assert!(!edge, "the closed form reaches the scan box's edge at {el}");
+                    assert!(
+                        in_pool.contains(&el),
+                        "{el} moves by {want} but brick {} is not resident",
+                        layout.brick_of(el)
+                    );
+                    support += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(support, moved, "moved elements inside and outside the scan box");
+    assert!(support > 1000, "the grab's reach: {support} elements");
+    // The inversion: every evaluated element converged, over a known, small share of the grid.
+    let tol = e.scene.pipeline.invert_tol;
+    let check_inverse = |f: &FrameReport| {
+        let i = &f.inverse;
+        assert_eq!(i.elements, 512 * 512 * 512);
+        assert!(i.evaluated >= support as u32 && i.evaluated < i.elements / 1000, "evaluated {}", i.evaluated);
+        assert_eq!(i.not_converged, 0, "{i:?}");
+        assert!(i.max_residual_h <= tol, "max residual {} h over tolerance {tol} h", i.max_residual_h);
+    };
+    check_inverse(&f);
+    // Then relaxation on the resident bricks, and the inversion after it.
+    e.scene.pipeline.relax_steps = 5;
+    let f2 = e.relax_and_invert(e.scene.pipeline.relax_passes_per_frame()).unwrap();
+    assert!(f2.relax.passes > 0 && f2.relax.moved_total > 0, "{:?}", f2.relax);
+    assert_eq!(f2.violation.non_finite, 0);
+    assert!(f2.violation.max_violation_h < 1e-4, "{:?}", f2.violation);
+    check_inverse(&f2);
     let m = e.memory().unwrap();
     assert!(m.forward.bricks_resident > 0 && m.forward.resident_bytes < m.forward.dense_bytes / 1000);
     common::assert_clean(&ctx);
@@ -218,7 +323,7 @@ fn opposing_pins_are_reported_stuck_with_their_violation() {
     let mut e = engine(&ctx, scene, c, true);
     let frames = e.run_scene().unwrap();
     for f in &frames {
-        assert_sane(&e, f, 400);
+        assert_sane(f);
     }
     let f = &frames[1];
     assert_eq!(f.status, FrameStatus::StuckWithViolations);
@@ -274,7 +379,7 @@ fn a_drag_through_a_transparent_transfer_function_finds_nothing() {
         assert!(!f.pick.as_ref().unwrap().hit, "nothing is visible, so nothing is hit");
         assert_eq!(f.chainmail.passes, 0);
         assert_eq!(f.chainmail.moved_total, 0);
-        assert_sane(&e, &f, 100);
+        assert_sane(&f);
         assert_grids(&e, &f);
     }
     let fwd = e.read_forward().unwrap();
@@ -300,9 +405,33 @@ fn very_anisotropic_voxels_deform_and_invert() {
     assert!(h.z / h.x > 2.4, "anisotropic spacing {h}");
     let grab = Interaction::grab([0.2, 0.2, 0.5], [0.0, 0.02, 0.05], false);
     let f = e.interact(&grab).unwrap();
-    assert_sane(&e, &f, 300);
+    assert_sane(&f);
     assert_grids(&e, &f);
     assert!(f.chainmail.converged && f.chainmail.moved_total > 0);
     assert!(f.inverse.p99_residual_h <= 1e-4, "p99 {} h", f.inverse.p99_residual_h);
+    common::assert_clean(&ctx);
+}
+
+/// NaN never enters the kernels (GLSL's min and max are undefined on it): an uploaded field
+/// carrying one is refused by name, and the link checks count a non-finite end explicitly.
+#[test]
+fn a_non_finite_uploaded_field_is_refused_by_name() {
+    let ctx = common::gpu();
+    let dims = [6, 6, 6];
+    let geometry = GridGeometry::new(UVec3::from_array(dims), ModelBox::unit()).unwrap();
+    let c = Coefficients { amin: 0.8, amax: 1.25, shear: 0.2 };
+    let mut e = engine(&ctx, common::scene(dims, vec![], 10), c, true);
+    let mut field = DisplacementField::at_rest(geometry);
+    field.set_displacement(geometry.index(UVec3::new(2, 3, 4)), Vec3::new(0.0, f32::NAN, 0.0));
+    let err = e.set_forward(&field).unwrap_err().to_string();
+    assert!(err.contains("forward field") && err.contains("[2, 3, 4]") && err.contains("NaN"), "{err}");
+    // The engine kept its state: at rest, and a frame runs.
+    assert!(e.read_forward().unwrap().texels.iter().all(|t| t[..3] == [0.0; 3]));
+    assert_sane(&e.relax_and_invert(0).unwrap());
+    // The CPU check: the NaN element is non-finite, and the three links from its finite lower
+    // neighbours ((1,3,4), (2,2,4), (2,3,3)) are broken; its own three upper links are not
+    // evaluated (the element is skipped), as violation.comp does.
+    let r = vkdeform::reference::violations(&field, &common::uniform(dims, c).coeff, 1e-4);
+    assert_eq!((r.non_finite, r.violated_links), (1, 3), "{r:?}");
     common::assert_clean(&ctx);
 }

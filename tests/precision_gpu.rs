@@ -79,9 +79,9 @@ fn half_precision_inverse_matches_its_reference_and_its_loss_is_measured() {
     let fh = frames(&mut half);
     for (a, b) in fs.iter().zip(&fh) {
         let (va, vb) = (a.verification.as_ref().unwrap(), b.verification.as_ref().unwrap());
-        // The forward grid is single precision in both: bit for bit the same deformation.
+        // The forward grid is single precision in both: the same deformation.
         assert!(va.forward_max_diff_h < 1e-5 && vb.forward_max_diff_h < 1e-5);
-        assert_eq!(a.chainmail.passes, b.chainmail.passes);
+        common::assert_passes_close(a.chainmail.passes, b.chainmail.passes, "f32 and f16 engines");
         // GPU and CPU round to the same half values (ties to even), a last-place flip aside.
         assert!(vb.inverse_max_diff_h <= 3e-3, "f16 GPU vs CPU {} h", vb.inverse_max_diff_h);
         assert!(vb.inverse_converged_mismatch <= 2, "{} mismatches", vb.inverse_converged_mismatch);

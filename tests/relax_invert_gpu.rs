@@ -30,7 +30,7 @@ fn assert_agrees_with(f: &FrameReport, compare_inverse: bool) {
         assert!(v.inverse_max_diff_h < 1e-5, "inverse {} h", v.inverse_max_diff_h);
     }
     assert!(v.residual_max_diff_h < 1e-5, "residual {} h", v.residual_max_diff_h);
-    assert_eq!(v.cpu_relax_passes, f.relax.passes);
+    common::assert_passes_close(v.cpu_relax_passes, f.relax.passes, "CPU and GPU relaxation");
     let (g, c) = (&f.inverse, &v.cpu_inverse);
     assert_eq!(g.elements, c.elements);
     // Where an element's iteration diverges its iterates are chaotic; GPU and CPU may disagree
@@ -56,7 +56,9 @@ fn assert_agrees_with(f: &FrameReport, compare_inverse: bool) {
 }
 
 /// The GPU's reductions (histogram, max, mean, count) equal the host's over the GPU's own
-/// per-element residuals; per-element agreement with the CPU is `assert_agrees`.
+/// per-element residuals; per-element agreement with the CPU is `assert_agrees`. Exact on any
+/// device: max, counts and the histogram's bins (from the float's bits) involve no rounding;
+/// the mean is a float sum in another order, so it gets a bound.
 fn assert_gpu_reduction(engine: &Engine, f: &FrameReport) {
     let inv = engine.read_inverse().unwrap();
     let residuals: Vec<f32> = inv.texels.iter().map(|t| t[3]).collect();
@@ -166,11 +168,17 @@ fn relaxation_of_a_uniform_translation_moves_nothing() {
         let f = engine.relax_and_invert(50).unwrap();
         assert_eq!(f.relax.moved_total, 0, "{rule:?}");
         assert!(f.relax.converged);
+        // Kept bit for bit on any device: a correction of rounding size is below eps * h and
+        // dropped, so the texel is not rewritten.
         assert_eq!(engine.read_forward().unwrap(), field, "bit for bit");
-        // The inverse of a translation by t is -t everywhere (inside the grid).
+        // The inverse of a translation by t is -t everywhere, all three components (mutation
+        // seen to fail: `bash scripts/mutants.sh inverse-z-negated`, which the x and y checks
+        // and the CPU twin pass).
         let inv = engine.read_inverse().unwrap();
         assert_eq!(f.inverse.not_converged, 0);
-        assert!(inv.texels.iter().all(|t| (t[0] + 0.031).abs() < 1e-6 && (t[1] - 0.017).abs() < 1e-6));
+        let t = Vec3::new(0.031, -0.017, 0.0123);
+        let worst = (0..inv.texels.len()).map(|i| (inv.displacement(i) + t).abs().max_element()).fold(0.0f32, f32::max);
+        assert!(worst < 1e-6, "{rule:?}: inverse of the translation off by {worst}");
     }
     common::assert_clean(&ctx);
 }

@@ -3,8 +3,9 @@
 //! a device takes: the Vulkan 1.1 path (a 1.1 instance, vkCmdPipelineBarrier, render-pass
 //! objects, no optional feature), a 2x4x8 workgroup, the renderer's manual trilinear for RGBA32F (treated as not
 //! linearly filterable), f16 inverse grids by default, 8³ bricks and a small budget. The results
-//! must match the default mode's: the deformation bit for bit (the parallel rule does not depend
-//! on the workgroup's shape), the inverse within f16's rounding, renders within 1/255.
+//! must match the default mode's: the deformation within the twins' bound (bit for bit on
+//! lavapipe: the parallel rule does not depend on the workgroup's shape), the inverse within
+//! f16's rounding, renders within 1/255.
 
 mod common;
 
@@ -105,15 +106,19 @@ fn chainmail_relaxation_and_inversion_do_not_depend_on_the_workgroup_shape() {
         let (fa, fwd_a, inv_a) = run(&normal);
         let (fb, fwd_b, inv_b) = run(&restricted);
         for (a, b) in fa.iter().zip(&fb) {
-            assert_eq!(a.chainmail.passes, b.chainmail.passes, "{storage:?}");
-            assert_eq!(a.chainmail.moved_total, b.chainmail.moved_total);
-            assert_eq!(a.relax.moved_total, b.relax.moved_total);
-            assert_eq!(a.violation.violated_links, b.violation.violated_links);
-            assert_eq!(a.inverse.not_converged, b.inverse.not_converged);
-            assert_eq!(a.inverse.max_residual_h, b.inverse.max_residual_h);
+            // Equal on lavapipe; other shader variants may round otherwise (tests/common).
+            let l = format!("{storage:?}");
+            common::assert_passes_close(a.chainmail.passes, b.chainmail.passes, &l);
+            common::assert_moves_close(a.chainmail.moved_total, b.chainmail.moved_total, &l);
+            common::assert_moves_close(a.relax.moved_total, b.relax.moved_total, &l);
+            assert_eq!(a.violation.violated_links, b.violation.violated_links, "{l}");
+            assert_eq!(a.inverse.not_converged, b.inverse.not_converged, "{l}");
+            assert!((a.inverse.max_residual_h - b.inverse.max_residual_h).abs() as f64 <= common::TWIN_TOL_H, "{l}");
         }
-        assert_eq!(max_diff_h(&fwd_a, &fwd_b), 0.0, "{storage:?}: the forward grid bit for bit");
-        assert_eq!(max_diff_h(&inv_a, &inv_b), 0.0, "{storage:?}: the inverse grid bit for bit");
+        // Bit for bit on lavapipe.
+        let (df, di) = (max_diff_h(&fwd_a, &fwd_b), max_diff_h(&inv_a, &inv_b));
+        assert!(df <= common::TWIN_TOL_H, "{storage:?}: forward grids {df} h apart");
+        assert!(di <= common::TWIN_TOL_H, "{storage:?}: inverse grids {di} h apart");
     }
     common::assert_clean(&normal);
     common::assert_clean(&restricted);

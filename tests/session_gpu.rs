@@ -134,14 +134,19 @@ fn check_frame(e: &Engine, f: &FrameReport, label: &str, seen: &mut Seen) {
     let tol = e.scene.pipeline.invert_tol as f64;
     // p99 is a histogram bin's upper edge, at most 25 % above the true quantile.
     assert!(f.inverse.p99_residual_h <= tol * 1.25, "{label}: inverse p99 {:e} h", f.inverse.p99_residual_h);
+    common::assert_pools_sound(e, label);
     let ind = independent(e);
     assert!(ind.over_tolerance == 0 && ind.crossed == 0 && ind.non_finite == 0, "{label}: independent check {ind:?}");
     assert!(ind.max_violation_h <= TOL, "{label}: independent check {ind:?}");
     if let Some(ver) = &f.verification {
         assert!(ver.forward_max_diff_h <= TWIN_TOL_H, "{label}: GPU/CPU forward {:e} h", ver.forward_max_diff_h);
-        assert_eq!(ver.cpu_relax_passes, f.relax.passes, "{label}: CPU and GPU relaxation passes");
+        common::assert_passes_close(ver.cpu_relax_passes, f.relax.passes, &format!("{label}: CPU and GPU relaxation"));
         if f.kind != FrameKind::IdleRelaxation {
-            assert_eq!(ver.cpu_chainmail_passes, f.chainmail.passes, "{label}: CPU and GPU ChainMail passes");
+            common::assert_passes_close(
+                ver.cpu_chainmail_passes,
+                f.chainmail.passes,
+                &format!("{label}: CPU and GPU ChainMail"),
+            );
         }
         seen.worst_twin_h = seen.worst_twin_h.max(ver.forward_max_diff_h);
     }

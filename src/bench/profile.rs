@@ -380,9 +380,9 @@ fn stage_profiles(
             "4 inversion",
             col(&|x| x.invert_gpu_ms),
             inv.iterations_max as u64,
-            inv.elements as u64,
-            inv.elements as u64 * b.precision.inverse_texel_bytes() + inv.iterations_total * INVERT_LOOKUP_BYTES,
-            inv.elements as u64 * b.precision.inverse_texel_bytes(),
+            inv.evaluated as u64,
+            inv.evaluated as u64 * b.precision.inverse_texel_bytes() + inv.iterations_total * INVERT_LOOKUP_BYTES,
+            inv.evaluated as u64 * b.precision.inverse_texel_bytes(),
             copy,
         ),
         stage(

@@ -89,8 +89,8 @@ pub(crate) fn print_frame(f: &FrameReport) {
     );
     let i = &f.inverse;
     println!(
-        "    inverse: residual p50 <= {:.2e} h, p99 <= {:.2e} h, max {:.3e} h, mean {:.3e} h; {} of {} not converged; {} iterations at most; {:.2} ms GPU",
-        i.p50_residual_h, i.p99_residual_h, i.max_residual_h, i.mean_residual_h, i.not_converged, i.elements, i.iterations_max, f.invert_gpu_ms
+        "    inverse: residual p50 <= {:.2e} h, p99 <= {:.2e} h, max {:.3e} h, mean {:.3e} h over {} evaluated of {} elements; {} not converged; {} iterations at most; {:.2} ms GPU",
+        i.p50_residual_h, i.p99_residual_h, i.max_residual_h, i.mean_residual_h, i.evaluated, i.elements, i.not_converged, i.iterations_max, f.invert_gpu_ms
     );
     if let Some(v) = &f.verification {
         println!(

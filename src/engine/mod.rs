@@ -141,6 +141,21 @@ impl Engine {
         if field.geometry != self.geometry {
             return Err(Error::Check("field geometry differs from the engine's grid".into()));
         }
+        // NaN never reaches the kernels: GLSL's min/max (the ChainMail and relaxation boxes)
+        // are undefined on NaN, so an uploaded field is the one place it is refused.
+        if let Some(i) = field.texels.iter().position(|t| !t[..3].iter().all(|v| v.is_finite())) {
+            let t = field.texels[i];
+            return Err(Error::input(
+                "forward field",
+                format!(
+                    "element {} has displacement ({}, {}, {}): every component must be finite",
+                    field.geometry.coord(i),
+                    t[0],
+                    t[1],
+                    t[2]
+                ),
+            ));
+        }
         self.forward.upload(&self.ctx, field)?;
         self.pins = Pins { pinned: field.pinned().into_iter().map(|e| (e, true)).collect() };
         self.deformed = Region { min: UVec3::ZERO, max: self.geometry.dims };

@@ -449,6 +449,16 @@ impl ForwardGrid {
         Ok(scatter(&pool.layout, self.geometry, &texels, &pool.resident(ctx)?))
     }
 
+    /// The elements of the resident bricks and their texels (a bricked grid too large to read
+    /// back whole); `None` for a dense grid.
+    pub fn read_resident(&self, ctx: &Context) -> Result<Option<Vec<(glam::UVec3, [f32; 4])>>> {
+        let Some(pool) = self.pool() else { return Ok(None) };
+        let texels: Vec<[f32; 4]> = ctx.read_image(self.current(), Access::ComputeWrite)?;
+        let mut out = Vec::new();
+        pool.layout.for_each_element(self.geometry.dims, &pool.resident(ctx)?, |e, t| out.push((e, texels[t])));
+        Ok(Some(out))
+    }
+
     /// Bytes of GPU memory the three images take (the pools' full capacity when bricked).
     pub fn bytes(&self) -> u64 {
         self.images.iter().map(|i| i.byte_size()).sum::<u64>() + self.start.byte_size()

@@ -71,6 +71,11 @@ pub fn violations(field: &DisplacementField, coeff: &[Coefficients], tol_h: f32)
             }
             let ni = g.index(n);
             let dn = field.displacement(ni);
+            // A non-finite end breaks the link (as violation.comp says it, not through max).
+            if !dn.is_finite() {
+                r.violated_links += 1;
+                continue;
+            }
             let link = Coefficients::link(&coeff[idx], &coeff[ni]);
             let mut worst = 0.0f32;
             for c in 0..3 {

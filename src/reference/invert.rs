@@ -95,7 +95,12 @@ pub fn hist_quantile(hist: &[u32], p: f64) -> f64 {
 /// Accuracy of one inversion.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct InverseStats {
+    /// Elements of the inverse grid.
     pub elements: u32,
+    /// Elements the inversion evaluated: all of them on a dense grid, those of resident
+    /// inverse bricks on a bricked one. Every figure below is over these alone: an element of
+    /// a brick that is not resident is not counted as an exact residual.
+    pub evaluated: u32,
     pub max_residual_h: f32,
     pub mean_residual_h: f64,
     /// Quantiles from the histogram (upper bin edges, see `hist_quantile`).
@@ -114,7 +119,8 @@ pub struct InverseStats {
 impl InverseStats {
     pub fn from_residuals(residuals: &[f32], iterations: &[u32], tol_h: f32) -> Self {
         let mut hist = vec![0u32; HIST_BINS];
-        let mut s = InverseStats { elements: residuals.len() as u32, ..Default::default() };
+        let n = residuals.len() as u32;
+        let mut s = InverseStats { elements: n, evaluated: n, ..Default::default() };
         let mut sum = 0.0f64;
         for (&r, &it) in residuals.iter().zip(iterations) {
             hist[hist_bin(r)] += 1;

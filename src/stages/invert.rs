@@ -232,12 +232,12 @@ impl InvertStage {
         let t = self.timestamps.ticks(2)?;
         let gpu_ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
         let w: Vec<u32> = self.readback.read()?;
-        let mut hist = w[STATS_HEADER..STATS_HEADER + HIST_BINS].to_vec();
-        // Elements of inverse bricks that are not resident are exact (u = 0, residual 0).
-        let skipped = w[5].saturating_sub(w[8]);
-        hist[0] += skipped;
+        // Percentiles, mean and counts are over the evaluated elements (w[8]) only: those of
+        // inverse bricks that are not resident were not inverted and are not counted as exact.
+        let hist = w[STATS_HEADER..STATS_HEADER + HIST_BINS].to_vec();
         let stats = InverseStats {
             elements: w[5],
+            evaluated: w[8],
             max_residual_h: f32::from_bits(w[0]),
             mean_residual_h: f32::from_bits(w[7]) as f64,
             p50_residual_h: hist_quantile(&hist, 0.5),

@@ -97,3 +97,35 @@ pub fn random_coefficients(dims: [u32; 3], seed: u64) -> TissueCoefficients {
 pub fn unit_box() -> ModelBox {
     ModelBox::unit()
 }
+
+/// The brick allocator's invariants on both pools of a bricked engine (no-op on a dense one):
+/// see `BrickPool::audit`. Call it after every frame of a session.
+pub fn assert_pools_sound(e: &vkdeform::engine::Engine, label: &str) {
+    for (name, pool) in [("forward", e.forward.pool()), ("inverse", e.inverse.pool())] {
+        if let Some(pool) = pool {
+            let broken = pool.audit(&e.ctx).unwrap();
+            assert!(broken.is_empty(), "{label}: {name} pool: {}", broken.join("; "));
+        }
+    }
+}
+
+/// Portable bounds for two runs of the same frame (GPU against its CPU twin, dense against
+/// bricked, restricted against default). ChainMail's rule uses only add, sub, mul, min and max
+/// under NoContraction (`precise`), which Vulkan rounds correctly, so a device that keeps
+/// denormals reproduces the CPU bit for bit: lavapipe does (0 h and equal pass counts seen in
+/// every test). Relaxation and inversion divide (2.5 ULP in Vulkan) and a device may flush
+/// denormals, so a correction within rounding of the eps * h cut may be kept on one device and
+/// dropped on another, adding or removing a tail pass of rounding-sized moves. The tests allow
+/// that much and no more: PASS_SLACK passes, 1 % + 8 moves, and grids within `TWIN_TOL_H`.
+pub const PASS_SLACK: u32 = 2;
+/// Largest difference of two runs' grids, in h: 10 ULP of a displacement of 10 h in f32 is
+/// 1.2e-5 h; the tail moves above are below eps * h = 1e-6 h by default.
+pub const TWIN_TOL_H: f64 = 1e-5;
+
+pub fn assert_passes_close(a: u32, b: u32, what: &str) {
+    assert!(a.abs_diff(b) <= PASS_SLACK, "{what}: {a} and {b} passes (allowed to differ by {PASS_SLACK})");
+}
+
+pub fn assert_moves_close(a: u64, b: u64, what: &str) {
+    assert!(a.abs_diff(b) <= 8 + a.max(b) / 100, "{what}: {a} and {b} moves (allowed: 1 % + 8)");
+}
