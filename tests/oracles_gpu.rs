@@ -6,6 +6,12 @@
 //!
 //! Bounds, not equality: Vulkan guarantees correctly rounded add, sub and mul but only 2.5 ulp
 //! for division, and exp / log are looser still, so each check states its bound.
+//!
+//! Rule mutants, applied to the shader and its CPU twin together so that every twin check
+//! passes on them (seen for relax-gibson-rule with `relaxation_rules_match_the_cpu_...`), are
+//! killed here: `bash scripts/mutants.sh relax-median-rule relax-gibson-rule tissue-count-rule
+//! preintegrate-start-sample invert-lookup-z-shrunk`. The mutations noted at each test were
+//! also seen to fail in the shader alone.
 
 mod common;
 
