@@ -137,7 +137,10 @@ fn tiny_moves_survive_half_precision_with_the_loss_measured() {
     let ctx = common::gpu();
     let dims = [16, 16, 16];
     let h = 1.0 / 16.0;
-    let mv = 1e-4 * h;
+    // 4e-3 h = 2.5e-4 model units: tiny against h, and every displacement the checks below
+    // look at (at least half of it, 1.25e-4) is a normal f16 (smallest normal 6.1e-5). A
+    // device may flush f16 denormals without float controls, so the test must not need them.
+    let mv = 4e-3 * h;
     let coeff = common::uniform(dims, Coefficients { amin: 0.9, amax: 1.1, shear: 0.1 });
     let mut engines: Vec<Engine> = [Precision::F32, Precision::F16]
         .into_iter()
@@ -154,8 +157,10 @@ fn tiny_moves_survive_half_precision_with_the_loss_measured() {
         assert_eq!(r.violation.non_finite, 0);
     }
     let inv: Vec<DisplacementField> = engines.iter().map(|e| e.read_inverse().unwrap()).collect();
-    // Where the inverse moved by more than half the move, f16 keeps it to 1 % (its subnormal
-    // spacing, 6e-8, against 6e-6 model units), and it does move: the tiny push is not lost.
+    // Where the inverse moved by more than half the move (a normal f16), f16 keeps it to its
+    // 10-bit mantissa: one ulp is at most 2^-10 = 0.1 % relative in any rounding mode; with the
+    // inversion tolerance (1e-5 h against 2e-3 h: 0.5 %) the bound is 1 %. And it does move:
+    // the tiny push is not lost.
     let (mut worst, mut count) = (0.0f64, 0);
     for i in 0..inv[0].geometry.len() {
         let (a, b) = (inv[0].displacement(i).x as f64, inv[1].displacement(i).x as f64);
@@ -164,9 +169,14 @@ fn tiny_moves_survive_half_precision_with_the_loss_measured() {
             worst = worst.max((b - a).abs() / a.abs());
         }
     }
+    eprintln!(
+        "f16 tiny move: {count} elements, worst relative loss {worst:.2e}, residual {:.2e} h",
+        reports[1].inverse.max_residual_h
+    );
     assert!(count >= 8, "{count} elements moved by at least half the push");
     assert!(worst <= 0.01, "f16 relative loss {worst}");
-    // The residual in f16 is at most the rounding's: 2^-25 model units over h, about 5e-7 h.
+    // The residual in f16 is at most the rounding's: one f16 ulp at 2.5e-4 is 2^-22 model
+    // units, 3.8e-6 h.
     assert!(reports[1].inverse.max_residual_h <= 1e-5, "{} h", reports[1].inverse.max_residual_h);
     common::assert_clean(&ctx);
 }

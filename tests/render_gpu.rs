@@ -1,5 +1,6 @@
 //! Rendering, pre-integration and the drag's collision pick, against CPU references, with
-//! numbers: bit-identity of the identity inverse, PSNR against a CPU ray march, pick depths.
+//! numbers: the identity inverse against the undeformed path, PSNR against a CPU ray march, pick
+//! depths.
 
 mod common;
 
@@ -60,7 +61,7 @@ fn cpu_render(engine: &Engine, volume: &Volume, deformed: bool, illumination: bo
 }
 
 #[test]
-fn an_identity_inverse_grid_renders_bit_identical_to_the_undeformed_path() {
+fn an_identity_inverse_grid_renders_as_the_undeformed_path() {
     let ctx = common::gpu();
     let mut engine = Engine::with_volume(ctx.clone(), scene(vec![]), head(), false).unwrap();
     let cam = Camera::default();
@@ -71,7 +72,15 @@ fn an_identity_inverse_grid_renders_bit_identical_to_the_undeformed_path() {
                 deformed.inverse_filter = filter;
                 let (a, _) = engine.render(&cam, &deformed).unwrap();
                 let (b, _) = engine.render(&cam, &settings(mode, false, illumination)).unwrap();
-                assert!(a.pixels == b.pixels, "{mode:?} illumination={illumination} {filter:?}");
+                // Bit-identical on lavapipe (y + 0 is exact); the deformed variant is another
+                // shader, which a compiler may fuse or reorder otherwise: one 8-bit level.
+                let worst = a
+                    .pixels
+                    .iter()
+                    .zip(&b.pixels)
+                    .flat_map(|(x, y)| (0..4).map(move |c| (x[c] - y[c]).abs()))
+                    .fold(0.0f32, f32::max);
+                assert!(worst <= 1.0 / 255.0, "{mode:?} illumination={illumination} {filter:?}: {worst}");
                 assert!(a.coverage() > 0.2, "the head fills the view: {}", a.coverage());
             }
         }

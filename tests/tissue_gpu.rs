@@ -30,6 +30,38 @@ fn materials() -> Vec<Material> {
     ]
 }
 
+/// GPU against CPU classification, portably: the box filter's mean is an f32 sum in another
+/// order on each side, so an element whose mean lies within rounding of a range edge may fall
+/// either side. Sums of at most 64 voxels of at most 3000 HU differ by at most
+/// 64 * 2^-24 * 3000 = 0.011 HU; mismatches are allowed only within 0.05 HU of an edge (none
+/// seen on lavapipe). Each element's coefficients are its own material's, exactly (a lookup).
+fn assert_classified_alike(gpu: &TissueCoefficients, cpu: &TissueCoefficients, means: &[f32], what: &str) -> usize {
+    let edges: Vec<f32> = materials().iter().filter_map(|m| m.range).flat_map(|r| r).collect();
+    let mut mismatched = 0;
+    for i in 0..cpu.material.len() {
+        if gpu.material[i] != cpu.material[i] {
+            let near = edges.iter().map(|e| (e - means[i]).abs()).fold(f32::INFINITY, f32::min);
+            assert!(
+                near <= 0.05,
+                "{what}: element {i} (mean {} HU, {near} HU from an edge): material {} vs {}",
+                means[i],
+                gpu.material[i],
+                cpu.material[i]
+            );
+            mismatched += 1;
+        }
+        let m = &materials()[gpu.material[i] as usize];
+        let c = gpu.coeff[i];
+        assert!(
+            (c.amin, c.amax, c.shear) == (m.amin, m.amax, m.shear),
+            "{what}: element {i}: coefficients {c:?} are not material {}'s",
+            m.name
+        );
+    }
+    assert!(mismatched * 100 <= cpu.material.len(), "{what}: {mismatched} elements classified otherwise");
+    mismatched
+}
+
 fn case(vol: [u32; 3], grid: [u32; 3]) {
     let ctx = common::gpu();
     let volume = phantom::generate("head", UVec3::from_array(vol), DVec3::new(1.0, 1.2, 0.9)).unwrap();
@@ -39,10 +71,9 @@ fn case(vol: [u32; 3], grid: [u32; 3]) {
     let gpu = engine.read_tissue().unwrap();
     let means = box_filter(&volume.data, volume.dims, UVec3::from_array(grid));
     let cpu = TissueCoefficients::classify(&means, &materials());
-    assert_eq!(gpu.material, cpu.material, "material index per element");
-    assert_eq!(gpu.coeff, cpu.coeff);
+    let mismatched = assert_classified_alike(&gpu, &cpu, &means, "material index per element");
     // Cells mostly of bone (mean above 450 HU) lie above the last range: those elements are unmatched and take the last material.
-    assert_eq!(engine.tissue.unmatched as usize, cpu.unmatched);
+    assert!((engine.tissue.unmatched as usize).abs_diff(cpu.unmatched) <= mismatched);
     assert!(cpu.unmatched > 0, "the phantom's pure bone cells must show up as unmatched");
     for m in 0..3u32 {
         assert!(cpu.material.contains(&m), "material {m} never chosen");
@@ -77,8 +108,9 @@ fn grids_larger_than_one_storage_buffer_are_classified_in_z_slabs() {
     let slice_bytes = 3 * 4 * 8;
     let tissue = compute_in_slabs(&ctx, &image, volume.dims, &forward, &materials(), 3 * slice_bytes).unwrap();
     let gpu = tissue.read(&ctx).unwrap();
-    let cpu = TissueCoefficients::classify(&box_filter(&volume.data, volume.dims, grid), &materials());
-    assert_eq!(gpu.material, cpu.material, "material index per element, slab by slab");
-    assert_eq!(tissue.unmatched as usize, cpu.unmatched);
+    let means = box_filter(&volume.data, volume.dims, grid);
+    let cpu = TissueCoefficients::classify(&means, &materials());
+    let mismatched = assert_classified_alike(&gpu, &cpu, &means, "material index per element, slab by slab");
+    assert!((tissue.unmatched as usize).abs_diff(cpu.unmatched) <= mismatched);
     common::assert_clean(&ctx);
 }
