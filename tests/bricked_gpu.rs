@@ -383,6 +383,7 @@ fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
     common::assert_pools_sound(&e, "refused grab");
     // The earlier state, bit for bit in the displacements and the held flags; every link holds.
     let after = e.read_forward().unwrap();
+    // Exact on any device: the rollback copies the saved texels back, no arithmetic.
     assert_eq!(max_diff_h(&before, &after), 0.0);
     let held = |f: &DisplacementField| (0..f.texels.len()).map(|i| f.flags(i) & 0xc000_0000).collect::<Vec<_>>();
     assert_eq!(held(&before), held(&after));

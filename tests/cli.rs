@@ -328,7 +328,9 @@ fn bricked_runs_report_memory_and_the_budget_is_checked() {
     let resident = m["bricks_resident"].as_u64().unwrap();
     assert!(resident > 0 && resident <= m["bricks_peak"].as_u64().unwrap());
     // Judged from outside: every 8^3 brick of the exported grid that holds a displaced element
-    // must be among the resident ones (the memory report cannot claim fewer).
+    // must be among the resident ones (the memory report cannot claim fewer). Mutation seen to
+    // fail (`bash scripts/mutants.sh memory-report-undercounts`): "64 bricks displaced, 32
+    // resident"; the check this replaced (bytes == count x slot bytes) passed on it.
     let bytes = std::fs::read(out_dir.join("forward.f32")).unwrap();
     let mut displaced = std::collections::HashSet::new();
     for (i, t) in bytes.chunks_exact(16).enumerate() {

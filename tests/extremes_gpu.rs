@@ -182,11 +182,11 @@ fn grids_of_2_cubed_and_1_by_n_by_n() {
         let mut e = engine(&ctx, scene, c, true);
         let f = e.run_scene().unwrap().remove(0);
         assert_sane(&f);
-        assert_grids(&e, &f);
         assert!(f.chainmail.converged, "{dims:?}");
         // Every element against the closed form (not just "something moved": the pinned
         // elements move by the grab whatever the rule does). Mutation seen to fail
-        // (`bash scripts/mutants.sh chainmail-amax-ahead`): the [1, 16, 16] grid misses it.
+        // (`bash scripts/mutants.sh chainmail-amax-ahead`): "[1, 16, 16]: 0.15 h from the
+        // closed form".
         let fwd = e.read_forward().unwrap();
         let mut pinned = vkdeform::grid::Region::EMPTY;
         for p in e.pinned() {
@@ -199,6 +199,7 @@ fn grids_of_2_cubed_and_1_by_n_by_n() {
         assert!(worst <= 1e-4, "{dims:?}: {worst} h from the closed form");
         let unmoved = want.iter().filter(|w| **w == Vec3::ZERO).count();
         assert!(dims == [2, 2, 2] || unmoved > 0, "{dims:?}: the grab's reach ends inside the grid");
+        assert_grids(&e, &f);
         // Then relaxation, which must stay sane too.
         e.scene.pipeline.relax_steps = 5;
         let f = e.relax_and_invert(e.scene.pipeline.relax_passes_per_frame()).unwrap();
