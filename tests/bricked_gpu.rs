@@ -437,7 +437,7 @@ fn release_after_relaxation_returns_slots_to_the_pool() {
     let mut e = Engine::with_coefficients(ctx.clone(), scene.clone(), unit, coeff.clone(), true).unwrap();
     // The allocator's invariants after every frame (mutation seen to fail: `bash
     // scripts/mutants.sh release-frees-wrong-slot`, which still keeps free + resident ==
-    // capacity: "grab 1: forward pool: slot 10 held twice: by free stack entry 32 and by brick
+    // capacity, e.g. "grab 1: forward pool: slot 10 held twice: by free stack entry 32 and by brick
     // 53"; the check it replaces, free + resident == capacity, passed on it).
     let mut frames = Vec::new();
     for (k, it) in scene.interactions.iter().enumerate() {
