@@ -31,6 +31,8 @@ pub struct DemoOptions {
     /// Grid storage and pool budget (MiB); None: the scene defaults (auto, 512 MiB).
     pub storage: Option<Storage>,
     pub memory_budget: Option<f64>,
+    /// Transfer-function preset; None: `auto` (chosen from the volume's intensities).
+    pub preset: Option<String>,
 }
 
 impl Default for DemoOptions {
@@ -48,6 +50,7 @@ impl Default for DemoOptions {
             progress: true,
             storage: None,
             memory_budget: None,
+            preset: None,
         }
     }
 }
@@ -70,17 +73,21 @@ pub struct DemoReport {
 }
 
 pub fn scene_for(o: &DemoOptions) -> Scene {
-    let volume = match &o.volume {
-        None => VolumeSpec {
-            source: "phantom:head".into(),
+    let phantom = match &o.volume {
+        None => Some("phantom:head".to_string()),
+        Some(p) => p.to_str().filter(|s| s.starts_with("phantom:")).map(str::to_string),
+    };
+    let volume = match phantom {
+        Some(source) => VolumeSpec {
+            source,
             size: Some([o.phantom_size; 3]),
             spacing: Some([1.0; 3]),
             dims: None,
             voxel_type: None,
             endian: None,
         },
-        Some(p) => VolumeSpec {
-            source: p.display().to_string(),
+        None => VolumeSpec {
+            source: o.volume.as_deref().unwrap_or(std::path::Path::new("")).display().to_string(),
             size: None,
             spacing: None,
             dims: None,
@@ -109,7 +116,10 @@ pub fn scene_for(o: &DemoOptions) -> Scene {
         materials: vec![],
         interactions: drags,
         pipeline: PipelineSpec { relax_idle_max_passes: 200, ..PipelineSpec::default() },
-        transfer_function: TransferFunctionSpec { preset: Some("ct-head".into()), points: None },
+        transfer_function: TransferFunctionSpec {
+            preset: Some(o.preset.clone().unwrap_or_else(|| "auto".into())),
+            points: None,
+        },
         camera: Default::default(),
         render: RenderSpec {
             width: o.width,
@@ -140,9 +150,10 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
     scene.validate()?;
     scene.validate_for_device(ctx.info())?;
     let volume = match &o.volume {
-        None => scene.load_volume()?,
-        Some(p) => crate::volume::load_file(p)?,
+        Some(p) if !scene.volume.source.starts_with("phantom:") => crate::volume::load_file(p)?,
+        _ => scene.load_volume()?,
     };
+
     let pb = spinner(o.progress, 4 + DRAGS.len() as u64);
     pb.set_message(format!("uploading {} and building the grids", volume.source));
     let mut engine = Engine::with_volume(ctx, scene, volume, o.verify)?;
@@ -191,7 +202,7 @@ pub fn table(r: &DemoReport) -> String {
     let dev = r.engine.ctx.info();
     s += &format!("device: {} ({})\n", dev.name, dev.driver_info);
     s += &format!(
-        "volume {} ({}x{}x{}), grid {}^3, viewport {}x{}, {} drags ({} hit tissue)\n\n",
+        "volume {} ({}x{}x{}), grid {}^3, viewport {}x{}, {} drags ({} hit tissue)\n",
         r.engine.scene.volume.source,
         r.engine.volume_dims.x,
         r.engine.volume_dims.y,
@@ -202,6 +213,13 @@ pub fn table(r: &DemoReport) -> String {
         drags.len(),
         drags.iter().filter(|d| d.pick.as_ref().map(|p| p.hit).unwrap_or(false)).count()
     );
+    s += &match &r.engine.preset {
+        Some(c) => format!("transfer function: {} ({})\n\n", c.name, c.reason),
+        None => format!(
+            "transfer function: {} (requested)\n\n",
+            r.engine.scene.transfer_function.preset.as_deref().unwrap_or("the scene's points")
+        ),
+    };
     s += "| stage | GPU ms (all frames) | work |\n| --- | ---: | --- |\n";
     s +=
         &format!("| 1 manipulation (pick + grab) | {:.2} | {} drags |\n", sum(&|x| x.manipulation_gpu_ms), drags.len());

@@ -52,7 +52,8 @@ enum Command {
     /// The main job: scripted drags on the head phantom (or a CT) through the whole pipeline;
     /// writes before.png, after.png and side_by_side.png and prints GPU times and accuracy.
     Demo {
-        /// A CT volume (NIfTI .nii/.nii.gz, MetaImage .mha/.mhd, NRRD .nrrd/.nhdr) instead of the phantom.
+        /// A head volume, CT or MRI (NIfTI .nii/.nii.gz, MetaImage .mha/.mhd, NRRD .nrrd/.nhdr), or
+        /// a phantom (phantom:head, phantom:mri-head), instead of the CT head phantom.
         #[arg(long)]
         volume: Option<PathBuf>,
         /// Output folder.
@@ -76,6 +77,10 @@ enum Command {
         /// Also run the CPU references beside the GPU.
         #[arg(long)]
         verify: bool,
+        /// Transfer functions (optical and materials): auto (ct-head for Hounsfield units, else
+        /// mri-head), ct-head, or mri-head (fitted to the volume's histogram).
+        #[arg(long, default_value = "auto")]
+        preset: String,
     },
     /// Where the time goes: one demo frame repeated (warm-up verified against the CPU
     /// references, then timed iterations), per-stage GPU ms, elements, bytes, bandwidth against a
@@ -361,8 +366,8 @@ fn main() -> ExitCode {
 fn dispatch(cli: &Cli) -> anyhow::Result<()> {
     use commands::{bench, demo, info, run, tradeoff, view};
     match &cli.command {
-        Command::Demo { volume, out, grid, phantom_size, size, no_illumination, mode, verify } => {
-            demo(&cli, volume.as_ref(), out, *grid, *phantom_size, *size, !*no_illumination, mode, *verify)
+        Command::Demo { volume, out, grid, phantom_size, size, no_illumination, mode, verify, preset } => {
+            demo(&cli, volume.as_ref(), out, *grid, *phantom_size, *size, !*no_illumination, mode, *verify, preset)
         }
         Command::Info { json, scene } => info(&cli, *json, scene.as_ref()),
         Command::Bench(a) => bench(&cli, a),

@@ -202,7 +202,8 @@ impl Interaction {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TransferFunctionSpec {
-    /// `ct-head`: optical TF and materials for CT heads in Hounsfield units.
+    /// `ct-head`: optical TF and materials for CT heads in Hounsfield units; `mri-head`: fitted
+    /// to the volume's histogram; `auto`: `ct-head` for Hounsfield units, else `mri-head`.
     #[serde(default)]
     pub preset: Option<String>,
     /// `[value, r, g, b, alpha]` rows in increasing order of value.
@@ -451,8 +452,18 @@ impl Scene {
         if g.min_element() == 0 {
             return Err(Error::input("grid.dims", format!("every dimension must be at least 1, got {g}")));
         }
-        let (_, materials) = self.transfer_functions()?;
-        validate_materials(&materials)?;
+        if self.preset_is_fitted() {
+            // The preset's materials come with the volume; the scene's own must be sound now.
+            if !self.materials.is_empty() {
+                validate_materials(&self.materials)?;
+            }
+            if let Some(points) = &self.transfer_function.points {
+                OpticalTf::from_rows(points, "transfer_function.points")?;
+            }
+        } else {
+            let (_, materials) = self.transfer_functions()?;
+            validate_materials(&materials)?;
+        }
         self.camera.validate("camera")?;
         let r = &self.render;
         if r.width == 0 || r.height == 0 || r.width > 8192 || r.height > 8192 {
@@ -631,6 +642,38 @@ impl Scene {
         let dims = self.volume.size.or(self.volume.dims)?;
         let spacing = self.volume.spacing.unwrap_or([1.0; 3]);
         Some(UVec3::from_array(dims).as_dvec3() * DVec3::from_array(spacing))
+    }
+
+    /// Whether the preset is fitted to the volume (`auto`, `mri-head`) and not yet resolved.
+    pub fn preset_is_fitted(&self) -> bool {
+        self.transfer_function.preset.as_deref().is_some_and(|p| crate::volume::preset::FITTED.contains(&p))
+    }
+
+    /// Resolves a fitted preset against the loaded volume: the scene then carries the chosen
+    /// preset (or the fitted transfer function's points and materials), unless it gives its own
+    /// points or materials, which win as they do over any preset. Returns what was chosen.
+    pub fn resolve_preset(
+        &mut self,
+        volume: &crate::volume::Volume,
+    ) -> Result<Option<crate::volume::preset::PresetChoice>> {
+        if !self.preset_is_fitted() {
+            return Ok(None);
+        }
+        let requested = self.transfer_function.preset.clone().unwrap_or_default();
+        let choice = crate::volume::preset::choose(&requested, volume)?;
+        if choice.name == "mri-head" {
+            if self.transfer_function.points.is_none() {
+                let rows = choice.tf.points.iter().map(|p| [p.value, p.rgb[0], p.rgb[1], p.rgb[2], p.alpha]).collect();
+                self.transfer_function.points = Some(rows);
+            }
+            if self.materials.is_empty() {
+                self.materials = choice.materials.clone();
+            }
+            self.transfer_function.preset = None;
+        } else {
+            self.transfer_function.preset = Some(choice.name.to_string());
+        }
+        Ok(Some(choice))
     }
 
     /// The optical TF and the materials: a preset gives both; explicit `points` replace the

@@ -663,3 +663,28 @@ fn a_short_soak_holds_its_checks_and_writes_its_files() {
 fn front_count(rows: &[Vec<String>], pareto: usize) -> usize {
     rows.iter().filter(|r| r[pareto] == "true").count()
 }
+
+#[test]
+fn the_demo_says_which_preset_it_chose_and_why_and_preset_overrides() {
+    let dir = tmp("preset");
+    let out = dir.join("out");
+    let args = |extra: &[&str]| {
+        let mut a = vec!["demo", "--volume", "phantom:mri-head", "--out", out.to_str().unwrap()];
+        a.extend(["--size", "48", "--phantom-size", "32", "--grid", "8"]);
+        a.extend(extra);
+        vkdeform(&a)
+    };
+    let o = args(&[]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    let line = stdout.lines().find(|l| l.starts_with("transfer function:")).unwrap_or_else(|| panic!("{stdout}"));
+    assert!(line.contains("mri-head") && line.contains("not Hounsfield units") && line.contains("Otsu"), "{line}");
+    let o = args(&["--preset", "ct-head"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("transfer function: ct-head (requested)"), "{stdout}");
+    let o = args(&["--preset", "pet"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("unknown preset `pet`") && stderr.contains("mri-head"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

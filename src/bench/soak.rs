@@ -133,6 +133,7 @@ impl Soak {
             progress: false,
             storage: self.storage,
             memory_budget: self.memory_budget,
+            preset: None,
         };
         let mut scene = demo::scene_for(&o);
         scene.interactions.clear();

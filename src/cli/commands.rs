@@ -162,6 +162,9 @@ pub(crate) fn run(
             g.spacing().to_array(),
             engine.tissue.unmatched
         );
+        if let Some(c) = &engine.preset {
+            println!("  transfer function: {} ({})", c.name, c.reason);
+        }
         let frames = engine.run_scene()?;
         for f in &frames {
             print_frame(f);
@@ -215,6 +218,7 @@ pub(crate) fn demo(
     illumination: bool,
     mode: &str,
     verify: bool,
+    preset: &str,
 ) -> anyhow::Result<()> {
     let mode = match mode {
         "slices" => RenderMode::Slices,
@@ -242,6 +246,7 @@ pub(crate) fn demo(
         progress: true,
         storage: cli.storage.as_deref().map(parse_storage).transpose()?,
         memory_budget: cli.memory_budget,
+        preset: Some(preset.to_string()),
     };
     let report = vkdeform::demo::run(ctx.clone(), &o)?;
     for f in &report.frames {
@@ -409,6 +414,7 @@ pub(crate) fn view(
                 progress: false,
                 storage: None,
                 memory_budget: None,
+                preset: None,
             };
             vkdeform::demo::scene_for(&o)
         }

@@ -46,6 +46,8 @@ pub struct Engine {
     pub volume_spacing: glam::DVec3,
     /// Where the volume sits in the world (LPS), for exports.
     pub volume_frame: crate::volume::Frame,
+    /// The preset fitted to the volume (`auto`, `mri-head`), with why it was chosen.
+    pub preset: Option<crate::volume::preset::PresetChoice>,
     pub tissue: TissueImage,
     pub forward: ForwardGrid,
     pub inverse: InverseGrid,
@@ -77,6 +79,7 @@ impl Engine {
     }
 
     pub fn with_volume(ctx: Context, mut scene: Scene, volume: Volume, verify: bool) -> Result<Self> {
+        let preset = scene.resolve_preset(&volume)?;
         DeviceSettings::for_context(&ctx).apply(&mut scene);
         scene.validate()?;
         scene.validate_for_device(ctx.info())?;
@@ -99,6 +102,7 @@ impl Engine {
         let mut e = Self::assemble(ctx, scene, forward, inverse_geometry, volume.dims, volume_image, tissue, cpu)?;
         e.volume_spacing = volume.spacing;
         e.volume_frame = volume.frame;
+        e.preset = preset;
         Ok(e)
     }
 
@@ -207,6 +211,7 @@ impl Engine {
             volume_dims,
             volume_spacing: glam::DVec3::ONE,
             volume_frame: crate::volume::Frame::default(),
+            preset: None,
             tissue,
             forward,
             inverse,

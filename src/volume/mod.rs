@@ -5,6 +5,7 @@ pub mod metaimage;
 pub mod nifti;
 pub mod nrrd;
 pub mod phantom;
+pub mod preset;
 pub mod raw;
 pub mod transfer;
 

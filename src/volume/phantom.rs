@@ -1,6 +1,6 @@
-//! Built-in phantoms in Hounsfield-like units, generated deterministically at any size and
-//! spacing. Shapes are defined in normalised coordinates of the volume's extent, so every size
-//! shows the same anatomy.
+//! Built-in phantoms in Hounsfield-like units (and one MRI-like head, `mri-head`), generated
+//! deterministically at any size and spacing. Shapes are defined in normalised coordinates of
+//! the volume's extent, so every size shows the same anatomy.
 
 use glam::{DVec3, UVec3};
 
@@ -14,12 +14,27 @@ pub const BRAIN: f32 = 35.0;
 pub const SOFT_TISSUE: f32 = 40.0;
 pub const BONE: f32 = 1000.0;
 
-pub const NAMES: [&str; 3] = ["head", "sphere", "slab"];
+pub const NAMES: [&str; 4] = ["head", "mri-head", "sphere", "slab"];
+
+/// The intensities of a head's tissues.
+struct Tissues {
+    air: f32,
+    skin: f32,
+    brain: f32,
+    soft: f32,
+    bone: f32,
+}
+
+const CT: Tissues = Tissues { air: AIR, skin: SKIN, brain: BRAIN, soft: SOFT_TISSUE, bone: BONE };
+/// T1-weighted MRI on a 0..255 scale, as a u8 NIfTI has it: fat under the skin bright, brain
+/// mid-grey, cortical bone and the eyes' fluid dark, background near 0 (plus noise, below).
+const MRI_T1: Tissues = Tissues { air: 0.0, skin: 210.0, brain: 115.0, soft: 35.0, bone: 25.0 };
 
 /// `name` without the `phantom:` prefix.
 pub fn generate(name: &str, dims: UVec3, spacing: DVec3) -> Result<Volume> {
     let f: fn(DVec3, f64) -> f32 = match name {
         "head" => head,
+        "mri-head" => mri_head,
         "sphere" => sphere,
         "slab" => slab,
         _ => {
@@ -83,6 +98,24 @@ fn slab(p: DVec3, w: f64) -> f32 {
 /// NIfTI data and of the Cranium CT) and two eyes in sockets through the skull. x is
 /// left-right, y back-front, z bottom-top.
 fn head(p: DVec3, w: f64) -> f32 {
+    head_of(&CT, p, w)
+}
+
+/// The same head as an MRI scanner's T1 image: no negative values, a noisy background (Rician
+/// noise of a magnitude image, modelled as a deterministic hash of the position, 0 to 12).
+fn mri_head(p: DVec3, w: f64) -> f32 {
+    let q = (p * 1e4).as_ivec3();
+    let mut hsh = (q.x as u32).wrapping_mul(0x9e37_79b1)
+        ^ (q.y as u32).wrapping_mul(0x85eb_ca77)
+        ^ (q.z as u32).wrapping_mul(0xc2b2_ae3d);
+    hsh ^= hsh >> 15;
+    hsh = hsh.wrapping_mul(0x2c1b_3c6d);
+    hsh ^= hsh >> 12;
+    let noise = (hsh % 13) as f32;
+    (head_of(&MRI_T1, p, w) + noise).clamp(0.0, 255.0)
+}
+
+fn head_of(t: &Tissues, p: DVec3, w: f64) -> f32 {
     let c = DVec3::new(0.5, 0.48, 0.5);
     let radii = DVec3::new(0.36, 0.42, 0.40);
     let nose_c = DVec3::new(0.5, c.y + radii.y - 0.02, 0.46);
@@ -90,12 +123,12 @@ fn head(p: DVec3, w: f64) -> f32 {
     let brain = ellipsoid_distance(p, c, radii, 0.80);
     let skull = ellipsoid_distance(p, c, radii, 0.90);
     let outer = ellipsoid_distance(p, c, radii, 1.0).min(ellipsoid_distance(p, nose_c, nose_r, 1.0));
-    let head = BRAIN + (BONE - BRAIN) * step(brain, w) + (SKIN - BONE) * step(skull, w);
+    let head = t.brain + (t.bone - t.brain) * step(brain, w) + (t.skin - t.bone) * step(skull, w);
     // Eyes: soft tissue replacing skull and brain in two spheres behind the front of the skull.
     let eye = |x: f64| (p - DVec3::new(x, c.y + 0.31, 0.58)).length() - 0.075;
     let inside_eye = 1.0 - step(eye(0.5 - 0.13).min(eye(0.5 + 0.13)), w);
-    let head = head + (SOFT_TISSUE - head) * inside_eye;
-    head + (AIR - head) * step(outer, w)
+    let head = head + (t.soft - head) * inside_eye;
+    head + (t.air - head) * step(outer, w)
 }
 
 #[cfg(test)]

@@ -104,9 +104,17 @@ impl OpticalTf {
     pub fn preset(name: &str) -> Result<(OpticalTf, Vec<Material>)> {
         match name {
             "ct-head" => Ok(ct_head()),
+            _ if super::preset::FITTED.contains(&name) => Err(Error::input(
+                "transfer_function.preset",
+                format!("`{name}` is fitted to the volume's intensities: resolve it with the volume loaded"),
+            )),
             _ => Err(Error::input(
                 "transfer_function.preset",
-                format!("unknown preset `{name}`; available: {}", PRESETS.join(", ")),
+                format!(
+                    "unknown preset `{name}`; available: {}, and {} (fitted to the volume)",
+                    PRESETS.join(", "),
+                    super::preset::FITTED.join(", ")
+                ),
             )),
         }
     }
