@@ -70,6 +70,83 @@ pub struct DemoReport {
     pub engine: Engine,
     /// Both grids' memory after the last frame.
     pub memory: MemoryReport,
+    /// The displacement's magnitude on the visible surface after the drags.
+    pub surface: SurfaceDisplacement,
+}
+
+/// The displacement's magnitude (mm) where each pixel's ray first meets visible tissue in the
+/// deformed volume (`None`: the ray misses), found by the CPU reference picker.
+pub struct SurfaceDisplacement {
+    pub width: u32,
+    pub height: u32,
+    pub mm: Vec<Option<f32>>,
+    pub max_mm: f32,
+    /// Per drag, the largest magnitude within 3 pixels of its end pixel.
+    pub at_drag_end_mm: Vec<f32>,
+    /// Wall time of the measurement (CPU), ms.
+    pub ms: f64,
+}
+
+impl SurfaceDisplacement {
+    /// Marches every pixel's ray through the deformed volume (the inverse grid) to the first
+    /// tissue the optical TF shows, as the picker does, and takes `|u|` there.
+    pub fn measure(engine: &Engine, volume: &crate::volume::Volume, drags: &[(Vec2, Vec2)]) -> Result<Self> {
+        use crate::reference::raymarch;
+        let start = std::time::Instant::now();
+        let inverse = engine.read_inverse()?;
+        let tf_table = engine.tf.table(crate::stages::render::TF_TABLE);
+        let settings = engine.scene.render.settings();
+        let extent = engine.geometry.model_box.extent;
+        let scene = raymarch::Scene {
+            volume: &volume.data,
+            volume_dims: volume.dims,
+            box_extent: extent,
+            inverse: Some(&inverse),
+            tf_domain: engine.tf.domain(),
+            tf_table: &tf_table,
+            preint: &[],
+            preint_n: 0,
+            slab: settings.slab,
+            illumination: false,
+        };
+        let (width, height) = (settings.width, settings.height);
+        let view = engine.scene.camera.view(extent, width, height);
+        let mm_per_unit = engine.mm_per_model_unit() as f32;
+        // Rows split over the machine's threads.
+        let mut mm = vec![None; (width * height) as usize];
+        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        let rows_per = (height as usize).div_ceil(threads).max(1);
+        std::thread::scope(|s| {
+            for (k, chunk) in mm.chunks_mut(rows_per * width as usize).enumerate() {
+                let (scene, view) = (&scene, &view);
+                s.spawn(move || {
+                    for (i, out) in chunk.iter_mut().enumerate() {
+                        let (x, y) = (i % width as usize, k * rows_per + i / width as usize);
+                        let p = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
+                        let hit = raymarch::pick(scene, view, p, settings.slab * 0.5);
+                        *out = hit.map(|h| (h.rest - h.deformed).length() * mm_per_unit);
+                    }
+                });
+            }
+        });
+        let max_mm = mm.iter().flatten().fold(0.0f32, |a, &b| a.max(b));
+        let at_drag_end_mm = drags
+            .iter()
+            .map(|&(_, to)| {
+                let mut best = 0.0f32;
+                for dy in -3..=3 {
+                    for dx in -3..=3 {
+                        let (x, y) = (to.x as i32 + dx, to.y as i32 + dy);
+                        if x >= 0 && y >= 0 && (x as u32) < width && (y as u32) < height {
+                            best = best.max(mm[(y as u32 * width + x as u32) as usize].unwrap_or(0.0));
+                        }
+                    }
+                }
+                best
+            })
+            .collect();
+        Ok(Self { width, height, mm, max_mm, at_drag_end_mm, ms: start.elapsed().as_secs_f64() * 1e3 })
+    }
 }
 
 pub fn scene_for(o: &DemoOptions) -> Scene {
@@ -154,9 +231,10 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
         _ => scene.load_volume()?,
     };
 
-    let pb = spinner(o.progress, 4 + DRAGS.len() as u64);
+    let pb = spinner(o.progress, 5 + DRAGS.len() as u64);
     pb.set_message(format!("uploading {} and building the grids", volume.source));
-    let mut engine = Engine::with_volume(ctx, scene, volume, o.verify)?;
+    let drags = drag_pixels(o.width, o.height);
+    let mut engine = Engine::with_volume(ctx, scene, volume.clone(), o.verify)?;
     pb.inc(1);
     let settings = engine.scene.render.settings();
     let camera = engine.scene.camera;
@@ -179,10 +257,19 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
     let (after, ms1) = engine.render(&camera, &settings)?;
     render_ms.push(ms1);
     pb.inc(1);
+    pb.set_message("the displacement on the visible surface (CPU picker)");
+    let surface = SurfaceDisplacement::measure(&engine, &volume, &drags)?;
+    pb.inc(1);
     pb.finish_and_clear();
+    use crate::render::annotate;
+    let arrows = annotate::with_arrows(&before, &drags)?;
+    let panel = annotate::displacement_panel(surface.width, surface.height, &surface.mm, surface.max_mm)?;
     std::fs::create_dir_all(&o.out).map_err(|e| Error::io(&o.out, e))?;
     let mut written = Vec::new();
-    for (name, img) in [("before.png", &before), ("after.png", &after), ("side_by_side.png", &before.beside(&after))] {
+    let side = arrows.beside(&after).beside(&panel);
+    for (name, img) in
+        [("before.png", &before), ("after.png", &after), ("displacement.png", &panel), ("side_by_side.png", &side)]
+    {
         let p = o.out.join(name);
         img.write_png(&p)?;
         written.push(p);
@@ -190,7 +277,7 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
     // The pull-back transform, for ITK and 3D Slicer (docs/FORMATS.md).
     written.extend(crate::export::write_transform(&o.out, &mut engine)?);
     let memory = engine.memory()?;
-    Ok(DemoReport { frames, before, after, render_ms, preintegration_ms, written, engine, memory })
+    Ok(DemoReport { frames, before, after, render_ms, preintegration_ms, written, engine, memory, surface })
 }
 
 /// The per-stage table: GPU milliseconds (timestamps) and the work done, then accuracy.
@@ -266,6 +353,14 @@ pub fn table(r: &DemoReport) -> String {
             i.evaluated, i.elements, i.p50_residual_h, i.p99_residual_h, i.max_residual_h, i.not_converged
         );
     }
+    let sd = &r.surface;
+    let ends: Vec<String> = sd.at_drag_end_mm.iter().map(|m| format!("{m:.1}")).collect();
+    s += &format!(
+        "  surface displacement (displacement.png): largest {:.1} mm; at each drag's end pixel {} mm ({:.0} ms CPU)\n",
+        sd.max_mm,
+        ends.join(", "),
+        sd.ms
+    );
     s
 }
 

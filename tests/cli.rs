@@ -270,7 +270,7 @@ fn demo_writes_before_and_after_images_and_the_stage_table() {
         assert!(stdout.contains(stage), "`{stage}` missing:\n{stdout}");
     }
     assert!(stdout.contains("3 drags (3 hit tissue)"), "{stdout}");
-    for f in ["before.png", "after.png", "side_by_side.png"] {
+    for f in ["before.png", "after.png", "displacement.png", "side_by_side.png"] {
         let bytes = std::fs::read(out.join(f)).unwrap();
         assert_eq!(&bytes[1..4], b"PNG", "{f}");
     }
@@ -284,9 +284,32 @@ fn demo_writes_before_and_after_images_and_the_stage_table() {
     let (w, h, before) = read("before.png");
     let (_, _, after) = read("after.png");
     assert_eq!((w, h), (64, 64));
-    assert_eq!(read("side_by_side.png").0, 128);
     let differing = before.chunks(3).zip(after.chunks(3)).filter(|(a, b)| a != b).count();
     assert!(differing > 50, "the drags changed {differing} pixels");
+    // Before with the drags' arrows | after | the displacement panel.
+    let (sw, sh, side) = read("side_by_side.png");
+    assert_eq!((sw, sh), (3 * 64, 64));
+    let px = |x: u32, y: u32| &side[3 * (y * sw + x) as usize..3 * (y * sw + x) as usize + 3];
+    // The arrows are yellow (255, 214, 0): on each drag's line in the left third, and nowhere
+    // in the middle third (after, not annotated).
+    let yellow = |p: &[u8]| p[0] > 200 && p[1] > 150 && p[2] < 80;
+    for (from, to) in vkdeform::demo::drag_pixels(64, 64) {
+        let on_line = (0..=8).any(|k| {
+            let q = from + (to - from) * (k as f32 / 8.0);
+            yellow(px(q.x as u32, q.y as u32))
+        });
+        assert!(on_line, "no arrow from {from} to {to}");
+    }
+    assert!((64..128).all(|x| (0..64).all(|y| !yellow(px(x, y)))), "the after half is annotated");
+    // The panel: coloured where the head is (the map is viridis, never grey), black in the
+    // corner, and the largest displacement printed in the table.
+    let (pw, ph, panel) = read("displacement.png");
+    assert_eq!((pw, ph), (64, 64));
+    let centre = &panel[3 * (32 * 64 + 32)..3 * (32 * 64 + 32) + 3];
+    assert!(centre.iter().any(|&c| c > 20) && centre != [centre[0]; 3], "head centre {centre:?}");
+    let line = stdout.lines().find(|l| l.contains("surface displacement")).unwrap_or_else(|| panic!("{stdout}"));
+    let mm: f64 = line.split("largest ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
+    assert!(mm > 0.5 && mm < 30.0, "{line}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

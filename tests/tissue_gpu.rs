@@ -36,7 +36,7 @@ fn materials() -> Vec<Material> {
 /// 64 * 2^-24 * 3000 = 0.011 HU; mismatches are allowed only within 0.05 HU of an edge (none
 /// seen on lavapipe). Each element's coefficients are its own material's, exactly (a lookup).
 fn assert_classified_alike(gpu: &TissueCoefficients, cpu: &TissueCoefficients, means: &[f32], what: &str) -> usize {
-    let edges: Vec<f32> = materials().iter().filter_map(|m| m.range).flat_map(|r| r).collect();
+    let edges: Vec<f32> = materials().iter().filter_map(|m| m.range).flatten().collect();
     let mut mismatched = 0;
     for i in 0..cpu.material.len() {
         if gpu.material[i] != cpu.material[i] {

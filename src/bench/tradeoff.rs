@@ -7,8 +7,6 @@
 //! render (finest grid, most relaxation and iterations, f32, manual filtering). The Pareto front
 //! of time against image error is marked and plotted.
 
-use std::path::Path;
-
 use plotters::prelude::*;
 use serde::Serialize;
 
@@ -328,30 +326,7 @@ pub fn markdown(r: &TradeoffReport) -> String {
     s
 }
 
-/// Where plotters finds its font: DejaVu Sans (Debian's `fonts-dejavu-core`).
-const FONT_PATHS: [&str; 3] = [
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-];
-
-fn register_font() -> Result<()> {
-    static REGISTERED: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
-    REGISTERED
-        .get_or_init(|| {
-            let path = FONT_PATHS.iter().find(|p| Path::new(p).is_file()).ok_or_else(|| {
-                format!(
-                    "the plot needs the DejaVu Sans font (one of {}): apt-get install fonts-dejavu-core",
-                    FONT_PATHS.join(", ")
-                )
-            })?;
-            let bytes = std::fs::read(path).map_err(|e| format!("{path}: {e}"))?;
-            plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into_boxed_slice()))
-                .map_err(|_| format!("{path}: not a usable TrueType font"))
-        })
-        .clone()
-        .map_err(Error::Check)
-}
+use crate::render::annotate::register_font;
 
 /// Two panels, frame time against image RMSE and against the inverse residual (p99), every
 /// configuration a point, the Pareto front (of time against RMSE) in red and joined. PNG bytes.

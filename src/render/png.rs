@@ -20,6 +20,13 @@ impl RgbaImage {
         self.pixels.iter().flat_map(|p| [q(p[0]), q(p[1]), q(p[2])]).collect()
     }
 
+    /// From 8-bit RGB rows (opaque).
+    pub fn from_rgb8(width: u32, height: u32, rgb: &[u8]) -> Self {
+        let pixels =
+            rgb.chunks_exact(3).map(|c| [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0, 1.0]).collect();
+        Self { width, height, pixels }
+    }
+
     /// Side by side, `self` left, `other` right (same height).
     pub fn beside(&self, other: &RgbaImage) -> RgbaImage {
         assert_eq!(self.height, other.height);
