@@ -451,7 +451,7 @@ impl ForwardGrid {
 
     /// The elements of the resident bricks and their texels (a bricked grid too large to read
     /// back whole); `None` for a dense grid.
-    pub fn read_resident(&self, ctx: &Context) -> Result<Option<Vec<(glam::UVec3, [f32; 4])>>> {
+    pub fn read_resident(&self, ctx: &Context) -> Result<Option<ResidentTexels>> {
         let Some(pool) = self.pool() else { return Ok(None) };
         let texels: Vec<[f32; 4]> = ctx.read_image(self.current(), Access::ComputeWrite)?;
         let mut out = Vec::new();
@@ -469,6 +469,9 @@ impl ForwardGrid {
         self.geometry.len() as u64 * 16 * 3
     }
 }
+
+/// Each resident element and its texel.
+pub type ResidentTexels = Vec<(glam::UVec3, [f32; 4])>;
 
 /// The inverse of `scatter`: each resident brick's elements of `field` into its atlas slot.
 fn gather(
