@@ -480,6 +480,17 @@ fn bench_profile_table1_and_bricks_write_their_files() {
     let csv = std::fs::read_to_string(out.join("bricks.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 3, "{csv}");
     assert!(std::fs::read_to_string(out.join("bricks.md")).unwrap().contains("| 32^3 | bricked |"));
+    // What the process paid, per run: setup time, peak RSS (VmHWM) and device memory reserved.
+    let mut rows = csv::Reader::from_reader(csv.as_bytes());
+    let head = rows.headers().unwrap().clone();
+    let col = |name: &str| head.iter().position(|h| h == name).unwrap_or_else(|| panic!("no {name} in {head:?}"));
+    for row in rows.records().map(Result::unwrap) {
+        let rss: u64 = row[col("peak_rss_bytes")].parse().unwrap();
+        let reserved: u64 = row[col("reserved_bytes")].parse().unwrap();
+        let setup: f64 = row[col("setup_s")].parse().unwrap();
+        assert!(rss > 16 << 20 && reserved > 0 && setup > 0.0, "{row:?}");
+        assert!(reserved < rss, "on lavapipe device memory is host memory: {row:?}");
+    }
 }
 
 #[test]

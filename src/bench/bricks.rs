@@ -64,6 +64,11 @@ pub struct BricksRun {
     pub refused: Option<String>,
     /// Seconds to build the engine (tissue classification over the whole grid included).
     pub setup_s: f64,
+    /// Peak resident set size of the process over this run (setup and frames), bytes; on
+    /// lavapipe device memory is host memory and counts. None where /proc cannot say.
+    pub peak_rss_bytes: Option<u64>,
+    /// Device memory the grids reserved (pools at capacity, page tables, bookkeeping), bytes.
+    pub reserved_bytes: u64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -174,7 +179,18 @@ impl BricksBench {
 
     fn run_one(&self, ctx: &Context, size: u32, storage: Storage, name: &'static str) -> Result<BricksRun> {
         let scene = self.scene(size, storage);
-        let mut run = BricksRun { size, storage: name, frames: vec![], memory: None, refused: None, setup_s: 0.0 };
+        let mut run = BricksRun {
+            size,
+            storage: name,
+            frames: vec![],
+            memory: None,
+            refused: None,
+            setup_s: 0.0,
+            peak_rss_bytes: None,
+            reserved_bytes: 0,
+        };
+        // The peak of this run alone: the previous run's engine is dropped by now.
+        let reset = super::process::reset_peak_rss();
         let t0 = Instant::now();
         let mut engine = match Engine::new(ctx.clone(), scene, false) {
             Ok(e) => e,
@@ -198,7 +214,10 @@ impl BricksBench {
                 run.frames[0].reach = Some(reach);
             }
         }
-        run.memory = Some(engine.memory()?);
+        let m = engine.memory()?;
+        run.reserved_bytes = m.forward.reserved_bytes + m.inverse.reserved_bytes;
+        run.memory = Some(m);
+        run.peak_rss_bytes = if reset { super::process::peak_rss_bytes() } else { None };
         Ok(run)
     }
 }
@@ -222,12 +241,12 @@ fn cost(f: &FrameReport, wall_ms: f64) -> FrameCost {
 pub fn table(runs: &[BricksRun], device: &str) -> String {
     let mib = |b: u64| b as f64 / 1048576.0;
     let mut s = format!("device: {device}\n\n");
-    s += "| grid | storage | frame 1 GPU ms | ChainMail / relax / invert ms | wall ms | passes | moves | reach (elements) | later frames GPU ms | forward resident MiB | of dense | peak bricks | inverse resident MiB | setup s |\n";
-    s += "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+    s += "| grid | storage | frame 1 GPU ms | ChainMail / relax / invert ms | wall ms | passes | moves | reach (elements) | later frames GPU ms | forward resident MiB | of dense | peak bricks | inverse resident MiB | setup s | peak RSS MiB | device reserved MiB |\n";
+    s += "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
     for r in runs {
         let Some(f) = r.first() else {
             s += &format!(
-                "| {0}^3 | {1} | refused: {2} | | | | | | | | | | | |\n",
+                "| {0}^3 | {1} | refused: {2} | | | | | | | | | | | | | |\n",
                 r.size,
                 r.storage,
                 r.refused.as_deref().unwrap_or("no frames")
@@ -238,7 +257,7 @@ pub fn table(runs: &[BricksRun], device: &str) -> String {
         let later = r.later_mean_ms().map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
         let m = r.memory.as_ref().expect("a run with frames has memory");
         s += &format!(
-            "| {}^3 | {} | {:.2} | {:.2} / {:.2} / {:.2} | {:.1} | {} | {} | {} | {} | {:.2} | {:.2}% | {} | {:.2} | {:.1} |\n",
+            "| {}^3 | {} | {:.2} | {:.2} / {:.2} / {:.2} | {:.1} | {} | {} | {} | {} | {:.2} | {:.2}% | {} | {:.2} | {:.1} | {} | {:.1} |\n",
             r.size,
             r.storage,
             f.gpu_ms,
@@ -254,7 +273,9 @@ pub fn table(runs: &[BricksRun], device: &str) -> String {
             100.0 * m.forward.resident_fraction(),
             if m.forward.storage == "dense" { "-".to_string() } else { m.forward.bricks_peak.to_string() },
             mib(m.inverse.resident_bytes),
-            r.setup_s
+            r.setup_s,
+            r.peak_rss_bytes.map(|b| format!("{:.0}", mib(b))).unwrap_or_else(|| "-".into()),
+            mib(r.reserved_bytes)
         );
     }
     let bricked: Vec<&BricksRun> = runs.iter().filter(|r| r.storage == "bricked" && r.first().is_some()).collect();
@@ -305,6 +326,9 @@ pub fn csv(runs: &[BricksRun], p: &super::Provenance) -> Result<Vec<u8>> {
         "forward_dense_bytes",
         "bricks_peak",
         "inverse_resident_bytes",
+        "setup_s",
+        "peak_rss_bytes",
+        "reserved_bytes",
         "refused",
     ])
     .map_err(e)?;
@@ -319,6 +343,9 @@ pub fn csv(runs: &[BricksRun], p: &super::Provenance) -> Result<Vec<u8>> {
                 p.command.clone(),
                 r.size.to_string(),
                 r.storage.into(),
+                String::new(),
+                String::new(),
+                String::new(),
                 String::new(),
                 String::new(),
                 String::new(),
@@ -357,6 +384,9 @@ pub fn csv(runs: &[BricksRun], p: &super::Provenance) -> Result<Vec<u8>> {
                 mem(&|m| m.forward.dense_bytes.to_string()),
                 mem(&|m| m.forward.bricks_peak.to_string()),
                 mem(&|m| m.inverse.resident_bytes.to_string()),
+                format!("{:.3}", r.setup_s),
+                r.peak_rss_bytes.map(|b| b.to_string()).unwrap_or_default(),
+                r.reserved_bytes.to_string(),
                 String::new(),
             ])
             .map_err(e)?;

@@ -4,6 +4,7 @@
 
 pub mod bricks;
 pub mod copy;
+pub mod process;
 pub mod profile;
 pub mod soak;
 pub mod table1;
