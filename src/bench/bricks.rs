@@ -191,6 +191,7 @@ impl BricksBench {
         };
         // The peak of this run alone: the previous run's engine is dropped by now.
         let reset = super::process::reset_peak_rss();
+        let mut peak = 0u64;
         let t0 = Instant::now();
         let mut engine = match Engine::new(ctx.clone(), scene, false) {
             Ok(e) => e,
@@ -208,16 +209,21 @@ impl BricksBench {
             run.frames.push(cost(&f, wall_ms));
             if run.frames.len() == 1 && size <= 256 {
                 // The first frame's reach: a read-back of the whole grid, outside the timing
-                // (beyond 256^3 the dense copy on the host would be too large).
+                // (beyond 256^3 the dense copy on the host would be too large) and outside the
+                // peak RSS (the dense copy is the bench's, not what a user pays).
+                peak = peak.max(super::process::peak_rss_bytes().unwrap_or(0));
                 let field = engine.read_forward()?;
                 let reach = field.texels.iter().filter(|t| t[0] != 0.0 || t[1] != 0.0 || t[2] != 0.0).count() as u64;
                 run.frames[0].reach = Some(reach);
+                drop(field);
+                super::process::reset_peak_rss();
             }
         }
         let m = engine.memory()?;
         run.reserved_bytes = m.forward.reserved_bytes + m.inverse.reserved_bytes;
         run.memory = Some(m);
-        run.peak_rss_bytes = if reset { super::process::peak_rss_bytes() } else { None };
+        peak = peak.max(super::process::peak_rss_bytes().unwrap_or(0));
+        run.peak_rss_bytes = (reset && peak > 0).then_some(peak);
         Ok(run)
     }
 }
