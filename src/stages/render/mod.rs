@@ -6,7 +6,6 @@
 
 use bytemuck::{Pod, Zeroable};
 use glam::{Mat4, Vec2, Vec3};
-use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::grid::InverseGrid;
@@ -22,43 +21,12 @@ use crate::vk::{
 };
 use crate::volume::transfer::{OpticalTf, OPACITY_UNIT_LENGTH};
 
-/// Entries of the optical TF's 1D table and of the pre-integration table's side.
-pub const TF_TABLE: usize = 256;
-pub const PREINT_TABLE: usize = 256;
-
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RenderMode {
-    /// View-aligned slices, pre-integrated (the paper's).
-    #[default]
-    Slices,
-    /// Ray casting in a compute shader, for comparison.
-    Raycast,
-}
-
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum InverseFilter {
-    /// The sampler's trilinear filtering (needs linear filtering of RGBA32F).
-    #[default]
-    Hardware,
-    /// Eight texel fetches and trilinear weights in the shader.
-    Manual,
-}
-
-/// How to render one frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RenderSettings {
-    pub width: u32,
-    pub height: u32,
-    /// Sample spacing (model units): the slices' distance and the ray step.
-    pub slab: f32,
-    pub illumination: bool,
-    pub mode: RenderMode,
-    pub inverse_filter: InverseFilter,
-    /// Look up the inverse grid (false: the undeformed volume).
-    pub deform: bool,
-}
+mod pick;
+mod settings;
+mod table;
+use pick::PickResult;
+pub use settings::*;
+mod resample;
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -82,16 +50,6 @@ struct Params {
 struct PreintPush {
     sizes: [i32; 4],
     params: [f32; 4],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct PickResult {
-    hit: u32,
-    t: f32,
-    _pad: [f32; 2],
-    deformed: [f32; 4],
-    rest: [f32; 4],
 }
 
 /// The renderer's GPU resources; the target images follow the viewport.
@@ -245,58 +203,6 @@ impl Renderer {
 
     pub fn tf(&self) -> &OpticalTf {
         &self.tf
-    }
-
-    /// Rebuilds the pre-integration table when the TF or the slab changed. Returns its GPU ms
-    /// (0 when it was current).
-    pub fn ensure_table(&mut self, ctx: &Context, slab: f32) -> Result<f64> {
-        if self.built_for.as_ref().map(|(tf, s)| tf == &self.tf && *s == slab).unwrap_or(false) {
-            return Ok(0.0);
-        }
-        let table = self.tf.table(TF_TABLE);
-        let push = PreintPush {
-            sizes: [PREINT_TABLE as i32, TF_TABLE as i32, crate::reference::preintegrate::STEPS as i32, 0],
-            params: [slab, OPACITY_UNIT_LENGTH, 0.0, 0.0],
-        };
-        let from: &[Access] = if self.preint_used { &PREINT_REST } else { &[Access::Nothing] };
-        let tf_from: &[Access] = if self.preint_used { &[Access::ComputeRead] } else { &[Access::Nothing] };
-        ctx.submit("pre-integration table", |rec| {
-            rec.reset_queries(&self.timestamps, 0, 2);
-            rec.write_timestamp(&self.timestamps, 0);
-            rec.begin_label("pre-integration table");
-            rec.buffer_barrier(&self.tf_buffer, tf_from, &[Access::TransferWrite]);
-            rec.update_buffer(&self.tf_buffer, 0, bytemuck::cast_slice(&table));
-            rec.barrier(&[
-                Barrier::Buffer { buffer: &self.tf_buffer, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
-                Barrier::Image { image: &self.preint, from, to: &[Access::ComputeWrite] },
-            ]);
-            rec.bind_compute(&self.preint_pipeline, &self.preint_set);
-            rec.push(&self.preint_pipeline, &push);
-            let g = (PREINT_TABLE as u32).div_ceil(8);
-            rec.dispatch([g, g, 1]);
-            rec.image_barrier(&self.preint, &[Access::ComputeWrite], &PREINT_REST);
-            rec.end_label();
-            rec.write_timestamp(&self.timestamps, 1);
-            Ok(())
-        })?;
-        self.preint_used = true;
-        self.built_for = Some((self.tf.clone(), slab));
-        let t = self.timestamps.ticks(2)?;
-        Ok(TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns))
-    }
-
-    /// The pre-integration table as the GPU built it (for tests).
-    pub fn read_table(&self, ctx: &Context) -> Result<Vec<[f32; 4]>> {
-        ctx.submit("read pre-integration table", |rec| {
-            rec.image_barrier(&self.preint, &PREINT_REST, &[Access::TransferRead]);
-            Ok(())
-        })?;
-        let t = ctx.read_image(&self.preint, Access::TransferRead)?;
-        ctx.submit("pre-integration table back", |rec| {
-            rec.image_barrier(&self.preint, &[Access::TransferRead], &PREINT_REST);
-            Ok(())
-        })?;
-        Ok(t)
     }
 
     fn params(
@@ -548,152 +454,6 @@ impl Renderer {
         let px: Vec<[f32; 4]> = target.readback.read()?;
         let pixels = px.into_iter().take((s.width * s.height) as usize).collect();
         Ok((Some(RgbaImage { width: s.width, height: s.height, pixels }), ms))
-    }
-
-    /// The deformed volume resampled on the volume's own grid (voxel centres), with the inverse
-    /// grid interpolated in the shader; for export.
-    pub fn resample(&mut self, ctx: &Context, volume: &VolumeImage, inverse: &InverseGrid) -> Result<Vec<f32>> {
-        let s = RenderSettings {
-            width: 1,
-            height: 1,
-            slab: 1.0 / 256.0,
-            illumination: false,
-            mode: RenderMode::Raycast,
-            inverse_filter: InverseFilter::Manual,
-            deform: true,
-        };
-        self.ensure_table(ctx, s.slab)?;
-        let box_extent = inverse.geometry.model_box.extent;
-        let view = crate::render::Camera::default().view(box_extent, 1, 1);
-        let params = self.params(volume, inverse, &view, &s, [0.0; 4]);
-        let out = Image::new(
-            ctx,
-            "deformed volume",
-            Dim::D3,
-            volume.dims.to_array(),
-            vk::Format::R32_SFLOAT,
-            vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC,
-        )?;
-        let set = compute_set(
-            ctx,
-            &self.resample,
-            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            "resample set",
-            &[Bound::StorageImage(&out)],
-            inverse,
-        )?;
-        let (params_buf, pipeline) = (&self.params, &self.resample);
-        ctx.submit("resample deformed volume", |rec| {
-            rec.begin_label("resample deformed volume");
-            upload_params(rec, params_buf, &params);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
-                Barrier::Image { image: &inverse.image, from: &[Access::ComputeWrite], to: &[Access::ComputeSampled] },
-                Barrier::Image { image: &out, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
-            ]);
-            rec.bind_compute(pipeline, &set);
-            rec.dispatch(super::groups_for(volume.dims, [4, 4, 4])); // resample.comp: 4x4x4
-            rec.image_barrier(&inverse.image, &[Access::ComputeSampled], &[Access::ComputeWrite]);
-            rec.end_label();
-            Ok(())
-        })?;
-        ctx.read_image(&out, Access::ComputeWrite)
-    }
-
-    /// The collision pick at `pixel`: the first sample along its ray through the deformed
-    /// volume with TF opacity above zero, marching at `step`. Returns the hit and GPU ms.
-    pub fn pick(
-        &mut self,
-        ctx: &Context,
-        volume: &VolumeImage,
-        inverse: &InverseGrid,
-        view: &View,
-        s: &RenderSettings,
-        pixel: Vec2,
-        step: f32,
-    ) -> Result<(Option<PickHit>, f64)> {
-        self.ensure_table(ctx, s.slab)?;
-        let params = self.params(volume, inverse, view, s, [pixel.x, pixel.y, step, 0.0]);
-        let set = compute_set(
-            ctx,
-            &self.pick,
-            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            "pick set",
-            &[Bound::StorageBuffer(&self.tf_buffer), Bound::StorageBuffer(&self.pick_result)],
-            inverse,
-        )?;
-        let (params_buf, pipeline, ts, result, readback, tf) =
-            (&self.params, &self.pick, &self.timestamps, &self.pick_result, &self.pick_readback, &self.tf_buffer);
-        ctx.submit("stage 1: collision pick", |rec| {
-            rec.reset_queries(ts, 0, 2);
-            rec.begin_label("stage 1: manipulation (collision pick)");
-            upload_params(rec, params_buf, &params);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
-                Barrier::Buffer { buffer: result, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
-                Barrier::Buffer { buffer: tf, from: &[Access::ComputeRead], to: &[Access::ComputeRead] },
-                Barrier::Image { image: &inverse.image, from: &[Access::ComputeWrite], to: &[Access::ComputeSampled] },
-            ]);
-            rec.write_timestamp(ts, 0);
-            rec.bind_compute(pipeline, &set);
-            rec.dispatch([1, 1, 1]);
-            rec.write_timestamp(ts, 1);
-            rec.barrier(&[
-                Barrier::Image { image: &inverse.image, from: &[Access::ComputeSampled], to: &[Access::ComputeWrite] },
-                Barrier::Buffer { buffer: result, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
-            ]);
-            rec.copy_buffer(result, readback, 0, 0, result.size());
-            rec.buffer_barrier(readback, &[Access::TransferWrite], &[Access::HostRead]);
-            rec.end_label();
-            Ok(())
-        })?;
-        let r: Vec<PickResult> = self.pick_readback.read()?;
-        let t = self.timestamps.ticks(2)?;
-        let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
-        let r = r[0];
-        let hit = (r.hit == 1).then(|| PickHit {
-            t: r.t,
-            deformed: Vec3::new(r.deformed[0], r.deformed[1], r.deformed[2]),
-            rest: Vec3::new(r.rest[0], r.rest[1], r.rest[2]),
-        });
-        Ok((hit, ms))
-    }
-}
-
-/// IEEE half to single precision.
-pub fn f16_to_f32(h: u16) -> f32 {
-    let sign = ((h >> 15) as u32) << 31;
-    let exp = ((h >> 10) & 0x1f) as u32;
-    let mant = (h & 0x3ff) as u32;
-    let bits = match exp {
-        0 if mant == 0 => sign,
-        0 => {
-            // Subnormal: normalise.
-            let mut e = 127 - 15 + 1;
-            let mut m = mant;
-            while m & 0x400 == 0 {
-                m <<= 1;
-                e -= 1;
-            }
-            sign | (e << 23) | ((m & 0x3ff) << 13)
-        }
-        31 => sign | 0x7f80_0000 | (mant << 13),
-        _ => sign | ((exp + 127 - 15) << 23) | (mant << 13),
-    };
-    f32::from_bits(bits)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::f16_to_f32;
-
-    #[test]
-    fn halves_convert() {
-        assert_eq!(f16_to_f32(0x3c00), 1.0);
-        assert_eq!(f16_to_f32(0xc000), -2.0);
-        assert_eq!(f16_to_f32(0x3555), 0.333_251_95);
-        assert_eq!(f16_to_f32(0x0001), 5.960_464_5e-8);
-        assert!(f16_to_f32(0x7c00).is_infinite());
     }
 }
 

@@ -1,0 +1,55 @@
+//! The deformed volume resampled on the volume's own grid, for export (`resample.comp`).
+
+use super::*;
+
+impl Renderer {
+    /// The deformed volume resampled on the volume's own grid (voxel centres), with the inverse
+    /// grid interpolated in the shader; for export.
+    pub fn resample(&mut self, ctx: &Context, volume: &VolumeImage, inverse: &InverseGrid) -> Result<Vec<f32>> {
+        let s = RenderSettings {
+            width: 1,
+            height: 1,
+            slab: 1.0 / 256.0,
+            illumination: false,
+            mode: RenderMode::Raycast,
+            inverse_filter: InverseFilter::Manual,
+            deform: true,
+        };
+        self.ensure_table(ctx, s.slab)?;
+        let box_extent = inverse.geometry.model_box.extent;
+        let view = crate::render::Camera::default().view(box_extent, 1, 1);
+        let params = self.params(volume, inverse, &view, &s, [0.0; 4]);
+        let out = Image::new(
+            ctx,
+            "deformed volume",
+            Dim::D3,
+            volume.dims.to_array(),
+            vk::Format::R32_SFLOAT,
+            vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC,
+        )?;
+        let set = compute_set(
+            ctx,
+            &self.resample,
+            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
+            "resample set",
+            &[Bound::StorageImage(&out)],
+            inverse,
+        )?;
+        let (params_buf, pipeline) = (&self.params, &self.resample);
+        ctx.submit("resample deformed volume", |rec| {
+            rec.begin_label("resample deformed volume");
+            upload_params(rec, params_buf, &params);
+            rec.barrier(&[
+                Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
+                Barrier::Image { image: &inverse.image, from: &[Access::ComputeWrite], to: &[Access::ComputeSampled] },
+                Barrier::Image { image: &out, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
+            ]);
+            rec.bind_compute(pipeline, &set);
+            rec.dispatch(crate::stages::groups_for(volume.dims, [4, 4, 4])); // resample.comp: 4x4x4
+            rec.image_barrier(&inverse.image, &[Access::ComputeSampled], &[Access::ComputeWrite]);
+            rec.end_label();
+            Ok(())
+        })?;
+        ctx.read_image(&out, Access::ComputeWrite)
+    }
+}
