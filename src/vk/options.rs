@@ -1,0 +1,82 @@
+//! What a context is asked for: device, validation, restricted mode, workgroup; from the
+//! environment too.
+
+use std::time::Duration;
+
+use crate::error::{Error, Result};
+
+use super::DeviceInfo;
+
+/// How to open a device.
+#[derive(Clone, Debug)]
+pub struct ContextOptions {
+    /// Enable the Khronos validation layer with synchronization validation.
+    pub validation: bool,
+    /// `N` (index in `vkdeform info`) or a case-insensitive part of the device name.
+    pub device: Option<String>,
+    /// Longest wait for one submission's fence.
+    pub fence_timeout: Duration,
+    /// Act as the most restricted device Vulkan allows: only the format features the spec
+    /// requires (no linear filtering of RGBA32F, no sparse residency), an unusual workgroup
+    /// shape, 8³ bricks and a small memory budget (`VKDEFORM_RESTRICTED=1`), so that the
+    /// embedded-GPU paths run on any device.
+    pub restricted: bool,
+    /// Workgroup shape of the grid kernels (default: chosen from the device).
+    pub workgroup: Option<[u32; 3]>,
+    /// Injected faults (tests; `VKDEFORM_INJECT`, see `vk::fault`).
+    pub inject: super::fault::FaultPlan,
+}
+
+impl Default for ContextOptions {
+    fn default() -> Self {
+        Self {
+            validation: validation_from_env(),
+            device: None,
+            fence_timeout: Duration::from_secs(120),
+            restricted: restricted_from_env(),
+            workgroup: None,
+            // A bad VKDEFORM_INJECT is refused by Context::new (it parses the variable again).
+            inject: super::fault::FaultPlan::from_env().unwrap_or_default(),
+        }
+    }
+}
+
+/// `VKDEFORM_RESTRICTED=1` forces the most restricted mode.
+pub fn restricted_from_env() -> bool {
+    std::env::var("VKDEFORM_RESTRICTED").map(|v| v == "1" || v.eq_ignore_ascii_case("true")).unwrap_or(false)
+}
+
+/// The workgroup shape in restricted mode: tall and thin, unlike any default.
+pub const RESTRICTED_WORKGROUP: [u32; 3] = [2, 4, 8];
+
+/// Checks a workgroup shape for the grid kernels: 64 invocations (the inversion reduces over
+/// 64), each side a power of two of at most 8 (the brick kernels stride over 8³ bricks).
+pub fn check_workgroup(w: [u32; 3]) -> Result<()> {
+    let ok = w.iter().all(|&s| s.is_power_of_two() && s <= 8) && w.iter().product::<u32>() == 64;
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::input(
+            "--workgroup",
+            format!("{}x{}x{} must have 64 invocations with sides 1, 2, 4 or 8", w[0], w[1], w[2]),
+        ))
+    }
+}
+
+/// The workgroup shape for a device: x as wide as a subgroup allows (up to 8) so that a
+/// subgroup reads along rows of the grid, then y, then z, 64 invocations in all.
+pub fn workgroup_for(info: &DeviceInfo, restricted: bool) -> [u32; 3] {
+    if restricted {
+        return RESTRICTED_WORKGROUP;
+    }
+    if info.subgroup_size >= 16 {
+        [8, 4, 2]
+    } else {
+        [4, 4, 4]
+    }
+}
+
+/// `VKDEFORM_VALIDATION=1` switches validation on.
+pub fn validation_from_env() -> bool {
+    std::env::var("VKDEFORM_VALIDATION").map(|v| v == "1" || v.eq_ignore_ascii_case("true")).unwrap_or(false)
+}
