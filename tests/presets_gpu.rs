@@ -88,6 +88,11 @@ fn an_mri_head_gets_the_fitted_preset_and_shows_the_head() {
         assert!(f.pick.as_ref().unwrap().hit && f.chainmail.moved_total > 8, "{label}: {:?}", f.chainmail);
         assert_eq!(material_at(&e, UVec3::ZERO), "background", "{label}: the air around the head");
         assert_ne!(material_at(&e, UVec3::splat(8)), "background", "{label}: the head's centre");
+        // The skull shell above the brain (z 0.82..0.86 of the extent) is as dark as air in T1
+        // but inside the head: it must not deform like air (it did when the background was
+        // everything below Otsu's threshold: "background").
+        let skull = material_at(&e, UVec3::new(8, 7, 13));
+        assert_ne!(skull, "background", "{label}: the skull shell");
         // The CT preset on the same volume. On the u16 scale the background noise (0 to 192)
         // lands in the CT ramp above 150 HU: the glowing box a new user saw, and the judgement
         // fails, so it can fail (seen: silhouette 0.638, ring 0.029). On the u8 scale this

@@ -24,7 +24,9 @@ pub struct PresetChoice {
 }
 
 /// The intensity landmarks of a head volume: the background threshold (Otsu's, between the
-/// dark background and the head), the median and the 90th percentile of the head's voxels.
+/// dark background and the head), the air around the head (what is below that threshold and
+/// connected to the volume's border: in T1 the skull and the eyes' fluid are as dark as air,
+/// but inside), the median and the 90th percentile of the head's voxels.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IntensityFit {
     pub min: f32,
@@ -32,6 +34,9 @@ pub struct IntensityFit {
     /// Fraction of voxels below `HU_AIR_BELOW`.
     pub below_hu_air: f64,
     pub background: f32,
+    /// The top of the air outside the head: its 99.5th percentile, a tenth of the way on to
+    /// `background`. Darker voxels inside the head (bone, fluid) lie between the two.
+    pub air: f32,
     pub soft: f32,
     pub bright: f32,
 }
@@ -40,6 +45,9 @@ const BINS: usize = 1024;
 
 impl IntensityFit {
     pub fn of(volume: &Volume) -> Result<Self> {
+        if let Some(i) = volume.data.iter().position(|v| !v.is_finite()) {
+            return Err(Error::input("volume", format!("voxel {i} is {}: intensities must be finite", volume.data[i])));
+        }
         let (mut min, mut max) = (f32::INFINITY, f32::NEG_INFINITY);
         let mut below = 0usize;
         for &v in &volume.data {
@@ -88,11 +96,23 @@ impl IntensityFit {
             }
             max
         };
+        let background = edge(split);
+        let outside = outside_air(volume, background);
+        let air = if outside.is_empty() {
+            min
+        } else {
+            let mut o = outside;
+            let k = ((o.len() - 1) as f64 * 0.995) as usize;
+            let (_, q, _) = o.select_nth_unstable_by(k, f32::total_cmp);
+            let q = *q;
+            q + 0.1 * (background - q).max(0.0)
+        };
         Ok(Self {
             min,
             max,
             below_hu_air: below as f64 / volume.data.len().max(1) as f64,
-            background: edge(split),
+            background,
+            air,
             soft: quantile(0.5),
             bright: quantile(0.9),
         })
@@ -102,6 +122,70 @@ impl IntensityFit {
     pub fn looks_like_hounsfield(&self) -> bool {
         self.below_hu_air >= 0.01
     }
+}
+
+/// The intensities of the voxels below `threshold` that connect (6-neighbours) to the volume's
+/// border, the air around the head and not the dark tissue inside it, less those within two
+/// voxels of the head along an axis (the partial-volume ramp of its surface).
+fn outside_air(volume: &Volume, threshold: f32) -> Vec<f32> {
+    let d = volume.dims;
+    let (nx, ny, nz) = (d.x as usize, d.y as usize, d.z as usize);
+    let idx = |x: usize, y: usize, z: usize| x + nx * (y + ny * z);
+    let mut seen = vec![false; volume.data.len()];
+    let mut stack = Vec::new();
+    let push = |i: usize, seen: &mut Vec<bool>, stack: &mut Vec<usize>| {
+        if !seen[i] && volume.data[i] < threshold {
+            seen[i] = true;
+            stack.push(i);
+        }
+    };
+    for z in 0..nz {
+        for y in 0..ny {
+            for x in 0..nx {
+                if x == 0 || y == 0 || z == 0 || x + 1 == nx || y + 1 == ny || z + 1 == nz {
+                    push(idx(x, y, z), &mut seen, &mut stack);
+                }
+            }
+        }
+    }
+    let mut reached = Vec::new();
+    while let Some(i) = stack.pop() {
+        reached.push(i);
+        let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+        if x > 0 {
+            push(i - 1, &mut seen, &mut stack);
+        }
+        if x + 1 < nx {
+            push(i + 1, &mut seen, &mut stack);
+        }
+        if y > 0 {
+            push(i - nx, &mut seen, &mut stack);
+        }
+        if y + 1 < ny {
+            push(i + nx, &mut seen, &mut stack);
+        }
+        if z > 0 {
+            push(i - nx * ny, &mut seen, &mut stack);
+        }
+        if z + 1 < nz {
+            push(i + nx * ny, &mut seen, &mut stack);
+        }
+    }
+    let strides = [1isize, nx as isize, (nx * ny) as isize];
+    let extents = [nx, ny, nz];
+    reached
+        .into_iter()
+        .filter(|&i| {
+            let c = [i % nx, (i / nx) % ny, i / (nx * ny)];
+            (0..3).all(|a| {
+                [-2isize, -1, 1, 2].iter().all(|&k| {
+                    let p = c[a] as isize + k;
+                    p < 0 || p >= extents[a] as isize || seen[(i as isize + k * strides[a]) as usize]
+                })
+            })
+        })
+        .map(|i| volume.data[i])
+        .collect()
 }
 
 /// Resolves `requested` (`auto`, `mri-head`, or any fixed preset) for `volume`.
@@ -117,8 +201,10 @@ pub fn choose(requested: &str, volume: &Volume) -> Result<PresetChoice> {
             "mri-head",
             format!(
                 "{:.2} % of the voxels lie below {HU_AIR_BELOW}, so these are not Hounsfield units ({range}); fitted: \
-                 background below {:.1} (Otsu), soft tissue to {:.1} (90th percentile of the head), bright tissue above",
+                 air below {:.1} (connected to the border), dark tissue to {:.1} (Otsu), soft tissue above; \
+                 bright from {:.1} (90th percentile of the head)",
                 100.0 * fit.below_hu_air,
+                fit.air,
                 fit.background,
                 fit.bright
             ),
@@ -126,8 +212,8 @@ pub fn choose(requested: &str, volume: &Volume) -> Result<PresetChoice> {
         "mri-head" => (
             "mri-head",
             format!(
-                "requested; fitted to {range}: background below {:.1} (Otsu), soft tissue to {:.1}, bright tissue above",
-                fit.background, fit.bright
+                "requested; fitted to {range}: air below {:.1}, dark tissue to {:.1} (Otsu), soft tissue above; bright from {:.1}",
+                fit.air, fit.background, fit.bright
             ),
         ),
         other => {
@@ -146,16 +232,18 @@ pub fn choose(requested: &str, volume: &Volume) -> Result<PresetChoice> {
 
 /// A head MRI's transfer functions from its landmarks: the background transparent, a thin warm
 /// veil from just above it (the skin and the fat beneath it, bright in T1), the middle of the
-/// head nearly clear, the brightest tenth white and denser. Materials: the background soft and
-/// loose (like air), the head's bulk soft tissue, its brightest tissue stiffer.
+/// head nearly clear, the brightest tenth white and denser. Materials: the air around the head
+/// loose, the dark tissue inside it (bone, fluid: dark in T1) stiffer, the rest soft tissue.
 pub fn mri_head(f: &IntensityFit) -> (OpticalTf, Vec<Material>) {
     // Strictly increasing landmarks, whatever the histogram (a constant volume included).
     let span = (f.max - f.min).max(1.0);
-    let step = span * 1e-3;
+    // A step that changes the value however large it is (f32 keeps 24 bits).
+    let step = |x: f32| (span * 1e-3).max(x.abs() * 1e-5);
     let mut xs = [f.min, f.background, f.background + 0.35 * (f.soft - f.background), f.soft, f.bright, f.max];
     for i in 1..xs.len() {
-        xs[i] = xs[i].max(xs[i - 1] + step);
+        xs[i] = xs[i].max(xs[i - 1] + step(xs[i - 1]));
     }
+    let air = f.air.clamp(xs[0] + step(xs[0]), xs[1]);
     let p = |value: f32, r: f32, g: f32, b: f32, alpha: f32| TfPoint { value, rgb: [r, g, b], alpha };
     let tf = OpticalTf {
         points: vec![
@@ -176,9 +264,9 @@ pub fn mri_head(f: &IntensityFit) -> (OpticalTf, Vec<Material>) {
         fixed: false,
     };
     let materials = vec![
-        m("background", Some([xs[0] - step, xs[1]]), 0.3, 2.0, 0.6),
-        m("soft tissue", Some([xs[1], xs[4]]), 0.8, 1.25, 0.15),
-        m("bright tissue", None, 0.9, 1.1, 0.08),
+        m("background", Some([xs[0] - step(xs[0]), air]), 0.3, 2.0, 0.6),
+        m("dark tissue", Some([air, xs[1]]), 0.9, 1.1, 0.08),
+        m("soft tissue", None, 0.8, 1.25, 0.15),
     ];
     (tf, materials)
 }
@@ -206,17 +294,31 @@ mod tests {
         assert!(f.background > 12.0 && f.background < 115.0, "{f:?}");
         assert!((100.0..=130.0).contains(&f.soft), "{f:?}");
         assert!(f.bright > 130.0 && f.bright <= 223.0, "{f:?}");
+        // The air is what is dark and outside: its cut lies between the background noise (at
+        // most 12) and the skull (25 and up), which is as dark in T1 but inside the head.
+        assert!(f.air > 12.0 && f.air < 25.0, "{f:?}");
+        let (_, materials) = mri_head(&f);
+        let class = |v: f32| materials[crate::grid::coefficients::classify(&materials, v).0].name.clone();
+        assert_eq!(class(6.0), "background");
+        assert_eq!(class(30.0), "dark tissue", "skull and eyes");
+        assert_eq!(class(115.0), "soft tissue", "brain");
+        assert_eq!(class(215.0), "soft tissue", "fat under the skin");
         // A named fixed preset is taken as asked.
         assert_eq!(choose("ct-head", &mri).unwrap().name, "ct-head");
         assert!(choose("pet", &mri).unwrap_err().to_string().contains("unknown preset"));
     }
 
     #[test]
-    fn a_constant_volume_still_gets_a_valid_preset() {
-        let v = Volume::new(UVec3::splat(4), DVec3::ONE, vec![7.0; 64], "constant").unwrap();
-        let c = choose("auto", &v).unwrap();
-        assert_eq!(c.name, "mri-head");
-        c.tf.validate("tf").unwrap();
-        crate::grid::coefficients::validate_materials(&c.materials).unwrap();
+    fn a_constant_volume_still_gets_a_valid_preset_at_any_offset() {
+        for value in [7.0, 40000.0, -3.0e6] {
+            let v = Volume::new(UVec3::splat(4), DVec3::ONE, vec![value; 64], "constant").unwrap();
+            let c = choose("mri-head", &v).unwrap();
+            c.tf.validate("tf").unwrap_or_else(|e| panic!("{value}: {e}"));
+            crate::grid::coefficients::validate_materials(&c.materials).unwrap();
+        }
+        let mut nan = vec![1.0; 64];
+        nan[5] = f32::NAN;
+        let v = Volume { data: nan, ..Volume::new(UVec3::splat(4), DVec3::ONE, vec![1.0; 64], "nan").unwrap() };
+        assert!(choose("auto", &v).unwrap_err().to_string().contains("voxel 5 is NaN"));
     }
 }
