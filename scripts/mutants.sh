@@ -8,8 +8,11 @@
 #
 # Each patch starts with a header: "Mutant: NAME" and "Test: <cargo test arguments>", then the
 # diff (git apply skips the header). The working tree must not have changes to the patched
-# files. Each mutant rebuilds the library (shaders included) and one test target: about a
-# minute on the 2-core machine, plus the test.
+# files, and nobody else may build or test in it meanwhile (the mutant is in the tree while
+# its tests run): where others share the tree, run it in a worktree
+# (`git worktree add /tmp/mutants && bash /tmp/mutants/scripts/mutants.sh`). Each mutant
+# rebuilds the library (shaders included) and its test targets; each test run is limited to
+# MUTANT_TIMEOUT seconds (default 900: a hung test counts as not killed).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=scripts/mutants
@@ -22,8 +25,17 @@ fi
 export VKDEFORM_VALIDATION=1
 survived=0
 current=""
-revert() { [ -n "$current" ] && git apply -R "$current" && current=""; }
-trap revert EXIT INT TERM
+timeout_s=${MUTANT_TIMEOUT:-900}
+revert() {
+    [ -z "$current" ] && return 0
+    if ! git apply -R "$current"; then
+        echo "could not revert $current: the tree holds the mutant; fix it by hand" >&2
+        exit 3
+    fi
+    current=""
+}
+trap revert EXIT
+trap 'revert; exit 130' INT TERM
 printf '%-32s %-8s %s\n' mutant result "test"
 for name in "${names[@]}"; do
     patch="$dir/$name.patch"
@@ -37,13 +49,13 @@ for name in "${names[@]}"; do
     for k in "${!tests[@]}"; do
         read -r -a args <<<"${tests[$k]}"
         log="target/mutants/$name.$k.log"
-        if cargo test "${args[@]}" >"$log" 2>&1; then
+        if timeout "$timeout_s" cargo test "${args[@]}" >"$log" 2>&1; then
             result=SURVIVED
             survived=$((survived + 1))
         elif grep -q "^test result: FAILED\|panicked at" "$log"; then
             result=killed
         else
-            result=BROKEN   # it did not build: not a test failure
+            result=BROKEN   # it did not build, or timed out: not a test failure
             survived=$((survived + 1))
         fi
         printf '%-32s %-8s %s\n' "$name" "$result" "${args[*]}"

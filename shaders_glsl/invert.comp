@@ -12,7 +12,8 @@
 // not converged, iteration counts, and per-workgroup residual sums (for the mean).
 // BRICKED: the forward grid is read through its page table (a brick that is not resident is at
 // rest), and one workgroup runs per resident inverse brick, writing into the inverse atlas;
-// elements of inverse bricks that are not resident have u = 0 exactly (the host counts them).
+// elements of inverse bricks that are not resident have u = 0 exactly and are not evaluated:
+// the statistics (and `evaluated`) are over the resident bricks' elements only.
 // F16: the inverse grid is RGBA16F. The result u is rounded to half precision first and the
 // residual evaluated again at the rounded u, so the stored residual is that of the stored map;
 // the residual is rounded too, and the reductions see the stored value.

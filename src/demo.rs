@@ -262,14 +262,18 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
     pb.inc(1);
     pb.finish_and_clear();
     use crate::render::annotate;
-    let arrows = annotate::with_arrows(&before, &drags)?;
-    let panel = annotate::displacement_panel(surface.width, surface.height, &surface.mm, surface.max_mm)?;
     std::fs::create_dir_all(&o.out).map_err(|e| Error::io(&o.out, e))?;
     let mut written = Vec::new();
+    // The renders first: an annotation that fails leaves them written.
+    for (name, img) in [("before.png", &before), ("after.png", &after)] {
+        let p = o.out.join(name);
+        img.write_png(&p)?;
+        written.push(p);
+    }
+    let arrows = annotate::with_arrows(&before, &drags)?;
+    let panel = annotate::displacement_panel(surface.width, surface.height, &surface.mm, surface.max_mm)?;
     let side = arrows.beside(&after).beside(&panel);
-    for (name, img) in
-        [("before.png", &before), ("after.png", &after), ("displacement.png", &panel), ("side_by_side.png", &side)]
-    {
+    for (name, img) in [("displacement.png", &panel), ("side_by_side.png", &side)] {
         let p = o.out.join(name);
         img.write_png(&p)?;
         written.push(p);

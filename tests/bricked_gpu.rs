@@ -73,8 +73,8 @@ impl Twin {
         let diff = max_diff_h(&fd, &fb);
         assert!(diff <= TOL_H, "{l}: forward grids differ by {diff} h");
         let (vd, vb) = (&d.violation, &b.violation);
-        assert_eq!(vd.violated_links, vb.violated_links, "{l}");
-        assert_eq!(vd.folded, vb.folded, "{l}");
+        common::assert_counts_close(vd.violated_links, vb.violated_links, &format!("{l}: links over"));
+        common::assert_counts_close(vd.folded, vb.folded, &format!("{l}: folded"));
         assert_eq!(vd.non_finite, vb.non_finite, "{l}");
         assert!((vd.max_violation_h - vb.max_violation_h).abs() <= 1e-6, "{l}: {vd:?} vs {vb:?}");
         let (id, ib) = (self.dense.read_inverse().unwrap(), self.bricked.read_inverse().unwrap());
@@ -88,7 +88,7 @@ impl Twin {
             }
         }
         assert!(worst <= TOL_H, "{l}: inverse grids differ by {worst} h where the dense one converged");
-        assert_eq!(d.inverse.not_converged, b.inverse.not_converged, "{l}");
+        common::assert_counts_close(d.inverse.not_converged, b.inverse.not_converged, &format!("{l}: not converged"));
         let m = self.bricked.memory().unwrap();
         assert!(m.forward.bricks_resident <= m.forward.bricks_capacity, "{l}: {m:?}");
         common::assert_pools_sound(&self.bricked, &l);

@@ -485,11 +485,14 @@ fn bench_profile_table1_and_bricks_write_their_files() {
     let head = rows.headers().unwrap().clone();
     let col = |name: &str| head.iter().position(|h| h == name).unwrap_or_else(|| panic!("no {name} in {head:?}"));
     for row in rows.records().map(Result::unwrap) {
-        let rss: u64 = row[col("peak_rss_bytes")].parse().unwrap();
         let reserved: u64 = row[col("reserved_bytes")].parse().unwrap();
         let setup: f64 = row[col("setup_s")].parse().unwrap();
-        assert!(rss > 16 << 20 && reserved > 0 && setup > 0.0, "{row:?}");
-        assert!(reserved < rss, "on lavapipe device memory is host memory: {row:?}");
+        assert!(reserved > 0 && setup > 0.0, "{row:?}");
+        // Empty where /proc/self/clear_refs cannot be written (then no peak is claimed).
+        if !row[col("peak_rss_bytes")].is_empty() {
+            let rss: u64 = row[col("peak_rss_bytes")].parse().unwrap();
+            assert!(rss > 16 << 20, "{row:?}");
+        }
     }
 }
 

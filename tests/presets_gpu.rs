@@ -64,6 +64,21 @@ fn material_at(e: &Engine, el: UVec3) -> String {
     materials[m as usize].name.clone()
 }
 
+/// Elements whose centre lies inside the phantom's head (its ellipsoid, level 0.95; see
+/// src/volume/phantom.rs) but which were classified as the air around it.
+fn air_inside_the_head(e: &Engine) -> usize {
+    let (_, materials) = e.scene.transfer_functions().unwrap();
+    let tissue = e.read_tissue().unwrap();
+    let g = e.geometry;
+    let (c, radii) = (glam::Vec3::new(0.5, 0.48, 0.5), glam::Vec3::new(0.36, 0.42, 0.40));
+    (0..g.len())
+        .filter(|&i| {
+            let p = (g.coord(i).as_vec3() + 0.5) / g.dims.as_vec3();
+            ((p - c) / radii).length() < 0.95 && materials[tissue.material[i] as usize].name == "background"
+        })
+        .count()
+}
+
 /// The MRI phantom on a u16 scale: the same head, intensities times 16 (0 to 3552).
 fn mri_u16(dims: UVec3) -> Volume {
     let mut v = phantom::generate("mri-head", dims, DVec3::ONE).unwrap();
@@ -88,11 +103,11 @@ fn an_mri_head_gets_the_fitted_preset_and_shows_the_head() {
         assert!(f.pick.as_ref().unwrap().hit && f.chainmail.moved_total > 8, "{label}: {:?}", f.chainmail);
         assert_eq!(material_at(&e, UVec3::ZERO), "background", "{label}: the air around the head");
         assert_ne!(material_at(&e, UVec3::splat(8)), "background", "{label}: the head's centre");
-        // The skull shell above the brain (z 0.82..0.86 of the extent) is as dark as air in T1
-        // but inside the head: it must not deform like air (it did when the background was
-        // everything below Otsu's threshold: "background").
-        let skull = material_at(&e, UVec3::new(8, 7, 13));
-        assert_ne!(skull, "background", "{label}: the skull shell");
+        // Inside the head nothing deforms like air, though the skull and the eyes are as dark
+        // as air in T1 (mutation seen to fail: `bash scripts/mutants.sh
+        // mri-background-below-otsu`, everything below Otsu's threshold called air).
+        let inside_as_air = air_inside_the_head(&e);
+        assert_eq!(inside_as_air, 0, "{label}: elements inside the head classified as background");
         // The CT preset on the same volume. On the u16 scale the background noise (0 to 192)
         // lands in the CT ramp above 150 HU: the glowing box a new user saw, and the judgement
         // fails, so it can fail (seen: silhouette 0.638, ring 0.029). On the u8 scale this

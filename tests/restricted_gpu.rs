@@ -111,8 +111,8 @@ fn chainmail_relaxation_and_inversion_do_not_depend_on_the_workgroup_shape() {
             common::assert_passes_close(a.chainmail.passes, b.chainmail.passes, &l);
             common::assert_moves_close(a.chainmail.moved_total, b.chainmail.moved_total, &l);
             common::assert_moves_close(a.relax.moved_total, b.relax.moved_total, &l);
-            assert_eq!(a.violation.violated_links, b.violation.violated_links, "{l}");
-            assert_eq!(a.inverse.not_converged, b.inverse.not_converged, "{l}");
+            common::assert_counts_close(a.violation.violated_links, b.violation.violated_links, &l);
+            common::assert_counts_close(a.inverse.not_converged, b.inverse.not_converged, &l);
             assert!((a.inverse.max_residual_h - b.inverse.max_residual_h).abs() as f64 <= common::TWIN_TOL_H, "{l}");
         }
         // Bit for bit on lavapipe.

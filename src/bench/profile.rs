@@ -190,8 +190,8 @@ impl ProfileBench {
         scene.validate()?;
         scene.validate_for_device(ctx.info())?;
         let volume = match &o.volume {
-            None => scene.load_volume()?,
-            Some(p) => crate::volume::load_file(p)?,
+            Some(p) if !scene.volume.source.starts_with("phantom:") => crate::volume::load_file(p)?,
+            _ => scene.load_volume()?,
         };
         Engine::with_volume(ctx.clone(), scene, volume, true)
     }

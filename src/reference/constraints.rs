@@ -105,6 +105,10 @@ pub fn element_violation(field: &DisplacementField, coeff: &[Coefficients], e: U
     for (axis, dir, n) in g.neighbours(e) {
         let ni = g.index(n);
         let dn = field.displacement(ni);
+        // A non-finite end breaks the link without bound (f32::max would drop a NaN).
+        if !(de.is_finite() && dn.is_finite()) {
+            return f32::INFINITY;
+        }
         let link = Coefficients::link(&coeff[idx], &coeff[ni]);
         for c in 0..3 {
             let (lo, hi) = link.allowed_offset(axis, dir, c, h[axis]);

@@ -17,9 +17,10 @@ use crate::error::{Error, Result};
 pub const ARROW: [u8; 3] = [255, 214, 0];
 
 /// Where plotters finds its font: DejaVu Sans (Debian's `fonts-dejavu-core`).
-const FONT_PATHS: [&str; 3] = [
+const FONT_PATHS: [&str; 4] = [
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
     "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
     "/usr/share/fonts/TTF/DejaVuSans.ttf",
 ];
 
@@ -77,12 +78,13 @@ pub fn with_arrows(img: &RgbaImage, arrows: &[(Vec2, Vec2)]) -> Result<RgbaImage
 }
 
 /// The displacement panel: per pixel the magnitude (mm) where a ray hits visible tissue, `None`
-/// where it misses (black); viridis from 0 to `max_mm`, with a scale bar and its labels.
+/// where it misses (black); viridis from 0 to `max_mm`, with a scale bar and its labels (the
+/// labels only where the font is installed: without it the panel has its bar and no text).
 pub fn displacement_panel(width: u32, height: u32, mm: &[Option<f32>], max_mm: f32) -> Result<RgbaImage> {
     if mm.len() != (width * height) as usize {
         return Err(Error::Check(format!("{} displacements for a {width}x{height} panel", mm.len())));
     }
-    register_font()?;
+    let labels = register_font().is_ok();
     let scale = max_mm.max(1e-6);
     let mut buf = vec![0u8; mm.len() * 3];
     for (i, m) in mm.iter().enumerate() {
@@ -101,12 +103,14 @@ pub fn displacement_panel(width: u32, height: u32, mm: &[Option<f32>], max_mm: f
             let c = ViridisRGB.get_color(t);
             root.draw(&PathElement::new(vec![(bx, y), (bx + bw, y)], c.stroke_width(1))).map_err(draw_err)?;
         }
-        let style = ("sans-serif", font).into_font().color(&WHITE).pos(Pos::new(HPos::Right, VPos::Center));
-        root.draw(&Text::new(format!("{max_mm:.1} mm"), (bx - 4, top), style.clone())).map_err(draw_err)?;
-        root.draw(&Text::new("0 mm".to_string(), (bx - 4, bottom), style)).map_err(draw_err)?;
-        let caption = ("sans-serif", font).into_font().color(&WHITE);
-        root.draw(&Text::new("|displacement| on the visible surface".to_string(), (6, 6), caption))
-            .map_err(draw_err)?;
+        if labels {
+            let style = ("sans-serif", font).into_font().color(&WHITE).pos(Pos::new(HPos::Right, VPos::Center));
+            root.draw(&Text::new(format!("{max_mm:.1} mm"), (bx - 4, top), style.clone())).map_err(draw_err)?;
+            root.draw(&Text::new("0 mm".to_string(), (bx - 4, bottom), style)).map_err(draw_err)?;
+            let caption = ("sans-serif", font).into_font().color(&WHITE);
+            root.draw(&Text::new("|displacement| on the visible surface".to_string(), (6, 6), caption))
+                .map_err(draw_err)?;
+        }
         root.present().map_err(draw_err)?;
     }
     Ok(RgbaImage::from_rgb8(width, height, &buf))

@@ -268,7 +268,15 @@ impl Scene {
             return Ok(None);
         }
         let requested = self.transfer_function.preset.clone().unwrap_or_default();
-        let choice = crate::volume::preset::choose(&requested, volume)?;
+        let mut choice = crate::volume::preset::choose(&requested, volume)?;
+        let kept: Vec<&str> =
+            [(self.transfer_function.points.is_some(), "optical TF points"), (!self.materials.is_empty(), "materials")]
+                .iter()
+                .filter_map(|&(k, what)| k.then_some(what))
+                .collect();
+        if !kept.is_empty() {
+            choice.reason += &format!("; the scene's own {} kept", kept.join(" and "));
+        }
         if choice.name == "mri-head" {
             if self.transfer_function.points.is_none() {
                 let rows = choice.tf.points.iter().map(|p| [p.value, p.rgb[0], p.rgb[1], p.rgb[2], p.alpha]).collect();

@@ -126,6 +126,12 @@ pub fn assert_passes_close(a: u32, b: u32, what: &str) {
     assert!(a.abs_diff(b) <= PASS_SLACK, "{what}: {a} and {b} passes (allowed to differ by {PASS_SLACK})");
 }
 
+/// Counts decided per element against a threshold (links over the tolerance, folded or
+/// not-converged elements): a value within rounding of the threshold may fall either side.
+pub fn assert_counts_close(a: u32, b: u32, what: &str) {
+    assert!(a.abs_diff(b) <= 2 + a.max(b) / 100, "{what}: {a} and {b} (allowed: 1 % + 2)");
+}
+
 pub fn assert_moves_close(a: u64, b: u64, what: &str) {
     assert!(a.abs_diff(b) <= 8 + a.max(b) / 100, "{what}: {a} and {b} moves (allowed: 1 % + 8)");
 }
