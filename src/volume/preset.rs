@@ -34,8 +34,9 @@ pub struct IntensityFit {
     /// Fraction of voxels below `HU_AIR_BELOW`.
     pub below_hu_air: f64,
     pub background: f32,
-    /// The top of the air outside the head: its 99.5th percentile, a tenth of the way on to
-    /// `background`. Darker voxels inside the head (bone, fluid) lie between the two.
+    /// The top of the air outside the head: its 95th percentile (the noise; the rest is the
+    /// partial volume of the head's surface), a tenth of the way on to `background`. Darker
+    /// voxels inside the head (bone, fluid) lie between the two.
     pub air: f32,
     pub soft: f32,
     pub bright: f32,
@@ -102,7 +103,7 @@ impl IntensityFit {
             min
         } else {
             let mut o = outside;
-            let k = ((o.len() - 1) as f64 * 0.995) as usize;
+            let k = ((o.len() - 1) as f64 * 0.95) as usize;
             let (_, q, _) = o.select_nth_unstable_by(k, f32::total_cmp);
             let q = *q;
             q + 0.1 * (background - q).max(0.0)
