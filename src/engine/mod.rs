@@ -116,6 +116,12 @@ impl Engine {
         verify: bool,
     ) -> Result<Self> {
         let mut scene = scene;
+        if scene.preset_is_fitted() {
+            return Err(Error::input(
+                "transfer_function.preset",
+                "`auto` and `mri-head` are fitted to a volume; an engine over given coefficients has none",
+            ));
+        }
         DeviceSettings::for_context(&ctx).apply(&mut scene);
         scene.validate()?;
         scene.validate_for_device(ctx.info())?;

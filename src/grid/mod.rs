@@ -4,6 +4,7 @@
 //! (the box `B`). A grid of `n = (nx, ny, nz)` elements spans `B`; element `(i, j, k)` rests at
 //! the cell centre `((i + .5) / nx * Bx, ...)` and the rest spacing is `h_a = B_a / n_a`.
 
+pub mod brick_audit;
 pub mod bricks;
 pub mod coefficients;
 pub mod field;
