@@ -317,12 +317,7 @@ fn drags_picks_and_renders_agree_bricked_and_dense() {
         let camera = t.dense.scene.camera;
         let (a, _) = t.dense.render(&camera, &settings).unwrap();
         let (b, _) = t.bricked.render(&camera, &settings).unwrap();
-        let worst = a
-            .pixels
-            .iter()
-            .zip(&b.pixels)
-            .flat_map(|(x, y)| (0..4).map(move |c| (x[c] - y[c]).abs()))
-            .fold(0.0f32, f32::max);
+        let worst = a.max_channel_diff(&b);
         // The inverse grids agree (bit for bit on lavapipe); the bricked shader variants
         // fetch through the page table and compile to other instruction orders, which moves a
         // few samples across a transfer-function bin: under one 8-bit level, in few pixels.

@@ -74,12 +74,7 @@ fn an_identity_inverse_grid_renders_as_the_undeformed_path() {
                 let (b, _) = engine.render(&cam, &settings(mode, false, illumination)).unwrap();
                 // Bit-identical on lavapipe (y + 0 is exact); the deformed variant is another
                 // shader, which a compiler may fuse or reorder otherwise: one 8-bit level.
-                let worst = a
-                    .pixels
-                    .iter()
-                    .zip(&b.pixels)
-                    .flat_map(|(x, y)| (0..4).map(move |c| (x[c] - y[c]).abs()))
-                    .fold(0.0f32, f32::max);
+                let worst = a.max_channel_diff(&b);
                 assert!(worst <= 1.0 / 255.0, "{mode:?} illumination={illumination} {filter:?}: {worst}");
                 assert!(a.coverage() > 0.2, "the head fills the view: {}", a.coverage());
             }

@@ -27,6 +27,16 @@ impl RgbaImage {
         Self { width, height, pixels }
     }
 
+    /// Largest difference of any channel of any pixel (same size).
+    pub fn max_channel_diff(&self, other: &RgbaImage) -> f32 {
+        assert_eq!((self.width, self.height), (other.width, other.height));
+        self.pixels
+            .iter()
+            .zip(&other.pixels)
+            .flat_map(|(x, y)| (0..4).map(move |c| (x[c] - y[c]).abs()))
+            .fold(0.0f32, f32::max)
+    }
+
     /// Side by side, `self` left, `other` right (same height).
     pub fn beside(&self, other: &RgbaImage) -> RgbaImage {
         assert_eq!(self.height, other.height);
