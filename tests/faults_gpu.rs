@@ -16,6 +16,7 @@ use vkdeform::volume::phantom;
 use vkdeform::Error;
 
 fn gpu_with(faults: &str) -> Context {
+    common::one_gpu_test_at_a_time();
     let opts = ContextOptions { validation: true, inject: FaultPlan::parse(faults).unwrap(), ..Default::default() };
     Context::new(&opts).unwrap_or_else(|e| {
         panic!("GPU tests need a Vulkan device with the validation layer: {e}\napt-get install mesa-vulkan-drivers libvulkan1 vulkan-validationlayers")

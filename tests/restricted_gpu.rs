@@ -20,6 +20,7 @@ use vkdeform::vk::{ApiPath, Context, ContextOptions, RESTRICTED_WORKGROUP};
 use vkdeform::volume::phantom;
 
 fn restricted_gpu() -> Context {
+    common::one_gpu_test_at_a_time();
     let opts = ContextOptions { validation: true, restricted: true, ..Default::default() };
     let ctx = Context::new(&opts).unwrap_or_else(|e| {
         panic!("GPU tests need a Vulkan device with the validation layer: {e}\napt-get install mesa-vulkan-drivers libvulkan1 vulkan-validationlayers")
@@ -30,6 +31,7 @@ fn restricted_gpu() -> Context {
 
 /// The default mode, even when the suite runs restricted (VKDEFORM_RESTRICTED=1).
 fn normal_gpu() -> Context {
+    common::one_gpu_test_at_a_time();
     let ctx = Context::new(&ContextOptions { validation: true, restricted: false, ..Default::default() })
         .unwrap_or_else(|e| panic!("GPU tests need a Vulkan device with the validation layer: {e}"));
     assert!(ctx.validation_enabled() && !ctx.restricted());
@@ -163,6 +165,7 @@ fn restricted_renders_match_the_default_mode() {
 
 #[test]
 fn a_bad_workgroup_is_refused_naming_the_setting() {
+    common::one_gpu_test_at_a_time();
     let opts = ContextOptions { validation: true, workgroup: Some([16, 2, 2]), ..Default::default() };
     let err = Context::new(&opts).err().expect("a 16-wide workgroup is refused");
     assert!(format!("{err}").contains("--workgroup"), "{err}");

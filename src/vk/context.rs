@@ -18,6 +18,20 @@ pub use super::options::*;
 
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 
+/// Held while an instance or a device is created or destroyed, process-wide.
+///
+/// The Khronos validation layer keeps one global map from dispatch key to layer state, which it
+/// changes, unlocked, whenever an instance or a device is created or destroyed
+/// (KhronosGroup/Vulkan-ValidationLayers#4391; Debian 12 ships 1.3.239). Two contexts made or
+/// dropped at once on two threads, as the test harness does, corrupted the heap ("unaligned tcache
+/// chunk", CI, December 2026). Creating and destroying them one at a time removes that race; the
+/// tests also run one context at a time (tests/common), since every call reads the same map.
+static LIFECYCLE: Mutex<()> = Mutex::new(());
+
+fn lifecycle() -> std::sync::MutexGuard<'static, ()> {
+    LIFECYCLE.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 pub(crate) struct Shared {
     entry: ash::Entry,
     pub physical: vk::PhysicalDevice,
@@ -56,6 +70,7 @@ impl Drop for Shared {
             // memory) now could pull memory from under it. Leave it all to process exit.
             return;
         }
+        let _lifecycle = lifecycle();
         // SAFETY: every resource holds an Arc<Shared>, so none is alive here; the device is idle
         // after the wait, the allocator is dropped before the device, the device before the instance.
         unsafe {
@@ -238,6 +253,7 @@ fn no_device_message() -> String {
 pub fn list_devices(validation: bool) -> Result<Vec<DeviceInfo>> {
     let entry = load_entry()?;
     let log = Arc::new(MessageLog::default());
+    let _lifecycle = lifecycle();
     let (instance, mut messenger) = create_instance(&entry, vk::API_VERSION_1_3, validation, &[], &log)?;
     // SAFETY: plain enumeration; the instance is destroyed right after.
     let pds = unsafe { instance.enumerate_physical_devices() };
@@ -272,6 +288,7 @@ impl Context {
         super::fault::FaultPlan::from_env()?;
         let entry = load_entry()?;
         let log = Arc::new(MessageLog::default());
+        let _lifecycle = lifecycle();
         // Restricted mode runs the Vulkan 1.1 path, on a 1.1 instance so that validation
         // rejects anything newer.
         let instance_version =

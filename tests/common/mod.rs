@@ -10,9 +10,33 @@ use vkdeform::grid::{Coefficients, Material, ModelBox, TissueCoefficients};
 use vkdeform::scene::{GridSpec, Interaction, PipelineSpec, Scene, VolumeSpec};
 use vkdeform::vk::{Context, ContextOptions};
 
+static ONE_GPU_TEST: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+thread_local! {
+    static HOLDS_THE_GPU: std::cell::RefCell<Option<std::sync::MutexGuard<'static, ()>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Makes the calling test the only one in this process that uses Vulkan, until its thread ends
+/// (the harness runs each test on a thread of its own). The validation layer on Debian 12
+/// (1.3.239) reads and changes one global map on every call without a lock
+/// (KhronosGroup/Vulkan-ValidationLayers#4391); two tests with contexts open on two threads
+/// corrupted the heap once in CI ("tcache_thread_shutdown(): unaligned tcache chunk detected",
+/// session_gpu, December 2026). Lavapipe runs each dispatch on every core, so little is lost.
+/// Every helper here that makes a context calls it; a test that makes one itself must too.
+pub fn one_gpu_test_at_a_time() {
+    HOLDS_THE_GPU.with(|held| {
+        let mut held = held.borrow_mut();
+        if held.is_none() {
+            *held = Some(ONE_GPU_TEST.lock().unwrap_or_else(|p| p.into_inner()));
+        }
+    });
+}
+
 /// A context with the validation layer and synchronization validation on. Without a Vulkan
 /// device, loader or layer this fails the test with what to install; it never skips.
 pub fn gpu() -> Context {
+    one_gpu_test_at_a_time();
     let opts = ContextOptions { validation: true, device: std::env::var("VKDEFORM_DEVICE").ok(), ..Default::default() };
     match Context::new(&opts) {
         Ok(ctx) => {
