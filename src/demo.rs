@@ -83,6 +83,9 @@ pub struct SurfaceDisplacement {
     pub max_mm: f32,
     /// Per drag, the largest magnitude within 3 pixels of its end pixel.
     pub at_drag_end_mm: Vec<f32>,
+    /// Per drag, how far on screen (pixels) the tissue now seen at its end pixel has come: the
+    /// distance between the projections of its deformed and rest positions (0 on a miss).
+    pub at_drag_end_px: Vec<f32>,
     /// Wall time of the measurement (CPU), ms.
     pub ms: f64,
 }
@@ -145,7 +148,15 @@ impl SurfaceDisplacement {
                 best
             })
             .collect();
-        Ok(Self { width, height, mm, max_mm, at_drag_end_mm, ms: start.elapsed().as_secs_f64() * 1e3 })
+        let at_drag_end_px = drags
+            .iter()
+            .map(|&(_, to)| {
+                raymarch::pick(&scene, &view, to, settings.slab * 0.5)
+                    .map(|h| (view.project(h.deformed) - view.project(h.rest)).length())
+                    .unwrap_or(0.0)
+            })
+            .collect();
+        Ok(Self { width, height, mm, max_mm, at_drag_end_mm, at_drag_end_px, ms: start.elapsed().as_secs_f64() * 1e3 })
     }
 }
 
@@ -359,10 +370,13 @@ pub fn table(r: &DemoReport) -> String {
     }
     let sd = &r.surface;
     let ends: Vec<String> = sd.at_drag_end_mm.iter().map(|m| format!("{m:.1}")).collect();
+    let px: Vec<String> = sd.at_drag_end_px.iter().map(|p| format!("{p:.0}")).collect();
     s += &format!(
-        "  surface displacement (displacement.png): largest {:.1} mm; at each drag's end pixel {} mm ({:.0} ms CPU)\n",
+        "  surface displacement (displacement.png): largest {:.1} mm; at each drag's end pixel {} mm, \
+         the tissue seen there came {} px on screen ({:.0} ms CPU)\n",
         sd.max_mm,
         ends.join(", "),
+        px.join(", "),
         sd.ms
     );
     s

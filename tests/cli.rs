@@ -310,6 +310,24 @@ fn demo_writes_before_and_after_images_and_the_stage_table() {
     let line = stdout.lines().find(|l| l.contains("surface displacement")).unwrap_or_else(|| panic!("{stdout}"));
     let mm: f64 = line.split("largest ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
     assert!(mm > 0.5 && mm < 30.0, "{line}");
+    // How far the tissue seen at each drag's end pixel came on screen: printed per drag, never
+    // further than the drag itself (plus a pixel), and the drags move something visibly. (The
+    // "at least 8 px at 512²" of issue 17 is measured by the full-size demo, README; on this
+    // 12³ grid a drag of 3.8 px is under one element, seen 1, 0, 2 px on lavapipe.)
+    let moved: Vec<f32> = line
+        .split("came ")
+        .nth(1)
+        .and_then(|r| r.split(" px").next())
+        .unwrap_or_else(|| panic!("{line}"))
+        .split(", ")
+        .map(|v| v.parse().unwrap_or_else(|_| panic!("{line}")))
+        .collect();
+    assert_eq!(moved.len(), 3, "{line}");
+    for (m, (from, to)) in moved.iter().zip(vkdeform::demo::drag_pixels(64, 64)) {
+        let len = (to - from).length();
+        assert!(*m >= 0.0 && *m <= len + 1.0, "a drag of {len} px moved tissue {m} px: {line}");
+    }
+    assert!(moved.iter().cloned().fold(0.0, f32::max) >= 1.5, "no drag moved tissue visibly: {line}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
