@@ -1,8 +1,5 @@
-//! Recording and submitting command buffers.
-//!
-//! [`Context::submit`] records one command buffer through a [`Recorder`], submits it and waits
-//! for its fence (with a timeout). Resources borrowed by the recording closure outlive the wait,
-//! so nothing the GPU reads can be freed early.
+//! Recording command buffers: the [`Recorder`] with barriers, compute and transfer commands.
+//! Submitting them is `submit.rs`, drawing `draw.rs`.
 
 use ash::vk;
 
@@ -10,10 +7,9 @@ use super::buffer::Buffer;
 use super::context::ApiPath;
 use super::context::Context;
 use super::image::{color_range, Image};
-use super::pipeline::{ComputePipeline, DescriptorSet, GraphicsPipeline};
+use super::pipeline::{ComputePipeline, DescriptorSet};
 use super::query::TimestampPool;
 use super::sync::{plan, Access, BarrierPlan, LEGACY_TIMESTAMP_STAGE};
-use crate::error::{Error, Result, VkResultExt};
 
 /// One resource's transition in a barrier.
 pub enum Barrier<'a> {
@@ -49,9 +45,9 @@ fn raw_image(b: &Barrier<'_>) -> vk::Image {
 }
 
 pub struct Recorder<'c> {
-    ctx: &'c Context,
+    pub(super) ctx: &'c Context,
     pub(crate) cmd: vk::CommandBuffer,
-    labels: u32,
+    pub(super) labels: u32,
     /// Reused by every barrier call of this recording: no allocation per barrier.
     scratch: BarrierScratch,
 }
@@ -81,7 +77,7 @@ impl<'c> Recorder<'c> {
 }
 
 impl Recorder<'_> {
-    fn dev(&self) -> &ash::Device {
+    pub(super) fn dev(&self) -> &ash::Device {
         &self.ctx.shared.device
     }
 
@@ -439,275 +435,6 @@ impl Recorder<'_> {
                 ApiPath::Vulkan11 => self.dev().cmd_write_timestamp(self.cmd, LEGACY_TIMESTAMP_STAGE, pool.raw, index),
             }
         };
-    }
-}
-
-impl Context {
-    /// Records with `record`, submits, and waits for completion (at most the fence timeout).
-    pub fn submit<R>(&self, label: &str, record: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
-        let shared = &self.shared;
-        if let Some(earlier) = shared.abandoned() {
-            return Err(Error::Unusable { earlier });
-        }
-        if shared.is_lost() {
-            return Err(Error::DeviceLost { call: "an earlier call" });
-        }
-        if shared.faults.loses_device(label) {
-            return Err(shared.note(Error::DeviceLost { call: "vkQueueSubmit (injected)" }));
-        }
-        let pool = *shared.command_pool.lock().unwrap_or_else(|p| p.into_inner());
-        let ainfo = vk::CommandBufferAllocateInfo::default()
-            .command_pool(pool)
-            .level(vk::CommandBufferLevel::PRIMARY)
-            .command_buffer_count(1);
-        let cmd = {
-            let _guard = shared.command_pool.lock().unwrap_or_else(|p| p.into_inner());
-            // SAFETY: the pool is externally synchronised by the lock.
-            unsafe { shared.device.allocate_command_buffers(&ainfo) }.vk("vkAllocateCommandBuffers")?[0]
-        };
-        shared.namer.name(cmd, label);
-        let free_cmd = || {
-            let _guard = shared.command_pool.lock().unwrap_or_else(|p| p.into_inner());
-            // SAFETY: the command buffer is not pending (never submitted or its fence signalled).
-            unsafe { shared.device.free_command_buffers(pool, &[cmd]) };
-        };
-        let begin = vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT);
-        // SAFETY: a fresh command buffer.
-        if let Err(r) = unsafe { shared.device.begin_command_buffer(cmd, &begin) } {
-            free_cmd();
-            return Err(Error::vk("vkBeginCommandBuffer", r));
-        }
-        let t0 = std::time::Instant::now();
-        let mut rec = Recorder::wrap(self, cmd);
-        rec.begin_label(label);
-        let out = record(&mut rec);
-        while rec.labels > 0 {
-            rec.end_label();
-        }
-        // SAFETY: recording state; ending it even on error so it can be freed.
-        let ended = unsafe { shared.device.end_command_buffer(cmd) };
-        let spent = t0.elapsed().as_nanos() as u64;
-        shared.recording_ns.fetch_add(spent, std::sync::atomic::Ordering::Relaxed);
-        let out = match (out, ended) {
-            (Ok(v), Ok(())) => v,
-            (Err(e), _) => {
-                free_cmd();
-                return Err(e);
-            }
-            (_, Err(r)) => {
-                free_cmd();
-                return Err(Error::vk("vkEndCommandBuffer", r));
-            }
-        };
-        let finfo = vk::FenceCreateInfo::default();
-        // SAFETY: valid create info.
-        let fence = match unsafe { shared.device.create_fence(&finfo, None) } {
-            Ok(f) => f,
-            Err(r) => {
-                free_cmd();
-                return Err(Error::vk("vkCreateFence", r));
-            }
-        };
-        shared.namer.name(fence, &format!("{label} fence"));
-        let submitted = {
-            let queue = shared.queue.lock().unwrap_or_else(|p| p.into_inner());
-            // SAFETY: queue access is serialised by the lock; the command buffer is executable.
-            unsafe {
-                match self.api_path() {
-                    ApiPath::Vulkan13 => {
-                        let cmds = [vk::CommandBufferSubmitInfo::default().command_buffer(cmd)];
-                        let submit = [vk::SubmitInfo2::default().command_buffer_infos(&cmds)];
-                        shared.device.queue_submit2(*queue, &submit, fence).map_err(|r| ("vkQueueSubmit2", r))
-                    }
-                    ApiPath::Vulkan11 => {
-                        let cmds = [cmd];
-                        let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
-                        shared.device.queue_submit(*queue, &submit, fence).map_err(|r| ("vkQueueSubmit", r))
-                    }
-                }
-            }
-        };
-        if let Err((call, r)) = submitted {
-            // SAFETY: the submission failed, so no queue operation will signal or wait on this fence.
-            unsafe { shared.device.destroy_fence(fence, None) };
-            free_cmd();
-            return Err(shared.note(Error::vk(call, r)));
-        }
-        let timeout = shared.fence_timeout;
-        // SAFETY: the fence belongs to this device.
-        match unsafe { shared.device.wait_for_fences(&[fence], true, timeout.as_nanos() as u64) } {
-            Ok(()) => {}
-            Err(vk::Result::TIMEOUT) => {
-                // The work may still run: leak the command buffer and fence, and every resource
-                // from now on (their Drops check `abandoned`), rather than free what it uses.
-                let what = format!("submission `{label}`");
-                shared.abandon(&what);
-                return Err(Error::Timeout { what, seconds: timeout.as_secs_f64() });
-            }
-            Err(r) => return Err(shared.note(Error::vk("vkWaitForFences", r))),
-        }
-        // SAFETY: the fence signalled, so the command buffer is no longer pending.
-        unsafe { shared.device.destroy_fence(fence, None) };
-        free_cmd();
-        Ok(out)
-    }
-
-    /// Uploads `data` into a new device-local storage buffer.
-    pub fn upload_buffer<T: bytemuck::Pod>(
-        &self,
-        name: &str,
-        data: &[T],
-        usage: vk::BufferUsageFlags,
-    ) -> Result<Buffer> {
-        let bytes = std::mem::size_of_val(data).max(4) as u64;
-        let buf = Buffer::new(
-            self,
-            name,
-            bytes,
-            usage | vk::BufferUsageFlags::TRANSFER_DST,
-            gpu_allocator::MemoryLocation::GpuOnly,
-        )?;
-        let staging = Buffer::staging_with(self, &format!("{name} staging"), data)?;
-        self.submit(&format!("upload {name}"), |rec| {
-            rec.copy_buffer(&staging, &buf, 0, 0, bytes.min(staging.size()));
-            Ok(())
-        })?;
-        Ok(buf)
-    }
-
-    /// Uploads tightly packed texels into a whole image, leaving it in `then`.
-    pub fn upload_image<T: bytemuck::Pod>(&self, image: &Image, data: &[T], then: Access) -> Result<()> {
-        self.upload_image_for(image, data, &[then])
-    }
-
-    /// Uploads tightly packed texels into a whole image, visible to every access in `then`.
-    pub fn upload_image_for<T: bytemuck::Pod>(&self, image: &Image, data: &[T], then: &[Access]) -> Result<()> {
-        let staging = Buffer::staging_with(self, &format!("{} staging", image.name()), data)?;
-        if staging.size() < image.byte_size() {
-            return Err(Error::Check(format!("{} bytes do not fill image `{}`", staging.size(), image.name())));
-        }
-        self.submit(&format!("upload {}", image.name()), |rec| {
-            rec.image_barrier(image, &[Access::Nothing], &[Access::TransferWrite]);
-            rec.copy_buffer_to_image(&staging, image);
-            rec.image_barrier(image, &[Access::TransferWrite], then);
-            Ok(())
-        })
-    }
-
-    /// Reads a whole image back as tightly packed texels. `current` is its last access.
-    pub fn read_image<T: bytemuck::Pod>(&self, image: &Image, current: Access) -> Result<Vec<T>> {
-        let readback = Buffer::readback(self, &format!("{} readback", image.name()), image.byte_size())?;
-        self.submit(&format!("read back {}", image.name()), |rec| {
-            rec.image_barrier(image, &[current], &[Access::TransferRead]);
-            rec.copy_image_to_buffer(image, &readback);
-            rec.image_barrier(image, &[Access::TransferRead], &[current]);
-            rec.buffer_barrier(&readback, &[Access::TransferWrite], &[Access::HostRead]);
-            Ok(())
-        })?;
-        readback.read()
-    }
-
-    /// Reads a whole buffer back. `current` is its last access.
-    pub fn read_buffer<T: bytemuck::Pod>(&self, buffer: &Buffer, current: Access) -> Result<Vec<T>> {
-        let readback = Buffer::readback(self, &format!("{} readback", buffer.name()), buffer.size())?;
-        self.submit(&format!("read back {}", buffer.name()), |rec| {
-            rec.buffer_barrier(buffer, &[current], &[Access::TransferRead]);
-            rec.copy_buffer(buffer, &readback, 0, 0, buffer.size());
-            rec.buffer_barrier(&readback, &[Access::TransferWrite], &[Access::HostRead]);
-            Ok(())
-        })?;
-        readback.read()
-    }
-}
-
-impl Recorder<'_> {
-    /// Starts rendering into `target` (in ColorAttachmentWrite), cleared to `clear`, with a
-    /// full-target viewport and scissor: dynamic rendering on the Vulkan 1.3 path, the
-    /// format's render pass and the image's framebuffer on the 1.1 path.
-    pub fn begin_rendering(&mut self, target: &Image, clear: [f32; 4]) {
-        let [w, h, _] = target.extent();
-        let area = vk::Rect2D { offset: vk::Offset2D::default(), extent: vk::Extent2D { width: w, height: h } };
-        let clear_value = vk::ClearValue { color: vk::ClearColorValue { float32: clear } };
-        let viewport =
-            vk::Viewport { x: 0.0, y: 0.0, width: w as f32, height: h as f32, min_depth: 0.0, max_depth: 1.0 };
-        match self.ctx.api_path() {
-            ApiPath::Vulkan13 => {
-                let attachment = [vk::RenderingAttachmentInfo::default()
-                    .image_view(target.view)
-                    .image_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
-                    .load_op(vk::AttachmentLoadOp::CLEAR)
-                    .store_op(vk::AttachmentStoreOp::STORE)
-                    .clear_value(clear_value)];
-                let info = vk::RenderingInfo::default().render_area(area).layer_count(1).color_attachments(&attachment);
-                // SAFETY: the target is a colour attachment image in COLOR_ATTACHMENT_OPTIMAL (caller's barrier).
-                unsafe { self.dev().cmd_begin_rendering(self.cmd, &info) };
-            }
-            ApiPath::Vulkan11 => {
-                assert!(
-                    target.framebuffer != vk::Framebuffer::null(),
-                    "`{}` was not made as a 2D colour attachment",
-                    target.name()
-                );
-                // The pass exists: the target's framebuffer was made from it.
-                let pass = self.ctx.shared.render_pass(target.format()).expect("render pass made with the framebuffer");
-                let clears = [clear_value];
-                let info = vk::RenderPassBeginInfo::default()
-                    .render_pass(pass)
-                    .framebuffer(target.framebuffer)
-                    .render_area(area)
-                    .clear_values(&clears);
-                // SAFETY: the framebuffer's image is in COLOR_ATTACHMENT_OPTIMAL (caller's barrier),
-                // the pass's initial layout.
-                unsafe { self.dev().cmd_begin_render_pass(self.cmd, &info, vk::SubpassContents::INLINE) };
-            }
-        }
-        // SAFETY: inside the rendering scope just begun.
-        unsafe {
-            self.dev().cmd_set_viewport(self.cmd, 0, &[viewport]);
-            self.dev().cmd_set_scissor(self.cmd, 0, &[area]);
-        }
-    }
-
-    pub fn end_rendering(&mut self) {
-        // SAFETY: paired with begin_rendering on the same path.
-        unsafe {
-            match self.ctx.api_path() {
-                ApiPath::Vulkan13 => self.dev().cmd_end_rendering(self.cmd),
-                ApiPath::Vulkan11 => self.dev().cmd_end_render_pass(self.cmd),
-            }
-        }
-    }
-
-    pub fn bind_graphics(&mut self, pipeline: &GraphicsPipeline, set: &DescriptorSet) {
-        // SAFETY: pipeline and set are live and made for each other.
-        unsafe {
-            self.dev().cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::GRAPHICS, pipeline.raw);
-            self.dev().cmd_bind_descriptor_sets(
-                self.cmd,
-                vk::PipelineBindPoint::GRAPHICS,
-                pipeline.layout.layout,
-                0,
-                &[set.raw],
-                &[],
-            );
-        }
-    }
-
-    pub fn push_graphics<T: bytemuck::Pod>(&mut self, pipeline: &GraphicsPipeline, data: &T) {
-        let bytes = bytemuck::bytes_of(data);
-        assert_eq!(bytes.len() as u32, pipeline.layout.push_size, "push constant size of {}", pipeline.name());
-        // SAFETY: the range matches the layout's push-constant range.
-        unsafe { self.dev().cmd_push_constants(self.cmd, pipeline.layout.layout, pipeline.layout.stages, 0, bytes) };
-    }
-
-    pub fn bind_vertex_buffer(&mut self, buffer: &Buffer) {
-        // SAFETY: the buffer has VERTEX_BUFFER usage (checked by validation).
-        unsafe { self.dev().cmd_bind_vertex_buffers(self.cmd, 0, &[buffer.raw], &[0]) };
-    }
-
-    pub fn draw(&mut self, vertices: u32, first: u32) {
-        // SAFETY: a graphics pipeline and vertex buffer are bound, inside begin/end rendering.
-        unsafe { self.dev().cmd_draw(self.cmd, vertices, 1, first, 0) };
     }
 }
 

@@ -10,13 +10,17 @@ pub mod command;
 pub mod context;
 pub mod debug;
 pub mod device;
+mod draw;
 pub mod fault;
+mod graphics;
 pub mod image;
+mod instance;
 mod memory;
 pub mod options;
 pub mod pipeline;
 pub mod query;
 mod render_pass;
+mod submit;
 pub mod swapchain;
 pub mod sync;
 
@@ -27,7 +31,8 @@ pub use context::{
     check_workgroup, list_devices, restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context,
     ContextOptions, DeviceInfo, DeviceType, RESTRICTED_WORKGROUP,
 };
+pub use graphics::{Blend, GraphicsPipeline};
 pub use image::{Dim, Image, Sampler};
-pub use pipeline::{Binding, BindingKind, Blend, Bound, ComputePipeline, DescriptorSet, GraphicsPipeline, Shader};
+pub use pipeline::{Binding, BindingKind, Bound, ComputePipeline, DescriptorSet, Shader};
 pub use query::TimestampPool;
 pub use sync::Access;

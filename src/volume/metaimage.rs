@@ -26,7 +26,7 @@ use std::path::Path;
 use flate2::read::{MultiGzDecoder, ZlibDecoder};
 use glam::{DVec3, UVec3};
 
-use super::nifti::{decode, inflate, write_atomic, Sample};
+use super::samples::{bad, decode, inflate, write_atomic, Sample};
 use super::{Frame, Volume};
 use crate::error::{Error, Result};
 
@@ -319,10 +319,6 @@ fn bad_count(key: &str, n: usize, value: &str, name: &str) -> Error {
 
 fn bad_number(key: &str, value: &str, name: &str) -> Error {
     bad(name, format!("{key} is `{value}`, not a whole number of at least 0"))
-}
-
-fn bad(name: &str, message: impl std::fmt::Display) -> Error {
-    Error::input("volume", format!("{name}: {message}"))
 }
 
 fn dims_text(d: UVec3) -> String {

@@ -7,6 +7,7 @@ pub mod nrrd;
 pub mod phantom;
 pub mod preset;
 pub mod raw;
+mod samples;
 pub mod transfer;
 
 use std::path::Path;

@@ -27,7 +27,7 @@ use std::path::Path;
 use flate2::read::MultiGzDecoder;
 use glam::{DVec3, UVec3};
 
-use super::nifti::{decode, inflate, write_atomic, write_f32_le, Sample};
+use super::samples::{bad, decode, inflate, write_atomic, write_f32_le, Sample};
 use super::{Frame, Volume};
 use crate::error::{Error, Result};
 
@@ -395,10 +395,6 @@ fn payload(data: &[u8], h: &Header, needed: u64, name: &str, holder: &str) -> Re
 fn size_mismatch(h: &Header, needed: u64, found: &str) -> String {
     let d = h.dims;
     format!("header says sizes {}x{}x{} {} ({needed} bytes) but {found}", d.x, d.y, d.z, h.type_name)
-}
-
-fn bad(name: &str, message: impl std::fmt::Display) -> Error {
-    Error::input("volume", format!("{name}: {message}"))
 }
 
 /// Writes `volume` as an attached float NRRD, raw, little endian.
