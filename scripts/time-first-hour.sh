@@ -20,17 +20,18 @@ export CARGO_HOME="$work/cargo-home"
 export RUSTUP_HOME="${RUSTUP_HOME:-$HOME/.rustup}"
 cd "$work/clone"
 
-t() { # label, command...: runs it, prints its wall time
-  local label="$1" start=$SECONDS
-  shift
-  "$@"
+t() { # label, stdout file, stderr file, command...: runs it, prints its wall time
+  local label="$1" out="$2" err="$3" start=$SECONDS
+  shift 3
+  if [ "$out" = "$err" ]; then "$@" >"$out" 2>&1; else "$@" >"$out" 2>"$err"; fi
   echo "$label: $((SECONDS - start)) s" | tee -a "$work/times.txt"
 }
 
-t "scripts/system-shaderc.sh" bash scripts/system-shaderc.sh
-t "cargo run -- demo (build included)" cargo run -- demo >"$work/demo.out" 2>"$work/demo.err"
+t "scripts/system-shaderc.sh" /dev/stdout /dev/stderr bash scripts/system-shaderc.sh
+t "cargo run -- demo (build included)" "$work/demo.out" "$work/demo.err" cargo run -- demo
 grep -E "^    Finished" "$work/demo.err" | tee -a "$work/times.txt"
-t "VKDEFORM_VALIDATION=1 cargo test (its build included)" env VKDEFORM_VALIDATION=1 cargo test >"$work/test.out" 2>&1
+t "VKDEFORM_VALIDATION=1 cargo test (its build included)" "$work/test.out" "$work/test.out" \
+  env VKDEFORM_VALIDATION=1 cargo test
 grep -E "^    Finished" "$work/test.out" | tee -a "$work/times.txt"
 echo "compiled by the tests:" | tee -a "$work/times.txt"
 grep "Compiling" "$work/test.out" | sort | uniq -c | tee -a "$work/times.txt"
