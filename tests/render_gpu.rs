@@ -295,3 +295,51 @@ fn the_deformed_volume_resampled_for_export_matches_the_cpu() {
     assert!(changed > 100, "the grab moved tissue: {changed} voxels changed");
     common::assert_clean(&ctx);
 }
+
+/// The renders and the pick keep their descriptor sets while what they bind stays the same
+/// (issue 19: no pool and set per frame), and make new ones when it changes: a renderer driven
+/// with a second engine's volume and inverse grid renders that engine's image, not a stale one.
+/// (Mutation seen, scripts/mutants/set-cache-never-invalidated.patch: a cache that always reuses
+/// its set renders the engine at rest through the dragged engine's grid, a channel 0.9995 off
+/// its own render, 19.2 dB.)
+#[test]
+fn renders_and_picks_reuse_their_descriptor_sets_until_what_they_bind_changes() {
+    let ctx = common::gpu();
+    let drag = Interaction::Drag { from: [48.0, 51.0], to: [60.0, 51.0], hold: false };
+    let mut moved = Engine::with_volume(ctx.clone(), scene(vec![drag.clone()]), head(), false).unwrap();
+    let cam = Camera::default();
+    let slices = settings(RenderMode::Slices, true, true);
+    let (first, _) = moved.render(&cam, &slices).unwrap();
+    for it in moved.scene.interactions.clone() {
+        moved.interact(&it).unwrap();
+    }
+    let (a, _) = moved.render(&cam, &slices).unwrap();
+    let (b, _) = moved.render(&cam, &slices).unwrap();
+    assert!(first.max_channel_diff(&a) > 0.05, "the drag changed nothing on screen");
+    assert!(a.max_channel_diff(&b) <= 1.0 / 255.0, "the same frame twice differs by {}", a.max_channel_diff(&b));
+    let raycast = settings(RenderMode::Raycast, true, true);
+    moved.render(&cam, &raycast).unwrap();
+    moved.render(&cam, &raycast).unwrap();
+    // Three slice renders, two ray-cast ones, one pick (the drag's): one set each.
+    assert_eq!(moved.renderer().descriptor_sets_made(), [1, 1, 1]);
+
+    // One renderer, two engines' resources in turn: a new set at each change, and each image is
+    // that engine's own.
+    let mut rest = Engine::with_volume(ctx.clone(), scene(vec![]), head(), false).unwrap();
+    let (rest_own, _) = rest.render(&cam, &slices).unwrap();
+    let mut r = vkdeform::stages::render::Renderer::new(&ctx, &moved.tf, &moved.inverse).unwrap();
+    let view = cam.view(moved.geometry.model_box.extent, SIZE, SIZE);
+    let (m1, _) = r.render(&ctx, &moved.volume_image, &moved.inverse, &view, &slices).unwrap();
+    let (r1, _) = r.render(&ctx, &rest.volume_image, &rest.inverse, &view, &slices).unwrap();
+    let (m2, _) = r.render(&ctx, &moved.volume_image, &moved.inverse, &view, &slices).unwrap();
+    for (got, want, what) in
+        [(&m1, &a, "the dragged engine"), (&r1, &rest_own, "the engine at rest"), (&m2, &a, "the dragged engine again")]
+    {
+        let d = got.max_channel_diff(want);
+        assert!(d <= 1.0 / 255.0, "{what}: {d} from its own render ({:.1} dB)", got.psnr(want));
+    }
+    assert_eq!(r.descriptor_sets_made(), [3, 0, 0]);
+    drop(r);
+    drop(rest);
+    common::assert_clean(&ctx);
+}

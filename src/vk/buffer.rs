@@ -16,6 +16,7 @@ pub struct Buffer {
     allocation: Option<Allocation>,
     size: u64,
     name: String,
+    id: u64,
 }
 
 impl Buffer {
@@ -54,7 +55,14 @@ impl Buffer {
             return Err(Error::vk("vkBindBufferMemory", r));
         }
         shared.namer.name(raw, name);
-        Ok(Self { shared, raw, allocation: Some(allocation), size, name: name.to_string() })
+        Ok(Self {
+            shared,
+            raw,
+            allocation: Some(allocation),
+            size,
+            name: name.to_string(),
+            id: super::next_resource_id(),
+        })
     }
 
     /// A device-local storage buffer (also a copy source/destination).
@@ -87,6 +95,11 @@ impl Buffer {
         )?;
         b.write(0, bytes)?;
         Ok(b)
+    }
+
+    /// Unique in the process, never reused (unlike a Vulkan handle): what caches key on.
+    pub fn id(&self) -> u64 {
+        self.id
     }
 
     pub fn size(&self) -> u64 {

@@ -28,6 +28,7 @@ pub struct Image {
     format: vk::Format,
     dim: Dim,
     name: String,
+    id: u64,
 }
 
 /// Bytes per texel of the formats vkdeform uses.
@@ -130,6 +131,7 @@ impl Image {
             format,
             dim,
             name: name.to_string(),
+            id: super::next_resource_id(),
         };
         let needs_framebuffer = usage.contains(vk::ImageUsageFlags::COLOR_ATTACHMENT)
             && dim == Dim::D2
@@ -167,6 +169,11 @@ impl Image {
 
     pub fn dim(&self) -> Dim {
         self.dim
+    }
+
+    /// Unique in the process, never reused (unlike a Vulkan handle): what caches key on.
+    pub fn id(&self) -> u64 {
+        self.id
     }
 
     pub fn name(&self) -> &str {
@@ -216,9 +223,15 @@ impl Drop for Image {
 pub struct Sampler {
     shared: Arc<Shared>,
     pub(crate) raw: vk::Sampler,
+    id: u64,
 }
 
 impl Sampler {
+    /// Unique in the process, never reused (unlike a Vulkan handle): what caches key on.
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
     pub fn new(ctx: &Context, name: &str, linear: bool) -> Result<Self> {
         let filter = if linear { vk::Filter::LINEAR } else { vk::Filter::NEAREST };
         let info = vk::SamplerCreateInfo::default()
@@ -232,7 +245,7 @@ impl Sampler {
         // SAFETY: valid create info.
         let raw = unsafe { ctx.shared.device.create_sampler(&info, None) }.vk("vkCreateSampler")?;
         ctx.shared.namer.name(raw, name);
-        Ok(Self { shared: ctx.shared.clone(), raw })
+        Ok(Self { shared: ctx.shared.clone(), raw, id: super::next_resource_id() })
     }
 }
 

@@ -20,11 +20,19 @@ pub mod options;
 pub mod pipeline;
 pub mod query;
 mod render_pass;
+mod set_cache;
 mod submit;
 pub mod swapchain;
 pub mod sync;
 
 pub use ash::vk;
+
+/// A process-unique id for each buffer, image and sampler: descriptor-set caches key on it, so a
+/// new resource that happens to get a freed one's Vulkan handle never matches a stale set.
+pub(crate) fn next_resource_id() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
 pub use buffer::{Buffer, MemoryLocation};
 pub use command::{Barrier, Recorder};
 pub use context::{
@@ -35,4 +43,5 @@ pub use graphics::{Blend, GraphicsPipeline};
 pub use image::{Dim, Image, Sampler};
 pub use pipeline::{Binding, BindingKind, Bound, ComputePipeline, DescriptorSet, Shader};
 pub use query::TimestampPool;
+pub use set_cache::SetCache;
 pub use sync::Access;

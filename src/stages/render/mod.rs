@@ -17,7 +17,7 @@ use crate::shaders;
 use crate::stages::tissue::VolumeImage;
 use crate::vk::{
     vk, Access, Barrier, Blend, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, GraphicsPipeline, Image,
-    MemoryLocation, Sampler, TimestampPool,
+    MemoryLocation, Sampler, SetCache, TimestampPool,
 };
 use crate::volume::transfer::{OpticalTf, OPACITY_UNIT_LENGTH};
 
@@ -67,6 +67,10 @@ pub struct Renderer {
     pick_readback: Buffer,
     linear: Sampler,
     timestamps: TimestampPool,
+    /// The renders' and the picker's descriptor sets, made again only when what they bind changes.
+    slice_sets: SetCache,
+    raycast_sets: SetCache,
+    pick_sets: SetCache,
     /// Slices of the last slice render (0 after a ray-cast one).
     pub last_slices: u32,
     target: Option<Target>,
@@ -187,6 +191,9 @@ impl Renderer {
             pick_readback,
             linear,
             timestamps,
+            slice_sets: SetCache::new(),
+            raycast_sets: SetCache::new(),
+            pick_sets: SetCache::new(),
             last_slices: 0,
             target: None,
             built_for: None,
@@ -195,6 +202,12 @@ impl Renderer {
             // RGBA16F must support linear filtering (Vulkan's required format features).
             hardware_inverse_filter: inverse.is_half() || ctx.info().rgba32f_linear_filter,
         })
+    }
+
+    /// Descriptor sets made so far by the slice renderer, the ray caster and the picker (each
+    /// makes one again only when what it binds changes).
+    pub fn descriptor_sets_made(&self) -> [u64; 3] {
+        [self.slice_sets.made(), self.raycast_sets.made(), self.pick_sets.made()]
     }
 
     pub fn set_tf(&mut self, tf: &OpticalTf) {
@@ -348,7 +361,7 @@ impl Renderer {
             if let Some(p) = inverse.pool() {
                 bound.push(Bound::StorageImage(&p.page));
             }
-            let set = DescriptorSet::for_graphics(ctx, &self.slices, "render slices set", &bound)?;
+            let set = self.slice_sets.graphics(ctx, &self.slices, "render slices set", &bound)?;
             let (color, readback, vertices) =
                 (&target.color, &target.readback, target.vertices.as_ref().expect("created above"));
             let color_from: &[Access] = if target.color_used { &[Access::TransferRead] } else { &[Access::Nothing] };
@@ -410,14 +423,12 @@ impl Renderer {
                 .collect();
             return Ok((Some(RgbaImage { width: s.width, height: s.height, pixels }), ms));
         }
-        let set = compute_set(
-            ctx,
-            &self.raycast,
-            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            "render raycast set",
+        let bound = compute_bindings(
+            shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             &[Bound::StorageImage(&target.storage)],
             inverse,
-        )?;
+        );
+        let set = self.raycast_sets.compute(ctx, &self.raycast, "render raycast set", &bound)?;
         let (storage, readback) = (&target.storage, &target.readback);
         let from: &[Access] = if target.storage_used { &[Access::TransferRead] } else { &[Access::Nothing] };
         let (params_buf, pipeline, ts) = (&self.params, &self.raycast, &self.timestamps);
@@ -464,21 +475,14 @@ fn upload_params(rec: &mut crate::vk::Recorder<'_>, params_buf: &Buffer, params:
     rec.update_buffer(params_buf, 0, bytemuck::bytes_of(params));
 }
 
-/// A compute pass's descriptor set: the shared bindings, then `extra`.
-fn compute_set(
-    ctx: &Context,
-    pipeline: &ComputePipeline,
-    shared: &[Bound<'_>; 4],
-    name: &str,
-    extra: &[Bound<'_>],
-    inverse: &InverseGrid,
-) -> Result<DescriptorSet> {
-    let mut bound: Vec<Bound<'_>> = shared.iter().map(Bound::reborrow).collect();
+/// A compute pass's bindings: the shared ones, then `extra`, then a bricked grid's page table.
+fn compute_bindings<'a>(shared: [Bound<'a>; 4], extra: &[Bound<'a>], inverse: &'a InverseGrid) -> Vec<Bound<'a>> {
+    let mut bound: Vec<Bound<'a>> = shared.into_iter().collect();
     bound.extend(extra.iter().map(Bound::reborrow));
     if let Some(p) = inverse.pool() {
         bound.push(Bound::StorageImage(&p.page));
     }
-    DescriptorSet::new(ctx, pipeline, name, &bound)
+    bound
 }
 
 /// The bindings every render shader starts with: parameters, volume, inverse grid,

@@ -28,14 +28,12 @@ impl Renderer {
     ) -> Result<(Option<PickHit>, f64)> {
         self.ensure_table(ctx, s.slab)?;
         let params = self.params(volume, inverse, view, s, [pixel.x, pixel.y, step, 0.0]);
-        let set = compute_set(
-            ctx,
-            &self.pick,
-            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            "pick set",
+        let bound = compute_bindings(
+            shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             &[Bound::StorageBuffer(&self.tf_buffer), Bound::StorageBuffer(&self.pick_result)],
             inverse,
-        )?;
+        );
+        let set = self.pick_sets.compute(ctx, &self.pick, "pick set", &bound)?;
         let (params_buf, pipeline, ts, result, readback, tf) =
             (&self.params, &self.pick, &self.timestamps, &self.pick_result, &self.pick_readback, &self.tf_buffer);
         ctx.submit("stage 1: collision pick", |rec| {

@@ -27,14 +27,13 @@ impl Renderer {
             vk::Format::R32_SFLOAT,
             vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC,
         )?;
-        let set = compute_set(
-            ctx,
-            &self.resample,
-            &shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            "resample set",
+        // An export, not a frame: its output image is new each time, so no cache.
+        let bound = compute_bindings(
+            shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
             &[Bound::StorageImage(&out)],
             inverse,
-        )?;
+        );
+        let set = DescriptorSet::new(ctx, &self.resample, "resample set", &bound)?;
         let (params_buf, pipeline) = (&self.params, &self.resample);
         ctx.submit("resample deformed volume", |rec| {
             rec.begin_label("resample deformed volume");
