@@ -6,7 +6,8 @@
 //! variant `A+B` defines both and is embedded as `FILE_A_B_EXT`.
 //!
 //! Each embedded shader is a `Shader`: its SPIR-V and its descriptor bindings, reflected from
-//! the SPIR-V here (rspirv): binding number, GLSL name and kind, for set 0, which must number
+//! the SPIR-V here (rspirv): binding number, GLSL name, kind and access (`readonly`,
+//! `writeonly` or neither; dispatches declare it, and barriers are derived from it), for set 0, which must number
 //! its bindings 0, 1, 2, ... without gaps. Pipelines build their layouts from these tables, so
 //! a binding added to a shader needs no Rust list edited by hand.
 
@@ -33,7 +34,11 @@ fn main() {
          pub enum BindingKind {\n    StorageImage,\n    SampledImage,\n    StorageBuffer,\n    UniformBuffer,\n}\n\n\
          /// One descriptor binding of set 0: its number, its name in the GLSL and its kind.\n\
          #[derive(Clone, Copy, Debug, PartialEq, Eq)]\n\
-         pub struct Binding {\n    pub binding: u32,\n    pub name: &'static str,\n    pub kind: BindingKind,\n}\n\n\
+         pub struct Binding {\n    pub binding: u32,\n    pub name: &'static str,\n    pub kind: BindingKind,\n    pub access: BindingAccess,\n}\n\n\
+         /// What the shader may do to a binding: `readonly` (and every sampler and uniform block) reads,\n\
+         /// `writeonly` writes, neither both. Dispatches declare these accesses; barriers follow.\n\
+         #[derive(Clone, Copy, Debug, PartialEq, Eq)]\n\
+         pub enum BindingAccess {\n    Read,\n    Write,\n    ReadWrite,\n}\n\n\
          /// A compiled shader: SPIR-V and its bindings in binding order.\n\
          #[derive(Clone, Copy, Debug)]\n\
          pub struct Shader {\n    pub name: &'static str,\n    pub spirv: &'static [u8],\n    pub bindings: &'static [Binding],\n}\n\n",
@@ -104,8 +109,10 @@ fn main() {
                         Ok(bindings) => {
                             let table: Vec<String> = bindings
                                 .iter()
-                                .map(|(b, n, k)| {
-                                    format!("Binding {{ binding: {b}, name: {n:?}, kind: BindingKind::{k} }}")
+                                .map(|(b, n, k, a)| {
+                                    format!(
+                                        "Binding {{ binding: {b}, name: {n:?}, kind: BindingKind::{k}, access: BindingAccess::{a} }}"
+                                    )
                                 })
                                 .collect();
                             writeln!(
@@ -142,9 +149,11 @@ fn main() {
     std::fs::write(Path::new(&out).join("shaders.rs"), generated).unwrap();
 }
 
-/// The descriptor bindings of set 0 in binding order: (binding, name, kind). The name is the
-/// variable's, or for a block without an instance name the block's.
-fn reflect(spirv: &[u8]) -> Result<Vec<(u32, String, &'static str)>, String> {
+/// The descriptor bindings of set 0 in binding order: (binding, name, kind, access). The name
+/// is the variable's, or for a block without an instance name the block's. The access comes
+/// from `NonWritable` / `NonReadable` on the variable (images) or on every member of the block
+/// (buffers); samplers and uniform blocks are read.
+fn reflect(spirv: &[u8]) -> Result<Vec<(u32, String, &'static str, &'static str)>, String> {
     use rspirv::dr::Operand;
     use rspirv::spirv::{Decoration, Op, StorageClass};
     use std::collections::HashMap;
@@ -156,11 +165,32 @@ fn reflect(spirv: &[u8]) -> Result<Vec<(u32, String, &'static str)>, String> {
         }
     }
     let (mut binding, mut set, mut buffer_block, mut block) = (HashMap::new(), HashMap::new(), Vec::new(), Vec::new());
+    // (NonWritable, NonReadable) per variable id; per struct id, per member.
+    type Flags = (bool, bool);
+    let mut var_flags: HashMap<u32, Flags> = HashMap::new();
+    let mut member_flags: HashMap<u32, HashMap<u32, Flags>> = HashMap::new();
     for i in &module.annotations {
+        if i.class.opcode == Op::MemberDecorate {
+            if let [Operand::IdRef(id), Operand::LiteralBit32(m), Operand::Decoration(d), ..] = i.operands.as_slice() {
+                let f = member_flags.entry(*id).or_default().entry(*m).or_default();
+                match d {
+                    Decoration::NonWritable => f.0 = true,
+                    Decoration::NonReadable => f.1 = true,
+                    _ => {}
+                }
+            }
+            continue;
+        }
         if i.class.opcode != Op::Decorate {
             continue;
         }
         match i.operands.as_slice() {
+            [Operand::IdRef(id), Operand::Decoration(Decoration::NonWritable)] => {
+                var_flags.entry(*id).or_default().0 = true
+            }
+            [Operand::IdRef(id), Operand::Decoration(Decoration::NonReadable)] => {
+                var_flags.entry(*id).or_default().1 = true
+            }
             [Operand::IdRef(id), Operand::Decoration(Decoration::Binding), Operand::LiteralBit32(v)] => {
                 binding.insert(*id, *v);
             }
@@ -209,10 +239,30 @@ fn reflect(spirv: &[u8]) -> Result<Vec<(u32, String, &'static str)>, String> {
             .or_else(|| names.get(&pointee))
             .cloned()
             .unwrap_or_else(|| format!("binding{b}"));
-        out.push((b, name, kind));
+        let (no_write, no_read) = match kind {
+            "SampledImage" | "UniformBuffer" => (true, false),
+            "StorageImage" => var_flags.get(&id).copied().unwrap_or_default(),
+            _ => {
+                // A block is read-only (write-only) when every member is.
+                let members = ty.operands.len() as u32;
+                let flags = member_flags.get(&pointee);
+                let all = |pick: fn(&(bool, bool)) -> bool| {
+                    members > 0 && (0..members).all(|m| flags.and_then(|f| f.get(&m)).is_some_and(pick))
+                };
+                let v = var_flags.get(&id).copied().unwrap_or_default();
+                (v.0 || all(|f| f.0), v.1 || all(|f| f.1))
+            }
+        };
+        let access = match (no_write, no_read) {
+            (true, true) => return Err(format!("binding {b} `{name}` is both readonly and writeonly")),
+            (true, false) => "Read",
+            (false, true) => "Write",
+            (false, false) => "ReadWrite",
+        };
+        out.push((b, name, kind, access));
     }
-    out.sort_by_key(|(b, _, _)| *b);
-    for (i, (b, name, _)) in out.iter().enumerate() {
+    out.sort_by_key(|(b, _, _, _)| *b);
+    for (i, (b, name, _, _)) in out.iter().enumerate() {
         if *b != i as u32 {
             return Err(format!("bindings must be numbered 0, 1, 2, ...: `{name}` is binding {b}, expected {i}"));
         }

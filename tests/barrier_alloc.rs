@@ -1,5 +1,6 @@
-//! A barrier call allocates nothing once a recording has made its first (issue 19: "no
-//! allocation per barrier"): the recorder keeps its barrier vectors across calls. Counted with
+//! A derived barrier allocates nothing once a recording has made its first (issue 19: "no
+//! allocation per barrier"): the recorder keeps its barrier vectors and its pending uses across
+//! calls, and notes each resource's track once per recording. Counted with
 //! a global allocator that counts this process's Rust allocations (the driver and the layer
 //! allocate through C and are not counted), on both barrier paths (synchronization2 and the
 //! Vulkan 1.0 form of restricted mode), with validation on.
@@ -12,7 +13,7 @@ mod common;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use vkdeform::vk::{vk, Access, Barrier, Context, ContextOptions, Image};
+use vkdeform::vk::{vk, Context, ContextOptions, Image};
 
 struct Counting;
 
@@ -36,34 +37,22 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Rust allocations made while recording `calls` barrier calls (two images each) into one
-/// submission, counted inside the recording only.
+/// Rust allocations made while recording `calls` copies between two images into one
+/// submission, each after the barrier the recorder derives (both images change layout every
+/// time), counted inside the recording only.
 fn allocations_for(ctx: &Context, images: &[Image; 2], calls: usize) -> u64 {
     let mut counted = 0;
     ctx.submit("barrier allocation count", |rec| {
-        // The first call may size the recorder's vectors: it is not counted.
-        rec.barrier(&[
-            Barrier::Image { image: &images[0], from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-            Barrier::Image { image: &images[1], from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-        ]);
+        // The first calls may size the recorder's vectors and note each resource's track before
+        // the recording (once per resource): not counted.
+        rec.copy_image(&images[0], &images[1]);
+        rec.copy_image(&images[1], &images[0]);
         let before = ALLOCATIONS.load(Ordering::Relaxed);
         for k in 0..calls {
-            let (from, to) = if k % 2 == 0 {
-                (Access::ComputeRead, Access::ComputeWrite)
-            } else {
-                (Access::ComputeWrite, Access::ComputeRead)
-            };
-            rec.barrier(&[
-                Barrier::Image { image: &images[0], from: &[from], to: &[to] },
-                Barrier::Image { image: &images[1], from: &[from], to: &[to] },
-            ]);
+            let (src, dst) = if k % 2 == 0 { (&images[1], &images[0]) } else { (&images[0], &images[1]) };
+            rec.copy_image(src, dst);
         }
         counted = ALLOCATIONS.load(Ordering::Relaxed) - before;
-        // Back to where the images rest (calls is even, so they end in ComputeRead).
-        rec.barrier(&[
-            Barrier::Image { image: &images[0], from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-            Barrier::Image { image: &images[1], from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-        ]);
         Ok(())
     })
     .unwrap();
@@ -76,17 +65,17 @@ fn check(ctx: &Context) {
         Image::storage_3d(ctx, "barrier test A", [4, 4, 4], f).unwrap(),
         Image::storage_3d(ctx, "barrier test B", [4, 4, 4], f).unwrap(),
     ];
-    ctx.submit("images to rest", |rec| {
+    ctx.submit("images written", |rec| {
         for img in &images {
-            rec.image_barrier(img, &[Access::Nothing], &[Access::ComputeWrite]);
+            rec.clear_image(img, [0.0; 4]);
         }
         Ok(())
     })
     .unwrap();
     let few = allocations_for(ctx, &images, 10);
     let many = allocations_for(ctx, &images, 1000);
-    assert_eq!(few, 0, "10 barrier calls allocated {few} times");
-    assert_eq!(many, 0, "1000 barrier calls allocated {many} times");
+    assert_eq!(few, 0, "10 derived barriers allocated {few} times");
+    assert_eq!(many, 0, "1000 derived barriers allocated {many} times");
     common::assert_clean(ctx);
 }
 

@@ -9,7 +9,7 @@
 
 mod common;
 
-use vkdeform::shaders::{self, Binding, BindingKind};
+use vkdeform::shaders::{self, Binding, BindingAccess, BindingKind};
 use vkdeform::vk::{vk, Bound, ComputePipeline, DescriptorSet, Image};
 
 fn table(bindings: &[Binding]) -> Vec<(u32, &str, BindingKind)> {
@@ -46,6 +46,47 @@ fn tables_match_the_glsl() {
             assert!(!b.name.is_empty() && !b.name.starts_with("binding"), "{}: unnamed binding {}", s.name, b.binding);
         }
     }
+}
+
+/// Each binding's access, which every dispatch declares and every derived barrier follows.
+#[test]
+fn accesses_match_the_glsl_qualifiers() {
+    use BindingAccess::*;
+    let access = |bindings: &[Binding]| bindings.iter().map(|b| (b.name, b.access)).collect::<Vec<_>>();
+    // chainmail.comp: `readonly image3D src`, `writeonly image3D dst`, the tissue sampler,
+    // `coherent buffer State` (read and written), `image3D start` (neither qualifier) and
+    // tissue.glsl's `readonly buffer MaterialTable`.
+    assert_eq!(
+        access(shaders::CHAINMAIL_COMP.bindings),
+        [
+            ("src", Read),
+            ("dst", Write),
+            ("material_index", Read),
+            ("State", ReadWrite),
+            ("start", ReadWrite),
+            ("MaterialTable", Read)
+        ]
+    );
+    // pick.comp: the uniform block and the samplers are read, `readonly buffer Tf` too, and
+    // `writeonly buffer Hit { ... } result` written (each member NonReadable in the SPIR-V).
+    assert_eq!(
+        access(shaders::PICK_COMP.bindings),
+        [
+            ("P", Read),
+            ("volume_tex", Read),
+            ("inverse_tex", Read),
+            ("preint_tex", Read),
+            ("Tf", Read),
+            ("result", Write)
+        ]
+    );
+    assert_eq!(access(shaders::COPY_COMP.bindings), [("src", Read), ("dst", Write)]);
+    // A fragment shader's bindings are all read: a draw may not write (DescriptorSet refuses it).
+    assert!(
+        shaders::SLICE_FRAG.bindings.iter().all(|b| b.access == Read),
+        "{:?}",
+        access(shaders::SLICE_FRAG.bindings)
+    );
 }
 
 #[test]

@@ -3,21 +3,20 @@
 
 mod common;
 
-use vkdeform::vk::{Access, Buffer};
+use vkdeform::vk::Buffer;
 
 #[test]
 fn clean_work_gives_no_messages() {
     let ctx = common::gpu();
     let buf = Buffer::storage(&ctx, "canary clean", 256).unwrap();
     ctx.submit("canary clean", |rec| {
-        rec.buffer_barrier(&buf, &[Access::Nothing], &[Access::TransferWrite]);
+        // The barrier between the two writes is derived by the recorder (nothing written here).
         rec.fill_buffer(&buf, 1);
-        rec.buffer_barrier(&buf, &[Access::TransferWrite], &[Access::TransferWrite]);
         rec.fill_buffer(&buf, 2);
         Ok(())
     })
     .unwrap();
-    let words: Vec<u32> = ctx.read_buffer(&buf, Access::TransferWrite).unwrap();
+    let words: Vec<u32> = ctx.read_buffer(&buf).unwrap();
     assert_eq!(words, vec![2u32; 64]);
     common::assert_clean(&ctx);
 }
@@ -27,10 +26,9 @@ fn a_missing_barrier_is_caught_by_synchronization_validation() {
     let ctx = common::gpu();
     let buf = Buffer::storage(&ctx, "canary hazard", 256).unwrap();
     ctx.submit("canary hazard", |rec| {
-        rec.buffer_barrier(&buf, &[Access::Nothing], &[Access::TransferWrite]);
         rec.fill_buffer(&buf, 1);
-        // No barrier here on purpose: write-after-write hazard.
-        rec.fill_buffer(&buf, 2);
+        // A fill that declares nothing, so no barrier is derived: write-after-write hazard.
+        rec.fill_buffer_undeclared(&buf, 2);
         Ok(())
     })
     .unwrap();

@@ -44,9 +44,7 @@ pub fn measure(ctx: &Context, size: u32, runs: u32) -> Result<CopyBandwidth> {
     let push = Push { dims: [size as i32; 4] };
     ctx.submit("bandwidth copy: clear", |rec| {
         for img in [&a, &b] {
-            rec.image_barrier(img, &[Access::Nothing], &[Access::TransferWrite]);
             rec.clear_image(img, [1.0, 2.0, 3.0, 4.0]);
-            rec.image_barrier(img, &[Access::TransferWrite], &[Access::ComputeWrite]);
         }
         Ok(())
     })?;
@@ -54,15 +52,16 @@ pub fn measure(ctx: &Context, size: u32, runs: u32) -> Result<CopyBandwidth> {
     for i in 0..=runs.max(1) {
         ctx.submit("bandwidth copy", |rec| {
             rec.reset_queries(&ts, 0, 2);
-            rec.image_barrier(&a, &[Access::ComputeWrite], &[Access::ComputeRead]);
-            rec.image_barrier(&b, &[Access::ComputeWrite], &[Access::ComputeWrite]);
+            // Declared before the first stamp, so that their barriers are not timed.
+            rec.use_image(&a, &[Access::ComputeRead]);
+            rec.use_image(&b, &[Access::ComputeWrite]);
             rec.write_timestamp(&ts, 0);
             rec.bind_compute(&pipeline, &set);
             rec.push(&pipeline, &push);
             rec.dispatch(groups_for(glam::UVec3::splat(size), ctx.workgroup()));
-            rec.image_barrier(&a, &[Access::ComputeRead], &[Access::ComputeWrite]);
-            rec.image_barrier(&b, &[Access::ComputeWrite], &[Access::ComputeWrite]);
-            // After the barriers: lavapipe may otherwise stamp before the dispatch has run.
+            // A use declared before the second stamp, so that its barrier waits for the dispatch:
+            // lavapipe may otherwise stamp before the dispatch has run.
+            rec.use_image(&b, &[Access::TransferRead]);
             rec.write_timestamp(&ts, 1);
             Ok(())
         })?;

@@ -94,7 +94,10 @@ impl Engine {
         self.ctx.submit("stage 1: grab", |rec| {
             rec.reset_queries(timer, 0, 2);
             rec.write_timestamp(timer, 0);
-            grab.record(rec, forward, &entries, g.mv, first_pass)?;
+            grab.record(rec, &entries, g.mv, first_pass)?;
+            // ChainMail reads the grabbed image next. Declared before the stamp, so that its
+            // barrier waits for the grab: lavapipe may otherwise stamp before the grab has run.
+            rec.use_image(forward.current(), &[crate::vk::Access::ComputeRead]);
             rec.write_timestamp(timer, 1);
             Ok(())
         })?;
@@ -230,7 +233,7 @@ impl Engine {
         let bricks_refused = self.forward.refused(&self.ctx)? - refused_before;
         let violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
         let inverse_refused_before = self.inverse.refused(&self.ctx)?;
-        self.inverse.update_residency(&self.ctx, &self.forward, self.check.result())?;
+        self.inverse.update_residency(&self.ctx, &self.forward)?;
         let inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;
         let invert_settings = InvertSettings { half: self.inverse.is_half(), ..p.invert() };
         let inv = self.invert.run(&self.ctx, &self.forward, &self.inverse, &invert_settings)?;

@@ -12,16 +12,12 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::shaders;
-use crate::vk::{vk, Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, Image, Recorder};
+use crate::vk::{vk, Access, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, Image, Recorder};
 
 pub const NOT_RESIDENT: u32 = u32::MAX;
 
 /// Pool budget when neither the scene nor the device suggests a smaller one, MiB.
 pub const DEFAULT_MEMORY_BUDGET_MIB: f64 = 512.0;
-
-/// Where the page table and the bookkeeping buffer rest between uses: read and written by
-/// compute shaders, and the bookkeeping also read as indirect arguments.
-pub const POOL_REST: [Access; 2] = [Access::ComputeReadWrite, Access::IndirectRead];
 
 /// Mirror of `BrickState` in `shaders_glsl/bricks.glsl`.
 #[repr(C)]
@@ -179,7 +175,6 @@ pub struct BrickPool {
     alloc: ComputePipeline,
     alloc_set: DescriptorSet,
     layers: u32,
-    used: bool,
 }
 
 #[repr(C)]
@@ -229,12 +224,7 @@ impl BrickPool {
                 | vk::BufferUsageFlags::TRANSFER_SRC,
         )?;
         ctx.submit(&format!("{name} page table"), |rec| {
-            rec.image_barrier(&page, &[Access::Nothing], &[Access::TransferWrite]);
             rec.clear_image_u32(&page, NOT_RESIDENT);
-            rec.barrier(&[
-                Barrier::Image { image: &page, from: &[Access::TransferWrite], to: &[Access::ComputeReadWrite] },
-                Barrier::Buffer { buffer: &bricks, from: &[Access::TransferWrite], to: &POOL_REST },
-            ]);
             Ok(())
         })?;
         let alloc = ComputePipeline::new(
@@ -251,7 +241,7 @@ impl BrickPool {
             &[Bound::StorageImage(&page), Bound::StorageBuffer(&bricks)],
         )?;
         let readback = Buffer::readback(ctx, &format!("{name} state readback"), (STATE_WORDS * 4) as u64)?;
-        Ok(Self { layout, page, bricks, readback, alloc, alloc_set, layers, used: false })
+        Ok(Self { layout, page, bricks, readback, alloc, alloc_set, layers })
     }
 
     fn push(&self) -> GridPush {
@@ -259,28 +249,11 @@ impl BrickPool {
         GridPush { grid_dims: [d[0] as i32, d[1] as i32, d[2] as i32, 0] }
     }
 
-    /// Records the allocation step. The page table and bookkeeping rest in `POOL_REST`.
+    /// Records the allocation step (its barriers follow from its set, like every dispatch's).
     pub fn record_alloc(&self, rec: &mut Recorder<'_>) {
-        rec.barrier(&[
-            Barrier::Image { image: &self.page, from: &[Access::ComputeReadWrite], to: &[Access::ComputeReadWrite] },
-            Barrier::Buffer { buffer: &self.bricks, from: &POOL_REST, to: &[Access::ComputeReadWrite] },
-        ]);
         rec.bind_compute(&self.alloc, &self.alloc_set);
         rec.push(&self.alloc, &self.push());
         rec.dispatch([1, 1, 1]);
-        rec.barrier(&[
-            Barrier::Image { image: &self.page, from: &[Access::ComputeReadWrite], to: &[Access::ComputeReadWrite] },
-            Barrier::Buffer { buffer: &self.bricks, from: &[Access::ComputeReadWrite], to: &POOL_REST },
-        ]);
-    }
-
-    /// A barrier between two uses of the page table and bookkeeping that both leave them in
-    /// `POOL_REST` (for example the brick initialiser reading the fresh list, then a step).
-    pub fn record_settle(&self, rec: &mut Recorder<'_>) {
-        rec.barrier(&[
-            Barrier::Image { image: &self.page, from: &[Access::ComputeReadWrite], to: &[Access::ComputeReadWrite] },
-            Barrier::Buffer { buffer: &self.bricks, from: &POOL_REST, to: &POOL_REST },
-        ]);
     }
 
     /// Records host-chosen requests (brick indices, each at most once) and the allocation step.
@@ -292,11 +265,9 @@ impl BrickPool {
             return Err(Error::Check(format!("{} host requests in one step", bricks.len())));
         }
         let off = (STATE_WORDS + 4 * self.layout.capacity + self.layout.brick_count()) as u64 * 4;
-        rec.buffer_barrier(&self.bricks, &POOL_REST, &[Access::TransferWrite]);
         rec.update_buffer(&self.bricks, off, bytemuck::cast_slice(bricks));
         let n = bricks.len() as u32;
         rec.update_buffer(&self.bricks, 6 * 4, bytemuck::bytes_of(&n));
-        rec.buffer_barrier(&self.bricks, &[Access::TransferWrite], &POOL_REST);
         self.record_alloc(rec);
         Ok(())
     }
@@ -307,10 +278,8 @@ impl BrickPool {
     pub fn record_begin_frame(&self, rec: &mut Recorder<'_>) {
         let flags = (STATE_WORDS + 4 * self.layout.capacity) as u64 * 4;
         let full = std::mem::offset_of!(BrickState, full) as u64;
-        rec.buffer_barrier(&self.bricks, &POOL_REST, &[Access::TransferWrite]);
         rec.fill_buffer_range(&self.bricks, flags, self.layout.brick_count() as u64 * 4, 0);
         rec.fill_buffer_range(&self.bricks, full, 4, 0);
-        rec.buffer_barrier(&self.bricks, &[Access::TransferWrite], &POOL_REST);
     }
 
     /// [`Self::record_begin_frame`] in a submission of its own.
@@ -325,24 +294,19 @@ impl BrickPool {
     pub fn state(&mut self, ctx: &Context) -> Result<BrickState> {
         let (bricks, readback) = (&self.bricks, &self.readback);
         ctx.submit("read brick state", |rec| {
-            rec.buffer_barrier(bricks, &POOL_REST, &[Access::TransferRead]);
             rec.copy_buffer(bricks, readback, 0, 0, (STATE_WORDS * 4) as u64);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
-                Barrier::Buffer { buffer: bricks, from: &[Access::TransferRead], to: &POOL_REST },
-            ]);
+            rec.use_buffer(readback, &[Access::HostRead]);
             Ok(())
         })?;
-        self.used = true;
         let w: Vec<u32> = self.readback.read()?;
         Ok(*bytemuck::from_bytes::<BrickState>(bytemuck::cast_slice(&w[..STATE_WORDS as usize])))
     }
 
     /// The resident bricks (indices into the brick grid) and their slots.
     pub fn resident(&self, ctx: &Context) -> Result<Vec<(u32, u32)>> {
-        let words: Vec<u32> = ctx.read_buffer(&self.bricks, Access::ComputeReadWrite)?;
+        let words: Vec<u32> = ctx.read_buffer(&self.bricks)?;
         let st = *bytemuck::from_bytes::<BrickState>(bytemuck::cast_slice(&words[..STATE_WORDS as usize]));
-        let page: Vec<u32> = ctx.read_image(&self.page, Access::ComputeReadWrite)?;
+        let page: Vec<u32> = ctx.read_image(&self.page)?;
         let base = STATE_WORDS as usize + st.off_resident as usize;
         Ok((0..st.resident as usize)
             .map(|i| {
@@ -359,8 +323,8 @@ impl BrickPool {
     /// and the slot maps back to it; no other page entry names a slot; the counters agree
     /// (`allocated - released == resident <= peak <= capacity`).
     pub fn audit(&self, ctx: &Context) -> Result<Vec<String>> {
-        let words: Vec<u32> = ctx.read_buffer(&self.bricks, Access::ComputeReadWrite)?;
-        let page: Vec<u32> = ctx.read_image(&self.page, Access::ComputeReadWrite)?;
+        let words: Vec<u32> = ctx.read_buffer(&self.bricks)?;
+        let page: Vec<u32> = ctx.read_image(&self.page)?;
         Ok(super::brick_audit::audit_words(&self.layout, &words, &page))
     }
 

@@ -2,19 +2,17 @@
 //! deformation-start image. Dense: the images are the grid. Bricked: they are the atlases of a
 //! brick pool (`grid::bricks`), and only resident bricks have memory.
 //!
-//! Between submissions the images rest in `Access::ComputeWrite` (layout GENERAL), and the two
-//! ping-pong images agree texel for texel; a deformation keeps that true (stages::passes). The
-//! pool's page table and bookkeeping rest in `ComputeReadWrite`.
+//! Between deformations the two ping-pong images agree texel for texel; a deformation keeps that
+//! true (stages::passes). Each image and buffer carries its own last access, from which every
+//! barrier is derived (`vk::Recorder`): nothing here says where a resource "rests".
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::{Error, Result};
-use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, FRESH_ARGS, POOL_REST, RESIDENT_ARGS};
+use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, FRESH_ARGS, RESIDENT_ARGS};
 use crate::grid::{DisplacementField, GridGeometry};
 use crate::shaders;
-use crate::vk::{
-    vk, Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Recorder, Sampler,
-};
+use crate::vk::{vk, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Recorder, Sampler};
 
 pub const FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
 
@@ -83,9 +81,7 @@ impl ForwardGrid {
         let start = Image::storage_3d(ctx, "forward grid deformation start", e, FORMAT)?;
         ctx.submit("clear forward grid", |rec| {
             for img in images.iter().chain([&start]) {
-                rec.image_barrier(img, &[Access::Nothing], &[Access::TransferWrite]);
                 rec.clear_image(img, [0.0; 4]);
-                rec.image_barrier(img, &[Access::TransferWrite], &[Access::ComputeWrite]);
             }
             Ok(())
         })?;
@@ -104,9 +100,7 @@ impl ForwardGrid {
         let start = Image::storage_3d(ctx, "forward pool deformation start", e, FORMAT)?;
         ctx.submit("clear forward pool", |rec| {
             for img in images.iter().chain([&start]) {
-                rec.image_barrier(img, &[Access::Nothing], &[Access::TransferWrite]);
                 rec.clear_image(img, [0.0; 4]);
-                rec.image_barrier(img, &[Access::TransferWrite], &[Access::ComputeWrite]);
             }
             Ok(())
         })?;
@@ -203,28 +197,10 @@ impl ForwardGrid {
         let Some(b) = self.bricked() else { return Ok(()) };
         let (pool, (pipeline, set)) = (&b.pool, b.init()?);
         pool.record_alloc(rec);
-        rec.barrier(&[
-            Barrier::Image {
-                image: &self.images[0],
-                from: &[Access::ComputeRead, Access::ComputeWrite],
-                to: &[Access::ComputeWrite],
-            },
-            Barrier::Image {
-                image: &self.images[1],
-                from: &[Access::ComputeRead, Access::ComputeWrite],
-                to: &[Access::ComputeWrite],
-            },
-        ]);
         rec.bind_compute(pipeline, set);
         let d = self.geometry.dims;
         rec.push(pipeline, &GridPush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, 0] });
         rec.dispatch_indirect(&pool.bricks, FRESH_ARGS);
-        pool.record_settle(rec);
-        rec.barrier(&[
-            Barrier::Image { image: &self.images[0], from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-            Barrier::Image { image: &self.images[1], from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-            Barrier::Image { image: &self.start, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-        ]);
         Ok(())
     }
 
@@ -276,12 +252,6 @@ impl ForwardGrid {
             let d = self.geometry.dims;
             rec.push(pipeline, &GridPush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, 0] });
             rec.dispatch_indirect(&pool.bricks, FRESH_ARGS);
-            pool.record_settle(rec);
-            rec.barrier(&[
-                Barrier::Image { image: &self.images[0], from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-                Barrier::Image { image: &self.images[1], from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-                Barrier::Image { image: &self.start, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-            ]);
             Ok(())
         })
     }
@@ -292,36 +262,9 @@ impl ForwardGrid {
         let Some(Bricked { pool, upkeep: u, .. }) = self.bricked() else { return Ok(()) };
         let d = self.geometry.dims;
         ctx.submit("restore the state before the deformation", |rec| {
-            rec.barrier(&[
-                Barrier::Image {
-                    image: &self.images[0],
-                    from: &[Access::ComputeWrite],
-                    to: &[Access::ComputeReadWrite],
-                },
-                Barrier::Image {
-                    image: &self.images[1],
-                    from: &[Access::ComputeWrite],
-                    to: &[Access::ComputeReadWrite],
-                },
-                Barrier::Image { image: &self.start, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-            ]);
             rec.bind_compute(&u.restore, &u.restore_set);
             rec.push(&u.restore, &GridPush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, first_pass as i32] });
             rec.dispatch_indirect(&pool.bricks, RESIDENT_ARGS);
-            pool.record_settle(rec);
-            rec.barrier(&[
-                Barrier::Image {
-                    image: &self.images[0],
-                    from: &[Access::ComputeReadWrite],
-                    to: &[Access::ComputeWrite],
-                },
-                Barrier::Image {
-                    image: &self.images[1],
-                    from: &[Access::ComputeReadWrite],
-                    to: &[Access::ComputeWrite],
-                },
-                Barrier::Image { image: &self.start, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-            ]);
             Ok(())
         })
     }
@@ -335,23 +278,11 @@ impl ForwardGrid {
         let push =
             |mode| ReleasePush { grid_dims: [d.x as i32, d.y as i32, d.z as i32, mode], tol: [h.x, h.y, h.z, 0.0] };
         ctx.submit("release bricks at rest", |rec| {
-            rec.barrier(&[
-                Barrier::Image { image: &self.images[0], from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-                Barrier::Image {
-                    image: &pool.page,
-                    from: &[Access::ComputeReadWrite],
-                    to: &[Access::ComputeReadWrite],
-                },
-                Barrier::Buffer { buffer: &pool.bricks, from: &POOL_REST, to: &POOL_REST },
-            ]);
             rec.bind_compute(&u.release, &u.release_set);
             rec.push(&u.release, &push(0));
             rec.dispatch_indirect(&pool.bricks, RESIDENT_ARGS);
-            pool.record_settle(rec);
             rec.push(&u.release, &push(1));
             rec.dispatch([1, 1, 1]);
-            pool.record_settle(rec);
-            rec.image_barrier(&self.images[0], &[Access::ComputeRead], &[Access::ComputeWrite]);
             Ok(())
         })
     }
@@ -411,7 +342,7 @@ impl ForwardGrid {
     pub fn upload(&self, ctx: &Context, field: &DisplacementField) -> Result<()> {
         let Some(pool) = self.pool() else {
             for img in &self.images {
-                ctx.upload_image(img, &field.texels, Access::ComputeWrite)?;
+                ctx.upload_image(img, &field.texels)?;
             }
             return Ok(());
         };
@@ -438,13 +369,13 @@ impl ForwardGrid {
         let mut atlas = vec![[0.0f32; 4]; ext.iter().map(|&e| e as usize).product()];
         gather(l, self.geometry, field, &resident, &mut atlas);
         for img in &self.images {
-            ctx.upload_image(img, &atlas, Access::ComputeWrite)?;
+            ctx.upload_image(img, &atlas)?;
         }
         Ok(())
     }
 
     pub fn read(&self, ctx: &Context) -> Result<DisplacementField> {
-        let texels: Vec<[f32; 4]> = ctx.read_image(self.current(), Access::ComputeWrite)?;
+        let texels: Vec<[f32; 4]> = ctx.read_image(self.current())?;
         let Some(pool) = self.pool() else { return Ok(DisplacementField::from_texels(self.geometry, texels)) };
         Ok(scatter(&pool.layout, self.geometry, &texels, &pool.resident(ctx)?))
     }
@@ -453,7 +384,7 @@ impl ForwardGrid {
     /// back whole); `None` for a dense grid.
     pub fn read_resident(&self, ctx: &Context) -> Result<Option<ResidentTexels>> {
         let Some(pool) = self.pool() else { return Ok(None) };
-        let texels: Vec<[f32; 4]> = ctx.read_image(self.current(), Access::ComputeWrite)?;
+        let texels: Vec<[f32; 4]> = ctx.read_image(self.current())?;
         let mut out = Vec::new();
         pool.layout.for_each_element(self.geometry.dims, &pool.resident(ctx)?, |e, t| out.push((e, texels[t])));
         Ok(Some(out))

@@ -1,8 +1,7 @@
 //! The inverse deformation grid on the GPU: per element the inverse displacement `u(y) = x - y`
 //! (model units) and, in `w`, the final residual of its inversion in units of the forward grid's
 //! smallest spacing, in RGBA32F or (`grid.precision = "f16"`) RGBA16F. Dense: one 3D image. Bricked: an atlas of a brick pool, resident
-//! where deformed tissue can map to (`inverse_request.comp`); elsewhere `u = 0`. The image rests
-//! in `Access::ComputeWrite`, the pool's page table and bookkeeping in `POOL_REST`.
+//! where deformed tissue can map to (`inverse_request.comp`); elsewhere `u = 0`.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -13,7 +12,7 @@ use crate::error::Result;
 use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, RESIDENT_ARGS};
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry};
 use crate::shaders;
-use crate::vk::{Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image};
+use crate::vk::{Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image};
 
 pub struct InverseGrid {
     pub geometry: GridGeometry,
@@ -52,7 +51,7 @@ struct RequestPush {
 impl InverseGrid {
     pub fn new(ctx: &Context, geometry: GridGeometry, precision: Precision) -> Result<Self> {
         let image = Image::storage_3d(ctx, "inverse grid", geometry.dims.to_array(), format_of(precision))?;
-        clear(ctx, &image, Access::Nothing)?;
+        clear(ctx, &image)?;
         Ok(Self { geometry, image, storage: Storage::Dense })
     }
 
@@ -66,7 +65,7 @@ impl InverseGrid {
     ) -> Result<Self> {
         let layout = BrickLayout::new(geometry.dims, brick, capacity, ctx.info().max_image_dimension_3d)?;
         let image = Image::storage_3d(ctx, "inverse pool", layout.atlas_extent(), format_of(precision))?;
-        clear(ctx, &image, Access::Nothing)?;
+        clear(ctx, &image)?;
         let pool = BrickPool::new(ctx, "inverse", layout, 1)?;
         let pipeline = |name: &str, shader: &crate::shaders::Shader| {
             ComputePipeline::new(ctx, name, shader, std::mem::size_of::<RequestPush>() as u32, &layout.spec([1, 1, 1]))
@@ -118,7 +117,7 @@ impl InverseGrid {
     /// more are released (u = 0 there, as for a brick that is not resident), then those the
     /// forward grid's resident bricks can map to are made resident (after the constraint check
     /// measured the largest displacement). Refusals are counted once per brick per frame.
-    pub fn update_residency(&self, ctx: &Context, forward: &ForwardGrid, check_result: &Buffer) -> Result<()> {
+    pub fn update_residency(&self, ctx: &Context, forward: &ForwardGrid) -> Result<()> {
         let (Storage::Bricked(b), Some(fpool)) = (&self.storage, forward.pool()) else {
             return Ok(());
         };
@@ -135,30 +134,16 @@ impl InverseGrid {
         ctx.submit("inverse grid residency", |rec| {
             rec.begin_label("inverse grid residency");
             pool.record_begin_frame(rec);
-            rec.barrier(&[Barrier::Buffer {
-                buffer: check_result,
-                from: &[Access::ComputeWrite],
-                to: &[Access::ComputeRead],
-            }]);
-            pool.record_settle(rec);
             // Release: mark per resident inverse brick, then compact.
             rec.bind_compute(release, set);
             rec.push(release, &push(0));
             rec.dispatch_indirect(&pool.bricks, RESIDENT_ARGS);
-            pool.record_settle(rec);
             rec.push(release, &push(1));
             rec.dispatch([1, 1, 1]);
-            pool.record_settle(rec);
             // Request around every resident forward brick, then allocate.
             rec.bind_compute(request, set);
             rec.push(request, &push(0));
             rec.dispatch_indirect(&fpool.bricks, RESIDENT_ARGS);
-            pool.record_settle(rec);
-            rec.barrier(&[Barrier::Buffer {
-                buffer: check_result,
-                from: &[Access::ComputeRead],
-                to: &[Access::ComputeWrite],
-            }]);
             pool.record_alloc(rec);
             rec.end_label();
             Ok(())
@@ -167,7 +152,7 @@ impl InverseGrid {
 
     /// Every texel to zero (the identity map): the whole image, or the whole atlas.
     pub fn clear(&self, ctx: &Context) -> Result<()> {
-        clear(ctx, &self.image, Access::ComputeWrite)
+        clear(ctx, &self.image)
     }
 
     pub fn is_bricked(&self) -> bool {
@@ -189,10 +174,10 @@ impl InverseGrid {
 
     pub fn read(&self, ctx: &Context) -> Result<DisplacementField> {
         let texels: Vec<[f32; 4]> = if self.is_half() {
-            let h: Vec<[half::f16; 4]> = ctx.read_image(&self.image, Access::ComputeWrite)?;
+            let h: Vec<[half::f16; 4]> = ctx.read_image(&self.image)?;
             h.iter().map(|t| t.map(half::f16::to_f32)).collect()
         } else {
-            ctx.read_image(&self.image, Access::ComputeWrite)?
+            ctx.read_image(&self.image)?
         };
         let Some(pool) = self.pool() else { return Ok(DisplacementField::from_texels(self.geometry, texels)) };
         Ok(super::forward::scatter(&pool.layout, self.geometry, &texels, &pool.resident(ctx)?))
@@ -226,11 +211,9 @@ fn format_of(p: Precision) -> vk::Format {
     }
 }
 
-fn clear(ctx: &Context, image: &Image, from: Access) -> Result<()> {
+fn clear(ctx: &Context, image: &Image) -> Result<()> {
     ctx.submit("clear inverse grid", |rec| {
-        rec.image_barrier(image, &[from], &[Access::TransferWrite]);
         rec.clear_image(image, [0.0; 4]);
-        rec.image_barrier(image, &[Access::TransferWrite], &[Access::ComputeWrite]);
         Ok(())
     })
 }

@@ -68,7 +68,7 @@ impl ChainMailStage {
     }
 
     /// Runs one deformation from `initial` (the pinned elements' box grown by one) to
-    /// equilibrium or the cap. The tissue index rests in ComputeSampled.
+    /// equilibrium or the cap.
     pub fn run(
         &mut self,
         ctx: &Context,
@@ -84,7 +84,7 @@ impl ChainMailStage {
             h: [h.x, h.y, h.z, settings.epsilon],
         };
         let (pipeline, sets) = (&self.pass, &self.sets);
-        self.passes.run(ctx, grid, initial, settings.max_passes, batch, true, 1, |rec, src| {
+        self.passes.run(ctx, grid, initial, settings.max_passes, batch, 1, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })

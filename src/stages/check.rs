@@ -13,7 +13,7 @@ use crate::grid::ForwardGrid;
 use crate::reference::ViolationReport;
 use crate::shaders;
 use crate::stages::tissue::TissueImage;
-use crate::vk::{Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
+use crate::vk::{Access, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -27,7 +27,6 @@ pub struct ConstraintCheck {
     sets: [DescriptorSet; 2],
     result: Buffer,
     readback: Buffer,
-    used: bool,
     timestamps: TimestampPool,
     /// GPU milliseconds of the last check (timestamps around its dispatch).
     pub last_ms: f64,
@@ -59,7 +58,6 @@ impl ConstraintCheck {
             sets,
             result,
             readback,
-            used: false,
             timestamps: TimestampPool::new(ctx, "constraint check timestamps", 2)?,
             last_ms: 0.0,
         })
@@ -76,21 +74,10 @@ impl ConstraintCheck {
         let dims = grid.geometry.dims;
         let h = grid.geometry.spacing();
         let push = Push { dims: [dims.x as i32, dims.y as i32, dims.z as i32, 0], h: [h.x, h.y, h.z, tol_h] };
-        let home: &[Access] = if self.used { &[Access::ComputeWrite] } else { &[Access::Nothing] };
-        let img = grid.current();
         ctx.submit("constraint check", |rec| {
             rec.begin_label("constraint check");
             rec.reset_queries(&self.timestamps, 0, 2);
-            rec.buffer_barrier(&self.result, home, &[Access::TransferWrite]);
             rec.fill_buffer(&self.result, 0);
-            rec.barrier(&[
-                Barrier::Buffer {
-                    buffer: &self.result,
-                    from: &[Access::TransferWrite],
-                    to: &[Access::ComputeReadWrite],
-                },
-                Barrier::Image { image: img, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-            ]);
             rec.write_timestamp(&self.timestamps, 0);
             rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
             rec.push(&self.pipeline, &push);
@@ -98,25 +85,15 @@ impl ConstraintCheck {
                 None => rec.dispatch(groups_for(dims, ctx.workgroup())),
                 Some(p) => rec.dispatch_indirect(&p.bricks, RESIDENT_ARGS),
             }
-            rec.barrier(&[
-                Barrier::Buffer {
-                    buffer: &self.result,
-                    from: &[Access::ComputeReadWrite],
-                    to: &[Access::TransferRead],
-                },
-                Barrier::Image { image: img, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-            ]);
-            // After the barrier: lavapipe may otherwise stamp before the dispatch has run.
+            // Declared before the stamp, so that its barrier comes first: lavapipe may otherwise
+            // stamp before the dispatch has run.
+            rec.use_buffer(&self.result, &[Access::TransferRead]);
             rec.write_timestamp(&self.timestamps, 1);
             rec.copy_buffer(&self.result, &self.readback, 0, 0, RESULT_BYTES);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: &self.readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
-                Barrier::Buffer { buffer: &self.result, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
-            ]);
+            rec.use_buffer(&self.readback, &[Access::HostRead]);
             rec.end_label();
             Ok(())
         })?;
-        self.used = true;
         let t = self.timestamps.ticks(2)?;
         self.last_ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
         let r: Vec<u32> = self.readback.read()?;

@@ -12,7 +12,7 @@ use crate::grid::bricks::RESIDENT_ARGS;
 use crate::grid::{ForwardGrid, InverseGrid};
 use crate::reference::invert::{hist_quantile, InverseStats, InvertMethod, InvertSettings, HIST_BINS};
 use crate::shaders;
-use crate::vk::{Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
+use crate::vk::{Access, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -43,7 +43,6 @@ pub struct InvertStage {
     timestamps: TimestampPool,
     groups: [u32; 3],
     group_count: u32,
-    used: bool,
     /// Tests of the 64-bit sum: the iteration total starts here (and is taken off again).
     iterations_bias: u64,
 }
@@ -125,7 +124,6 @@ impl InvertStage {
             timestamps,
             groups,
             group_count: group_count as u32,
-            used: false,
             iterations_bias: 0,
         })
     }
@@ -157,78 +155,35 @@ impl InvertStage {
             params: [s.damping, if s.warm_start { 1.0 } else { 0.0 }, 1.0 / h.min_element(), 0.0],
         };
         let reduce_push = ReducePush { counts: [self.group_count, inverse.geometry.len() as u32, 0, 0] };
-        let home: &[Access] = if self.used { &[Access::ComputeWrite] } else { &[Access::Nothing] };
-        let fwd = forward.current();
         ctx.submit("stage 4: inversion", |rec| {
             rec.reset_queries(&self.timestamps, 0, 2);
             rec.write_timestamp(&self.timestamps, 0);
             rec.begin_label("stage 4: inversion");
-            rec.buffer_barrier(&self.stats, home, &[Access::TransferWrite]);
             rec.fill_buffer(&self.stats, 0);
             if self.iterations_bias != 0 {
                 let b = self.iterations_bias;
-                rec.buffer_barrier(&self.stats, &[Access::TransferWrite], &[Access::TransferWrite]);
                 rec.update_buffer(&self.stats, 16, bytemuck::bytes_of(&(b as u32)));
                 rec.update_buffer(&self.stats, 36, bytemuck::bytes_of(&((b >> 32) as u32)));
             }
-            rec.barrier(&[
-                Barrier::Buffer {
-                    buffer: &self.stats,
-                    from: &[Access::TransferWrite],
-                    to: &[Access::ComputeReadWrite],
-                },
-                Barrier::Buffer { buffer: &self.partials, from: home, to: &[Access::TransferWrite] },
-            ]);
             // Bricked dispatches cover only the resident bricks: the other sums must read zero.
             rec.fill_buffer(&self.partials, 0);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: &self.partials, from: &[Access::TransferWrite], to: &[Access::ComputeWrite] },
-                Barrier::Image { image: fwd, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-                Barrier::Image {
-                    image: &inverse.image,
-                    from: &[Access::ComputeWrite],
-                    to: &[Access::ComputeReadWrite],
-                },
-            ]);
             rec.bind_compute(&self.pipeline, &self.sets[forward.current_index()]);
             rec.push(&self.pipeline, &push);
             match inverse.pool() {
                 None => rec.dispatch(self.groups),
                 Some(p) => rec.dispatch_indirect(&p.bricks, RESIDENT_ARGS),
             }
-            rec.barrier(&[
-                Barrier::Buffer {
-                    buffer: &self.stats,
-                    from: &[Access::ComputeReadWrite],
-                    to: &[Access::ComputeReadWrite],
-                },
-                Barrier::Buffer { buffer: &self.partials, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-            ]);
             rec.begin_label("inverse residual mean");
             rec.bind_compute(&self.reduce, &self.reduce_set);
             rec.push(&self.reduce, &reduce_push);
             rec.dispatch([1, 1, 1]);
             rec.end_label();
-            rec.barrier(&[
-                Barrier::Buffer { buffer: &self.stats, from: &[Access::ComputeReadWrite], to: &[Access::TransferRead] },
-                Barrier::Buffer { buffer: &self.partials, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-                Barrier::Image { image: fwd, from: &[Access::ComputeRead], to: &[Access::ComputeWrite] },
-                Barrier::Image {
-                    image: &inverse.image,
-                    from: &[Access::ComputeReadWrite],
-                    to: &[Access::ComputeWrite],
-                },
-            ]);
             rec.copy_buffer(&self.stats, &self.readback, 0, 0, (STATS_WORDS * 4) as u64);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: &self.readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
-                Barrier::Buffer { buffer: &self.stats, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
-            ]);
+            rec.use_buffer(&self.readback, &[Access::HostRead]);
             rec.end_label();
             rec.write_timestamp(&self.timestamps, 1);
             Ok(())
         })?;
-        self.used = true;
         let t = self.timestamps.ticks(2)?;
         let gpu_ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
         let w: Vec<u32> = self.readback.read()?;

@@ -8,7 +8,7 @@ use glam::{UVec3, Vec3};
 use crate::error::{Error, Result};
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry};
 use crate::shaders;
-use crate::vk::{vk, Access, Barrier, Bound, ComputePipeline, Context, DescriptorSet, Recorder};
+use crate::vk::{vk, Bound, ComputePipeline, Context, DescriptorSet, Recorder};
 
 /// One grab: pin the elements nearest `at` (rest model coordinates) and add `mv`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -121,42 +121,22 @@ impl GrabStage {
         Ok(Self { pipeline, sets, entries })
     }
 
-    /// Records the grab. Grid images and the entry buffer come from and return to ComputeWrite.
+    /// Records the grab (its barriers follow from its set: the grid images and the entries).
     /// Bricked, the grabbed elements' texels before the grab are saved in the start atlas with
     /// the marker `first_pass` of the deformation that follows (so that it can be undone).
-    pub fn record(
-        &self,
-        rec: &mut Recorder<'_>,
-        grid: &ForwardGrid,
-        entries: &[GrabEntry],
-        mv: Vec3,
-        first_pass: u32,
-    ) -> Result<()> {
+    pub fn record(&self, rec: &mut Recorder<'_>, entries: &[GrabEntry], mv: Vec3, first_pass: u32) -> Result<()> {
         if entries.len() > MAX_ENTRIES {
             return Err(Error::Check(format!("{} grab entries exceed {MAX_ENTRIES}", entries.len())));
         }
         if entries.is_empty() {
             return Ok(());
         }
-        let (a, b) = grid.images();
         rec.begin_label("stage 1: manipulation (grab)");
-        rec.buffer_barrier(&self.entries, &[Access::ComputeRead], &[Access::TransferWrite]);
         rec.update_buffer(&self.entries, 0, bytemuck::cast_slice(entries));
-        rec.barrier(&[
-            Barrier::Buffer { buffer: &self.entries, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
-            Barrier::Image { image: a, from: &[Access::ComputeWrite], to: &[Access::ComputeReadWrite] },
-            Barrier::Image { image: b, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-            Barrier::Image { image: grid.start(), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-        ]);
         rec.bind_compute(&self.pipeline, &self.sets);
         let count = [entries.len() as u32, first_pass, 0, 0];
         rec.push(&self.pipeline, &Push { mv: [mv.x, mv.y, mv.z, 0.0], count });
         rec.dispatch([(entries.len() as u32).div_ceil(64), 1, 1]);
-        rec.barrier(&[
-            Barrier::Image { image: a, from: &[Access::ComputeReadWrite], to: &[Access::ComputeWrite] },
-            Barrier::Image { image: b, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-            Barrier::Image { image: grid.start(), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-        ]);
         rec.end_label();
         Ok(())
     }

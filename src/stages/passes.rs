@@ -3,8 +3,9 @@
 //! A stage supplies one pass (a dispatch that reads one forward-grid image, writes the other and
 //! counts its moves in the control block). The loop records `batch` passes per submission, each
 //! followed by the one-thread step (`pass_step.comp`) that logs the pass, grows the region and
-//! writes the next pass's indirect arguments. The ping-pong images swap after every pass, with
-//! the barrier written at the swap. The host reads the control block once per batch.
+//! writes the next pass's indirect arguments. The ping-pong images swap after every pass; the
+//! barrier at the swap is derived from the sets' declared accesses (`vk::Recorder`), not
+//! written here. The host reads the control block once per batch.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -13,8 +14,7 @@ use crate::grid::{ForwardGrid, Region};
 use crate::reference::PassReport;
 use crate::shaders;
 use crate::vk::{
-    vk, Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, MemoryLocation, Recorder,
-    TimestampPool,
+    vk, Access, Bound, Buffer, ComputePipeline, Context, DescriptorSet, MemoryLocation, Recorder, TimestampPool,
 };
 
 /// Mirror of `PassState` in `shaders_glsl/pass_state.glsl`, field for field.
@@ -79,7 +79,6 @@ pub struct PassLoop {
     timestamps: TimestampPool,
     log_capacity: u32,
     next_pass: u32,
-    initialised: bool,
     /// Tests of the 64-bit sums: the run's moved total starts here instead of 0 (and is taken
     /// off again in the report), so a run can cross 2^32 on a small grid.
     total_bias: u64,
@@ -126,32 +125,15 @@ impl PassLoop {
             timestamps,
             log_capacity,
             next_pass: 1,
-            initialised: false,
             total_bias: 0,
         })
     }
 
-    /// The one-thread step after a pass (or before the first, bricked), then the pool's settle
-    /// barrier when bricked.
-    fn record_step(&self, rec: &mut Recorder<'_>, grid: &ForwardGrid, push: &StepPush) {
+    /// The one-thread step after a pass (or before the first, bricked).
+    fn record_step(&self, rec: &mut Recorder<'_>, push: &StepPush) {
         rec.bind_compute(&self.step, &self.step_set);
         rec.push(&self.step, push);
         rec.dispatch([1, 1, 1]);
-        if let Some(p) = grid.pool() {
-            p.record_settle(rec);
-        }
-    }
-
-    /// The control block and the log after a step: the next pass reads its indirect arguments.
-    fn control_after_step(&self) -> [Barrier<'_>; 2] {
-        [
-            Barrier::Buffer {
-                buffer: &self.state,
-                from: &[Access::ComputeReadWrite],
-                to: &[Access::IndirectRead, Access::ComputeReadWrite],
-            },
-            Barrier::Buffer { buffer: &self.log, from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-        ]
     }
 
     /// Tests only: start the moved total of every run at `bias` (see `total_bias`).
@@ -172,11 +154,11 @@ impl PassLoop {
 
     /// Runs passes from `initial` to convergence or `max_passes`. `bind_pass(rec, src)` binds the
     /// pipeline, descriptor set (reading image `src`, writing image `1 - src`, with the state) and
-    /// push constants of one pass; the loop dispatches it indirectly. The images rest in
-    /// ComputeWrite and agree on entry, and agree again on return. With `uses_start` every pass
-    /// also reads and writes the grid's deformation-start image (ChainMail), which rests in
-    /// ComputeWrite too. The loop has converged after `quiet_to_converge` consecutive passes
-    /// that moved nothing (1, or 2 for red-black relaxation: one pass of each colour).
+    /// push constants of one pass; the loop dispatches it indirectly. The images agree on entry,
+    /// and agree again on return. Whatever else the pass's set binds (ChainMail's
+    /// deformation-start image, the tissue) it declares itself. The loop has converged after
+    /// `quiet_to_converge` consecutive passes that moved nothing (1, or 2 for red-black
+    /// relaxation: one pass of each colour).
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
@@ -185,7 +167,6 @@ impl PassLoop {
         initial: Region,
         max_passes: u32,
         batch: u32,
-        uses_start: bool,
         quiet_to_converge: u32,
         mut bind_pass: impl FnMut(&mut Recorder<'_>, usize),
     ) -> Result<GpuPassReport> {
@@ -227,106 +208,39 @@ impl PassLoop {
             let first = recorded == 0;
             let start = grid.current_index();
             let label = format!("{} batch {}", self.name, out.batches);
-            let home: &[Access] = if self.initialised { &[Access::ComputeWrite] } else { &[Access::Nothing] };
-            let extra: Vec<&Image> = if uses_start { vec![grid.start()] } else { vec![] };
             let end = ctx.submit(&label, |rec| {
                 rec.reset_queries(&self.timestamps, 0, 2);
                 rec.write_timestamp(&self.timestamps, 0);
                 rec.begin_label(&self.name);
                 if first {
-                    rec.buffer_barrier(&self.state, home, &[Access::TransferWrite]);
                     rec.update_buffer(&self.state, 0, bytemuck::bytes_of(&init));
-                    rec.buffer_barrier(
-                        &self.state,
-                        &[Access::TransferWrite],
-                        &[Access::IndirectRead, Access::ComputeReadWrite],
-                    );
-                } else {
-                    rec.buffer_barrier(
-                        &self.state,
-                        &[Access::ComputeWrite],
-                        &[Access::IndirectRead, Access::ComputeReadWrite],
-                    );
                 }
                 let mut src = start;
-                rec.barrier(&[
-                    Barrier::Image {
-                        image: grid.image(src),
-                        from: &[Access::ComputeWrite],
-                        to: &[Access::ComputeRead],
-                    },
-                    Barrier::Image {
-                        image: grid.image(1 - src),
-                        from: &[Access::ComputeWrite],
-                        to: &[Access::ComputeWrite],
-                    },
-                    Barrier::Buffer { buffer: &self.log, from: home, to: &[Access::ComputeWrite] },
-                ]);
-                for img in &extra {
-                    rec.image_barrier(img, &[Access::ComputeWrite], &[Access::ComputeReadWrite]);
-                }
                 if first && bricked {
                     // The first dispatch covers every resident brick: a step that counts no pass.
-                    self.record_step(rec, grid, &step_push);
-                    rec.barrier(&self.control_after_step());
+                    self.record_step(rec, &step_push);
                 }
+                // No barrier below is written by hand: each dispatch declares what its set
+                // binds (the pass reads image `src`, writes `1 - src`, updates the control
+                // block; the step updates the block and the log), the indirect dispatch its
+                // arguments, each copy its buffers, and the recorder derives the barriers.
                 for i in 0..n {
-                    let (read, write) = (grid.image(src), grid.image(1 - src));
                     rec.begin_label(&format!("{} pass {}", self.name, recorded + i));
                     bind_pass(rec, src);
                     rec.dispatch_indirect(&self.state, 4);
-                    rec.buffer_barrier(&self.state, &[Access::ComputeReadWrite], &[Access::ComputeReadWrite]);
                     // Bricked: make the requested bricks resident before the next pass.
                     grid.record_grow(rec)?;
-                    self.record_step(rec, grid, &step_push);
-                    // Ping-pong swap: what was written is read next, what was read is written next.
-                    // (Bricked, the brick initialiser also wrote the read image: from ComputeWrite.)
-                    let [state, log] = self.control_after_step();
-                    rec.barrier(&[
-                        Barrier::Image { image: write, from: &[Access::ComputeWrite], to: &[Access::ComputeRead] },
-                        Barrier::Image {
-                            image: read,
-                            from: &[Access::ComputeRead, Access::ComputeWrite],
-                            to: &[Access::ComputeWrite],
-                        },
-                        state,
-                        log,
-                    ]);
-                    for img in &extra {
-                        rec.image_barrier(img, &[Access::ComputeReadWrite], &[Access::ComputeReadWrite]);
-                    }
+                    self.record_step(rec, &step_push);
                     src = 1 - src;
                     rec.end_label();
                 }
-                for img in &extra {
-                    rec.image_barrier(img, &[Access::ComputeReadWrite], &[Access::ComputeWrite]);
-                }
-                // Both images back to their resting access; control block and log to the host.
-                rec.barrier(&[
-                    Barrier::Image {
-                        image: grid.image(src),
-                        from: &[Access::ComputeRead],
-                        to: &[Access::ComputeWrite],
-                    },
-                    Barrier::Buffer {
-                        buffer: &self.state,
-                        from: &[Access::ComputeReadWrite],
-                        to: &[Access::TransferRead],
-                    },
-                    Barrier::Buffer { buffer: &self.log, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
-                ]);
                 rec.copy_buffer(&self.state, &self.readback, 0, 0, STATE_BYTES);
                 rec.copy_buffer(&self.log, &self.readback, 0, STATE_BYTES, log_bytes);
-                rec.barrier(&[
-                    Barrier::Buffer { buffer: &self.readback, from: &[Access::TransferWrite], to: &[Access::HostRead] },
-                    Barrier::Buffer { buffer: &self.state, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
-                    Barrier::Buffer { buffer: &self.log, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
-                ]);
+                rec.use_buffer(&self.readback, &[Access::HostRead]);
                 rec.end_label();
                 rec.write_timestamp(&self.timestamps, 1);
                 Ok(src)
             })?;
-            self.initialised = true;
             grid.set_current(end);
             recorded += n;
             out.batches += 1;
@@ -364,19 +278,11 @@ impl PassLoop {
             let region = Region { min: state.region_min.into(), max: state.region_max.into() };
             let (cur, other) = (grid.current(), grid.other());
             ctx.submit(&format!("{} sync ping-pong images", self.name), |rec| {
-                rec.barrier(&[
-                    Barrier::Image { image: cur, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
-                    Barrier::Image { image: other, from: &[Access::ComputeWrite], to: &[Access::TransferWrite] },
-                ]);
                 if bricked {
                     rec.copy_image(cur, other);
                 } else {
                     rec.copy_image_region(cur, other, region.min.to_array(), region.extent().to_array());
                 }
-                rec.barrier(&[
-                    Barrier::Image { image: cur, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
-                    Barrier::Image { image: other, from: &[Access::TransferWrite], to: &[Access::ComputeWrite] },
-                ]);
                 Ok(())
             })?;
         }

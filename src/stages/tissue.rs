@@ -8,7 +8,7 @@ use super::groups_for;
 use crate::error::{Error, Result};
 use crate::grid::{ForwardGrid, GridGeometry, Material, TissueCoefficients};
 use crate::shaders;
-use crate::vk::{vk, Access, Barrier, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler};
+use crate::vk::{vk, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler};
 use crate::volume::Volume;
 
 #[repr(C)]
@@ -48,9 +48,6 @@ pub struct VolumeImage {
     pub dims: glam::UVec3,
 }
 
-/// Rests in these accesses: sampled by compute (tissue, ray casting, picking) and fragment shaders.
-pub const VOLUME_REST: [Access; 2] = [Access::ComputeSampled, Access::FragmentSampled];
-
 impl VolumeImage {
     pub fn upload(ctx: &Context, volume: &Volume) -> Result<Self> {
         let max = ctx.info().max_image_dimension_3d;
@@ -74,10 +71,10 @@ impl VolumeImage {
         )?;
         let (scale, offset) = if r16 {
             let texels: Vec<u16> = volume.data.iter().map(|&v| (v - lo) as u16).collect();
-            ctx.upload_image_for(&image, &texels, &VOLUME_REST)?;
+            ctx.upload_image(&image, &texels)?;
             (65535.0, lo)
         } else {
-            ctx.upload_image_for(&image, &volume.data, &VOLUME_REST)?;
+            ctx.upload_image(&image, &volume.data)?;
             (1.0, 0.0)
         };
         let sampler = Sampler::new(ctx, "volume sampler (nearest)", false)?;
@@ -90,7 +87,7 @@ impl VolumeImage {
 /// byte per element: a 256³ grid takes 16 MiB) and the material table (`tissue.glsl`).
 ///
 /// The index is written once (copied from a packed buffer) and then only read, through
-/// [`Self::sampler`] with `texelFetch`: it rests in [`Access::ComputeSampled`]. R8_UINT is
+/// [`Self::sampler`] with `texelFetch`. R8_UINT is
 /// sampled on every Vulkan device, while storing to it needs the optional
 /// `shaderStorageImageExtendedFormats`.
 pub struct TissueImage {
@@ -205,42 +202,27 @@ pub fn compute_in_slabs(
         slab: [z0 as i32, words as i32, depth as i32, 0],
     };
     ctx.submit("tissue coefficients", |rec| {
-        rec.buffer_barrier(&stats, &[Access::Nothing], &[Access::TransferWrite]);
         rec.fill_buffer(&stats, 0);
-        rec.barrier(&[
-            Barrier::Buffer { buffer: &stats, from: &[Access::TransferWrite], to: &[Access::ComputeReadWrite] },
-            Barrier::Buffer { buffer: &table, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
-            Barrier::Buffer { buffer: &packed, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
-            Barrier::Image { image: &index, from: &[Access::Nothing], to: &[Access::TransferWrite] },
-            Barrier::Image { image: forward.image(0), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-            Barrier::Image { image: forward.image(1), from: &[Access::ComputeWrite], to: &[Access::ComputeWrite] },
-        ]);
         rec.bind_compute(&pipeline, &set);
         let mut z0 = 0;
         while z0 < geometry.dims.z {
             let depth = slab.min(geometry.dims.z - z0);
-            if z0 > 0 {
-                // The previous slab's copy has read the buffer before this slab overwrites it.
-                rec.buffer_barrier(&packed, &[Access::TransferRead], &[Access::ComputeWrite]);
-            }
             rec.push(&pipeline, &push_for(z0, depth));
             rec.dispatch(groups_for(glam::UVec3::new(words, geometry.dims.y, depth), ctx.workgroup()));
-            rec.buffer_barrier(&packed, &[Access::ComputeWrite], &[Access::TransferRead]);
             rec.copy_buffer_to_image_slab(&packed, &index, z0, depth, words * 4);
             z0 += depth;
         }
-        rec.image_barrier(&index, &[Access::TransferWrite], &[Access::ComputeSampled]);
         Ok(())
     })?;
     let sampler = index_sampler(ctx)?;
-    let unmatched = ctx.read_buffer::<u32>(&stats, Access::ComputeWrite)?[0];
+    let unmatched = ctx.read_buffer::<u32>(&stats)?[0];
     Ok(TissueImage { index, sampler, table, materials: materials.to_vec(), unmatched })
 }
 
 impl TissueImage {
     /// The coefficients per element, expanded from the index and the table.
     pub fn read(&self, ctx: &Context) -> Result<TissueCoefficients> {
-        let index: Vec<u8> = ctx.read_image(&self.index, Access::ComputeSampled)?;
+        let index: Vec<u8> = ctx.read_image(&self.index)?;
         let n = self.index.texel_count() as usize;
         let mut t = TissueCoefficients {
             coeff: Vec::with_capacity(n),
@@ -291,13 +273,9 @@ impl TissueImage {
             index.push(i as u8);
         }
         let image = index_image(ctx, geometry)?;
-        ctx.upload_image(&image, &index, Access::ComputeSampled)?;
+        ctx.upload_image(&image, &index)?;
         let table =
             ctx.upload_buffer("material table", &table_entries(&materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
-        ctx.submit("material table visible", |rec| {
-            rec.buffer_barrier(&table, &[Access::TransferWrite], &[Access::ComputeRead]);
-            Ok(())
-        })?;
         Ok(Self { index: image, sampler: index_sampler(ctx)?, table, materials, unmatched: tissue.unmatched as u32 })
     }
 

@@ -1,8 +1,10 @@
 //! Buffers that free themselves.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use ash::vk;
+
+use super::sync::Track;
 use gpu_allocator::vulkan::Allocation;
 pub use gpu_allocator::MemoryLocation;
 
@@ -17,6 +19,8 @@ pub struct Buffer {
     size: u64,
     name: String,
     id: u64,
+    /// Its accesses so far, from which the recorder derives its barriers (`sync::plan_use`).
+    pub(crate) track: Arc<Mutex<Track>>,
 }
 
 impl Buffer {
@@ -62,6 +66,7 @@ impl Buffer {
             size,
             name: name.to_string(),
             id: super::next_resource_id(),
+            track: Arc::default(),
         })
     }
 

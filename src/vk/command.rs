@@ -1,5 +1,15 @@
 //! Recording command buffers: the [`Recorder`] with barriers, compute and transfer commands.
 //! Submitting them is `submit.rs`, drawing `draw.rs`.
+//!
+//! Barriers are derived, not written: every command declares what it does to the resources it
+//! names (a copy reads its source and writes its destination; a dispatch uses what its
+//! descriptor set binds, as the shader declares it), and a stage may declare more with
+//! [`Recorder::uses`]. Each `Image` and `Buffer` carries its accesses so far (`sync::Track`);
+//! before a command the recorder plans, from each resource's track and its next accesses,
+//! the one `vkCmdPipelineBarrier2` the command needs (`sync::plan_use`). Only images vkdeform
+//! does not own (swapchain images) take a hand-written [`Barrier`].
+
+use std::sync::{Arc, Mutex};
 
 use ash::vk;
 
@@ -7,71 +17,92 @@ use super::buffer::Buffer;
 use super::context::ApiPath;
 use super::context::Context;
 use super::image::{color_range, Image};
-use super::pipeline::{ComputePipeline, DescriptorSet};
+use super::pipeline::{ComputePipeline, DescriptorSet, SetUse};
 use super::query::TimestampPool;
-use super::sync::{plan, Access, BarrierPlan, LEGACY_TIMESTAMP_STAGE};
+use super::sync::{plan, plan_use, Access, AccessSet, BarrierPlan, Track, LEGACY_TIMESTAMP_STAGE};
 
-/// One resource's transition in a barrier.
+/// A hand-written transition of an image vkdeform does not own (a swapchain image), whose
+/// accesses no track records.
 pub enum Barrier<'a> {
-    /// All memory of any resource.
-    Global {
-        from: &'a [Access],
-        to: &'a [Access],
-    },
-    Buffer {
-        buffer: &'a Buffer,
-        from: &'a [Access],
-        to: &'a [Access],
-    },
-    Image {
-        image: &'a Image,
-        from: &'a [Access],
-        to: &'a [Access],
-    },
-    /// An image vkdeform does not own (a swapchain image).
-    SwapchainImage {
-        image: vk::Image,
-        from: &'a [Access],
-        to: &'a [Access],
-    },
+    SwapchainImage { image: vk::Image, from: &'a [Access], to: &'a [Access] },
 }
 
-fn raw_image(b: &Barrier<'_>) -> vk::Image {
-    match b {
-        Barrier::Image { image, .. } => image.raw,
-        Barrier::SwapchainImage { image, .. } => *image,
-        _ => vk::Image::null(),
-    }
+/// A declared use of a resource: the accesses that come next. The recorder adds the barrier.
+pub enum Use<'a> {
+    Image(&'a Image, &'a [Access]),
+    Buffer(&'a Buffer, &'a [Access]),
+}
+
+/// What a barrier applies to.
+#[derive(Clone, Copy)]
+pub(crate) enum Target {
+    Buffer(vk::Buffer),
+    Image(vk::Image),
+}
+
+/// One resource's accesses declared for the next command.
+struct Pending {
+    id: u64,
+    track: Arc<Mutex<Track>>,
+    target: Target,
+    next: AccessSet,
 }
 
 pub struct Recorder<'c> {
     pub(super) ctx: &'c Context,
     pub(crate) cmd: vk::CommandBuffer,
     pub(super) labels: u32,
-    /// Reused by every barrier call of this recording: no allocation per barrier.
+    /// Declared, not yet planned: flushed into one barrier before the next command.
+    pending: Vec<Pending>,
+    /// Every track this recording changed, with its value before the recording, to undo if
+    /// the command buffer is never submitted.
+    journal: Vec<(Arc<Mutex<Track>>, Track)>,
+    /// The bound compute set's uses, declared again by every dispatch.
+    compute_uses: Vec<SetUse>,
+    /// Reused by every barrier: no allocation per barrier.
     scratch: BarrierScratch,
 }
 
-/// The vectors one `barrier` call fills; they keep their capacity across calls.
+/// The vectors one barrier fills; they keep their capacity across calls.
 #[derive(Default)]
 struct BarrierScratch {
-    /// (index into the call's barriers, its plan) for the barriers that need one.
-    planned: Vec<(usize, BarrierPlan)>,
-    memory: Vec<vk::MemoryBarrier2<'static>>,
+    planned: Vec<(Target, BarrierPlan)>,
     buffers: Vec<vk::BufferMemoryBarrier2<'static>>,
     images: Vec<vk::ImageMemoryBarrier2<'static>>,
+}
+
+fn lock(t: &Mutex<Track>) -> std::sync::MutexGuard<'_, Track> {
+    t.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl<'c> Recorder<'c> {
     /// Records into `cmd` (begun by the caller), for submissions `Context::submit` does not make.
     pub(crate) fn wrap(ctx: &'c Context, cmd: vk::CommandBuffer) -> Self {
-        Self { ctx, cmd, labels: 0, scratch: BarrierScratch::default() }
+        Self {
+            ctx,
+            cmd,
+            labels: 0,
+            pending: Vec::with_capacity(16),
+            journal: Vec::with_capacity(32),
+            compute_uses: Vec::with_capacity(16),
+            scratch: BarrierScratch::default(),
+        }
     }
 
-    /// Closes any labels left open.
-    pub(crate) fn close_labels(&mut self) {
+    /// Records the barriers still declared and closes any labels left open: the end of a
+    /// recording.
+    pub(crate) fn finish(&mut self) {
+        self.flush();
         while self.labels > 0 {
             self.end_label();
+        }
+    }
+
+    /// The command buffer will not be submitted: every track goes back to what it was.
+    pub(crate) fn rollback(&mut self) {
+        self.pending.clear();
+        for (track, before) in self.journal.drain(..) {
+            *lock(&track) = before;
         }
     }
 }
@@ -93,45 +124,103 @@ impl Recorder<'_> {
         }
     }
 
-    /// Records one `vkCmdPipelineBarrier2` holding every transition that needs a barrier.
-    pub fn barrier(&mut self, barriers: &[Barrier<'_>]) {
+    /// Declares what comes next for each resource (for accesses no command declares itself:
+    /// host reads, draws, a resource handed to the next stage). The barrier is recorded
+    /// before the next command.
+    pub fn uses(&mut self, uses: &[Use<'_>]) {
+        for u in uses {
+            match *u {
+                Use::Image(i, a) => self.declare(i.id(), &i.track, Target::Image(i.raw), AccessSet::of(a)),
+                Use::Buffer(b, a) => self.declare(b.id(), &b.track, Target::Buffer(b.raw), AccessSet::of(a)),
+            }
+        }
+    }
+
+    /// Shorthand for one image's use.
+    pub fn use_image(&mut self, image: &Image, next: &[Access]) {
+        self.uses(&[Use::Image(image, next)]);
+    }
+
+    /// Shorthand for one buffer's use.
+    pub fn use_buffer(&mut self, buffer: &Buffer, next: &[Access]) {
+        self.uses(&[Use::Buffer(buffer, next)]);
+    }
+
+    fn declare(&mut self, id: u64, track: &Arc<Mutex<Track>>, target: Target, next: AccessSet) {
+        if let Some(i) = self.pending.iter().position(|p| p.id == id) {
+            let merged = self.pending[i].next.union(next);
+            if matches!(target, Target::Image(_)) && merged.layout().is_err() {
+                // Two layouts for one image before the same command: the earlier declaration
+                // gets its own barrier first.
+                self.flush();
+            } else {
+                self.pending[i].next = merged;
+                return;
+            }
+        }
+        self.pending.push(Pending { id, track: track.clone(), target, next });
+    }
+
+    /// Plans every declared use against its resource's track and records the barriers they
+    /// need as one `vkCmdPipelineBarrier2`.
+    fn flush(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
         let mut s = std::mem::take(&mut self.scratch);
         s.planned.clear();
-        for (i, b) in barriers.iter().enumerate() {
-            let p = match b {
-                Barrier::Global { from, to } | Barrier::Buffer { from, to, .. } => plan(from, to, false),
-                Barrier::Image { from, to, .. } | Barrier::SwapchainImage { from, to, .. } => plan(from, to, true),
-            };
-            if let Some(p) = p {
-                s.planned.push((i, p));
+        for p in self.pending.drain(..) {
+            let mut t = lock(&p.track);
+            let (plan, after) = plan_use(*t, p.next, matches!(p.target, Target::Image(_)));
+            if after != *t {
+                // The value before this recording: kept once per resource (so no allocation
+                // per barrier once every resource of the recording has been seen).
+                if !self.journal.iter().any(|(j, _)| Arc::ptr_eq(j, &p.track)) {
+                    self.journal.push((p.track.clone(), *t));
+                }
+                *t = after;
+            }
+            if let Some(plan) = plan {
+                s.planned.push((p.target, plan));
             }
         }
-        if !s.planned.is_empty() {
-            match self.ctx.api_path() {
-                ApiPath::Vulkan13 => self.barrier2(barriers, &mut s),
-                ApiPath::Vulkan11 => self.barrier1(barriers, &s.planned),
-            }
-        }
+        self.record_planned(&mut s);
         self.scratch = s;
     }
 
+    /// Hand-written transitions of images no track records (swapchain images).
+    pub fn barrier(&mut self, barriers: &[Barrier<'_>]) {
+        self.flush();
+        let mut s = std::mem::take(&mut self.scratch);
+        s.planned.clear();
+        for b in barriers {
+            let Barrier::SwapchainImage { image, from, to } = b;
+            if let Some(p) = plan(from, to, true) {
+                s.planned.push((Target::Image(*image), p));
+            }
+        }
+        self.record_planned(&mut s);
+        self.scratch = s;
+    }
+
+    fn record_planned(&mut self, s: &mut BarrierScratch) {
+        if s.planned.is_empty() {
+            return;
+        }
+        match self.ctx.api_path() {
+            ApiPath::Vulkan13 => self.barrier2(s),
+            ApiPath::Vulkan11 => self.barrier1(&s.planned),
+        }
+    }
+
     /// synchronization2: one `vkCmdPipelineBarrier2` with per-barrier stages.
-    fn barrier2(&mut self, barriers: &[Barrier<'_>], s: &mut BarrierScratch) {
-        let BarrierScratch { planned, memory, buffers, images } = s;
-        memory.clear();
+    fn barrier2(&mut self, s: &mut BarrierScratch) {
+        let BarrierScratch { planned, buffers, images } = s;
         buffers.clear();
         images.clear();
-        for &(i, ref p) in planned.iter() {
-            let b = &barriers[i];
-            match b {
-                Barrier::Global { .. } => memory.push(
-                    vk::MemoryBarrier2::default()
-                        .src_stage_mask(p.src_stage)
-                        .src_access_mask(p.src_access)
-                        .dst_stage_mask(p.dst_stage)
-                        .dst_access_mask(p.dst_access),
-                ),
-                Barrier::Buffer { buffer, .. } => buffers.push(
+        for &(target, ref p) in planned.iter() {
+            match target {
+                Target::Buffer(buffer) => buffers.push(
                     vk::BufferMemoryBarrier2::default()
                         .src_stage_mask(p.src_stage)
                         .src_access_mask(p.src_access)
@@ -139,11 +228,11 @@ impl Recorder<'_> {
                         .dst_access_mask(p.dst_access)
                         .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
                         .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                        .buffer(buffer.raw)
+                        .buffer(buffer)
                         .offset(0)
                         .size(vk::WHOLE_SIZE),
                 ),
-                Barrier::Image { .. } | Barrier::SwapchainImage { .. } => images.push(
+                Target::Image(image) => images.push(
                     vk::ImageMemoryBarrier2::default()
                         .src_stage_mask(p.src_stage)
                         .src_access_mask(p.src_access)
@@ -153,15 +242,12 @@ impl Recorder<'_> {
                         .new_layout(p.new_layout)
                         .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
                         .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                        .image(raw_image(b))
+                        .image(image)
                         .subresource_range(color_range()),
                 ),
             }
         }
-        let dep = vk::DependencyInfo::default()
-            .memory_barriers(memory)
-            .buffer_memory_barriers(buffers)
-            .image_memory_barriers(images);
+        let dep = vk::DependencyInfo::default().buffer_memory_barriers(buffers).image_memory_barriers(images);
         // SAFETY: every handle is live for the submission (borrowed by the recording closure).
         unsafe { self.dev().cmd_pipeline_barrier2(self.cmd, &dep) };
     }
@@ -169,30 +255,25 @@ impl Recorder<'_> {
     /// Vulkan 1.0 barriers: `vkCmdPipelineBarrier` takes one pair of stage masks for all its
     /// barriers, so each planned barrier is its own call (exactly the stages it names, no
     /// wider than the synchronization2 form).
-    fn barrier1(&mut self, barriers: &[Barrier<'_>], planned: &[(usize, BarrierPlan)]) {
-        for &(i, ref p) in planned {
-            let b = &barriers[i];
+    fn barrier1(&mut self, planned: &[(Target, BarrierPlan)]) {
+        for &(target, ref p) in planned {
             let l = p.legacy();
-            // One barrier per call, so no vectors: at most one of the three slices is non-empty.
-            let (mut memory, mut buffers, mut images) = (None, None, None);
-            match b {
-                Barrier::Global { .. } => {
-                    memory =
-                        Some(vk::MemoryBarrier::default().src_access_mask(l.src_access).dst_access_mask(l.dst_access))
-                }
-                Barrier::Buffer { buffer, .. } => {
+            // One barrier per call, so no vectors: at most one of the two slices is non-empty.
+            let (mut buffers, mut images) = (None, None);
+            match target {
+                Target::Buffer(buffer) => {
                     buffers = Some(
                         vk::BufferMemoryBarrier::default()
                             .src_access_mask(l.src_access)
                             .dst_access_mask(l.dst_access)
                             .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
                             .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                            .buffer(buffer.raw)
+                            .buffer(buffer)
                             .offset(0)
                             .size(vk::WHOLE_SIZE),
                     )
                 }
-                Barrier::Image { .. } | Barrier::SwapchainImage { .. } => {
+                Target::Image(image) => {
                     images = Some(
                         vk::ImageMemoryBarrier::default()
                             .src_access_mask(l.src_access)
@@ -201,7 +282,7 @@ impl Recorder<'_> {
                             .new_layout(p.new_layout)
                             .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
                             .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
-                            .image(raw_image(b))
+                            .image(image)
                             .subresource_range(color_range()),
                     )
                 }
@@ -213,7 +294,7 @@ impl Recorder<'_> {
                     l.src_stage,
                     l.dst_stage,
                     vk::DependencyFlags::empty(),
-                    memory.as_slice(),
+                    &[],
                     buffers.as_slice(),
                     images.as_slice(),
                 )
@@ -221,17 +302,24 @@ impl Recorder<'_> {
         }
     }
 
-    /// Shorthand for a single image transition.
-    pub fn image_barrier(&mut self, image: &Image, from: &[Access], to: &[Access]) {
-        self.barrier(&[Barrier::Image { image, from, to }]);
+    /// Declares what the draws or dispatch with `set` will do to what it binds.
+    pub(super) fn declare_uses_of(&mut self, set: &DescriptorSet) {
+        for u in &set.uses {
+            self.declare(u.id, &u.track, u.target, AccessSet::of(&[u.access]));
+        }
     }
 
-    /// Shorthand for a single buffer transition.
-    pub fn buffer_barrier(&mut self, buffer: &Buffer, from: &[Access], to: &[Access]) {
-        self.barrier(&[Barrier::Buffer { buffer, from, to }]);
+    /// Declares a command's own accesses and records the barriers before it.
+    pub(super) fn before(&mut self, uses: &[Use<'_>]) {
+        self.uses(uses);
+        self.flush();
     }
 
+    /// Binds a compute pipeline and its set; every dispatch until the next bind declares the
+    /// set's uses (each binding's access as the shader declares it: `readonly`, `writeonly`).
     pub fn bind_compute(&mut self, pipeline: &ComputePipeline, set: &DescriptorSet) {
+        self.compute_uses.clear();
+        self.compute_uses.extend(set.uses.iter().cloned());
         // SAFETY: pipeline and set are live and were made for each other (checked at creation).
         unsafe {
             self.dev().cmd_bind_pipeline(self.cmd, vk::PipelineBindPoint::COMPUTE, pipeline.raw);
@@ -253,13 +341,25 @@ impl Recorder<'_> {
         unsafe { self.dev().cmd_push_constants(self.cmd, pipeline.layout.layout, pipeline.layout.stages, 0, bytes) };
     }
 
+    fn declare_set_uses(&mut self) {
+        let uses = std::mem::take(&mut self.compute_uses);
+        for u in &uses {
+            self.declare(u.id, &u.track, u.target, AccessSet::of(&[u.access]));
+        }
+        self.compute_uses = uses;
+    }
+
     pub fn dispatch(&mut self, groups: [u32; 3]) {
+        self.declare_set_uses();
+        self.flush();
         // SAFETY: a compute pipeline is bound by the caller.
         unsafe { self.dev().cmd_dispatch(self.cmd, groups[0], groups[1], groups[2]) };
     }
 
     pub fn dispatch_indirect(&mut self, args: &Buffer, offset: u64) {
         assert!(offset % 4 == 0 && offset + 12 <= args.size());
+        self.declare_set_uses();
+        self.before(&[Use::Buffer(args, &[Access::IndirectRead])]);
         // SAFETY: the buffer has INDIRECT usage (checked by validation) and room for the args.
         unsafe { self.dev().cmd_dispatch_indirect(self.cmd, args.raw, offset) };
     }
@@ -267,24 +367,37 @@ impl Recorder<'_> {
     /// `vkCmdUpdateBuffer`: at most 65536 bytes, a multiple of 4.
     pub fn update_buffer(&mut self, buffer: &Buffer, offset: u64, bytes: &[u8]) {
         assert!(bytes.len() % 4 == 0 && bytes.len() <= 65536 && offset + bytes.len() as u64 <= buffer.size());
+        self.before(&[Use::Buffer(buffer, &[Access::TransferWrite])]);
         // SAFETY: range checked above.
         unsafe { self.dev().cmd_update_buffer(self.cmd, buffer.raw, offset, bytes) };
     }
 
     pub fn fill_buffer(&mut self, buffer: &Buffer, value: u32) {
+        self.before(&[Use::Buffer(buffer, &[Access::TransferWrite])]);
         // SAFETY: whole-buffer fill.
+        unsafe { self.dev().cmd_fill_buffer(self.cmd, buffer.raw, 0, vk::WHOLE_SIZE, value) };
+    }
+
+    /// Tests only (the validation canary): `vkCmdFillBuffer` that declares nothing, so that no
+    /// barrier is derived before it.
+    #[doc(hidden)]
+    pub fn fill_buffer_undeclared(&mut self, buffer: &Buffer, value: u32) {
+        self.flush();
+        // SAFETY: whole-buffer fill; the missing barrier is the canary's point.
         unsafe { self.dev().cmd_fill_buffer(self.cmd, buffer.raw, 0, vk::WHOLE_SIZE, value) };
     }
 
     /// `vkCmdFillBuffer` over `size` bytes from `offset` (both multiples of 4).
     pub fn fill_buffer_range(&mut self, buffer: &Buffer, offset: u64, size: u64, value: u32) {
         assert!(offset % 4 == 0 && size % 4 == 0 && size > 0 && offset + size <= buffer.size());
+        self.before(&[Use::Buffer(buffer, &[Access::TransferWrite])]);
         // SAFETY: range checked above.
         unsafe { self.dev().cmd_fill_buffer(self.cmd, buffer.raw, offset, size, value) };
     }
 
     pub fn copy_buffer(&mut self, src: &Buffer, dst: &Buffer, src_offset: u64, dst_offset: u64, size: u64) {
         assert!(src_offset + size <= src.size() && dst_offset + size <= dst.size());
+        self.before(&[Use::Buffer(src, &[Access::TransferRead]), Use::Buffer(dst, &[Access::TransferWrite])]);
         let region = vk::BufferCopy { src_offset, dst_offset, size };
         // SAFETY: ranges checked above.
         unsafe { self.dev().cmd_copy_buffer(self.cmd, src.raw, dst.raw, &[region]) };
@@ -307,9 +420,10 @@ impl Recorder<'_> {
         }
     }
 
-    /// Copies a tightly packed buffer into the whole image (image in TransferWrite).
+    /// Copies a tightly packed buffer into the whole image .
     pub fn copy_buffer_to_image(&mut self, src: &Buffer, dst: &Image) {
         assert!(src.size() >= dst.byte_size());
+        self.before(&[Use::Buffer(src, &[Access::TransferRead]), Use::Image(dst, &[Access::TransferWrite])]);
         // SAFETY: the buffer holds the whole image; the image is in TRANSFER_DST_OPTIMAL.
         unsafe {
             self.dev().cmd_copy_buffer_to_image(
@@ -322,7 +436,7 @@ impl Recorder<'_> {
         };
     }
 
-    /// Copies the z-slab `[z0, z0 + depth)` of `dst` (in TransferWrite) from the start of `src`,
+    /// Copies the z-slab `[z0, z0 + depth)` of `dst` from the start of `src`,
     /// whose rows are `row_texels` texels apart (at least the image's width).
     pub fn copy_buffer_to_image_slab(&mut self, src: &Buffer, dst: &Image, z0: u32, depth: u32, row_texels: u32) {
         let [w, h, d] = dst.extent();
@@ -335,6 +449,7 @@ impl Recorder<'_> {
         region.buffer_row_length = row_texels;
         region.image_offset = vk::Offset3D { x: 0, y: 0, z: z0 as i32 };
         region.image_extent.depth = depth;
+        self.before(&[Use::Buffer(src, &[Access::TransferRead]), Use::Image(dst, &[Access::TransferWrite])]);
         // SAFETY: the buffer holds the slab (asserted); the image is in TRANSFER_DST_OPTIMAL.
         unsafe {
             self.dev().cmd_copy_buffer_to_image(
@@ -347,9 +462,10 @@ impl Recorder<'_> {
         };
     }
 
-    /// Copies the whole image (in TransferRead) into a tightly packed buffer.
+    /// Copies the whole image into a tightly packed buffer.
     pub fn copy_image_to_buffer(&mut self, src: &Image, dst: &Buffer) {
         assert!(dst.size() >= src.byte_size());
+        self.before(&[Use::Image(src, &[Access::TransferRead]), Use::Buffer(dst, &[Access::TransferWrite])]);
         // SAFETY: the buffer has room for the whole image; the image is in TRANSFER_SRC_OPTIMAL.
         unsafe {
             self.dev().cmd_copy_image_to_buffer(
@@ -375,6 +491,7 @@ impl Recorder<'_> {
         if extent.contains(&0) {
             return;
         }
+        self.before(&[Use::Image(src, &[Access::TransferRead]), Use::Image(dst, &[Access::TransferWrite])]);
         let e = extent;
         let o = vk::Offset3D { x: offset[0] as i32, y: offset[1] as i32, z: offset[2] as i32 };
         let layers = vk::ImageSubresourceLayers {
@@ -390,7 +507,7 @@ impl Recorder<'_> {
             dst_offset: o,
             extent: vk::Extent3D { width: e[0], height: e[1], depth: e[2] },
         };
-        // SAFETY: same extent and format; layouts set by the caller's barriers.
+        // SAFETY: same extent and format; layouts set by the barrier `before` recorded.
         unsafe {
             self.dev().cmd_copy_image(
                 self.cmd,
@@ -403,9 +520,10 @@ impl Recorder<'_> {
         };
     }
 
-    /// Clears a whole colour image (in TransferWrite) to `value`.
+    /// Clears a whole colour image to `value`.
     pub fn clear_image(&mut self, image: &Image, value: [f32; 4]) {
         let color = vk::ClearColorValue { float32: value };
+        self.before(&[Use::Image(image, &[Access::TransferWrite])]);
         // SAFETY: the image is in TRANSFER_DST_OPTIMAL.
         unsafe {
             self.dev().cmd_clear_color_image(
@@ -424,8 +542,10 @@ impl Recorder<'_> {
         unsafe { self.dev().cmd_reset_query_pool(self.cmd, pool.raw, first, count) };
     }
 
+    /// Writes a timestamp after the barriers of every use declared so far.
     pub fn write_timestamp(&mut self, pool: &TimestampPool, index: u32) {
         assert!(index < pool.count());
+        self.flush();
         // SAFETY: the query was reset earlier in this or a previous, completed submission.
         unsafe {
             match self.ctx.api_path() {
@@ -439,9 +559,10 @@ impl Recorder<'_> {
 }
 
 impl Recorder<'_> {
-    /// Clears a whole integer colour image (in TransferWrite) to `value` in every channel.
+    /// Clears a whole integer colour image to `value` in every channel.
     pub fn clear_image_u32(&mut self, image: &Image, value: u32) {
         let color = vk::ClearColorValue { uint32: [value; 4] };
+        self.before(&[Use::Image(image, &[Access::TransferWrite])]);
         // SAFETY: the image is in TRANSFER_DST_OPTIMAL.
         unsafe {
             self.dev().cmd_clear_color_image(

@@ -3,17 +3,24 @@
 use ash::vk;
 
 use super::buffer::Buffer;
-use super::command::Recorder;
+use super::command::{Recorder, Use};
 use super::context::ApiPath;
 use super::graphics::GraphicsPipeline;
 use super::image::Image;
 use super::pipeline::DescriptorSet;
+use super::sync::Access;
 
 impl Recorder<'_> {
-    /// Starts rendering into `target` (in ColorAttachmentWrite), cleared to `clear`, with a
-    /// full-target viewport and scissor: dynamic rendering on the Vulkan 1.3 path, the
-    /// format's render pass and the image's framebuffer on the 1.1 path.
-    pub fn begin_rendering(&mut self, target: &Image, clear: [f32; 4]) {
+    /// Starts rendering into `target`, cleared to `clear`, with a full-target viewport and
+    /// scissor: dynamic rendering on the Vulkan 1.3 path, the format's render pass and the
+    /// image's framebuffer on the 1.1 path. `sets` are what the draws inside will bind: their
+    /// uses and the target's are declared here, and the barriers recorded before the pass
+    /// begins (none may be recorded inside it).
+    pub fn begin_rendering(&mut self, target: &Image, clear: [f32; 4], sets: &[&DescriptorSet]) {
+        for set in sets {
+            self.declare_uses_of(set);
+        }
+        self.before(&[Use::Image(target, &[Access::ColorAttachmentWrite])]);
         let [w, h, _] = target.extent();
         let area = vk::Rect2D { offset: vk::Offset2D::default(), extent: vk::Extent2D { width: w, height: h } };
         let clear_value = vk::ClearValue { color: vk::ClearColorValue { float32: clear } };
@@ -28,7 +35,7 @@ impl Recorder<'_> {
                     .store_op(vk::AttachmentStoreOp::STORE)
                     .clear_value(clear_value)];
                 let info = vk::RenderingInfo::default().render_area(area).layer_count(1).color_attachments(&attachment);
-                // SAFETY: the target is a colour attachment image in COLOR_ATTACHMENT_OPTIMAL (caller's barrier).
+                // SAFETY: the target is a colour attachment image in COLOR_ATTACHMENT_OPTIMAL (declared above).
                 unsafe { self.dev().cmd_begin_rendering(self.cmd, &info) };
             }
             ApiPath::Vulkan11 => {
@@ -45,7 +52,7 @@ impl Recorder<'_> {
                     .framebuffer(target.framebuffer)
                     .render_area(area)
                     .clear_values(&clears);
-                // SAFETY: the framebuffer's image is in COLOR_ATTACHMENT_OPTIMAL (caller's barrier),
+                // SAFETY: the framebuffer's image is in COLOR_ATTACHMENT_OPTIMAL (declared above),
                 // the pass's initial layout.
                 unsafe { self.dev().cmd_begin_render_pass(self.cmd, &info, vk::SubpassContents::INLINE) };
             }

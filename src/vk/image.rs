@@ -1,8 +1,10 @@
 //! 2D and 3D images that free themselves, and samplers.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use ash::vk;
+
+use super::sync::Track;
 use gpu_allocator::vulkan::Allocation;
 use gpu_allocator::MemoryLocation;
 
@@ -29,6 +31,8 @@ pub struct Image {
     dim: Dim,
     name: String,
     id: u64,
+    /// Its accesses so far, from which the recorder derives its barriers (`sync::plan_use`).
+    pub(crate) track: Arc<Mutex<Track>>,
 }
 
 /// Bytes per texel of the formats vkdeform uses.
@@ -132,6 +136,7 @@ impl Image {
             dim,
             name: name.to_string(),
             id: super::next_resource_id(),
+            track: Arc::default(),
         };
         let needs_framebuffer = usage.contains(vk::ImageUsageFlags::COLOR_ATTACHMENT)
             && dim == Dim::D2
@@ -174,6 +179,11 @@ impl Image {
     /// Unique in the process, never reused (unlike a Vulkan handle): what caches key on.
     pub fn id(&self) -> u64 {
         self.id
+    }
+
+    /// Whether any recorded command has written it (a copy, a dispatch, a render).
+    pub fn written(&self) -> bool {
+        !self.track.lock().unwrap_or_else(|p| p.into_inner()).last_write.is_empty()
     }
 
     pub fn name(&self) -> &str {

@@ -34,14 +34,14 @@ pub(crate) fn next_resource_id() -> u64 {
     NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 pub use buffer::{Buffer, MemoryLocation};
-pub use command::{Barrier, Recorder};
+pub use command::{Barrier, Recorder, Use};
 pub use context::{
     check_workgroup, list_devices, restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context,
     ContextOptions, DeviceInfo, DeviceType, RESTRICTED_WORKGROUP,
 };
 pub use graphics::{Blend, GraphicsPipeline};
 pub use image::{Dim, Image, Sampler};
-pub use pipeline::{Binding, BindingKind, Bound, ComputePipeline, DescriptorSet, Shader};
+pub use pipeline::{Binding, BindingAccess, BindingKind, Bound, ComputePipeline, DescriptorSet, Shader};
 pub use query::TimestampPool;
 pub use set_cache::SetCache;
-pub use sync::Access;
+pub use sync::{Access, AccessSet};

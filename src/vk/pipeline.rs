@@ -5,16 +5,18 @@
 //! made by giving resources in binding order, and is checked against the shader's bindings
 //! (a mismatch names the GLSL binding).
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use ash::vk;
 
 use super::buffer::Buffer;
+use super::command::Target;
 use super::context::{Context, Shared};
 use super::image::{Image, Sampler};
+use super::sync::{Access, Track};
 use crate::error::{Error, Result, VkResultExt};
 
-pub use crate::shaders::{Binding, BindingKind, Shader};
+pub use crate::shaders::{Binding, BindingAccess, BindingKind, Shader};
 
 impl BindingKind {
     fn descriptor_type(self) -> vk::DescriptorType {
@@ -207,6 +209,45 @@ pub struct DescriptorSet {
     shared: Arc<Shared>,
     pool: vk::DescriptorPool,
     pub(crate) raw: vk::DescriptorSet,
+    /// What a dispatch (or the draws of a render pass) with this set does to each bound
+    /// resource, from the shader's declared bindings.
+    pub(crate) uses: Vec<SetUse>,
+}
+
+/// One bound resource's access by a dispatch, as the shader declares the binding.
+#[derive(Clone)]
+pub(crate) struct SetUse {
+    pub id: u64,
+    pub track: Arc<Mutex<Track>>,
+    pub target: Target,
+    pub access: Access,
+}
+
+impl SetUse {
+    /// `graphics`: the binding is used by draws (vertex and fragment shaders), which may only
+    /// read storage resources.
+    fn of(set: &str, binding: &Binding, bound: &Bound<'_>, graphics: bool) -> Result<Self> {
+        let storage = match (binding.access, graphics) {
+            (BindingAccess::Read, false) => Access::ComputeRead,
+            (BindingAccess::Write, false) => Access::ComputeWrite,
+            (BindingAccess::ReadWrite, false) => Access::ComputeReadWrite,
+            (BindingAccess::Read, true) => Access::FragmentRead,
+            (_, true) => {
+                return Err(Error::Check(format!(
+                    "descriptor set `{set}`: binding {} `{}` is writable in a draw; declare it readonly",
+                    binding.binding, binding.name
+                )))
+            }
+        };
+        let sampled = if graphics { Access::FragmentSampled } else { Access::ComputeSampled };
+        let (id, track, target, access) = match *bound {
+            Bound::StorageImage(i) => (i.id(), &i.track, Target::Image(i.raw), storage),
+            Bound::SampledImage(i, _) => (i.id(), &i.track, Target::Image(i.raw), sampled),
+            Bound::StorageBuffer(b) => (b.id(), &b.track, Target::Buffer(b.raw), storage),
+            Bound::UniformBuffer(b) => (b.id(), &b.track, Target::Buffer(b.raw), Access::UniformRead),
+        };
+        Ok(SetUse { id, track: track.clone(), target, access })
+    }
 }
 
 impl DescriptorSet {
@@ -283,7 +324,17 @@ impl DescriptorSet {
             .collect();
         // SAFETY: every write names a live resource of the kind the layout declares.
         unsafe { shared.device.update_descriptor_sets(&writes, &[]) };
-        Ok(Self { shared, pool, raw })
+        let graphics = layout.stages != vk::ShaderStageFlags::COMPUTE;
+        let uses = match resources.iter().zip(&layout.bindings).map(|(r, b)| SetUse::of(name, b, r, graphics)).collect()
+        {
+            Ok(u) => u,
+            Err(e) => {
+                // SAFETY: the set was just made and is in no command buffer; its pool goes with it.
+                unsafe { shared.device.destroy_descriptor_pool(pool, None) };
+                return Err(e);
+            }
+        };
+        Ok(Self { shared, pool, raw, uses })
     }
 }
 

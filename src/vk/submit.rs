@@ -52,9 +52,7 @@ impl Context {
         let mut rec = Recorder::wrap(self, cmd);
         rec.begin_label(label);
         let out = record(&mut rec);
-        while rec.labels > 0 {
-            rec.end_label();
-        }
+        rec.finish();
         // SAFETY: recording state; ending it even on error so it can be freed.
         let ended = unsafe { shared.device.end_command_buffer(cmd) };
         let spent = t0.elapsed().as_nanos() as u64;
@@ -62,10 +60,12 @@ impl Context {
         let out = match (out, ended) {
             (Ok(v), Ok(())) => v,
             (Err(e), _) => {
+                rec.rollback();
                 free_cmd();
                 return Err(e);
             }
             (_, Err(r)) => {
+                rec.rollback();
                 free_cmd();
                 return Err(Error::vk("vkEndCommandBuffer", r));
             }
@@ -75,6 +75,7 @@ impl Context {
         let fence = match unsafe { shared.device.create_fence(&finfo, None) } {
             Ok(f) => f,
             Err(r) => {
+                rec.rollback();
                 free_cmd();
                 return Err(Error::vk("vkCreateFence", r));
             }
@@ -101,6 +102,7 @@ impl Context {
         if let Err((call, r)) = submitted {
             // SAFETY: the submission failed, so no queue operation will signal or wait on this fence.
             unsafe { shared.device.destroy_fence(fence, None) };
+            rec.rollback();
             free_cmd();
             return Err(shared.note(Error::vk(call, r)));
         }
@@ -146,45 +148,35 @@ impl Context {
         Ok(buf)
     }
 
-    /// Uploads tightly packed texels into a whole image, leaving it in `then`.
-    pub fn upload_image<T: bytemuck::Pod>(&self, image: &Image, data: &[T], then: Access) -> Result<()> {
-        self.upload_image_for(image, data, &[then])
-    }
-
-    /// Uploads tightly packed texels into a whole image, visible to every access in `then`.
-    pub fn upload_image_for<T: bytemuck::Pod>(&self, image: &Image, data: &[T], then: &[Access]) -> Result<()> {
+    /// Uploads tightly packed texels into a whole image. Its next use declares what follows.
+    pub fn upload_image<T: bytemuck::Pod>(&self, image: &Image, data: &[T]) -> Result<()> {
         let staging = Buffer::staging_with(self, &format!("{} staging", image.name()), data)?;
         if staging.size() < image.byte_size() {
             return Err(Error::Check(format!("{} bytes do not fill image `{}`", staging.size(), image.name())));
         }
         self.submit(&format!("upload {}", image.name()), |rec| {
-            rec.image_barrier(image, &[Access::Nothing], &[Access::TransferWrite]);
             rec.copy_buffer_to_image(&staging, image);
-            rec.image_barrier(image, &[Access::TransferWrite], then);
             Ok(())
         })
     }
 
-    /// Reads a whole image back as tightly packed texels. `current` is its last access.
-    pub fn read_image<T: bytemuck::Pod>(&self, image: &Image, current: Access) -> Result<Vec<T>> {
+    /// Reads a whole image back as tightly packed texels (after whatever last used it).
+    pub fn read_image<T: bytemuck::Pod>(&self, image: &Image) -> Result<Vec<T>> {
         let readback = Buffer::readback(self, &format!("{} readback", image.name()), image.byte_size())?;
         self.submit(&format!("read back {}", image.name()), |rec| {
-            rec.image_barrier(image, &[current], &[Access::TransferRead]);
             rec.copy_image_to_buffer(image, &readback);
-            rec.image_barrier(image, &[Access::TransferRead], &[current]);
-            rec.buffer_barrier(&readback, &[Access::TransferWrite], &[Access::HostRead]);
+            rec.use_buffer(&readback, &[Access::HostRead]);
             Ok(())
         })?;
         readback.read()
     }
 
-    /// Reads a whole buffer back. `current` is its last access.
-    pub fn read_buffer<T: bytemuck::Pod>(&self, buffer: &Buffer, current: Access) -> Result<Vec<T>> {
+    /// Reads a whole buffer back (after whatever last used it).
+    pub fn read_buffer<T: bytemuck::Pod>(&self, buffer: &Buffer) -> Result<Vec<T>> {
         let readback = Buffer::readback(self, &format!("{} readback", buffer.name()), buffer.size())?;
         self.submit(&format!("read back {}", buffer.name()), |rec| {
-            rec.buffer_barrier(buffer, &[current], &[Access::TransferRead]);
             rec.copy_buffer(buffer, &readback, 0, 0, buffer.size());
-            rec.buffer_barrier(&readback, &[Access::TransferWrite], &[Access::HostRead]);
+            rec.use_buffer(&readback, &[Access::HostRead]);
             Ok(())
         })?;
         readback.read()

@@ -3,7 +3,7 @@
 //! Each frame slot owns a command buffer, a fence and an "acquired" semaphore; each swapchain
 //! image owns a "copied" semaphore that its present waits for. A frame: wait for the slot's fence
 //! (with the context's fence timeout), acquire an image, record the copy (a scaled blit of the
-//! renderer's target, which rests in TransferRead, into the swapchain image), submit waiting on
+//! renderer's target, declared as read by transfer, into the swapchain image), submit waiting on
 //! "acquired" at the transfer stage and signalling "copied" and the fence, then present. The
 //! deformation and render submissions go through `Context::submit` on the same queue before
 //! it, so queue order plus the barriers in the table order them against the copy.
@@ -277,7 +277,7 @@ impl Presenter {
         self.frames
     }
 
-    /// Shows `source` (rendered, resting in TransferRead), scaled to the window. `size` is the
+    /// Shows `source` (rendered), scaled to the window. `size` is the
     /// window's inner size, for making the swapchain again when it no longer fits.
     pub fn present(&mut self, ctx: &Context, source: &Image, size: [u32; 2]) -> Result<PresentOutcome> {
         if let Some(earlier) = self.shared.abandoned() {
@@ -335,6 +335,7 @@ impl Presenter {
         {
             let mut rec = Recorder::wrap(ctx, cmd);
             rec.begin_label("present: copy the frame to the window");
+            rec.use_image(source, &[Access::TransferRead]);
             rec.barrier(&[Barrier::SwapchainImage { image, from: &[Access::Acquired], to: &[Access::TransferWrite] }]);
             let layers = vk::ImageSubresourceLayers {
                 aspect_mask: vk::ImageAspectFlags::COLOR,
@@ -354,7 +355,7 @@ impl Presenter {
             };
             let black = vk::ClearColorValue { float32: [0.0, 0.0, 0.0, 1.0] };
             // SAFETY: the swapchain image is in TRANSFER_DST_OPTIMAL (barrier above) and the
-            // source in TRANSFER_SRC_OPTIMAL (its resting access); both formats support blits
+            // source in TRANSFER_SRC_OPTIMAL (declared above); both formats support blits
             // (mandatory for RGBA16F/RGBA32F sources and B8G8R8A8/R8G8B8A8 UNORM destinations).
             unsafe {
                 d.cmd_clear_color_image(cmd, image, vk::ImageLayout::TRANSFER_DST_OPTIMAL, &black, &[color_range()]);
@@ -377,7 +378,7 @@ impl Presenter {
                 )
             };
             rec.barrier(&[Barrier::SwapchainImage { image, from: &[Access::TransferWrite], to: &[Access::Present] }]);
-            rec.close_labels();
+            rec.finish();
         }
         // SAFETY: recording state.
         unsafe { d.end_command_buffer(cmd) }.vk("vkEndCommandBuffer")?;

@@ -165,6 +165,154 @@ pub fn plan(prev: &[Access], next: &[Access], image: bool) -> Option<BarrierPlan
     Some(p)
 }
 
+/// A set of [`Access`]es (one bit per variant).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct AccessSet(u32);
+
+impl AccessSet {
+    pub const EMPTY: AccessSet = AccessSet(0);
+
+    pub fn of(accesses: &[Access]) -> Self {
+        AccessSet(accesses.iter().fold(0, |m, &a| m | a.bit()))
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.0 == 0
+    }
+
+    pub fn union(self, other: AccessSet) -> AccessSet {
+        AccessSet(self.0 | other.0)
+    }
+
+    pub fn contains(self, other: AccessSet) -> bool {
+        self.0 & other.0 == other.0
+    }
+
+    /// The accesses in the set, in declaration order.
+    pub fn iter(self) -> impl Iterator<Item = Access> {
+        Access::ALL.into_iter().filter(move |a| self.0 & a.bit() != 0)
+    }
+
+    /// The writing accesses only.
+    pub fn writes(self) -> AccessSet {
+        AccessSet(self.iter().filter(|a| a.info().writes).fold(0, |m, a| m | a.bit()))
+    }
+
+    pub fn has_write(self) -> bool {
+        !self.writes().is_empty()
+    }
+
+    /// The image layout the accesses need, `None` when none names one (buffer-only accesses);
+    /// `Err` with both layouts when they disagree.
+    pub fn layout(self) -> Result<Option<vk::ImageLayout>, (vk::ImageLayout, vk::ImageLayout)> {
+        let mut out = None;
+        for a in self.iter() {
+            let l = a.info().layout;
+            if l == vk::ImageLayout::UNDEFINED {
+                continue;
+            }
+            match out {
+                None => out = Some(l),
+                Some(o) if o != l => return Err((o, l)),
+                Some(_) => {}
+            }
+        }
+        Ok(out)
+    }
+}
+
+impl Access {
+    pub const ALL: [Access; 17] = [
+        Access::Nothing,
+        Access::ComputeRead,
+        Access::ComputeWrite,
+        Access::ComputeReadWrite,
+        Access::ComputeSampled,
+        Access::IndirectRead,
+        Access::TransferRead,
+        Access::TransferWrite,
+        Access::HostRead,
+        Access::HostWrite,
+        Access::FragmentSampled,
+        Access::VertexRead,
+        Access::FragmentRead,
+        Access::UniformRead,
+        Access::ColorAttachmentWrite,
+        Access::Present,
+        Access::Acquired,
+    ];
+
+    fn bit(self) -> u32 {
+        1 << self as u32
+    }
+}
+
+/// What a resource carries about its use so far: the accesses declared since its last barrier,
+/// its last writing accesses and (images) its layout. A fresh resource has none.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Track {
+    pub since: AccessSet,
+    pub last_write: AccessSet,
+    pub layout: vk::ImageLayout,
+}
+
+impl Default for Track {
+    fn default() -> Self {
+        Track { since: AccessSet::EMPTY, last_write: AccessSet::EMPTY, layout: vk::ImageLayout::UNDEFINED }
+    }
+}
+
+/// The barrier (if any) before accesses `next` of a resource in state `t`, and its state after.
+///
+/// A barrier is needed when the layout changes, when anything since the last barrier wrote
+/// (read or write after write), when `next` writes after anything (write after read), or when
+/// `next` reads in a stage or way the last barrier did not make the data visible to. Its source
+/// is everything since the last barrier plus the last write, so it chains to the barrier before
+/// and makes that write visible to `next` whatever happened in between. Read after read that
+/// the last barrier already covered needs nothing. Plain CPU logic, unit-tested below.
+pub fn plan_use(t: Track, next: AccessSet, image: bool) -> (Option<BarrierPlan>, Track) {
+    let layout = match next.layout() {
+        Ok(Some(l)) if image => l,
+        _ => t.layout,
+    };
+    debug_assert!(next.layout().is_ok(), "{:?} disagree on the image layout", next.iter().collect::<Vec<_>>());
+    let layout_change = image && layout != t.layout;
+    let fresh = t.since.is_empty() && t.last_write.is_empty();
+    let need = layout_change || (!fresh && (t.since.has_write() || next.has_write() || !t.since.contains(next)));
+    let last_write = if next.has_write() { next.writes() } else { t.last_write };
+    if !need {
+        return (None, Track { since: t.since.union(next), last_write, layout });
+    }
+    let prev = t.since.union(t.last_write);
+    let mut p = BarrierPlan {
+        src_stage: vk::PipelineStageFlags2::NONE,
+        src_access: vk::AccessFlags2::NONE,
+        dst_stage: vk::PipelineStageFlags2::NONE,
+        dst_access: vk::AccessFlags2::NONE,
+        old_layout: if image { t.layout } else { vk::ImageLayout::UNDEFINED },
+        new_layout: if image { layout } else { vk::ImageLayout::UNDEFINED },
+    };
+    for a in prev.iter() {
+        let i = a.info();
+        p.src_stage |= i.stage;
+        if i.writes {
+            p.src_access |= i.access;
+        }
+    }
+    for a in next.iter() {
+        let i = a.info();
+        p.dst_stage |= i.stage;
+        if prev.has_write() || layout_change {
+            // Make the writes (and the layout change) visible to every next access.
+            p.dst_access |= i.access;
+        }
+    }
+    // A barrier for new reads only, when nothing wrote since the last one: what that barrier
+    // made the data visible to stays visible.
+    let since = if next.has_write() || layout_change || t.since.has_write() { next } else { t.since.union(next) };
+    (Some(p), Track { since, last_write, layout })
+}
+
 /// The same barrier in Vulkan 1.0 terms (`vkCmdPipelineBarrier`), for the Vulkan 1.1 path.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct LegacyPlan {
@@ -323,5 +471,80 @@ mod tests {
         let p = plan(&[Access::ColorAttachmentWrite], &[Access::Present], true).unwrap().legacy();
         assert_eq!(p.dst_stage, S1::BOTTOM_OF_PIPE);
         assert_eq!(p.src_access, A1::COLOR_ATTACHMENT_READ | A1::COLOR_ATTACHMENT_WRITE);
+    }
+
+    /// Declares `uses` one after another from a fresh resource; the barriers planned.
+    fn declare(uses: &[&[Access]], image: bool) -> Vec<Option<BarrierPlan>> {
+        let mut t = Track::default();
+        uses.iter()
+            .map(|u| {
+                let (p, next) = plan_use(t, AccessSet::of(u), image);
+                t = next;
+                p
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_tracked_ping_pong_needs_a_barrier_at_every_swap_and_none_between_reads() {
+        use Access::*;
+        // Image A: written by pass 1, read by pass 2, read again by a copy-free check, written by pass 3.
+        let p = declare(&[&[ComputeWrite], &[ComputeRead], &[ComputeRead], &[ComputeWrite]], true);
+        let first = p[0].unwrap();
+        assert_eq!((first.old_layout, first.new_layout), (L::UNDEFINED, L::GENERAL));
+        let raw = p[1].unwrap();
+        assert_eq!((raw.src_access, raw.dst_access), (A::SHADER_STORAGE_WRITE, A::SHADER_STORAGE_READ));
+        assert_eq!(p[2], None, "read after read that the last barrier covered");
+        let war = p[3].unwrap();
+        assert_eq!(war.src_stage, S::COMPUTE_SHADER);
+        // The last write is in the source again (it chains; it was already made visible).
+        assert_eq!(war.src_access, A::SHADER_STORAGE_WRITE);
+        assert_eq!((war.old_layout, war.new_layout), (L::GENERAL, L::GENERAL));
+    }
+
+    #[test]
+    fn write_after_write_is_never_skipped() {
+        use Access::*;
+        let p = declare(&[&[ComputeWrite], &[ComputeWrite], &[ComputeReadWrite], &[ComputeReadWrite]], false);
+        assert_eq!(p[0], None, "a fresh buffer needs no barrier before its first use");
+        for (i, b) in p.iter().enumerate().skip(1) {
+            let b = b.unwrap_or_else(|| panic!("use {i}: no barrier after a write"));
+            assert!(b.src_access.contains(A::SHADER_STORAGE_WRITE) && b.dst_access.contains(A::SHADER_STORAGE_WRITE));
+        }
+    }
+
+    #[test]
+    fn a_read_in_a_stage_the_last_barrier_did_not_cover_gets_one() {
+        use Access::*;
+        let p = declare(&[&[TransferWrite], &[ComputeRead], &[FragmentRead], &[FragmentRead, ComputeRead]], false);
+        assert_eq!(p[2].unwrap().dst_stage, S::FRAGMENT_SHADER);
+        assert_eq!(p[2].unwrap().src_stage, S::COMPUTE_SHADER | S::ALL_TRANSFER, "chains to the barrier before");
+        assert_eq!(p[2].unwrap().dst_access, A::SHADER_STORAGE_READ, "the transfer write made visible");
+        assert_eq!(p[3], None);
+    }
+
+    #[test]
+    fn layout_changes_always_barrier_and_carry_the_old_layout() {
+        use Access::*;
+        let p =
+            declare(&[&[TransferWrite], &[ComputeSampled], &[FragmentSampled], &[ComputeWrite], &[TransferRead]], true);
+        let l: Vec<_> = p.iter().map(|b| b.map(|b| (b.old_layout, b.new_layout))).collect();
+        assert_eq!(l[0], Some((L::UNDEFINED, L::TRANSFER_DST_OPTIMAL)));
+        assert_eq!(l[1], Some((L::TRANSFER_DST_OPTIMAL, L::SHADER_READ_ONLY_OPTIMAL)));
+        // Same layout, new stage: a barrier without a layout change.
+        assert_eq!(l[2], Some((L::SHADER_READ_ONLY_OPTIMAL, L::SHADER_READ_ONLY_OPTIMAL)));
+        assert_eq!(l[3], Some((L::SHADER_READ_ONLY_OPTIMAL, L::GENERAL)));
+        assert_eq!(l[4], Some((L::GENERAL, L::TRANSFER_SRC_OPTIMAL)));
+        assert_eq!(p[4].unwrap().src_access, A::SHADER_STORAGE_WRITE);
+    }
+
+    #[test]
+    fn indirect_arguments_and_compute_reads_of_one_buffer_share_a_barrier() {
+        use Access::*;
+        let p = declare(&[&[TransferWrite], &[IndirectRead, ComputeReadWrite], &[IndirectRead]], false);
+        let b = p[1].unwrap();
+        assert_eq!(b.dst_stage, S::DRAW_INDIRECT | S::COMPUTE_SHADER);
+        assert!(b.dst_access.contains(A::INDIRECT_COMMAND_READ));
+        assert!(p[2].is_some(), "the dispatch wrote the buffer: the next read waits");
     }
 }

@@ -16,7 +16,7 @@ use crate::render::slices::slice_triangles;
 use crate::shaders;
 use crate::stages::tissue::VolumeImage;
 use crate::vk::{
-    vk, Access, Barrier, Blend, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, GraphicsPipeline, Image,
+    vk, Access, Blend, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, GraphicsPipeline, Image,
     MemoryLocation, Sampler, SetCache, TimestampPool,
 };
 use crate::volume::transfer::{OpticalTf, OPACITY_UNIT_LENGTH};
@@ -77,7 +77,6 @@ pub struct Renderer {
     /// (TF, slab) the table was built for.
     built_for: Option<(OpticalTf, f32)>,
     tf: OpticalTf,
-    preint_used: bool,
     hardware_inverse_filter: bool,
 }
 
@@ -88,12 +87,9 @@ struct Target {
     storage: Image,
     readback: Buffer,
     vertices: Option<Buffer>,
-    color_used: bool,
-    storage_used: bool,
 }
 
 const COLOR_FORMAT: vk::Format = vk::Format::R16G16B16A16_SFLOAT;
-const PREINT_REST: [Access; 2] = [Access::ComputeSampled, Access::FragmentSampled];
 
 impl Renderer {
     /// The renderer for `inverse` (dense, or bricked: then the shaders look the inverse grid up
@@ -198,7 +194,6 @@ impl Renderer {
             target: None,
             built_for: None,
             tf: tf.clone(),
-            preint_used: false,
             // RGBA16F must support linear filtering (Vulkan's required format features).
             hardware_inverse_filter: inverse.is_half() || ctx.info().rgba32f_linear_filter,
         })
@@ -269,20 +264,11 @@ impl Renderer {
             vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC,
         )?;
         let readback = Buffer::readback(ctx, "render readback", width as u64 * height as u64 * 16)?;
-        self.target = Some(Target {
-            width,
-            height,
-            color,
-            storage,
-            readback,
-            vertices: None,
-            color_used: false,
-            storage_used: false,
-        });
+        self.target = Some(Target { width, height, color, storage, readback, vertices: None });
         Ok(())
     }
 
-    /// Renders one frame. `inverse` rests in ComputeWrite and returns there. Returns the image
+    /// Renders one frame. Returns the image
     /// and the GPU milliseconds of the render pass.
     pub fn render(
         &mut self,
@@ -314,8 +300,8 @@ impl Renderer {
     pub fn displayed(&self, mode: RenderMode) -> Option<&Image> {
         let t = self.target.as_ref()?;
         match mode {
-            RenderMode::Slices if t.color_used => Some(&t.color),
-            RenderMode::Raycast if t.storage_used => Some(&t.storage),
+            RenderMode::Slices if t.color.written() => Some(&t.color),
+            RenderMode::Raycast if t.storage.written() => Some(&t.storage),
             _ => None,
         }
     }
@@ -364,52 +350,27 @@ impl Renderer {
             let set = self.slice_sets.graphics(ctx, &self.slices, "render slices set", &bound)?;
             let (color, readback, vertices) =
                 (&target.color, &target.readback, target.vertices.as_ref().expect("created above"));
-            let color_from: &[Access] = if target.color_used { &[Access::TransferRead] } else { &[Access::Nothing] };
             let params_buf = &self.params;
             let pipeline = &self.slices;
             let ts = &self.timestamps;
             ctx.submit("stage 5: render slices", |rec| {
                 rec.reset_queries(ts, 0, 2);
                 rec.begin_label("stage 5: rendering (slices)");
-                upload_params(rec, params_buf, &params);
-                rec.barrier(&[
-                    Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
-                    Barrier::Image {
-                        image: &inverse.image,
-                        from: &[Access::ComputeWrite],
-                        to: &[Access::FragmentSampled],
-                    },
-                    Barrier::Image { image: color, from: color_from, to: &[Access::ColorAttachmentWrite] },
-                ]);
-                if let Some(p) = inverse.pool() {
-                    rec.image_barrier(&p.page, &[Access::ComputeReadWrite], &[Access::FragmentRead]);
-                }
+                rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
                 rec.write_timestamp(ts, 0);
-                rec.begin_rendering(color, [0.0; 4]);
+                rec.begin_rendering(color, [0.0; 4], &[&set]);
                 rec.bind_graphics(pipeline, &set);
                 rec.bind_vertex_buffer(vertices);
                 rec.draw(n, 0);
                 rec.end_rendering();
                 rec.write_timestamp(ts, 1);
-                if let Some(p) = inverse.pool() {
-                    rec.image_barrier(&p.page, &[Access::FragmentRead], &[Access::ComputeReadWrite]);
-                }
-                rec.barrier(&[
-                    Barrier::Image {
-                        image: &inverse.image,
-                        from: &[Access::FragmentSampled],
-                        to: &[Access::ComputeWrite],
-                    },
-                    Barrier::Image { image: color, from: &[Access::ColorAttachmentWrite], to: &[Access::TransferRead] },
-                ]);
                 if read {
                     rec.copy_image_to_buffer(color, readback);
-                    rec.buffer_barrier(readback, &[Access::TransferWrite], &[Access::HostRead]);
+                    rec.use_buffer(readback, &[Access::HostRead]);
                 }
                 rec.end_label();
                 Ok(())
             })?;
-            target.color_used = true;
             let t = self.timestamps.ticks(2)?;
             let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
             if !read {
@@ -430,33 +391,22 @@ impl Renderer {
         );
         let set = self.raycast_sets.compute(ctx, &self.raycast, "render raycast set", &bound)?;
         let (storage, readback) = (&target.storage, &target.readback);
-        let from: &[Access] = if target.storage_used { &[Access::TransferRead] } else { &[Access::Nothing] };
         let (params_buf, pipeline, ts) = (&self.params, &self.raycast, &self.timestamps);
         ctx.submit("stage 5: render raycast", |rec| {
             rec.reset_queries(ts, 0, 2);
             rec.begin_label("stage 5: rendering (ray casting)");
-            upload_params(rec, params_buf, &params);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
-                Barrier::Image { image: &inverse.image, from: &[Access::ComputeWrite], to: &[Access::ComputeSampled] },
-                Barrier::Image { image: storage, from, to: &[Access::ComputeWrite] },
-            ]);
+            rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
             rec.write_timestamp(ts, 0);
             rec.bind_compute(pipeline, &set);
             rec.dispatch([s.width.div_ceil(8), s.height.div_ceil(8), 1]);
             rec.write_timestamp(ts, 1);
-            rec.barrier(&[
-                Barrier::Image { image: &inverse.image, from: &[Access::ComputeSampled], to: &[Access::ComputeWrite] },
-                Barrier::Image { image: storage, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
-            ]);
             if read {
                 rec.copy_image_to_buffer(storage, readback);
-                rec.buffer_barrier(readback, &[Access::TransferWrite], &[Access::HostRead]);
+                rec.use_buffer(readback, &[Access::HostRead]);
             }
             rec.end_label();
             Ok(())
         })?;
-        target.storage_used = true;
         let t = self.timestamps.ticks(2)?;
         let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
         if !read {
@@ -466,13 +416,6 @@ impl Renderer {
         let pixels = px.into_iter().take((s.width * s.height) as usize).collect();
         Ok((Some(RgbaImage { width: s.width, height: s.height, pixels }), ms))
     }
-}
-
-/// Writes the frame's parameters (the uniform buffer rests in UniformRead; the caller's next
-/// barrier makes the write visible as UniformRead again).
-fn upload_params(rec: &mut crate::vk::Recorder<'_>, params_buf: &Buffer, params: &Params) {
-    rec.buffer_barrier(params_buf, &[Access::UniformRead], &[Access::TransferWrite]);
-    rec.update_buffer(params_buf, 0, bytemuck::bytes_of(params));
 }
 
 /// A compute pass's bindings: the shared ones, then `extra`, then a bricked grid's page table.

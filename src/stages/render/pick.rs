@@ -34,28 +34,20 @@ impl Renderer {
             inverse,
         );
         let set = self.pick_sets.compute(ctx, &self.pick, "pick set", &bound)?;
-        let (params_buf, pipeline, ts, result, readback, tf) =
-            (&self.params, &self.pick, &self.timestamps, &self.pick_result, &self.pick_readback, &self.tf_buffer);
+        let (params_buf, pipeline, ts, result, readback) =
+            (&self.params, &self.pick, &self.timestamps, &self.pick_result, &self.pick_readback);
         ctx.submit("stage 1: collision pick", |rec| {
             rec.reset_queries(ts, 0, 2);
             rec.begin_label("stage 1: manipulation (collision pick)");
-            upload_params(rec, params_buf, &params);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
-                Barrier::Buffer { buffer: result, from: &[Access::TransferRead], to: &[Access::ComputeWrite] },
-                Barrier::Buffer { buffer: tf, from: &[Access::ComputeRead], to: &[Access::ComputeRead] },
-                Barrier::Image { image: &inverse.image, from: &[Access::ComputeWrite], to: &[Access::ComputeSampled] },
-            ]);
+            rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
             rec.write_timestamp(ts, 0);
             rec.bind_compute(pipeline, &set);
             rec.dispatch([1, 1, 1]);
+            // Declared before the stamp, so that the dispatch is waited for first.
+            rec.use_buffer(result, &[Access::TransferRead]);
             rec.write_timestamp(ts, 1);
-            rec.barrier(&[
-                Barrier::Image { image: &inverse.image, from: &[Access::ComputeSampled], to: &[Access::ComputeWrite] },
-                Barrier::Buffer { buffer: result, from: &[Access::ComputeWrite], to: &[Access::TransferRead] },
-            ]);
             rec.copy_buffer(result, readback, 0, 0, result.size());
-            rec.buffer_barrier(readback, &[Access::TransferWrite], &[Access::HostRead]);
+            rec.use_buffer(readback, &[Access::HostRead]);
             rec.end_label();
             Ok(())
         })?;

@@ -37,18 +37,12 @@ impl Renderer {
         let (params_buf, pipeline) = (&self.params, &self.resample);
         ctx.submit("resample deformed volume", |rec| {
             rec.begin_label("resample deformed volume");
-            upload_params(rec, params_buf, &params);
-            rec.barrier(&[
-                Barrier::Buffer { buffer: params_buf, from: &[Access::TransferWrite], to: &[Access::UniformRead] },
-                Barrier::Image { image: &inverse.image, from: &[Access::ComputeWrite], to: &[Access::ComputeSampled] },
-                Barrier::Image { image: &out, from: &[Access::Nothing], to: &[Access::ComputeWrite] },
-            ]);
+            rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
             rec.bind_compute(pipeline, &set);
             rec.dispatch(crate::stages::groups_for(volume.dims, [4, 4, 4])); // resample.comp: 4x4x4
-            rec.image_barrier(&inverse.image, &[Access::ComputeSampled], &[Access::ComputeWrite]);
             rec.end_label();
             Ok(())
         })?;
-        ctx.read_image(&out, Access::ComputeWrite)
+        ctx.read_image(&out)
     }
 }

@@ -15,28 +15,19 @@ impl Renderer {
             sizes: [PREINT_TABLE as i32, TF_TABLE as i32, crate::reference::preintegrate::STEPS as i32, 0],
             params: [slab, OPACITY_UNIT_LENGTH, 0.0, 0.0],
         };
-        let from: &[Access] = if self.preint_used { &PREINT_REST } else { &[Access::Nothing] };
-        let tf_from: &[Access] = if self.preint_used { &[Access::ComputeRead] } else { &[Access::Nothing] };
         ctx.submit("pre-integration table", |rec| {
             rec.reset_queries(&self.timestamps, 0, 2);
             rec.write_timestamp(&self.timestamps, 0);
             rec.begin_label("pre-integration table");
-            rec.buffer_barrier(&self.tf_buffer, tf_from, &[Access::TransferWrite]);
             rec.update_buffer(&self.tf_buffer, 0, bytemuck::cast_slice(&table));
-            rec.barrier(&[
-                Barrier::Buffer { buffer: &self.tf_buffer, from: &[Access::TransferWrite], to: &[Access::ComputeRead] },
-                Barrier::Image { image: &self.preint, from, to: &[Access::ComputeWrite] },
-            ]);
             rec.bind_compute(&self.preint_pipeline, &self.preint_set);
             rec.push(&self.preint_pipeline, &push);
             let g = (PREINT_TABLE as u32).div_ceil(8);
             rec.dispatch([g, g, 1]);
-            rec.image_barrier(&self.preint, &[Access::ComputeWrite], &PREINT_REST);
             rec.end_label();
             rec.write_timestamp(&self.timestamps, 1);
             Ok(())
         })?;
-        self.preint_used = true;
         self.built_for = Some((self.tf.clone(), slab));
         let t = self.timestamps.ticks(2)?;
         Ok(TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns))
@@ -44,15 +35,6 @@ impl Renderer {
 
     /// The pre-integration table as the GPU built it (for tests).
     pub fn read_table(&self, ctx: &Context) -> Result<Vec<[f32; 4]>> {
-        ctx.submit("read pre-integration table", |rec| {
-            rec.image_barrier(&self.preint, &PREINT_REST, &[Access::TransferRead]);
-            Ok(())
-        })?;
-        let t = ctx.read_image(&self.preint, Access::TransferRead)?;
-        ctx.submit("pre-integration table back", |rec| {
-            rec.image_barrier(&self.preint, &[Access::TransferRead], &PREINT_REST);
-            Ok(())
-        })?;
-        Ok(t)
+        ctx.read_image(&self.preint)
     }
 }
