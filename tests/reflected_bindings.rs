@@ -1,6 +1,6 @@
 //! The binding tables build.rs reflects from each shader's SPIR-V (issue 19): checked against
-//! the GLSL by hand for a few shaders, and a descriptor set that does not match its shader is
-//! refused naming the GLSL binding.
+//! the GLSL by hand for a few shaders (names, kinds, accesses), resources bound by name in any
+//! order, and a descriptor set that does not match its shader is refused naming the GLSL binding.
 //!
 //! Mutation seen to fail: reflecting the optimised SPIR-V instead of the unoptimised one (the
 //! optimiser drops names and unused bindings) fails the build itself: "shaders_glsl/pick.comp
@@ -94,16 +94,39 @@ fn a_set_that_does_not_match_its_shader_names_the_binding() {
     let ctx = common::gpu();
     let f = vk::Format::R32G32B32A32_SFLOAT;
     let a = Image::storage_3d(&ctx, "reflect test image", [2, 2, 2], f).unwrap();
+    let b = Image::storage_3d(&ctx, "reflect test image B", [2, 2, 2], f).unwrap();
     let buf = vkdeform::vk::Buffer::storage(&ctx, "reflect test buffer", 16).unwrap();
     let pipeline = ComputePipeline::new(&ctx, "reflect test copy", &shaders::COPY_COMP, 16, &ctx.workgroup()).unwrap();
-    let e = DescriptorSet::new(&ctx, &pipeline, "bad copy set", &[Bound::StorageImage(&a), Bound::StorageBuffer(&buf)])
-        .err()
-        .expect("a storage buffer where the shader has an image must be refused")
-        .to_string();
+    let refused = |name: &str, bound: &[vkdeform::vk::Named<'_>]| {
+        DescriptorSet::new(&ctx, &pipeline, name, bound).err().expect("must be refused").to_string()
+    };
+    let e = refused("bad copy set", &[("src", Bound::StorageImage(&a)), ("dst", Bound::StorageBuffer(&buf))]);
     assert!(e.contains("binding 1 `dst` is a StorageImage, given a StorageBuffer"), "{e}");
-    let e =
-        DescriptorSet::new(&ctx, &pipeline, "short copy set", &[Bound::StorageImage(&a)]).err().unwrap().to_string();
-    assert!(e.contains("1 resources given, the shader has 2 bindings"), "{e}");
-    DescriptorSet::new(&ctx, &pipeline, "good copy set", &[Bound::StorageImage(&a), Bound::StorageImage(&a)]).unwrap();
+    let e = refused("short copy set", &[("src", Bound::StorageImage(&a))]);
+    assert!(e.contains("binding 1 `dst` is not given (the shader's bindings: 0 `src`, 1 `dst`)"), "{e}");
+    let e = refused("misnamed copy set", &[("src", Bound::StorageImage(&a)), ("dest", Bound::StorageImage(&b))]);
+    assert!(e.contains("the shader has no binding `dest` (its bindings: 0 `src`, 1 `dst`)"), "{e}");
+    let e = refused("twice", &[("src", Bound::StorageImage(&a)), ("src", Bound::StorageImage(&b))]);
+    assert!(e.contains("binding `src` given twice"), "{e}");
+    // By name, in any order: `dst` given first still binds at 1. The copy then moves a's texels
+    // into b (so the order reached the GPU), which the read-back shows.
+    let set = DescriptorSet::new(
+        &ctx,
+        &pipeline,
+        "good copy set",
+        &[("dst", Bound::StorageImage(&b)), ("src", Bound::StorageImage(&a))],
+    )
+    .unwrap();
+    ctx.upload_image(&a, &[[1.0f32, 2.0, 3.0, 4.0]; 8]).unwrap();
+    ctx.upload_image(&b, &[[0.0f32; 4]; 8]).unwrap();
+    ctx.submit("copy by name", |rec| {
+        rec.bind_compute(&pipeline, &set);
+        rec.push(&pipeline, &[2i32, 2, 2, 0]);
+        rec.dispatch([1, 1, 1]);
+        Ok(())
+    })
+    .unwrap();
+    let out: Vec<[f32; 4]> = ctx.read_image(&b).unwrap();
+    assert_eq!(out, vec![[1.0, 2.0, 3.0, 4.0]; 8]);
     common::assert_clean(&ctx);
 }

@@ -38,8 +38,12 @@ pub fn measure(ctx: &Context, size: u32, runs: u32) -> Result<CopyBandwidth> {
         std::mem::size_of::<Push>() as u32,
         &ctx.workgroup(),
     )?;
-    let set =
-        DescriptorSet::new(ctx, &pipeline, "bandwidth copy set", &[Bound::StorageImage(&a), Bound::StorageImage(&b)])?;
+    let set = DescriptorSet::new(
+        ctx,
+        &pipeline,
+        "bandwidth copy set",
+        &[("src", Bound::StorageImage(&a)), ("dst", Bound::StorageImage(&b))],
+    )?;
     let ts = TimestampPool::new(ctx, "bandwidth copy timestamps", 2)?;
     let push = Push { dims: [size as i32; 4] };
     ctx.submit("bandwidth copy: clear", |rec| {

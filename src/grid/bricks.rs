@@ -238,7 +238,7 @@ impl BrickPool {
             ctx,
             &alloc,
             &format!("{name} allocation set"),
-            &[Bound::StorageImage(&page), Bound::StorageBuffer(&bricks)],
+            &[("page_table", Bound::StorageImage(&page)), ("Bricks", Bound::StorageBuffer(&bricks))],
         )?;
         let readback = Buffer::readback(ctx, &format!("{name} state readback"), (STATE_WORDS * 4) as u64)?;
         Ok(Self { layout, page, bricks, readback, alloc, alloc_set, layers })

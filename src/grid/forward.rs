@@ -118,11 +118,11 @@ impl ForwardGrid {
             &restore,
             "forward brick restore set",
             &[
-                Bound::StorageImage(&pool.page),
-                Bound::StorageBuffer(&pool.bricks),
-                Bound::StorageImage(&images[0]),
-                Bound::StorageImage(&images[1]),
-                Bound::StorageImage(&start),
+                ("page_table", Bound::StorageImage(&pool.page)),
+                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
+                ("pool_a", Bound::StorageImage(&images[0])),
+                ("pool_b", Bound::StorageImage(&images[1])),
+                ("pool_start", Bound::StorageImage(&start)),
             ],
         )?;
         let release = ComputePipeline::new(
@@ -137,7 +137,11 @@ impl ForwardGrid {
             ctx,
             &release,
             "forward brick release set",
-            &[Bound::StorageImage(&pool.page), Bound::StorageBuffer(&pool.bricks), Bound::StorageImage(&images[0])],
+            &[
+                ("page_table", Bound::StorageImage(&pool.page)),
+                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
+                ("pool", Bound::StorageImage(&images[0])),
+            ],
         )?;
         let upkeep = Upkeep { restore, restore_set, release, release_set };
         let storage = Storage::Bricked(Box::new(Bricked { pool, upkeep, init: None }));
@@ -176,13 +180,13 @@ impl ForwardGrid {
             &pipeline,
             "forward brick init set",
             &[
-                Bound::StorageImage(&pool.page),
-                Bound::StorageBuffer(&pool.bricks),
-                Bound::StorageImage(&self.images[0]),
-                Bound::StorageImage(&self.images[1]),
-                Bound::SampledImage(index, sampler),
-                Bound::StorageBuffer(table),
-                Bound::StorageImage(&self.start),
+                ("page_table", Bound::StorageImage(&pool.page)),
+                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
+                ("pool_a", Bound::StorageImage(&self.images[0])),
+                ("pool_b", Bound::StorageImage(&self.images[1])),
+                ("material_index", Bound::SampledImage(index, sampler)),
+                ("MaterialTable", Bound::StorageBuffer(table)),
+                ("pool_start", Bound::StorageImage(&self.start)),
             ],
         )?;
         if let Storage::Bricked(b) = &mut self.storage {

@@ -104,10 +104,10 @@ impl InverseGrid {
             &r.request,
             "inverse residency set",
             &[
-                Bound::StorageImage(&pool.page),
-                Bound::StorageBuffer(&pool.bricks),
-                Bound::StorageBuffer(&fpool.bricks),
-                Bound::StorageBuffer(check_result),
+                ("page_table", Bound::StorageImage(&pool.page)),
+                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
+                ("ForwardBricks", Bound::StorageBuffer(&fpool.bricks)),
+                ("Check", Bound::StorageBuffer(check_result)),
             ],
         )?);
         Ok(())

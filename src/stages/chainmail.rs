@@ -48,12 +48,12 @@ impl ChainMailStage {
             let bound = with_pool(
                 pool,
                 vec![
-                    Bound::StorageImage(src),
-                    Bound::StorageImage(dst),
-                    Bound::SampledImage(&tissue.index, &tissue.sampler),
-                    Bound::StorageBuffer(state),
-                    Bound::StorageImage(start),
-                    Bound::StorageBuffer(&tissue.table),
+                    ("src", Bound::StorageImage(src)),
+                    ("dst", Bound::StorageImage(dst)),
+                    ("material_index", Bound::SampledImage(&tissue.index, &tissue.sampler)),
+                    ("State", Bound::StorageBuffer(state)),
+                    ("start", Bound::StorageImage(start)),
+                    ("MaterialTable", Bound::StorageBuffer(&tissue.table)),
                 ],
             );
             DescriptorSet::new(ctx, &pass, name, &bound)

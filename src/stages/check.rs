@@ -44,10 +44,10 @@ impl ConstraintCheck {
             let bound = with_pool(
                 pool,
                 vec![
-                    Bound::StorageImage(img),
-                    Bound::SampledImage(&tissue.index, &tissue.sampler),
-                    Bound::StorageBuffer(&result),
-                    Bound::StorageBuffer(&tissue.table),
+                    ("grid", Bound::StorageImage(img)),
+                    ("material_index", Bound::SampledImage(&tissue.index, &tissue.sampler)),
+                    ("r", Bound::StorageBuffer(&result)),
+                    ("MaterialTable", Bound::StorageBuffer(&tissue.table)),
                 ],
             );
             DescriptorSet::new(ctx, &pipeline, name, &bound)

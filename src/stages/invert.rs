@@ -91,16 +91,16 @@ impl InvertStage {
         let (a, b) = forward.images();
         let set = |name: &str, img| {
             let mut bound = vec![
-                Bound::StorageImage(img),
-                Bound::StorageImage(&inverse.image),
-                Bound::StorageBuffer(&stats),
-                Bound::StorageBuffer(&partials),
+                ("grid_image", Bound::StorageImage(img)),
+                ("inverse_grid", Bound::StorageImage(&inverse.image)),
+                ("stats", Bound::StorageBuffer(&stats)),
+                ("Partials", Bound::StorageBuffer(&partials)),
             ];
             if let (Some(f), Some(i)) = (forward.pool(), inverse.pool()) {
                 bound.extend([
-                    Bound::StorageImage(&f.page),
-                    Bound::StorageImage(&i.page),
-                    Bound::StorageBuffer(&i.bricks),
+                    ("page_table", Bound::StorageImage(&f.page)),
+                    ("inverse_page", Bound::StorageImage(&i.page)),
+                    ("InverseBricks", Bound::StorageBuffer(&i.bricks)),
                 ]);
             }
             DescriptorSet::new(ctx, &pipeline, name, &bound)
@@ -110,7 +110,7 @@ impl InvertStage {
             ctx,
             &reduce,
             "invert reduce set",
-            &[Bound::StorageBuffer(&stats), Bound::StorageBuffer(&partials)],
+            &[("stats", Bound::StorageBuffer(&stats)), ("Partials", Bound::StorageBuffer(&partials))],
         )?;
         let timestamps = TimestampPool::new(ctx, "invert timestamps", 2)?;
         Ok(Self {

@@ -113,9 +113,13 @@ impl GrabStage {
             crate::vk::MemoryLocation::GpuOnly,
         )?;
         let (a, b) = grid.images();
-        let mut bound = vec![Bound::StorageImage(a), Bound::StorageImage(b), Bound::StorageBuffer(&entries)];
+        let mut bound = vec![
+            ("grid_a", Bound::StorageImage(a)),
+            ("grid_b", Bound::StorageImage(b)),
+            ("Entries", Bound::StorageBuffer(&entries)),
+        ];
         if let Some(p) = pool {
-            bound.extend([Bound::StorageImage(&p.page), Bound::StorageImage(grid.start())]);
+            bound.extend([("page_table", Bound::StorageImage(&p.page)), ("start", Bound::StorageImage(grid.start()))]);
         }
         let sets = DescriptorSet::new(ctx, &pipeline, "grab set", &bound)?;
         Ok(Self { pipeline, sets, entries })

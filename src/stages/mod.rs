@@ -28,7 +28,7 @@ pub fn groups_for(extent: UVec3, local: [u32; 3]) -> [u32; 3] {
 }
 
 use crate::grid::bricks::BrickPool;
-use crate::vk::{Bound, Shader};
+use crate::vk::{Bound, Named, Shader};
 
 /// A grid kernel's SPIR-V and specialization constants: the dense shader with the workgroup
 /// size, or its BRICKED variant with the pool's brick size and atlas layout too.
@@ -45,9 +45,9 @@ pub(crate) fn grid_kernel(
 }
 
 /// Resources of a grid kernel, with the page table and bookkeeping appended when bricked.
-pub(crate) fn with_pool<'a>(pool: Option<&'a BrickPool>, mut bound: Vec<Bound<'a>>) -> Vec<Bound<'a>> {
+pub(crate) fn with_pool<'a>(pool: Option<&'a BrickPool>, mut bound: Vec<Named<'a>>) -> Vec<Named<'a>> {
     if let Some(p) = pool {
-        bound.extend([Bound::StorageImage(&p.page), Bound::StorageBuffer(&p.bricks)]);
+        bound.extend([("page_table", Bound::StorageImage(&p.page)), ("Bricks", Bound::StorageBuffer(&p.bricks))]);
     }
     bound
 }

@@ -109,10 +109,10 @@ impl PassLoop {
         let log = Buffer::storage(ctx, &format!("{name} pass log"), log_capacity as u64 * LOG_ENTRY_BYTES)?;
         let readback =
             Buffer::readback(ctx, &format!("{name} readback"), STATE_BYTES + log_capacity as u64 * LOG_ENTRY_BYTES)?;
-        let mut bound = vec![Bound::StorageBuffer(&state), Bound::StorageBuffer(&log)];
-        if let Some(p) = bricked {
-            bound.extend([Bound::StorageImage(&p.page), Bound::StorageBuffer(&p.bricks)]);
-        }
+        let bound = super::with_pool(
+            bricked,
+            vec![("State", Bound::StorageBuffer(&state)), ("PassLog", Bound::StorageBuffer(&log))],
+        );
         let step_set = DescriptorSet::new(ctx, &step, &format!("{name} step set"), &bound)?;
         let timestamps = TimestampPool::new(ctx, &format!("{name} timestamps"), 2)?;
         Ok(Self {

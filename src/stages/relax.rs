@@ -48,11 +48,11 @@ impl RelaxStage {
             let bound = with_pool(
                 pool,
                 vec![
-                    Bound::StorageImage(src),
-                    Bound::StorageImage(dst),
-                    Bound::StorageBuffer(state),
-                    Bound::SampledImage(&tissue.index, &tissue.sampler),
-                    Bound::StorageBuffer(&tissue.table),
+                    ("src", Bound::StorageImage(src)),
+                    ("dst", Bound::StorageImage(dst)),
+                    ("State", Bound::StorageBuffer(state)),
+                    ("material_index", Bound::SampledImage(&tissue.index, &tissue.sampler)),
+                    ("MaterialTable", Bound::StorageBuffer(&tissue.table)),
                 ],
             );
             DescriptorSet::new(ctx, &pass, name, &bound)

@@ -187,12 +187,12 @@ pub fn compute_in_slabs(
         &pipeline,
         "tissue coefficients set",
         &[
-            Bound::SampledImage(&volume.image, &volume.sampler),
-            Bound::StorageBuffer(&packed),
-            Bound::StorageBuffer(&table),
-            Bound::StorageBuffer(&stats),
-            Bound::StorageImage(forward.image(0)),
-            Bound::StorageImage(forward.image(1)),
+            ("volume", Bound::SampledImage(&volume.image, &volume.sampler)),
+            ("MaterialOut", Bound::StorageBuffer(&packed)),
+            ("Materials", Bound::StorageBuffer(&table)),
+            ("stats", Bound::StorageBuffer(&stats)),
+            ("forward_a", Bound::StorageImage(forward.image(0))),
+            ("forward_b", Bound::StorageImage(forward.image(1))),
         ],
     )?;
     let push_for = |z0: u32, depth: u32| Push {

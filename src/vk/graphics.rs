@@ -7,7 +7,7 @@ use std::sync::Arc;
 use ash::vk;
 
 use super::context::{ApiPath, Context, Shared};
-use super::pipeline::{create_layout, destroy_layout, shader_module, Bound, DescriptorSet, Layout};
+use super::pipeline::{create_layout, destroy_layout, shader_module, DescriptorSet, Layout, Named};
 use crate::error::{Error, Result};
 use crate::shaders::{Binding, Shader};
 
@@ -191,7 +191,7 @@ impl DescriptorSet {
         ctx: &Context,
         pipeline: &GraphicsPipeline,
         name: &str,
-        resources: &[Bound<'_>],
+        resources: &[Named<'_>],
     ) -> Result<Self> {
         Self::for_layout(ctx, &pipeline.layout, name, resources)
     }

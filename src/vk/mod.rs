@@ -41,7 +41,7 @@ pub use context::{
 };
 pub use graphics::{Blend, GraphicsPipeline};
 pub use image::{Dim, Image, Sampler};
-pub use pipeline::{Binding, BindingAccess, BindingKind, Bound, ComputePipeline, DescriptorSet, Shader};
+pub use pipeline::{Binding, BindingAccess, BindingKind, Bound, ComputePipeline, DescriptorSet, Named, Shader};
 pub use query::TimestampPool;
 pub use set_cache::SetCache;
 pub use sync::{Access, AccessSet};

@@ -29,6 +29,10 @@ impl BindingKind {
     }
 }
 
+/// A resource bound to the binding of this name in the shader (the GLSL variable's name, or for
+/// a block without an instance name the block's), as build.rs reflected it.
+pub type Named<'a> = (&'a str, Bound<'a>);
+
 /// A resource bound at one binding.
 pub enum Bound<'a> {
     StorageImage(&'a Image),
@@ -251,12 +255,15 @@ impl SetUse {
 }
 
 impl DescriptorSet {
-    pub fn new(ctx: &Context, pipeline: &ComputePipeline, name: &str, resources: &[Bound<'_>]) -> Result<Self> {
+    /// A set for `pipeline` binding each resource by its GLSL name, in any order; every
+    /// binding of the shader must be given once, and no other.
+    pub fn new(ctx: &Context, pipeline: &ComputePipeline, name: &str, resources: &[Named<'_>]) -> Result<Self> {
         Self::for_layout(ctx, &pipeline.layout, name, resources)
     }
 
-    pub(crate) fn for_layout(ctx: &Context, layout: &Layout, name: &str, resources: &[Bound<'_>]) -> Result<Self> {
+    pub(crate) fn for_layout(ctx: &Context, layout: &Layout, name: &str, named: &[Named<'_>]) -> Result<Self> {
         let shared = ctx.shared.clone();
+        let resources = &by_name(name, &layout.bindings, named)?;
         check_resources(name, &layout.bindings, resources)?;
         let mut sizes: Vec<vk::DescriptorPoolSize> = Vec::new();
         for k in &layout.bindings {
@@ -346,6 +353,35 @@ impl Drop for DescriptorSet {
         // SAFETY: no submission using it is in flight; destroying the pool frees the set.
         unsafe { self.shared.device.destroy_descriptor_pool(self.pool, None) };
     }
+}
+
+/// The named resources in the shader's binding order; a name the shader lacks, one given twice
+/// or a binding not given is refused, naming it and listing the shader's bindings.
+fn by_name<'a>(set: &str, bindings: &[Binding], named: &[Named<'a>]) -> Result<Vec<Bound<'a>>> {
+    let list = || bindings.iter().map(|b| format!("{} `{}`", b.binding, b.name)).collect::<Vec<_>>().join(", ");
+    for (i, (n, _)) in named.iter().enumerate() {
+        if !bindings.iter().any(|b| b.name == *n) {
+            return Err(Error::Check(format!(
+                "descriptor set `{set}`: the shader has no binding `{n}` (its bindings: {})",
+                list()
+            )));
+        }
+        if named[..i].iter().any(|(m, _)| m == n) {
+            return Err(Error::Check(format!("descriptor set `{set}`: binding `{n}` given twice")));
+        }
+    }
+    bindings
+        .iter()
+        .map(|b| match named.iter().find(|(n, _)| *n == b.name) {
+            Some((_, r)) => Ok(r.reborrow()),
+            None => Err(Error::Check(format!(
+                "descriptor set `{set}`: binding {} `{}` is not given (the shader's bindings: {})",
+                b.binding,
+                b.name,
+                list()
+            ))),
+        })
+        .collect()
 }
 
 /// The resources of a descriptor set against the shader's bindings, in binding order.

@@ -10,7 +10,7 @@
 
 use super::context::Context;
 use super::graphics::GraphicsPipeline;
-use super::pipeline::{Bound, ComputePipeline, DescriptorSet};
+use super::pipeline::{Bound, ComputePipeline, DescriptorSet, Named};
 use crate::error::Result;
 
 /// The last descriptor set of one use site, with the ids it was made for.
@@ -21,10 +21,10 @@ pub struct SetCache {
     made: u64,
 }
 
-/// The ids a set binds, in binding order (a sampled image gives two).
-fn key_of(bound: &[Bound<'_>]) -> Vec<u64> {
+/// The ids a set binds, in the order given (a sampled image gives two).
+fn key_of(bound: &[Named<'_>]) -> Vec<u64> {
     let mut key = Vec::with_capacity(bound.len() + 2);
-    for b in bound {
+    for (_, b) in bound {
         match b {
             Bound::StorageImage(i) => key.push(i.id()),
             Bound::SampledImage(i, s) => key.extend([i.id(), s.id()]),
@@ -45,7 +45,7 @@ impl SetCache {
         ctx: &Context,
         pipeline: &ComputePipeline,
         name: &str,
-        bound: &[Bound<'_>],
+        bound: &[Named<'_>],
     ) -> Result<&DescriptorSet> {
         self.get(bound, || DescriptorSet::new(ctx, pipeline, name, bound))
     }
@@ -56,7 +56,7 @@ impl SetCache {
         ctx: &Context,
         pipeline: &GraphicsPipeline,
         name: &str,
-        bound: &[Bound<'_>],
+        bound: &[Named<'_>],
     ) -> Result<&DescriptorSet> {
         self.get(bound, || DescriptorSet::for_graphics(ctx, pipeline, name, bound))
     }
@@ -66,7 +66,7 @@ impl SetCache {
         self.made
     }
 
-    fn get(&mut self, bound: &[Bound<'_>], make: impl FnOnce() -> Result<DescriptorSet>) -> Result<&DescriptorSet> {
+    fn get(&mut self, bound: &[Named<'_>], make: impl FnOnce() -> Result<DescriptorSet>) -> Result<&DescriptorSet> {
         let key = key_of(bound);
         if self.set.is_none() || self.key != key {
             // The old set first: its pool is freed before the new one is made.

@@ -17,7 +17,7 @@ use crate::shaders;
 use crate::stages::tissue::VolumeImage;
 use crate::vk::{
     vk, Access, Blend, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Dim, GraphicsPipeline, Image,
-    MemoryLocation, Sampler, SetCache, TimestampPool,
+    MemoryLocation, Named, Sampler, SetCache, TimestampPool,
 };
 use crate::volume::transfer::{OpticalTf, OPACITY_UNIT_LENGTH};
 
@@ -167,7 +167,7 @@ impl Renderer {
             ctx,
             &preint_pipeline,
             "pre-integration set",
-            &[Bound::StorageBuffer(&tf_buffer), Bound::StorageImage(&preint)],
+            &[("Tf", Bound::StorageBuffer(&tf_buffer)), ("table", Bound::StorageImage(&preint))],
         )?;
         let pick_result = Buffer::storage(ctx, "pick result", std::mem::size_of::<PickResult>() as u64)?;
         let pick_readback = Buffer::readback(ctx, "pick readback", std::mem::size_of::<PickResult>() as u64)?;
@@ -342,11 +342,11 @@ impl Renderer {
             }
             target.vertices.as_mut().expect("created above").write(0, bytemuck::cast_slice(&tris))?;
             let n = tris.len() as u32;
-            let shared = shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint);
-            let mut bound: Vec<Bound<'_>> = shared.iter().map(Bound::reborrow).collect();
-            if let Some(p) = inverse.pool() {
-                bound.push(Bound::StorageImage(&p.page));
-            }
+            let bound = render_bindings(
+                shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
+                &[],
+                inverse,
+            );
             let set = self.slice_sets.graphics(ctx, &self.slices, "render slices set", &bound)?;
             let (color, readback, vertices) =
                 (&target.color, &target.readback, target.vertices.as_ref().expect("created above"));
@@ -384,9 +384,9 @@ impl Renderer {
                 .collect();
             return Ok((Some(RgbaImage { width: s.width, height: s.height, pixels }), ms));
         }
-        let bound = compute_bindings(
+        let bound = render_bindings(
             shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            &[Bound::StorageImage(&target.storage)],
+            &[("target", Bound::StorageImage(&target.storage))],
             inverse,
         );
         let set = self.raycast_sets.compute(ctx, &self.raycast, "render raycast set", &bound)?;
@@ -418,29 +418,29 @@ impl Renderer {
     }
 }
 
-/// A compute pass's bindings: the shared ones, then `extra`, then a bricked grid's page table.
-fn compute_bindings<'a>(shared: [Bound<'a>; 4], extra: &[Bound<'a>], inverse: &'a InverseGrid) -> Vec<Bound<'a>> {
-    let mut bound: Vec<Bound<'a>> = shared.into_iter().collect();
-    bound.extend(extra.iter().map(Bound::reborrow));
+/// A render shader's bindings: the shared ones, `extra`, and a bricked grid's page table.
+fn render_bindings<'a>(shared: [Named<'a>; 4], extra: &[Named<'a>], inverse: &'a InverseGrid) -> Vec<Named<'a>> {
+    let mut bound: Vec<Named<'a>> = shared.into_iter().collect();
+    bound.extend(extra.iter().map(|(n, b)| (*n, b.reborrow())));
     if let Some(p) = inverse.pool() {
-        bound.push(Bound::StorageImage(&p.page));
+        bound.push(("page_table", Bound::StorageImage(&p.page)));
     }
     bound
 }
 
-/// The bindings every render shader starts with: parameters, volume, inverse grid,
-/// pre-integration table (render_common.glsl's order).
+/// The bindings every render shader has (render_common.glsl): parameters, volume, inverse
+/// grid, pre-integration table.
 fn shared_bindings<'a>(
     params: &'a Buffer,
     volume: &'a VolumeImage,
     inverse: &'a InverseGrid,
     linear: &'a Sampler,
     preint: &'a Image,
-) -> [Bound<'a>; 4] {
+) -> [Named<'a>; 4] {
     [
-        Bound::UniformBuffer(params),
-        Bound::SampledImage(&volume.image, &volume.linear),
-        Bound::SampledImage(&inverse.image, linear),
-        Bound::SampledImage(preint, linear),
+        ("P", Bound::UniformBuffer(params)),
+        ("volume_tex", Bound::SampledImage(&volume.image, &volume.linear)),
+        ("inverse_tex", Bound::SampledImage(&inverse.image, linear)),
+        ("preint_tex", Bound::SampledImage(preint, linear)),
     ]
 }

@@ -28,9 +28,9 @@ impl Renderer {
     ) -> Result<(Option<PickHit>, f64)> {
         self.ensure_table(ctx, s.slab)?;
         let params = self.params(volume, inverse, view, s, [pixel.x, pixel.y, step, 0.0]);
-        let bound = compute_bindings(
+        let bound = render_bindings(
             shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            &[Bound::StorageBuffer(&self.tf_buffer), Bound::StorageBuffer(&self.pick_result)],
+            &[("Tf", Bound::StorageBuffer(&self.tf_buffer)), ("result", Bound::StorageBuffer(&self.pick_result))],
             inverse,
         );
         let set = self.pick_sets.compute(ctx, &self.pick, "pick set", &bound)?;

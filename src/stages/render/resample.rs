@@ -28,9 +28,9 @@ impl Renderer {
             vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC,
         )?;
         // An export, not a frame: its output image is new each time, so no cache.
-        let bound = compute_bindings(
+        let bound = render_bindings(
             shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            &[Bound::StorageImage(&out)],
+            &[("deformed", Bound::StorageImage(&out))],
             inverse,
         );
         let set = DescriptorSet::new(ctx, &self.resample, "resample set", &bound)?;
