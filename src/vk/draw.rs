@@ -2,8 +2,9 @@
 
 use ash::vk;
 
+use super::barriers::Use;
 use super::buffer::Buffer;
-use super::command::{Recorder, Use};
+use super::command::Recorder;
 use super::context::ApiPath;
 use super::graphics::GraphicsPipeline;
 use super::image::Image;

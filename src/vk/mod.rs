@@ -5,7 +5,8 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(clippy::undocumented_unsafe_blocks)]
 
-pub mod buffer;
+pub mod barriers;
+mod buffer;
 pub mod command;
 pub mod context;
 pub mod debug;
@@ -33,8 +34,9 @@ pub(crate) fn next_resource_id() -> u64 {
     static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
     NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
+pub use barriers::{Barrier, Use};
 pub use buffer::{Buffer, MemoryLocation};
-pub use command::{Barrier, Recorder, Use};
+pub use command::Recorder;
 pub use context::{
     check_workgroup, list_devices, restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context,
     ContextOptions, DeviceInfo, DeviceType, RESTRICTED_WORKGROUP,

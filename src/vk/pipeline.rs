@@ -9,8 +9,8 @@ use std::sync::{Arc, Mutex};
 
 use ash::vk;
 
+use super::barriers::Target;
 use super::buffer::Buffer;
-use super::command::Target;
 use super::context::{Context, Shared};
 use super::image::{Image, Sampler};
 use super::sync::{Access, Track};

@@ -13,7 +13,8 @@ use std::sync::Arc;
 use ash::vk;
 use raw_window_handle::{RawDisplayHandle, RawWindowHandle};
 
-use super::command::{Barrier, Recorder};
+use super::barriers::Barrier;
+use super::command::Recorder;
 use super::context::{Context, Shared};
 use super::image::{color_range, Image};
 use super::sync::Access;
