@@ -56,9 +56,9 @@ pub fn measure(ctx: &Context, size: u32, runs: u32) -> Result<CopyBandwidth> {
     for i in 0..=runs.max(1) {
         ctx.submit("bandwidth copy", |rec| {
             rec.reset_queries(&ts, 0, 2);
-            // Declared before the first stamp, so that their barriers are not timed.
-            rec.use_image(&a, &[Access::ComputeRead]);
-            rec.use_image(&b, &[Access::ComputeWrite]);
+            // Declared ahead, so that the barriers come before the first stamp, not in the timed
+            // region (the dispatch declares the same, and needs none then).
+            rec.uses_of(&set);
             rec.write_timestamp(&ts, 0);
             rec.bind_compute(&pipeline, &set);
             rec.push(&pipeline, &push);

@@ -78,6 +78,9 @@ impl ConstraintCheck {
             rec.begin_label("constraint check");
             rec.reset_queries(&self.timestamps, 0, 2);
             rec.fill_buffer(&self.result, 0);
+            // Declared ahead, so that the barriers come before the first stamp, not in the timed
+            // region (the dispatch declares the same, and needs none then).
+            rec.uses_of(&self.sets[grid.current_index()]);
             rec.write_timestamp(&self.timestamps, 0);
             rec.bind_compute(&self.pipeline, &self.sets[grid.current_index()]);
             rec.push(&self.pipeline, &push);

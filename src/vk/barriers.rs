@@ -87,7 +87,7 @@ impl Recorder<'_> {
             if matches!(target, Target::Image(_)) && merged.layout().is_err() {
                 // Two layouts for one image before the same command: the earlier declaration
                 // gets its own barrier first.
-                self.flush();
+                self.flush_ahead();
             } else {
                 self.pending[i].next = merged;
                 return;
@@ -97,8 +97,18 @@ impl Recorder<'_> {
     }
 
     /// Plans every declared use against its resource's track and records the barriers they
-    /// need as one `vkCmdPipelineBarrier2`.
+    /// need as one `vkCmdPipelineBarrier2`, before the command about to be recorded.
     pub(super) fn flush(&mut self) {
+        self.flush_for(true);
+    }
+
+    /// As [`Self::flush`], ahead of the commands that will do the declared accesses (before a
+    /// timestamp): those commands then record no second barrier for them.
+    pub(super) fn flush_ahead(&mut self) {
+        self.flush_for(false);
+    }
+
+    fn flush_for(&mut self, command: bool) {
         if self.pending.is_empty() {
             return;
         }
@@ -106,7 +116,7 @@ impl Recorder<'_> {
         s.planned.clear();
         for p in self.pending.drain(..) {
             let mut t = lock(&p.track);
-            let (plan, after) = plan_use(*t, p.next, matches!(p.target, Target::Image(_)));
+            let (plan, after) = plan_use(*t, p.next, matches!(p.target, Target::Image(_)), command);
             if after != *t {
                 // The value before this recording: kept once per resource (so no allocation
                 // per barrier once every resource of the recording has been seen).
@@ -125,7 +135,7 @@ impl Recorder<'_> {
 
     /// Hand-written transitions of images no track records (swapchain images).
     pub fn barrier(&mut self, barriers: &[Barrier<'_>]) {
-        self.flush();
+        self.flush_ahead();
         let mut s = std::mem::take(&mut self.scratch);
         s.planned.clear();
         for b in barriers {
@@ -237,8 +247,10 @@ impl Recorder<'_> {
         }
     }
 
-    /// Declares what the draws or dispatch with `set` will do to what it binds.
-    pub(super) fn declare_uses_of(&mut self, set: &DescriptorSet) {
+    /// Declares what the draws or dispatch with `set` will do to what it binds. A dispatch
+    /// declares its bound set itself; this is for declaring it ahead, before a timestamp, so
+    /// that the timed region holds the dispatch and not the barrier before it.
+    pub fn uses_of(&mut self, set: &DescriptorSet) {
         for u in &set.uses {
             self.declare(u.id, &u.track, u.target, AccessSet::of(&[u.access]));
         }

@@ -47,7 +47,7 @@ impl<'c> Recorder<'c> {
     /// Records the barriers still declared and closes any labels left open: the end of a
     /// recording.
     pub(crate) fn finish(&mut self) {
-        self.flush();
+        self.flush_ahead();
         while self.labels > 0 {
             self.end_label();
         }
@@ -309,7 +309,7 @@ impl Recorder<'_> {
     /// Writes a timestamp after the barriers of every use declared so far.
     pub fn write_timestamp(&mut self, pool: &TimestampPool, index: u32) {
         assert!(index < pool.count());
-        self.flush();
+        self.flush_ahead();
         // SAFETY: the query was reset earlier in this or a previous, completed submission.
         unsafe {
             match self.ctx.api_path() {

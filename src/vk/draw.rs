@@ -19,7 +19,7 @@ impl Recorder<'_> {
     /// begins (none may be recorded inside it).
     pub fn begin_rendering(&mut self, target: &Image, clear: [f32; 4], sets: &[&DescriptorSet]) {
         for set in sets {
-            self.declare_uses_of(set);
+            self.uses_of(set);
         }
         self.before(&[Use::Image(target, &[Access::ColorAttachmentWrite])]);
         let [w, h, _] = target.extent();

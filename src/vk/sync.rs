@@ -254,11 +254,19 @@ pub struct Track {
     pub since: AccessSet,
     pub last_write: AccessSet,
     pub layout: vk::ImageLayout,
+    /// Accesses whose barrier was recorded ahead of the command that does them (declared
+    /// before a timestamp, so that the barrier is not timed): that command needs no other.
+    pub ahead: AccessSet,
 }
 
 impl Default for Track {
     fn default() -> Self {
-        Track { since: AccessSet::EMPTY, last_write: AccessSet::EMPTY, layout: vk::ImageLayout::UNDEFINED }
+        Track {
+            since: AccessSet::EMPTY,
+            last_write: AccessSet::EMPTY,
+            layout: vk::ImageLayout::UNDEFINED,
+            ahead: AccessSet::EMPTY,
+        }
     }
 }
 
@@ -269,19 +277,27 @@ impl Default for Track {
 /// `next` reads in a stage or way the last barrier did not make the data visible to. Its source
 /// is everything since the last barrier plus the last write, so it chains to the barrier before
 /// and makes that write visible to `next` whatever happened in between. Read after read that
-/// the last barrier already covered needs nothing. Plain CPU logic, unit-tested below.
-pub fn plan_use(t: Track, next: AccessSet, image: bool) -> (Option<BarrierPlan>, Track) {
+/// the last barrier already covered needs nothing. `command`: the accesses are those of the
+/// command about to be recorded; otherwise they are declared ahead of it (before a timestamp),
+/// and the command that then does them needs no second barrier. Plain CPU logic, unit-tested
+/// below.
+pub fn plan_use(t: Track, next: AccessSet, image: bool, command: bool) -> (Option<BarrierPlan>, Track) {
     let layout = match next.layout() {
         Ok(Some(l)) if image => l,
         _ => t.layout,
     };
     debug_assert!(next.layout().is_ok(), "{:?} disagree on the image layout", next.iter().collect::<Vec<_>>());
     let layout_change = image && layout != t.layout;
+    let ahead = if command { AccessSet::EMPTY } else { next };
+    if command && !t.ahead.is_empty() && t.ahead.contains(next) && !layout_change {
+        // Its barrier is already recorded, and nothing ran since.
+        return (None, Track { ahead, ..t });
+    }
     let fresh = t.since.is_empty() && t.last_write.is_empty();
     let need = layout_change || (!fresh && (t.since.has_write() || next.has_write() || !t.since.contains(next)));
     let last_write = if next.has_write() { next.writes() } else { t.last_write };
     if !need {
-        return (None, Track { since: t.since.union(next), last_write, layout });
+        return (None, Track { since: t.since.union(next), last_write, layout, ahead });
     }
     let prev = t.since.union(t.last_write);
     let mut p = BarrierPlan {
@@ -310,7 +326,7 @@ pub fn plan_use(t: Track, next: AccessSet, image: bool) -> (Option<BarrierPlan>,
     // A barrier for new reads only, when nothing wrote since the last one: what that barrier
     // made the data visible to stays visible.
     let since = if next.has_write() || layout_change || t.since.has_write() { next } else { t.since.union(next) };
-    (Some(p), Track { since, last_write, layout })
+    (Some(p), Track { since, last_write, layout, ahead })
 }
 
 /// The same barrier in Vulkan 1.0 terms (`vkCmdPipelineBarrier`), for the Vulkan 1.1 path.
@@ -478,7 +494,7 @@ mod tests {
         let mut t = Track::default();
         uses.iter()
             .map(|u| {
-                let (p, next) = plan_use(t, AccessSet::of(u), image);
+                let (p, next) = plan_use(t, AccessSet::of(u), image, true);
                 t = next;
                 p
             })
@@ -546,5 +562,22 @@ mod tests {
         assert_eq!(b.dst_stage, S::DRAW_INDIRECT | S::COMPUTE_SHADER);
         assert!(b.dst_access.contains(A::INDIRECT_COMMAND_READ));
         assert!(p[2].is_some(), "the dispatch wrote the buffer: the next read waits");
+    }
+
+    #[test]
+    fn a_use_declared_ahead_of_a_timestamp_is_not_barriered_again_by_its_command() {
+        use Access::*;
+        let written = plan_use(Track::default(), AccessSet::of(&[ComputeWrite]), true, true).1;
+        // Declared ahead (before the stamp): the barrier is recorded then.
+        let (first, t) = plan_use(written, AccessSet::of(&[ComputeWrite]), true, false);
+        assert!(first.is_some());
+        // The dispatch that does it: nothing more.
+        let (again, t) = plan_use(t, AccessSet::of(&[ComputeWrite]), true, true);
+        assert_eq!(again, None);
+        // The next dispatch writing it waits for that one.
+        assert!(plan_use(t, AccessSet::of(&[ComputeWrite]), true, true).0.is_some());
+        // Declared ahead as a read, then written by the command: that is not what was declared.
+        let (_, t) = plan_use(written, AccessSet::of(&[ComputeRead]), true, false);
+        assert!(plan_use(t, AccessSet::of(&[ComputeWrite]), true, true).0.is_some());
     }
 }

@@ -357,6 +357,10 @@ impl Renderer {
                 rec.reset_queries(ts, 0, 2);
                 rec.begin_label("stage 5: rendering (slices)");
                 rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+                // Declared ahead, so that the barriers come before the first stamp, not in the
+                // timed region (begin_rendering declares the same, and needs none then).
+                rec.uses_of(&set);
+                rec.use_image(color, &[Access::ColorAttachmentWrite]);
                 rec.write_timestamp(ts, 0);
                 rec.begin_rendering(color, [0.0; 4], &[&set]);
                 rec.bind_graphics(pipeline, &set);
@@ -396,6 +400,9 @@ impl Renderer {
             rec.reset_queries(ts, 0, 2);
             rec.begin_label("stage 5: rendering (ray casting)");
             rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+            // Declared ahead, so that the barriers come before the first stamp, not in the timed
+            // region (the dispatch declares the same, and needs none then).
+            rec.uses_of(&set);
             rec.write_timestamp(ts, 0);
             rec.bind_compute(pipeline, &set);
             rec.dispatch([s.width.div_ceil(8), s.height.div_ceil(8), 1]);

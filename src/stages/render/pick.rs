@@ -40,6 +40,9 @@ impl Renderer {
             rec.reset_queries(ts, 0, 2);
             rec.begin_label("stage 1: manipulation (collision pick)");
             rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+            // Declared ahead, so that the barriers come before the first stamp, not in the timed
+            // region (the dispatch declares the same, and needs none then).
+            rec.uses_of(&set);
             rec.write_timestamp(ts, 0);
             rec.bind_compute(pipeline, &set);
             rec.dispatch([1, 1, 1]);
