@@ -86,8 +86,10 @@ impl Recorder<'_> {
             let merged = self.pending[i].next.union(next);
             if matches!(target, Target::Image(_)) && merged.layout().is_err() {
                 // Two layouts for one image before the same command: the earlier declaration
-                // gets its own barrier first.
-                self.flush_ahead();
+                // gets its own, ordinary barrier first (only it: the others stay pending for
+                // the command, which then records theirs).
+                let earlier = self.pending.swap_remove(i);
+                self.record_now(earlier);
             } else {
                 self.pending[i].next = merged;
                 return;
@@ -106,6 +108,13 @@ impl Recorder<'_> {
     /// timestamp): those commands then record no second barrier for them.
     pub(super) fn flush_ahead(&mut self) {
         self.flush_for(false);
+    }
+
+    /// Plans and records one declaration on its own, as before a command.
+    fn record_now(&mut self, p: Pending) {
+        let pending = std::mem::replace(&mut self.pending, vec![p]);
+        self.flush_for(true);
+        self.pending = pending;
     }
 
     fn flush_for(&mut self, command: bool) {

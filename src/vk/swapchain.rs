@@ -333,8 +333,9 @@ impl Presenter {
         }
         let [sw, sh, _] = source.extent();
         let [dw, dh] = self.extent;
+        // Kept until the submission: if it fails, the tracks it changed (the source's) go back.
+        let mut rec = Recorder::wrap(ctx, cmd);
         {
-            let mut rec = Recorder::wrap(ctx, cmd);
             rec.begin_label("present: copy the frame to the window");
             rec.use_image(source, &[Access::TransferRead]);
             rec.barrier(&[Barrier::SwapchainImage { image, from: &[Access::Acquired], to: &[Access::TransferWrite] }]);
@@ -382,7 +383,10 @@ impl Presenter {
             rec.finish();
         }
         // SAFETY: recording state.
-        unsafe { d.end_command_buffer(cmd) }.vk("vkEndCommandBuffer")?;
+        if let Err(r) = unsafe { d.end_command_buffer(cmd) } {
+            rec.rollback();
+            return Err(Error::vk("vkEndCommandBuffer", r));
+        }
         let waits = [self.slots[slot].acquired];
         let stages = [vk::PipelineStageFlags::TRANSFER];
         let cmds = [cmd];
@@ -400,14 +404,17 @@ impl Presenter {
             let queue = self.shared.queue.lock().unwrap_or_else(|p| p.into_inner());
             // SAFETY: queue access is serialised by the lock; everything submitted is live until
             // the slot's fence signals (waited for before reuse and before destruction).
-            unsafe {
-                d.queue_submit(*queue, &submit, self.slots[slot].fence).map_err(|r| match r {
+            if let Err(r) = unsafe { d.queue_submit(*queue, &submit, self.slots[slot].fence) } {
+                rec.rollback();
+                return Err(match r {
                     vk::Result::ERROR_DEVICE_LOST => Error::DeviceLost { call: "vkQueueSubmit" },
                     r => Error::vk("vkQueueSubmit", r),
-                })?;
-                self.slots[slot].submitted = true;
-                self.loader.queue_present(*queue, &present)
+                });
             }
+            self.slots[slot].submitted = true;
+            // SAFETY: the queue lock is held; the image was acquired and its "copied" semaphore
+            // is signalled by the submission just made.
+            unsafe { self.loader.queue_present(*queue, &present) }
         };
         self.next = (slot + 1) % FRAMES_IN_FLIGHT;
         self.frames += 1;

@@ -286,7 +286,13 @@ pub fn plan_use(t: Track, next: AccessSet, image: bool, command: bool) -> (Optio
         Ok(Some(l)) if image => l,
         _ => t.layout,
     };
-    debug_assert!(next.layout().is_ok(), "{:?} disagree on the image layout", next.iter().collect::<Vec<_>>());
+    // A buffer has no layout: a copy within one buffer reads and writes it (TRANSFER_SRC and
+    // TRANSFER_DST for an image), which is fine.
+    debug_assert!(
+        !image || next.layout().is_ok(),
+        "{:?} disagree on the image layout",
+        next.iter().collect::<Vec<_>>()
+    );
     let layout_change = image && layout != t.layout;
     let ahead = if command { AccessSet::EMPTY } else { next };
     if command && !t.ahead.is_empty() && t.ahead.contains(next) && !layout_change {
