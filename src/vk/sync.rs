@@ -452,25 +452,12 @@ mod tests {
     fn every_access_has_a_vulkan_1_0_form() {
         use vk::AccessFlags as A1;
         use vk::PipelineStageFlags as S1;
-        let all = [
-            Access::Nothing,
-            Access::ComputeRead,
-            Access::ComputeWrite,
-            Access::ComputeReadWrite,
-            Access::ComputeSampled,
-            Access::IndirectRead,
-            Access::TransferRead,
-            Access::TransferWrite,
-            Access::HostRead,
-            Access::HostWrite,
-            Access::FragmentSampled,
-            Access::VertexRead,
-            Access::FragmentRead,
-            Access::UniformRead,
-            Access::ColorAttachmentWrite,
-            Access::Present,
-            Access::Acquired,
-        ];
+        // Access::ALL lists every variant, in declaration order (AccessSet::iter relies on it).
+        for (i, a) in Access::ALL.iter().enumerate() {
+            assert_eq!(*a as usize, i, "{a:?}");
+        }
+        assert_eq!(Access::ALL.len(), Access::Acquired as usize + 1);
+        let all = Access::ALL;
         for a in all {
             for b in all {
                 if let Some(p) = plan(&[a], &[b], false) {
