@@ -24,16 +24,18 @@ layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
 layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
-#define MATERIAL_INDEX_BINDING 2
-#define MATERIAL_TABLE_BINDING 5
-#include "tissue.glsl"
 layout(set = 0, binding = 3, std430) coherent buffer State { PassState s; };
 layout(set = 0, binding = 4, rgba32f) uniform image3D start;
 #ifdef BRICKED
 #define PAGE_BINDING 6
 #define BRICKS_BINDING 7
 #include "bricks.glsl"
+#define MATERIAL_ATLAS_BINDING 8
+#define TISSUE_VOLUME_BINDING 9
 #endif
+#define MATERIAL_INDEX_BINDING 2
+#define MATERIAL_TABLE_BINDING 5
+#include "tissue.glsl"
 #include "grid_io.glsl"
 GRID_LOADER(load_src, src)
 

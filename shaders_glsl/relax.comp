@@ -26,14 +26,16 @@ layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
 layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
 layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
-#define MATERIAL_INDEX_BINDING 3
-#define MATERIAL_TABLE_BINDING 4
-#include "tissue.glsl"
 #ifdef BRICKED
 #define PAGE_BINDING 5
 #define BRICKS_BINDING 6
 #include "bricks.glsl"
+#define MATERIAL_ATLAS_BINDING 7
+#define TISSUE_VOLUME_BINDING 8
 #endif
+#define MATERIAL_INDEX_BINDING 3
+#define MATERIAL_TABLE_BINDING 4
+#include "tissue.glsl"
 #include "grid_io.glsl"
 GRID_LOADER(load_src, src)
 

@@ -5,9 +5,10 @@
 // the last material). Output: the per-element material index, one byte per element packed four
 // to a word in a storage buffer (rows padded to whole words; the host copies the buffer into the
 // R8_UINT index image, so no optional storage-image format is needed). One invocation handles
-// four elements along x, for one z-slab of the grid at a time. It also initialises
-// both forward-grid images at rest, with the FIXED flag on elements of a fixed material (dense
-// grids; BRICKED, bricks are initialised when they become resident, by brick_init.comp).
+// four elements along x, for one z-slab of the grid at a time. Dense grids: at setup, and it
+// also initialises both forward-grid images at rest, with the FIXED flag on elements of a fixed
+// material. BRICKED: the classification alone, on demand (a read-back of the whole grid's
+// materials); a bricked grid classifies a brick when it becomes resident (brick_init.comp).
 // The CPU reference is reference::tissue::box_filter + grid::TissueCoefficients::classify.
 
 #include "common.glsl"
@@ -21,10 +22,13 @@ struct MaterialEntry {
     float amin, amax;
     float shear, anchored, _p1, _p2;   // anchored: 1 = a fixed material, never moves
 };
-layout(set = 0, binding = 2, std430) readonly buffer Materials { MaterialEntry materials[]; };
+struct TissueHeader { ivec4 grid; ivec4 vol; vec4 map; };   // see tissue.glsl
+layout(set = 0, binding = 2, std430) readonly buffer Materials { TissueHeader tissue; MaterialEntry materials[]; };
 layout(set = 0, binding = 3, std430) buffer Stats { uint unmatched; } stats;
+#ifndef BRICKED
 layout(set = 0, binding = 4, rgba32f) uniform writeonly image3D forward_a;
 layout(set = 0, binding = 5, rgba32f) uniform writeonly image3D forward_b;
+#endif
 
 layout(push_constant) uniform Push {
     ivec4 grid;     // xyz = grid dims, w = material count
@@ -33,37 +37,19 @@ layout(push_constant) uniform Push {
     ivec4 slab;     // x = first z of this slab, y = words per row, z = slab depth
 } pc;
 
-// Voxel range [lo, hi) covered by grid cell i along one axis (see reference::tissue).
-ivec2 cell_range(int i, int n, int v) {
-    int lo = (i * v) / n;
-    int hi = ((i + 1) * v + n - 1) / n;
-    hi = max(hi, lo + 1);
-    return ivec2(min(lo, v - 1), min(hi, v));
-}
+#define CLASSIFY_VOLUME volume
+#include "classify.glsl"
 
 uint classify(ivec3 g) {
-    ivec2 rx = cell_range(g.x, pc.grid.x, pc.vol.x);
-    ivec2 ry = cell_range(g.y, pc.grid.y, pc.vol.y);
-    ivec2 rz = cell_range(g.z, pc.grid.z, pc.vol.z);
-    precise float sum = 0.0;
-    for (int z = rz.x; z < rz.y; z++)
-        for (int y = ry.x; y < ry.y; y++)
-            for (int x = rx.x; x < rx.y; x++)
-                sum += texelFetch(volume, ivec3(x, y, z), 0).r * pc.map.x + pc.map.y;
-    precise float count = float((rx.y - rx.x) * (ry.y - ry.x) * (rz.y - rz.x));
-    precise float mean = sum / count;
-    int m = pc.grid.w - 1;
-    bool matched = false;
-    for (int k = 0; k < pc.grid.w; k++) {
-        if (mean >= materials[k].lo && mean <= materials[k].hi) { m = k; matched = true; break; }
-    }
+    bool matched;
+    uint m = classify_element(g, pc.grid.xyz, pc.vol.xyz, pc.map.xy, pc.grid.w, matched);
     if (!matched) atomicAdd(stats.unmatched, 1u);
 #ifndef BRICKED
     vec4 rest = vec4(0.0, 0.0, 0.0, uintBitsToFloat(materials[m].anchored != 0.0 ? FIXED_BIT : 0u));
     imageStore(forward_a, g, rest);
     imageStore(forward_b, g, rest);
 #endif
-    return uint(m);
+    return m;
 }
 
 void main() {

@@ -1,17 +1,59 @@
-// Tissue coefficients: a per-element material index (an R8_UINT image, read through a sampler
-// with texelFetch, so no optional storage format is needed) and the material table. The
-// includer defines MATERIAL_INDEX_BINDING and MATERIAL_TABLE_BINDING first.
+// Tissue coefficients: each element's material and the material table. The includer defines
+// MATERIAL_INDEX_BINDING and MATERIAL_TABLE_BINDING first, and when BRICKED also
+// MATERIAL_ATLAS_BINDING and TISSUE_VOLUME_BINDING, after including bricks.glsl.
+//
+// Dense: the material index (an R8_UINT image over the whole grid, read through a sampler with
+// texelFetch, so no optional storage format is needed), classified at setup by tissue.comp.
+// BRICKED: nothing is classified up front. A brick's materials are computed when it becomes
+// resident (brick_init.comp) into the material atlas (R32_UINT, one texel per element of a
+// slot, beside the pool's other atlases); an element of a brick that is not resident is
+// classified where it is read. The source is the volume (`tissue_volume`, classified as
+// tissue.comp does) or, for given coefficients, `material_index` over the whole grid.
 struct MaterialEntry {
     float lo, hi;          // intensity range, inclusive
     float amin, amax;
     float shear, anchored; // anchored: 1 = a fixed material, never moves
     float _p1, _p2;
 };
+// grid.xyz: grid dims, grid.w: material count; vol.xyz: volume dims, vol.w: the source
+// (0: the volume, 1: the given index); map: a volume texel t means t * map.x + map.y.
+struct TissueHeader { ivec4 grid; ivec4 vol; vec4 map; };
 layout(set = 0, binding = MATERIAL_INDEX_BINDING) uniform usampler3D material_index;
-layout(set = 0, binding = MATERIAL_TABLE_BINDING, std430) readonly buffer MaterialTable { MaterialEntry materials[]; };
+layout(set = 0, binding = MATERIAL_TABLE_BINDING, std430) readonly buffer MaterialTable {
+    TissueHeader tissue;
+    MaterialEntry materials[];
+};
 
+#ifdef BRICKED
+#ifndef MATERIAL_ATLAS_QUALIFIER
+#define MATERIAL_ATLAS_QUALIFIER readonly
+#endif
+layout(set = 0, binding = MATERIAL_ATLAS_BINDING, r32ui) uniform MATERIAL_ATLAS_QUALIFIER uimage3D material_atlas;
+layout(set = 0, binding = TISSUE_VOLUME_BINDING) uniform sampler3D tissue_volume;
+#define CLASSIFY_VOLUME tissue_volume
+#include "classify.glsl"
+
+// The material of element e from the source, not from the atlas.
+uint source_material(ivec3 e) {
+    if (tissue.vol.w == 1) return texelFetch(material_index, e, 0).r;
+    bool matched;
+    return classify_element(e, tissue.grid.xyz, tissue.vol.xyz, tissue.map.xy, tissue.grid.w, matched);
+}
+
+#ifndef MATERIAL_ATLAS_WRITER
+uint material_of(ivec3 e) {
+    uint s = slot_of(e);
+    return s == NOT_RESIDENT ? source_material(e) : imageLoad(material_atlas, texel_in(s, e)).r;
+}
+#endif
+#else
+uint material_of(ivec3 e) { return texelFetch(material_index, e, 0).r; }
+#endif
+
+#ifndef MATERIAL_ATLAS_WRITER
 // (amin, amax, shear) of element e.
 vec3 coeff_at(ivec3 e) {
-    MaterialEntry m = materials[texelFetch(material_index, e, 0).r];
+    MaterialEntry m = materials[material_of(e)];
     return vec3(m.amin, m.amax, m.shear);
 }
+#endif

@@ -12,9 +12,6 @@
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D grid;
-#define MATERIAL_INDEX_BINDING 1
-#define MATERIAL_TABLE_BINDING 3
-#include "tissue.glsl"
 layout(set = 0, binding = 2, std430) buffer Result {
     uint max_violation_bits;   // float bits of the largest violation (non-negative, so uint order works)
     uint violated_links;
@@ -27,7 +24,12 @@ layout(set = 0, binding = 2, std430) buffer Result {
 #define PAGE_BINDING 4
 #define BRICKS_BINDING 5
 #include "bricks.glsl"
+#define MATERIAL_ATLAS_BINDING 6
+#define TISSUE_VOLUME_BINDING 7
 #endif
+#define MATERIAL_INDEX_BINDING 1
+#define MATERIAL_TABLE_BINDING 3
+#include "tissue.glsl"
 #include "grid_io.glsl"
 GRID_LOADER(load, grid)
 

@@ -254,7 +254,7 @@ fn tissue_of_a_step_volume_is_the_box_filter_mean_in_closed_form() {
         assert_eq!(gpu.fixed[i], k == 4, "cell {e}: fixed");
         assert_eq!(rest.flags(i) & FIXED_BIT != 0, k == 4, "cell {e}: FIXED flag of the rest grid");
     }
-    assert_eq!(engine.tissue.unmatched, 0);
+    assert_eq!(engine.tissue.unmatched, Some(0));
     common::assert_clean(&ctx);
 }
 

@@ -6,6 +6,7 @@ use glam::{DVec3, UVec3};
 use vkdeform::engine::Engine;
 use vkdeform::grid::{Material, TissueCoefficients};
 use vkdeform::reference::tissue::box_filter;
+use vkdeform::scene::Storage;
 use vkdeform::volume::phantom;
 
 fn materials() -> Vec<Material> {
@@ -73,7 +74,7 @@ fn case(vol: [u32; 3], grid: [u32; 3]) {
     let cpu = TissueCoefficients::classify(&means, &materials());
     let mismatched = assert_classified_alike(&gpu, &cpu, &means, "material index per element");
     // Cells mostly of bone (mean above 450 HU) lie above the last range: those elements are unmatched and take the last material.
-    assert!((engine.tissue.unmatched as usize).abs_diff(cpu.unmatched) <= mismatched);
+    assert!((engine.tissue.unmatched.unwrap() as usize).abs_diff(cpu.unmatched) <= mismatched);
     assert!(cpu.unmatched > 0, "the phantom's pure bone cells must show up as unmatched");
     for m in 0..3u32 {
         assert!(cpu.material.contains(&m), "material {m} never chosen");
@@ -107,10 +108,80 @@ fn grids_larger_than_one_storage_buffer_are_classified_in_z_slabs() {
     // Rows pad to whole words: 10 elements take 3 words (12 bytes); a slice is 8 rows.
     let slice_bytes = 3 * 4 * 8;
     let tissue = compute_in_slabs(&ctx, &image, volume.dims, &forward, &materials(), 3 * slice_bytes).unwrap();
-    let gpu = tissue.read(&ctx).unwrap();
+    let gpu = tissue.read(&ctx, &image, &forward).unwrap();
     let means = box_filter(&volume.data, volume.dims, grid);
     let cpu = TissueCoefficients::classify(&means, &materials());
     let mismatched = assert_classified_alike(&gpu, &cpu, &means, "material index per element, slab by slab");
-    assert!((tissue.unmatched as usize).abs_diff(cpu.unmatched) <= mismatched);
+    assert!((tissue.unmatched.unwrap() as usize).abs_diff(cpu.unmatched) <= mismatched);
+    common::assert_clean(&ctx);
+}
+
+/// A bricked grid classifies nothing at setup: a brick's elements are classified when it
+/// becomes resident (`brick_init.comp`, into the material atlas). Made resident here: every
+/// brick of a 20x24x17 grid (partial bricks at three faces), over a volume coarser on one axis
+/// and finer on the others. Each resident element's material, as the kernels read it, is the
+/// dense grid's (classified whole at setup by `tissue.comp`) and the CPU's box filter and
+/// classification (within rounding of a range edge, as above); so is the whole grid classified
+/// on demand (`read_tissue` of a bricked grid). The fixed flags follow the material.
+///
+/// Mutation seen to fail (`bash scripts/mutants.sh lazy-tissue-wrong-cell`): brick_init
+/// classifies the element one cell over along x.
+#[test]
+fn a_bricked_grid_classifies_each_brick_as_it_becomes_resident_like_the_dense_grid() {
+    let ctx = common::gpu();
+    let grid = UVec3::new(20, 24, 17);
+    let volume = phantom::generate("head", UVec3::new(33, 20, 40), DVec3::new(1.0, 1.2, 0.9)).unwrap();
+    let mut mats = materials();
+    mats[2].fixed = true;
+    let scene = |storage| {
+        let mut s = common::scene(grid.to_array(), vec![], 10);
+        s.materials = mats.clone();
+        s.grid.storage = storage;
+        s.grid.brick = Some(8);
+        s
+    };
+    let dense = Engine::with_volume(ctx.clone(), scene(Storage::Dense), volume.clone(), false).unwrap();
+    let bricked = Engine::with_volume(ctx.clone(), scene(Storage::Bricked), volume.clone(), false).unwrap();
+    assert!(bricked.tissue.lazy && bricked.tissue.unmatched.is_none(), "nothing classified at setup");
+    assert_eq!(bricked.tissue.index.texel_count(), 1, "no material index over the whole grid");
+    assert_eq!(bricked.read_resident_materials().unwrap().unwrap().len(), 0);
+    let every: Vec<UVec3> = (0..grid.z)
+        .step_by(4)
+        .flat_map(|z| {
+            (0..grid.y).step_by(4).flat_map(move |y| (0..grid.x).step_by(4).map(move |x| UVec3::new(x, y, z)))
+        })
+        .collect();
+    bricked.forward.make_resident_around(&ctx, &every).unwrap();
+    let resident = bricked.read_resident_materials().unwrap().unwrap();
+    assert_eq!(resident.len(), (grid.x * grid.y * grid.z) as usize, "every element resident");
+    let want = dense.read_tissue().unwrap();
+    let means = box_filter(&volume.data, volume.dims, grid);
+    let cpu = TissueCoefficients::classify(&means, &mats);
+    let mut lazy = want.clone();
+    let mut differ = 0;
+    for &(e, m) in &resident {
+        let i = dense.geometry.index(e);
+        lazy.material[i] = m;
+        lazy.coeff[i] = mats[m as usize].coefficients();
+        lazy.fixed[i] = mats[m as usize].fixed;
+        differ += usize::from(m != want.material[i]);
+    }
+    // Seen on lavapipe: identical to the dense grid's, element for element.
+    assert_classified_alike(&lazy, &cpu, &means, "bricked, per brick");
+    assert_classified_alike(&want, &cpu, &means, "dense");
+    assert!(differ * 100 <= resident.len(), "{differ} elements classified otherwise than the dense grid");
+    for m in 0..3u32 {
+        assert!(cpu.material.contains(&m), "material {m} never chosen");
+    }
+    // The fixed flags the bricks were initialised with.
+    let field = bricked.read_forward().unwrap();
+    for (i, &fixed) in lazy.fixed.iter().enumerate() {
+        assert_eq!(field.flags(i) & vkdeform::grid::field::FIXED_BIT != 0, fixed, "element {i}'s fixed flag");
+    }
+    assert!(lazy.fixed.iter().any(|&f| f) && lazy.fixed.iter().any(|&f| !f));
+    // The whole grid on demand.
+    let whole = bricked.read_tissue().unwrap();
+    assert_classified_alike(&whole, &cpu, &means, "bricked, whole grid on demand");
+    assert_eq!(whole.material, want.material, "the whole bricked grid on demand against the dense grid");
     common::assert_clean(&ctx);
 }

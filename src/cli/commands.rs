@@ -153,14 +153,17 @@ pub(crate) fn run(
         println!("scene {}", path.display());
         let mut engine = Engine::new(ctx.clone(), scene, verify)?;
         let g = engine.geometry;
+        let tissue = match engine.tissue.unmatched {
+            Some(n) => format!("{n} elements matched no material"),
+            None => "classified brick by brick as bricks become resident".to_string(),
+        };
         println!(
-            "  grid {}x{}x{} over box {:?}, h = {:?}; tissue: {} elements matched no material",
+            "  grid {}x{}x{} over box {:?}, h = {:?}; tissue: {tissue}",
             g.dims.x,
             g.dims.y,
             g.dims.z,
             g.model_box.extent.to_array(),
             g.spacing().to_array(),
-            engine.tissue.unmatched
         );
         if let Some(c) = &engine.preset {
             println!("  transfer function: {} ({})", c.name, c.reason);

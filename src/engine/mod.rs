@@ -91,7 +91,7 @@ impl Engine {
         let mut forward = make_forward(&ctx, &scene, geometry)?;
         let (_, materials) = scene.transfer_functions()?;
         let tissue = tissue::compute(&ctx, &volume_image, volume.dims, &forward, &materials)?;
-        forward.attach_tissue(&ctx, &tissue.index, &tissue.sampler, &tissue.table)?;
+        forward.attach_tissue(&ctx, &tissue.sources(&volume_image, forward.is_bricked()))?;
         let cpu = if verify {
             let means = reference::tissue::box_filter(&volume.data, volume.dims, geometry.dims);
             let coeff = TissueCoefficients::classify(&means, &materials);
@@ -135,7 +135,7 @@ impl Engine {
         let volume_image = VolumeImage::upload(&ctx, &dummy)?;
         let tissue = TissueImage::upload(&ctx, &geometry, &coeff)?;
         let mut forward = make_forward(&ctx, &scene, geometry)?;
-        forward.attach_tissue(&ctx, &tissue.index, &tissue.sampler, &tissue.table)?;
+        forward.attach_tissue(&ctx, &tissue.sources(&volume_image, forward.is_bricked()))?;
         if !forward.is_bricked() {
             let mut rest = DisplacementField::at_rest(geometry);
             rest.set_fixed(&coeff.fixed);
@@ -203,9 +203,12 @@ impl Engine {
         let renderer = Renderer::new(&ctx, &tf, &inverse)?;
         let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;
         let grab = GrabStage::new(&ctx, &forward)?;
-        let chainmail = ChainMailStage::new(&ctx, &forward, &tissue, p.max_passes)?;
-        let relax = RelaxStage::new(&ctx, &forward, &tissue, p.relax_passes_per_frame().max(p.relax_idle_max_passes))?;
-        let check = ConstraintCheck::new(&ctx, &forward, &tissue)?;
+        let tissue_bound = tissue.bound(&forward, &volume_image);
+        let chainmail = ChainMailStage::new(&ctx, &forward, &tissue_bound, p.max_passes)?;
+        let relax_cap = p.relax_passes_per_frame().max(p.relax_idle_max_passes);
+        let relax = RelaxStage::new(&ctx, &forward, &tissue_bound, relax_cap)?;
+        let check = ConstraintCheck::new(&ctx, &forward, &tissue_bound)?;
+        drop(tissue_bound);
         inverse.attach(&ctx, &forward, check.result())?;
         let invert = InvertStage::new(&ctx, &forward, &inverse)?;
         Ok(Self {
@@ -291,8 +294,16 @@ impl Engine {
         self.inverse.read(&self.ctx)
     }
 
+    /// Every element's coefficients. A bricked grid, classified brick by brick as its bricks
+    /// become resident, is classified whole for this (on demand, `tissue.comp`).
     pub fn read_tissue(&self) -> Result<TissueCoefficients> {
-        self.tissue.read(&self.ctx)
+        self.tissue.read(&self.ctx, &self.volume_image, &self.forward)
+    }
+
+    /// Bricked: each resident element and its material as the material atlas holds it (what
+    /// the kernels use); None when dense.
+    pub fn read_resident_materials(&self) -> Result<Option<Vec<(UVec3, u32)>>> {
+        self.forward.read_resident_materials(&self.ctx)
     }
 
     /// The CPU reference's forward field, when verifying.
@@ -318,16 +329,24 @@ impl Engine {
 
     /// Back to rest: both grids at rest (fixed flags kept), no pins, no deformed region; the CPU
     /// mirror too. The pass numbers go on. (Benchmarks repeat the same frame from here.)
+    /// Bricked: every brick is released (a brick made resident again starts at rest with its
+    /// fixed flags, `brick_init.comp`), so nothing of the grid's size is read or written.
     pub fn reset(&mut self) -> Result<()> {
-        let tissue = self.read_tissue()?;
-        let mut rest = DisplacementField::at_rest(self.geometry);
-        rest.set_fixed(&tissue.fixed);
-        self.forward.upload(&self.ctx, &rest)?;
+        if let Some(pool) = self.forward.pool() {
+            pool.reset(&self.ctx)?;
+        } else {
+            let tissue = self.read_tissue()?;
+            let mut rest = DisplacementField::at_rest(self.geometry);
+            rest.set_fixed(&tissue.fixed);
+            self.forward.upload(&self.ctx, &rest)?;
+        }
         self.inverse.clear(&self.ctx)?;
         self.pins = Pins::default();
         self.deformed = Region::EMPTY;
         self.last_violation = ViolationReport::default();
         if let Some(m) = &mut self.cpu {
+            let mut rest = DisplacementField::at_rest(self.geometry);
+            rest.set_fixed(&m.coeff.fixed);
             m.field = rest;
             m.inverse = DisplacementField::at_rest(self.inverse.geometry);
         }

@@ -60,14 +60,61 @@ pub struct BrickLayout {
     pub atlas: [u32; 3],
 }
 
+/// The device limits a pool must respect.
+#[derive(Clone, Copy, Debug)]
+pub struct PoolLimits {
+    /// maxImageDimension3D: the atlases and the page table.
+    pub max_image_dim: u32,
+    /// maxComputeWorkGroupCount[0]: passes over the resident bricks dispatch one workgroup per
+    /// brick, so a pool never has more slots.
+    pub max_groups: u32,
+    /// maxStorageBufferRange: the bookkeeping is one storage buffer.
+    pub max_buffer_range: u64,
+}
+
+impl PoolLimits {
+    pub fn of(info: &crate::vk::DeviceInfo) -> Self {
+        Self {
+            max_image_dim: info.max_image_dimension_3d,
+            max_groups: info.max_compute_work_group_count[0],
+            max_buffer_range: u64::from(info.max_storage_buffer_range),
+        }
+    }
+
+    /// Vulkan's required minimums are below these; tests use them.
+    pub const LAVAPIPE: Self = Self { max_image_dim: 4096, max_groups: 65535, max_buffer_range: 1 << 27 };
+}
+
 impl BrickLayout {
-    pub fn new(grid_dims: UVec3, brick: u32, capacity: u32, max_image_dim: u32) -> Result<Self> {
+    pub fn new(grid_dims: UVec3, brick: u32, capacity: u32, limits: PoolLimits) -> Result<Self> {
         if brick != 8 && brick != 16 {
             return Err(Error::input("grid.brick", format!("must be 8 or 16, got {brick}")));
         }
+        let max_image_dim = limits.max_image_dim;
         let brick_dims = (grid_dims + brick - 1) / brick;
+        if brick_dims.max_element() > max_image_dim {
+            return Err(Error::input(
+                "grid.dims",
+                format!("{brick_dims} bricks of {brick}^3 exceed the device's maxImageDimension3D of {max_image_dim} for the page table"),
+            ));
+        }
         let brick_count = brick_dims.as_u64vec3().element_product();
-        let capacity = (capacity as u64).min(brick_count).max(1) as u32;
+        if brick_count >= u64::from(u32::MAX) {
+            return Err(Error::input("grid.dims", format!("{brick_count} bricks do not fit 32-bit brick indices")));
+        }
+        let capacity = (capacity as u64).min(brick_count).min(u64::from(limits.max_groups)).max(1) as u32;
+        let words = u64::from(STATE_WORDS) + 4 * u64::from(capacity) + 2 * brick_count;
+        if words * 4 > limits.max_buffer_range {
+            return Err(Error::input(
+                "grid.dims",
+                format!(
+                    "the bookkeeping of {brick_count} bricks of {brick}^3 takes {} MiB, over the device's \
+                     maxStorageBufferRange of {} MiB: use 16^3 bricks or a smaller grid",
+                    words * 4 >> 20,
+                    limits.max_buffer_range >> 20
+                ),
+            ));
+        }
         let per_axis = (max_image_dim / brick).max(1);
         let ax = per_axis.min(capacity);
         let ay = per_axis.min(capacity.div_ceil(ax));
@@ -174,7 +221,10 @@ pub struct BrickPool {
     readback: Buffer,
     alloc: ComputePipeline,
     alloc_set: DescriptorSet,
-    layers: u32,
+    /// Bytes of one slot over every atlas that uses the pool.
+    slot_bytes: u64,
+    /// Bytes per element of the dense grid the pool stands for.
+    dense_element_bytes: u64,
 }
 
 #[repr(C)]
@@ -184,8 +234,15 @@ struct GridPush {
 }
 
 impl BrickPool {
-    /// A pool of `layout.capacity` slots, all free. `layers` counts the atlases that use it.
-    pub fn new(ctx: &Context, name: &str, layout: BrickLayout, layers: u32) -> Result<Self> {
+    /// A pool of `layout.capacity` slots, all free. `slot_bytes`: one slot over every atlas
+    /// that uses the pool; `dense_element_bytes`: an element of the dense grid it stands for.
+    pub fn new(
+        ctx: &Context,
+        name: &str,
+        layout: BrickLayout,
+        slot_bytes: u64,
+        dense_element_bytes: u64,
+    ) -> Result<Self> {
         let page = Image::new(
             ctx,
             &format!("{name} page table"),
@@ -194,6 +251,49 @@ impl BrickPool {
             vk::Format::R32_UINT,
             vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_DST | vk::ImageUsageFlags::TRANSFER_SRC,
         )?;
+        let bricks = ctx.upload_buffer(
+            &format!("{name} bricks"),
+            &Self::initial_words(&layout),
+            vk::BufferUsageFlags::STORAGE_BUFFER
+                | vk::BufferUsageFlags::INDIRECT_BUFFER
+                | vk::BufferUsageFlags::TRANSFER_SRC
+                | vk::BufferUsageFlags::TRANSFER_DST,
+        )?;
+        ctx.submit(&format!("{name} page table"), |rec| {
+            rec.clear_image_u32(&page, NOT_RESIDENT);
+            Ok(())
+        })?;
+        let alloc = ComputePipeline::new(
+            ctx,
+            &format!("{name} allocation"),
+            &shaders::BRICK_ALLOC_COMP,
+            std::mem::size_of::<GridPush>() as u32,
+            &layout.spec([1, 1, 1]),
+        )?;
+        let alloc_set = DescriptorSet::new(
+            ctx,
+            &alloc,
+            &format!("{name} allocation set"),
+            &[("page_table", Bound::StorageImage(&page)), ("Bricks", Bound::StorageBuffer(&bricks))],
+        )?;
+        let readback = Buffer::readback(ctx, &format!("{name} state readback"), (STATE_WORDS * 4) as u64)?;
+        Ok(Self { layout, page, bricks, readback, alloc, alloc_set, slot_bytes, dense_element_bytes })
+    }
+
+    /// Every brick back to not resident and every slot free, as [`Self::new`] left the pool:
+    /// the page table cleared and the bookkeeping rewritten (its counters too). One submission.
+    pub fn reset(&self, ctx: &Context) -> Result<()> {
+        let words = Self::initial_words(&self.layout);
+        let staging = Buffer::staging_with(ctx, "brick pool reset staging", &words)?;
+        ctx.submit("brick pool reset", |rec| {
+            rec.clear_image_u32(&self.page, NOT_RESIDENT);
+            rec.copy_buffer(&staging, &self.bricks, 0, 0, (words.len() * 4) as u64);
+            Ok(())
+        })
+    }
+
+    /// The bookkeeping of an empty pool: the header, then the free stack (slot 0 on top).
+    fn initial_words(layout: &BrickLayout) -> Vec<u32> {
         let cap = layout.capacity;
         let count = layout.brick_count();
         let state = BrickState {
@@ -216,32 +316,7 @@ impl BrickPool {
         for i in 0..cap {
             init[STATE_WORDS as usize + i as usize] = cap - 1 - i;
         }
-        let bricks = ctx.upload_buffer(
-            &format!("{name} bricks"),
-            &init,
-            vk::BufferUsageFlags::STORAGE_BUFFER
-                | vk::BufferUsageFlags::INDIRECT_BUFFER
-                | vk::BufferUsageFlags::TRANSFER_SRC,
-        )?;
-        ctx.submit(&format!("{name} page table"), |rec| {
-            rec.clear_image_u32(&page, NOT_RESIDENT);
-            Ok(())
-        })?;
-        let alloc = ComputePipeline::new(
-            ctx,
-            &format!("{name} allocation"),
-            &shaders::BRICK_ALLOC_COMP,
-            std::mem::size_of::<GridPush>() as u32,
-            &layout.spec([1, 1, 1]),
-        )?;
-        let alloc_set = DescriptorSet::new(
-            ctx,
-            &alloc,
-            &format!("{name} allocation set"),
-            &[("page_table", Bound::StorageImage(&page)), ("Bricks", Bound::StorageBuffer(&bricks))],
-        )?;
-        let readback = Buffer::readback(ctx, &format!("{name} state readback"), (STATE_WORDS * 4) as u64)?;
-        Ok(Self { layout, page, bricks, readback, alloc, alloc_set, layers })
+        init
     }
 
     fn push(&self) -> GridPush {
@@ -340,8 +415,8 @@ impl BrickPool {
 
     pub fn stats(&mut self, ctx: &Context) -> Result<BrickStats> {
         let st = self.state(ctx)?;
-        let slot = self.layout.slot_bytes() * self.layers as u64;
-        let dense = self.layout.grid_dims.iter().map(|&d| d as u64).product::<u64>() * 16 * self.layers as u64;
+        let slot = self.slot_bytes;
+        let dense = self.layout.grid_dims.iter().map(|&d| d as u64).product::<u64>() * self.dense_element_bytes;
         Ok(BrickStats {
             brick: self.layout.brick,
             capacity: st.capacity,
@@ -365,16 +440,27 @@ mod tests {
 
     #[test]
     fn layout_fits_the_atlas_and_maps_bricks() {
-        let l = BrickLayout::new(UVec3::splat(256), 8, 5000, 4096).unwrap();
+        let l = BrickLayout::new(UVec3::splat(256), 8, 5000, PoolLimits::LAVAPIPE).unwrap();
         assert_eq!(l.brick_dims, [32, 32, 32]);
         assert_eq!(l.atlas, [512, 10, 1]);
         assert!(l.atlas[0] * l.atlas[1] * l.atlas[2] >= 5000);
         assert_eq!(l.brick_of(UVec3::new(9, 0, 0)), 1);
         assert_eq!(l.brick_coord(33), UVec3::new(1, 1, 0));
         assert_eq!(l.slot_origin(513), UVec3::new(8, 8, 0));
-        let small = BrickLayout::new(UVec3::new(20, 9, 3), 8, 100, 4096).unwrap();
+        let small = BrickLayout::new(UVec3::new(20, 9, 3), 8, 100, PoolLimits::LAVAPIPE).unwrap();
         assert_eq!(small.brick_dims, [3, 2, 1]);
         assert_eq!(small.capacity, 6, "never more slots than bricks");
-        assert!(BrickLayout::new(UVec3::splat(64), 4, 10, 4096).is_err());
+        assert!(BrickLayout::new(UVec3::splat(64), 4, 10, PoolLimits::LAVAPIPE).is_err());
+        // 1024^3: 2^21 bricks of 8^3; the capacity never exceeds one dispatch's workgroups.
+        let big = BrickLayout::new(UVec3::splat(1024), 8, 1 << 20, PoolLimits::LAVAPIPE).unwrap();
+        assert_eq!(big.brick_count(), 1 << 21);
+        assert_eq!(big.capacity, 65535);
+        let e = UVec3::splat(1023);
+        assert_eq!(big.brick_of(e), (1 << 21) - 1);
+        assert_eq!(big.brick_coord(big.brick_of(e)) * 8, UVec3::splat(1016));
+        // 2048^3 of 8^3 bricks: 2^24 bricks, whose bookkeeping (128 MiB) exceeds one binding.
+        let err = BrickLayout::new(UVec3::splat(2048), 8, 1000, PoolLimits::LAVAPIPE).unwrap_err().to_string();
+        assert!(err.contains("maxStorageBufferRange"), "{err}");
+        assert!(BrickLayout::new(UVec3::splat(2048), 16, 1000, PoolLimits::LAVAPIPE).is_ok());
     }
 }

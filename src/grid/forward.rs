@@ -9,12 +9,14 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::{Error, Result};
-use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, FRESH_ARGS, RESIDENT_ARGS};
+use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, PoolLimits, FRESH_ARGS, RESIDENT_ARGS};
 use crate::grid::{DisplacementField, GridGeometry};
 use crate::shaders;
-use crate::vk::{vk, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Recorder, Sampler};
+use crate::vk::{vk, Bound, ComputePipeline, Context, DescriptorSet, Image, Named, Recorder};
 
 pub const FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
+/// The material atlas of a bricked grid: R32_UINT, a storage format every device has.
+pub const MATERIAL_FORMAT: vk::Format = vk::Format::R32_UINT;
 
 pub struct ForwardGrid {
     pub geometry: GridGeometry,
@@ -36,6 +38,10 @@ enum Storage {
 struct Bricked {
     /// The page table and the bookkeeping.
     pool: BrickPool,
+    /// Each resident element's material (R32_UINT, the atlases' layout), written when its
+    /// brick becomes resident (`brick_init.comp`): the tissue of a bricked grid is classified
+    /// brick by brick, never for the whole grid (`tissue.glsl`).
+    materials: Image,
     /// Undoing a deformation (`brick_restore.comp`) and releasing bricks at rest
     /// (`brick_release.comp`).
     upkeep: Upkeep,
@@ -91,20 +97,19 @@ impl ForwardGrid {
     /// A bricked grid with room for `capacity` resident bricks of `brick`³ elements; nothing is
     /// resident yet. `attach_tissue` must follow before any pass runs.
     pub fn new_bricked(ctx: &Context, geometry: GridGeometry, brick: u32, capacity: u32) -> Result<Self> {
-        let layout = BrickLayout::new(geometry.dims, brick, capacity, ctx.info().max_image_dimension_3d)?;
+        let layout = BrickLayout::new(geometry.dims, brick, capacity, PoolLimits::of(ctx.info()))?;
         let e = layout.atlas_extent();
         let images = [
             Image::storage_3d(ctx, "forward pool A", e, FORMAT)?,
             Image::storage_3d(ctx, "forward pool B", e, FORMAT)?,
         ];
         let start = Image::storage_3d(ctx, "forward pool deformation start", e, FORMAT)?;
-        ctx.submit("clear forward pool", |rec| {
-            for img in images.iter().chain([&start]) {
-                rec.clear_image(img, [0.0; 4]);
-            }
-            Ok(())
-        })?;
-        let pool = BrickPool::new(ctx, "forward", layout, 3)?;
+        let materials = Image::storage_3d(ctx, "forward pool materials", e, MATERIAL_FORMAT)?;
+        // No clear: brick_init.comp writes every texel of a slot when it becomes resident, and
+        // nothing reads a slot that is not. Memory the deformation never reaches is never
+        // written (on lavapipe, where device memory is host memory, never touched either).
+        let slot_bytes = 3 * layout.slot_bytes() + 4 * u64::from(layout.brick).pow(3);
+        let pool = BrickPool::new(ctx, "forward", layout, slot_bytes, 48)?;
         let spec = pool.layout.spec([1, 1, 1]);
         let restore = ComputePipeline::new(
             ctx,
@@ -144,7 +149,7 @@ impl ForwardGrid {
             ],
         )?;
         let upkeep = Upkeep { restore, restore_set, release, release_set };
-        let storage = Storage::Bricked(Box::new(Bricked { pool, upkeep, init: None }));
+        let storage = Storage::Bricked(Box::new(Bricked { pool, materials, upkeep, init: None }));
         Ok(Self { geometry, images, start, current: 0, storage })
     }
 
@@ -164,8 +169,15 @@ impl ForwardGrid {
         }
     }
 
-    /// Creates the initialiser of fresh bricks, which reads the material index for fixed flags.
-    pub fn attach_tissue(&mut self, ctx: &Context, index: &Image, sampler: &Sampler, table: &Buffer) -> Result<()> {
+    /// Bricked: the material atlas (see `Bricked::materials`); None when dense.
+    pub fn material_atlas(&self) -> Option<&Image> {
+        self.bricked().map(|b| &b.materials)
+    }
+
+    /// Creates the initialiser of fresh bricks, which classifies their elements (materials and
+    /// fixed flags) from the tissue's source.
+    /// `sources`: the tissue's bindings but the material atlas (`TissueImage::sources`).
+    pub fn attach_tissue(&mut self, ctx: &Context, sources: &[Named<'_>]) -> Result<()> {
         let Storage::Bricked(bricked) = &self.storage else { return Ok(()) };
         let pool = &bricked.pool;
         let pipeline = ComputePipeline::new(
@@ -175,20 +187,16 @@ impl ForwardGrid {
             std::mem::size_of::<GridPush>() as u32,
             &pool.layout.spec([1, 1, 1]),
         )?;
-        let set = DescriptorSet::new(
-            ctx,
-            &pipeline,
-            "forward brick init set",
-            &[
-                ("page_table", Bound::StorageImage(&pool.page)),
-                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
-                ("pool_a", Bound::StorageImage(&self.images[0])),
-                ("pool_b", Bound::StorageImage(&self.images[1])),
-                ("material_index", Bound::SampledImage(index, sampler)),
-                ("MaterialTable", Bound::StorageBuffer(table)),
-                ("pool_start", Bound::StorageImage(&self.start)),
-            ],
-        )?;
+        let mut bound = vec![
+            ("page_table", Bound::StorageImage(&pool.page)),
+            ("Bricks", Bound::StorageBuffer(&pool.bricks)),
+            ("pool_a", Bound::StorageImage(&self.images[0])),
+            ("pool_b", Bound::StorageImage(&self.images[1])),
+            ("pool_start", Bound::StorageImage(&self.start)),
+        ];
+        bound.push(("material_atlas", Bound::StorageImage(&bricked.materials)));
+        bound.extend(sources.iter().copied());
+        let set = DescriptorSet::new(ctx, &pipeline, "forward brick init set", &bound)?;
         if let Storage::Bricked(b) = &mut self.storage {
             b.init = Some((pipeline, set));
         }
@@ -394,9 +402,21 @@ impl ForwardGrid {
         Ok(Some(out))
     }
 
-    /// Bytes of GPU memory the three images take (the pools' full capacity when bricked).
+    /// Bricked: each resident element and its material from the material atlas; None when
+    /// dense.
+    pub fn read_resident_materials(&self, ctx: &Context) -> Result<Option<Vec<(glam::UVec3, u32)>>> {
+        let (Some(pool), Some(atlas)) = (self.pool(), self.material_atlas()) else { return Ok(None) };
+        let texels: Vec<u32> = ctx.read_image(atlas)?;
+        let mut out = Vec::new();
+        pool.layout.for_each_element(self.geometry.dims, &pool.resident(ctx)?, |e, t| out.push((e, texels[t])));
+        Ok(Some(out))
+    }
+
+    /// Bytes of GPU memory the images take (the pools' full capacity when bricked, the
+    /// material atlas included).
     pub fn bytes(&self) -> u64 {
-        self.images.iter().map(|i| i.byte_size()).sum::<u64>() + self.start.byte_size()
+        let materials = self.material_atlas().map_or(0, |m| m.byte_size());
+        self.images.iter().map(|i| i.byte_size()).sum::<u64>() + self.start.byte_size() + materials
     }
 
     /// Bytes the dense grid of the same dims takes (three RGBA32F images).

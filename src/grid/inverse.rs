@@ -9,7 +9,7 @@ use ash::vk;
 
 use super::Precision;
 use crate::error::Result;
-use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, RESIDENT_ARGS};
+use crate::grid::bricks::{BrickLayout, BrickPool, BrickStats, PoolLimits, RESIDENT_ARGS};
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry};
 use crate::shaders;
 use crate::vk::{Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image};
@@ -63,10 +63,12 @@ impl InverseGrid {
         capacity: u32,
         precision: Precision,
     ) -> Result<Self> {
-        let layout = BrickLayout::new(geometry.dims, brick, capacity, ctx.info().max_image_dimension_3d)?;
+        let layout = BrickLayout::new(geometry.dims, brick, capacity, PoolLimits::of(ctx.info()))?;
         let image = Image::storage_3d(ctx, "inverse pool", layout.atlas_extent(), format_of(precision))?;
-        clear(ctx, &image)?;
-        let pool = BrickPool::new(ctx, "inverse", layout, 1)?;
+        // No clear: the inversion writes every element of a resident brick, starting a fresh
+        // slot from u = 0 (`invert.comp`), and nothing reads a slot that is not resident.
+        let texel = precision.inverse_texel_bytes();
+        let pool = BrickPool::new(ctx, "inverse", layout, texel * u64::from(brick).pow(3), texel)?;
         let pipeline = |name: &str, shader: &crate::shaders::Shader| {
             ComputePipeline::new(ctx, name, shader, std::mem::size_of::<RequestPush>() as u32, &layout.spec([1, 1, 1]))
         };
@@ -150,9 +152,13 @@ impl InverseGrid {
         })
     }
 
-    /// Every texel to zero (the identity map): the whole image, or the whole atlas.
+    /// Back to the identity map: every texel zero when dense; bricked, every brick released
+    /// (the pool as new; a fresh slot starts from u = 0).
     pub fn clear(&self, ctx: &Context) -> Result<()> {
-        clear(ctx, &self.image)
+        match self.pool() {
+            Some(p) => p.reset(ctx),
+            None => clear(ctx, &self.image),
+        }
     }
 
     pub fn is_bricked(&self) -> bool {

@@ -12,8 +12,7 @@ use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::ChainMailSettings;
 use crate::shaders;
-use crate::stages::tissue::TissueImage;
-use crate::vk::{Bound, ComputePipeline, Context, DescriptorSet};
+use crate::vk::{Bound, ComputePipeline, Context, DescriptorSet, Named};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -36,7 +35,7 @@ impl ChainMailStage {
         self.passes.set_total_bias(bias);
     }
 
-    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
+    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>], log_capacity: u32) -> Result<Self> {
         let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "chainmail pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
@@ -45,17 +44,16 @@ impl ChainMailStage {
         let start = grid.start();
         let state = passes.state();
         let set = |name: &str, src, dst| {
-            let bound = with_pool(
+            let mut bound = with_pool(
                 pool,
                 vec![
                     ("src", Bound::StorageImage(src)),
                     ("dst", Bound::StorageImage(dst)),
-                    ("material_index", Bound::SampledImage(&tissue.index, &tissue.sampler)),
                     ("State", Bound::StorageBuffer(state)),
                     ("start", Bound::StorageImage(start)),
-                    ("MaterialTable", Bound::StorageBuffer(&tissue.table)),
                 ],
             );
+            bound.extend(tissue.iter().copied());
             DescriptorSet::new(ctx, &pass, name, &bound)
         };
         let sets = [set("chainmail A->B", a, b)?, set("chainmail B->A", b, a)?];

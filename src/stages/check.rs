@@ -12,8 +12,7 @@ use crate::error::Result;
 use crate::grid::ForwardGrid;
 use crate::reference::ViolationReport;
 use crate::shaders;
-use crate::stages::tissue::TissueImage;
-use crate::vk::{Access, Bound, Buffer, ComputePipeline, Context, DescriptorSet, TimestampPool};
+use crate::vk::{Access, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Named, TimestampPool};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -33,7 +32,7 @@ pub struct ConstraintCheck {
 }
 
 impl ConstraintCheck {
-    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage) -> Result<Self> {
+    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<Self> {
         let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, &shaders::VIOLATION_COMP, &shaders::VIOLATION_BRICKED_COMP);
         let pipeline = ComputePipeline::new(ctx, "constraint check", code, std::mem::size_of::<Push>() as u32, &spec)?;
@@ -41,15 +40,9 @@ impl ConstraintCheck {
         let readback = Buffer::readback(ctx, "constraint check readback", RESULT_BYTES)?;
         let (a, b) = grid.images();
         let set = |name: &str, img| {
-            let bound = with_pool(
-                pool,
-                vec![
-                    ("grid", Bound::StorageImage(img)),
-                    ("material_index", Bound::SampledImage(&tissue.index, &tissue.sampler)),
-                    ("r", Bound::StorageBuffer(&result)),
-                    ("MaterialTable", Bound::StorageBuffer(&tissue.table)),
-                ],
-            );
+            let mut bound =
+                with_pool(pool, vec![("grid", Bound::StorageImage(img)), ("r", Bound::StorageBuffer(&result))]);
+            bound.extend(tissue.iter().copied());
             DescriptorSet::new(ctx, &pipeline, name, &bound)
         };
         let sets = [set("check A", a)?, set("check B", b)?];

@@ -13,8 +13,7 @@ use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
 use crate::shaders;
-use crate::stages::tissue::TissueImage;
-use crate::vk::{Bound, ComputePipeline, Context, DescriptorSet};
+use crate::vk::{Bound, ComputePipeline, Context, DescriptorSet, Named};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -37,7 +36,7 @@ impl RelaxStage {
         self.passes.set_total_bias(bias);
     }
 
-    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &TissueImage, log_capacity: u32) -> Result<Self> {
+    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>], log_capacity: u32) -> Result<Self> {
         let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "relax pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
@@ -45,16 +44,15 @@ impl RelaxStage {
         let (a, b) = grid.images();
         let state = passes.state();
         let set = |name: &str, src, dst| {
-            let bound = with_pool(
+            let mut bound = with_pool(
                 pool,
                 vec![
                     ("src", Bound::StorageImage(src)),
                     ("dst", Bound::StorageImage(dst)),
                     ("State", Bound::StorageBuffer(state)),
-                    ("material_index", Bound::SampledImage(&tissue.index, &tissue.sampler)),
-                    ("MaterialTable", Bound::StorageBuffer(&tissue.table)),
                 ],
             );
+            bound.extend(tissue.iter().copied());
             DescriptorSet::new(ctx, &pass, name, &bound)
         };
         let sets = [set("relax A->B", a, b)?, set("relax B->A", b, a)?];

@@ -1,6 +1,11 @@
 //! Tissue coefficients on the GPU (`tissue.comp`): the volume box-filtered to the grid's
 //! resolution, classified through the material list into a per-element material index. CPU reference:
 //! `reference::tissue::box_filter` followed by `TissueCoefficients::classify`.
+//!
+//! Dense grids are classified at setup. Bricked grids are classified lazily: nothing at setup,
+//! a brick's elements when it becomes resident (`brick_init.comp`, into the forward pool's
+//! material atlas), and an element of a brick that is not resident where a kernel reads it
+//! (`tissue.glsl`), so that setup does not grow with the grid's element count.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -8,7 +13,7 @@ use super::groups_for;
 use crate::error::{Error, Result};
 use crate::grid::{ForwardGrid, GridGeometry, Material, TissueCoefficients};
 use crate::shaders;
-use crate::vk::{vk, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Sampler};
+use crate::vk::{vk, Bound, Buffer, ComputePipeline, Context, DescriptorSet, Image, Named, Sampler};
 use crate::volume::Volume;
 
 #[repr(C)]
@@ -22,6 +27,22 @@ struct MaterialEntry {
     fixed: f32,
     _pad: [f32; 2],
 }
+
+/// Mirror of `TissueHeader` in `shaders_glsl/tissue.glsl`, ahead of the table's entries.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct TissueHeader {
+    /// xyz: grid dims, w: material count.
+    grid: [i32; 4],
+    /// xyz: volume dims, w: the source of a lazily classified grid (0: the volume, 1: the
+    /// given index).
+    vol: [i32; 4],
+    /// x = scale, y = offset: a volume texel t means the intensity t * scale + offset.
+    map: [f32; 4],
+}
+
+const SOURCE_VOLUME: i32 = 0;
+const SOURCE_INDEX: i32 = 1;
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -91,18 +112,38 @@ impl VolumeImage {
 /// sampled on every Vulkan device, while storing to it needs the optional
 /// `shaderStorageImageExtendedFormats`.
 pub struct TissueImage {
+    /// The index over the whole grid; for a lazily classified grid, one placeholder texel.
     pub index: Image,
     /// Nearest sampler for the index (integer formats are never filtered).
     pub sampler: Sampler,
     pub table: Buffer,
     /// The table's materials, in order.
     pub materials: Vec<Material>,
-    /// Elements whose mean matched no material (they took the last one).
-    pub unmatched: u32,
+    /// Elements whose mean matched no material (they took the last one); `None` for a lazily
+    /// classified grid, whose elements are only classified when needed
+    /// ([`Self::read`] counts them).
+    pub unmatched: Option<u32>,
+    /// Bricked grids over a volume: nothing classified up front (see the module's doc).
+    pub lazy: bool,
 }
 
 /// At most this many materials fit the one-byte index.
 pub const MAX_TABLE: usize = 256;
+
+/// The table buffer's contents: the header, then one entry per material.
+fn table_bytes(header: TissueHeader, materials: &[Material]) -> Vec<u8> {
+    let mut bytes = bytemuck::bytes_of(&header).to_vec();
+    bytes.extend_from_slice(bytemuck::cast_slice(&table_entries(materials)));
+    bytes
+}
+
+fn header(grid: glam::UVec3, materials: usize, vol: glam::UVec3, source: i32, map: [f32; 2]) -> TissueHeader {
+    TissueHeader {
+        grid: [grid.x as i32, grid.y as i32, grid.z as i32, materials as i32],
+        vol: [vol.x as i32, vol.y as i32, vol.z as i32, source],
+        map: [map[0], map[1], 0.0, 0.0],
+    }
+}
 
 fn table_entries(materials: &[Material]) -> Vec<MaterialEntry> {
     materials
@@ -122,12 +163,12 @@ fn table_entries(materials: &[Material]) -> Vec<MaterialEntry> {
         .collect()
 }
 
-fn index_image(ctx: &Context, geometry: &GridGeometry) -> Result<Image> {
+fn index_image(ctx: &Context, dims: glam::UVec3) -> Result<Image> {
     Image::new(
         ctx,
         "tissue material index",
         crate::vk::Dim::D3,
-        geometry.dims.to_array(),
+        dims.to_array(),
         vk::Format::R8_UINT,
         vk::ImageUsageFlags::SAMPLED | vk::ImageUsageFlags::TRANSFER_SRC | vk::ImageUsageFlags::TRANSFER_DST,
     )
@@ -146,7 +187,9 @@ fn slab_plan(dims: glam::UVec3, max_range: u64) -> (u32, u32) {
     (words, depth)
 }
 
-/// Computes the coefficients and initialises `forward` at rest with the fixed flags.
+/// Dense: computes the coefficients and initialises `forward` at rest with the fixed flags.
+/// Bricked: classifies nothing (the grid's bricks are classified when they become resident);
+/// only the table, whose header tells the kernels how to classify from `volume`.
 pub fn compute(
     ctx: &Context,
     volume: &VolumeImage,
@@ -154,12 +197,41 @@ pub fn compute(
     forward: &ForwardGrid,
     materials: &[Material],
 ) -> Result<TissueImage> {
+    if forward.is_bricked() {
+        check_table(materials)?;
+        let h = header(forward.geometry.dims, materials.len(), vol_dims, SOURCE_VOLUME, [volume.scale, volume.offset]);
+        let table =
+            ctx.upload_buffer("material table", &table_bytes(h, materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
+        let index = index_image(ctx, glam::UVec3::ONE)?;
+        ctx.upload_image(&index, &[0u8])?;
+        return Ok(TissueImage {
+            index,
+            sampler: index_sampler(ctx)?,
+            table,
+            materials: materials.to_vec(),
+            unmatched: None,
+            lazy: true,
+        });
+    }
     let slab_bytes = u64::from(ctx.info().max_storage_buffer_range);
     compute_in_slabs(ctx, volume, vol_dims, forward, materials, slab_bytes)
 }
 
-/// [`compute`] with the packed index buffer limited to `slab_bytes` (at least one z-slice):
-/// larger grids are classified one z-slab at a time, each slab copied into the index image.
+fn check_table(materials: &[Material]) -> Result<()> {
+    if materials.is_empty() || materials.len() > MAX_TABLE {
+        return Err(Error::input(
+            "material",
+            format!("{} materials: between 1 and {MAX_TABLE} fit the one-byte material index", materials.len()),
+        ));
+    }
+    Ok(())
+}
+
+/// The whole grid classified, with the packed index buffer limited to `slab_bytes` (at least
+/// one z-slice): larger grids are classified one z-slab at a time, each slab copied into the
+/// index image. Dense: also initialises `forward` at rest with the fixed flags (what [`compute`]
+/// does). Bricked: the classification alone (`forward` is not touched), as a read-back of a
+/// lazily classified grid needs.
 pub fn compute_in_slabs(
     ctx: &Context,
     volume: &VolumeImage,
@@ -169,6 +241,7 @@ pub fn compute_in_slabs(
     slab_bytes: u64,
 ) -> Result<TissueImage> {
     let geometry = &forward.geometry;
+    check_table(materials)?;
     let pipeline = ComputePipeline::new(
         ctx,
         "tissue coefficients",
@@ -176,25 +249,27 @@ pub fn compute_in_slabs(
         std::mem::size_of::<Push>() as u32,
         &ctx.workgroup(),
     )?;
-    let table = ctx.upload_buffer("material table", &table_entries(materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
+    let h = header(geometry.dims, materials.len(), vol_dims, SOURCE_VOLUME, [volume.scale, volume.offset]);
+    let table =
+        ctx.upload_buffer("material table", &table_bytes(h, materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
     let stats = Buffer::storage(ctx, "tissue stats", 16)?;
-    let index = index_image(ctx, geometry)?;
+    let index = index_image(ctx, geometry.dims)?;
     let (words, slab) = slab_plan(geometry.dims, slab_bytes);
     let packed_bytes = u64::from(words) * 4 * u64::from(geometry.dims.y) * u64::from(slab);
     let packed = Buffer::storage(ctx, "tissue packed index", packed_bytes)?;
-    let set = DescriptorSet::new(
-        ctx,
-        &pipeline,
-        "tissue coefficients set",
-        &[
-            ("volume", Bound::SampledImage(&volume.image, &volume.sampler)),
-            ("MaterialOut", Bound::StorageBuffer(&packed)),
-            ("Materials", Bound::StorageBuffer(&table)),
-            ("stats", Bound::StorageBuffer(&stats)),
+    let mut bound = vec![
+        ("volume", Bound::SampledImage(&volume.image, &volume.sampler)),
+        ("MaterialOut", Bound::StorageBuffer(&packed)),
+        ("Materials", Bound::StorageBuffer(&table)),
+        ("stats", Bound::StorageBuffer(&stats)),
+    ];
+    if !forward.is_bricked() {
+        bound.extend([
             ("forward_a", Bound::StorageImage(forward.image(0))),
             ("forward_b", Bound::StorageImage(forward.image(1))),
-        ],
-    )?;
+        ]);
+    }
+    let set = DescriptorSet::new(ctx, &pipeline, "tissue coefficients set", &bound)?;
     let push_for = |z0: u32, depth: u32| Push {
         grid: [geometry.dims.x as i32, geometry.dims.y as i32, geometry.dims.z as i32, materials.len() as i32],
         vol: [vol_dims.x as i32, vol_dims.y as i32, vol_dims.z as i32, 0],
@@ -216,19 +291,29 @@ pub fn compute_in_slabs(
     })?;
     let sampler = index_sampler(ctx)?;
     let unmatched = ctx.read_buffer::<u32>(&stats)?[0];
-    Ok(TissueImage { index, sampler, table, materials: materials.to_vec(), unmatched })
+    Ok(TissueImage { index, sampler, table, materials: materials.to_vec(), unmatched: Some(unmatched), lazy: false })
 }
 
 impl TissueImage {
-    /// The coefficients per element, expanded from the index and the table.
-    pub fn read(&self, ctx: &Context) -> Result<TissueCoefficients> {
+    /// The coefficients per element, expanded from the index and the table. A lazily
+    /// classified grid is classified whole for it (`tissue.comp`, on demand; `volume` is what
+    /// the grid was classified from).
+    pub fn read(&self, ctx: &Context, volume: &VolumeImage, forward: &ForwardGrid) -> Result<TissueCoefficients> {
+        if self.lazy {
+            let slab_bytes = u64::from(ctx.info().max_storage_buffer_range);
+            return compute_in_slabs(ctx, volume, volume.dims, forward, &self.materials, slab_bytes)?.expand(ctx);
+        }
+        self.expand(ctx)
+    }
+
+    fn expand(&self, ctx: &Context) -> Result<TissueCoefficients> {
         let index: Vec<u8> = ctx.read_image(&self.index)?;
         let n = self.index.texel_count() as usize;
         let mut t = TissueCoefficients {
             coeff: Vec::with_capacity(n),
             material: Vec::with_capacity(n),
             fixed: Vec::with_capacity(n),
-            unmatched: self.unmatched as usize,
+            unmatched: self.unmatched.unwrap_or(0) as usize,
         };
         for &m in &index[..n] {
             let mat = self.materials.get(m as usize).ok_or_else(|| {
@@ -272,11 +357,42 @@ impl TissueImage {
             };
             index.push(i as u8);
         }
-        let image = index_image(ctx, geometry)?;
+        let image = index_image(ctx, geometry.dims)?;
         ctx.upload_image(&image, &index)?;
+        // A bricked grid over given coefficients takes its bricks' materials from this index.
+        let h = header(geometry.dims, materials.len(), glam::UVec3::ONE, SOURCE_INDEX, [1.0, 0.0]);
         let table =
-            ctx.upload_buffer("material table", &table_entries(&materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
-        Ok(Self { index: image, sampler: index_sampler(ctx)?, table, materials, unmatched: tissue.unmatched as u32 })
+            ctx.upload_buffer("material table", &table_bytes(h, &materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
+        Ok(Self {
+            index: image,
+            sampler: index_sampler(ctx)?,
+            table,
+            materials,
+            unmatched: Some(tissue.unmatched as u32),
+            lazy: false,
+        })
+    }
+
+    /// The tissue bindings of a grid kernel (`tissue.glsl`): the index and the table, and for a
+    /// bricked grid the volume it classifies from and the forward pool's material atlas.
+    pub fn bound<'a>(&'a self, grid: &'a ForwardGrid, volume: &'a VolumeImage) -> Vec<Named<'a>> {
+        let mut bound = self.sources(volume, grid.is_bricked());
+        if let Some(atlas) = grid.material_atlas() {
+            bound.push(("material_atlas", Bound::StorageImage(atlas)));
+        }
+        bound
+    }
+
+    /// [`Self::bound`] less the material atlas (which the forward grid adds itself).
+    pub fn sources<'a>(&'a self, volume: &'a VolumeImage, bricked: bool) -> Vec<Named<'a>> {
+        let mut bound = vec![
+            ("material_index", Bound::SampledImage(&self.index, &self.sampler)),
+            ("MaterialTable", Bound::StorageBuffer(&self.table)),
+        ];
+        if bricked {
+            bound.push(("tissue_volume", Bound::SampledImage(&volume.image, &volume.sampler)));
+        }
+        bound
     }
 
     /// GPU bytes: the index image and the table.

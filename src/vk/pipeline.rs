@@ -34,6 +34,7 @@ impl BindingKind {
 pub type Named<'a> = (&'a str, Bound<'a>);
 
 /// A resource bound at one binding.
+#[derive(Clone, Copy)]
 pub enum Bound<'a> {
     StorageImage(&'a Image),
     SampledImage(&'a Image, &'a Sampler),
