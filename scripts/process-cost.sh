@@ -4,7 +4,7 @@
 # inversion and a render, each size run as a whole process under /usr/bin/time -v:
 # `vkdeform run SCENE --png` for 64³ dense and 256³, 512³, 1024³ bricked (8³ bricks, the
 # default 512 MiB budget). Prints a table of wall time (and its ratio to the 64³ run), peak RSS,
-# and the engine's own setup and frame lines; writes out/process-cost/summary.md.
+# and the engine's GPU ms per stage; writes out/process-cost/summary.md.
 # On lavapipe device memory is host memory, so peak RSS counts the grids too. Usage:
 #   scripts/process-cost.sh [SIZES...]      (default: 64 256 512 1024)
 #   VKDEFORM_BIN=target/release/vkdeform scripts/process-cost.sh
@@ -56,6 +56,10 @@ width = 256
 height = 256
 TOML
   log="$out/grid-$n.log"
+  # Once untimed first: lavapipe compiles each shader variant on its first dispatch and keeps
+  # it in Mesa's disk cache, so the first run after a build pays LLVM; the timed run is a
+  # user's second start.
+  "$bin" run "$scene" > /dev/null 2>&1 || true
   if ! /usr/bin/time -v "$bin" run "$scene" --png "$out/grid-$n.png" > "$log" 2>&1; then
     echo "${n}³: failed, see $log" >&2
     tail -5 "$log" >&2
@@ -64,17 +68,18 @@ TOML
   fi
   wall=$(awk -F': ' '/Elapsed \(wall clock\)/ {print $2}' "$log" | awk -F: '{ if (NF == 3) print $1*3600 + $2*60 + $3; else print $1*60 + $2 }')
   rss=$(awk -F': ' '/Maximum resident set size/ {printf "%.0f", $2 / 1024}' "$log")
-  setup=$(grep -m1 -o 'setup [0-9.]* s' "$log" || true)
   if [ -z "$base_wall" ]; then base_wall="$wall"; fi
   ratio=$(python3 -c "print(f'{$wall / $base_wall:.2f}')")
-  frame=$(grep -m1 -E '^  frame 0' "$log" | cut -c1-100 || true)
+  gpu=$(grep -E '^    (chainmail|relaxation|inverse):' "$log" | grep -o '[0-9.]* ms GPU' | awk '{printf "%s%.0f", (NR > 1 ? " / " : ""), $1}')
+  render=$(grep -o 'in [0-9.]* ms GPU' "$log" | awk '{printf "%.0f", $2}')
+  frame="$gpu / $render"
   rows+=("| ${n}³ | $storage | $wall | $ratio | $rss | $frame |")
   echo "${n}³ $storage: wall $wall s (x$ratio), peak RSS $rss MiB"
 done
 {
   echo "Command: \`scripts/process-cost.sh ${sizes[*]}\` ($bin; $(date -u +%Y-%m-%d))."
   echo
-  echo "| grid | storage | wall s | wall vs first | peak RSS MiB | first frame (vkdeform run) |"
+  echo "| grid | storage | wall s | wall vs first | peak RSS MiB | GPU ms: ChainMail / relax / invert / render |"
   echo "| --- | --- | ---: | ---: | ---: | --- |"
   printf '%s\n' "${rows[@]}"
 } | tee "$out/summary.md"

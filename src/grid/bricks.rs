@@ -110,14 +110,17 @@ impl BrickLayout {
                 format!(
                     "the bookkeeping of {brick_count} bricks of {brick}^3 takes {} MiB, over the device's \
                      maxStorageBufferRange of {} MiB: use 16^3 bricks or a smaller grid",
-                    words * 4 >> 20,
+                    (words * 4) >> 20,
                     limits.max_buffer_range >> 20
                 ),
             ));
         }
         let per_axis = (max_image_dim / brick).max(1);
-        let ax = per_axis.min(capacity);
-        let ay = per_axis.min(capacity.div_ceil(ax));
+        // Slots stacked along y, then z, one slot wide: a slot's rows are contiguous in memory
+        // on a linear layout (lavapipe's), so a slot touches B runs of B rows, not B² rows
+        // spread over the atlas's width (the memory a used slot pulls in, and its cache lines).
+        let ax = 1;
+        let ay = per_axis.min(capacity);
         let az = capacity.div_ceil(ax * ay);
         if az > per_axis {
             return Err(Error::input(
@@ -184,6 +187,22 @@ impl BrickLayout {
                 }
             }
         }
+    }
+
+    /// The atlas box (origin, extent in texels) holding slots `0..n`. The free stack hands out
+    /// the lowest slot never used only when every slot below it is in use, so every slot ever
+    /// used lies below the pool's `peak`: `used_box(peak)` covers them all.
+    pub fn used_box(&self, n: u32) -> ([u32; 3], [u32; 3]) {
+        let n = n.min(self.capacity);
+        if n == 0 {
+            return ([0; 3], [0; 3]);
+        }
+        let [ax, ay, _] = self.atlas;
+        let per_layer = ax * ay;
+        let layers = n.div_ceil(per_layer);
+        let rows = if layers == 1 { n.div_ceil(ax) } else { ay };
+        let cols = if rows == 1 { n } else { ax };
+        ([0; 3], [cols * self.brick, rows * self.brick, layers * self.brick])
     }
 
     /// Atlas origin (texels) of slot `s`.
@@ -442,11 +461,21 @@ mod tests {
     fn layout_fits_the_atlas_and_maps_bricks() {
         let l = BrickLayout::new(UVec3::splat(256), 8, 5000, PoolLimits::LAVAPIPE).unwrap();
         assert_eq!(l.brick_dims, [32, 32, 32]);
-        assert_eq!(l.atlas, [512, 10, 1]);
+        assert_eq!(l.atlas, [1, 512, 10]);
         assert!(l.atlas[0] * l.atlas[1] * l.atlas[2] >= 5000);
         assert_eq!(l.brick_of(UVec3::new(9, 0, 0)), 1);
         assert_eq!(l.brick_coord(33), UVec3::new(1, 1, 0));
-        assert_eq!(l.slot_origin(513), UVec3::new(8, 8, 0));
+        assert_eq!(l.slot_origin(513), UVec3::new(0, 8, 8));
+        // The box of the first n slots holds each of them.
+        for n in [1, 7, 512, 513, 5000] {
+            let (o, e) = l.used_box(n);
+            for s in 0..n {
+                let t = l.slot_origin(s);
+                assert!(t.cmpge(UVec3::from_array(o)).all() && (t + 8).cmple(UVec3::from_array(e)).all(), "{n}: {s}");
+            }
+        }
+        assert_eq!(l.used_box(7).1, [8, 56, 8]);
+        assert_eq!(l.used_box(0).1, [0; 3]);
         let small = BrickLayout::new(UVec3::new(20, 9, 3), 8, 100, PoolLimits::LAVAPIPE).unwrap();
         assert_eq!(small.brick_dims, [3, 2, 1]);
         assert_eq!(small.capacity, 6, "never more slots than bricks");

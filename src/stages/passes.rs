@@ -275,13 +275,23 @@ impl PassLoop {
         r.region = [state.region_min, state.region_max];
         if !r.converged {
             // Stopped by the cap: the images differ inside the region; make them agree again.
-            let region = Region { min: state.region_min.into(), max: state.region_max.into() };
+            // Bricked: the slots ever handed out, which are the first `peak` (see
+            // `BrickLayout::used_box`), not the whole atlas (on lavapipe a copy of the whole
+            // atlas also pulls the pool's untouched memory in).
+            let (min, extent) = match grid.pool_mut() {
+                Some(pool) => {
+                    let peak = pool.state(ctx)?.peak;
+                    pool.layout.used_box(peak)
+                }
+                None => {
+                    let region = Region { min: state.region_min.into(), max: state.region_max.into() };
+                    (region.min.to_array(), region.extent().to_array())
+                }
+            };
             let (cur, other) = (grid.current(), grid.other());
             ctx.submit(&format!("{} sync ping-pong images", self.name), |rec| {
-                if bricked {
-                    rec.copy_image(cur, other);
-                } else {
-                    rec.copy_image_region(cur, other, region.min.to_array(), region.extent().to_array());
+                if extent.iter().all(|&e| e > 0) {
+                    rec.copy_image_region(cur, other, min, extent);
                 }
                 Ok(())
             })?;
