@@ -342,8 +342,15 @@ fn drags_picks_and_renders_agree_bricked_and_dense() {
 }
 
 /// Budget (MiB) for `n` 8^3 bricks in the forward pool (three RGBA32F layers of 8 KiB).
+/// A budget whose inverse pool (a quarter, 8 KiB per 8³ f32 brick) holds `n` bricks.
 fn budget_for(n: u32) -> f64 {
     n as f64 * 3.0 * 8192.0 / 0.75 / 1048576.0
+}
+
+/// A budget whose forward pool (three quarters, 26 KiB per 8³ brick: A, B, start and the
+/// materials) holds `n` bricks.
+fn forward_budget_for(n: u32) -> f64 {
+    (n as f64 + 0.5) * 52.0 * 512.0 / 0.75 / 1048576.0
 }
 
 #[test]
@@ -362,7 +369,7 @@ fn a_full_pool_undoes_the_grab_and_keeps_the_earlier_state() {
     ];
     let mut scene = bricked(common::scene(dims, interactions.clone(), 2000), 8);
     scene.pipeline.relax_steps = 2;
-    scene.grid.memory_budget = Some(budget_for(24));
+    scene.grid.memory_budget = Some(forward_budget_for(24));
     let coeff = common::uniform(dims, Coefficients { amin: 0.9, amax: 1.1, shear: 0.1 });
     let mut e = Engine::with_coefficients(ctx.clone(), scene.clone(), unit, coeff.clone(), true).unwrap();
     assert_eq!(e.memory().unwrap().forward.bricks_capacity, 24);
@@ -583,5 +590,53 @@ fn held_grabs_far_apart_make_only_their_own_bricks_resident() {
     let m = e.memory().unwrap();
     // Each corner's push stays inside its corner brick and its face neighbours: at most 2 x 4.
     assert!(m.forward.bricks_peak <= 8, "{} bricks resident at peak of 64", m.forward.bricks_peak);
+    common::assert_clean(&ctx);
+}
+
+/// Pools that grow with use: each pool starts with one growth step of slots (4 bricks here,
+/// the scene's `grid.pool_chunk`) and doubles when a frame needs more, up to the budget. A grab
+/// the forward pool refuses is undone, the pool grown and the grab run again, so every frame
+/// equals the dense grid's (the twin comparison, which also audits the allocator and asserts
+/// no refusal in the reported frame). The capacity is the first step doubled once per growth
+/// step reported, for both pools; the reserved memory follows it, and stays below what the
+/// budget allows.
+///
+/// Mutation seen to fail (`bash scripts/mutants.sh pool-growth-loses-free-slots`): growth
+/// raises the capacity without adding the new slots to the free stack.
+#[test]
+fn pools_grow_in_steps_as_the_deformation_needs_and_match_the_dense_grid() {
+    let ctx = common::gpu();
+    let dims = [32, 32, 32];
+    let unit = ModelBox::unit();
+    let h = 1.0 / 32.0;
+    let interactions = vec![
+        common::grab([0.39, 0.39, 0.39], [0.5 * h, 0.0, 0.0], false),
+        common::grab([0.6, 0.6, 0.6], [0.0, 2.5 * h, 0.0], false),
+        common::grab([0.3, 0.7, 0.5], [0.0, 0.0, 2.0 * h], true),
+        common::grab([0.7, 0.3, 0.4], [1.5 * h, 0.0, 0.0], false),
+    ];
+    let mut scene = common::scene(dims, interactions, 2000);
+    scene.pipeline.relax_steps = 2;
+    scene.grid.pool_chunk = Some(4);
+    let mut t = Twin::synthetic(&ctx, "growing pools", scene, unit, common::uniform(dims, soft()), 8);
+    let m0 = t.bricked.memory().unwrap();
+    assert_eq!((m0.forward.bricks_capacity, m0.inverse.bricks_capacity), (4, 4), "{m0:?}");
+    assert_eq!((m0.forward.bricks_max_capacity, m0.inverse.bricks_max_capacity), (64, 64));
+    let frames = t.run();
+    let m = t.bricked.memory().unwrap();
+    let steps = |k: usize| frames.iter().map(|(_, b)| b.pool_growths[k]).sum::<u32>();
+    let (fs, is) = (steps(0), steps(1));
+    assert!(fs >= 2 && is >= 2, "growth steps: forward {fs}, inverse {is}");
+    assert_eq!(m.forward.bricks_capacity, (4u32 << fs).min(64), "{m:?}");
+    assert_eq!(m.inverse.bricks_capacity, (4u32 << is).min(64), "{m:?}");
+    for g in [&m.forward, &m.inverse] {
+        assert!(g.bricks_peak <= g.bricks_capacity && g.bricks_capacity <= g.bricks_max_capacity, "{g:?}");
+    }
+    let slot = 52 * 512u64;
+    assert!(m.forward.reserved_bytes >= m.forward.bricks_capacity as u64 * slot);
+    assert!(
+        m.forward.reserved_bytes > m0.forward.reserved_bytes && m.inverse.reserved_bytes > m0.inverse.reserved_bytes
+    );
+    assert!(m.forward.bricks_capacity < 64, "the session needs less than the whole grid: {m:?}");
     common::assert_clean(&ctx);
 }

@@ -62,6 +62,12 @@ pub(crate) fn print_frame(f: &FrameReport) {
             f.bricks_refused
         );
     }
+    if f.pool_growths != [0, 0] {
+        println!(
+            "    pools grew: forward {} step(s), inverse {} step(s) (a grab the forward pool refused is run again after growing)",
+            f.pool_growths[0], f.pool_growths[1]
+        );
+    }
     if f.inverse_bricks_refused > 0 {
         println!(
             "    INVERSE POOL FULL: {} inverse brick requests refused; where deformed tissue maps there the rendering shows it undeformed (raise --memory-budget)",

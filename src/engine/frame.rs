@@ -61,7 +61,25 @@ impl Engine {
     }
 
     /// One frame: grab, ChainMail to equilibrium (or the cap), relaxation, check, inversion.
+    /// Bricked: a grab the forward pool refused (undone, the state before it kept) is run again
+    /// after the pool grew by a step, until it fits or the pool is at its budget.
     pub fn grab(&mut self, g: Grab) -> Result<FrameReport> {
+        let mut grown = [0, 0];
+        loop {
+            let mut report = self.grab_once(g)?;
+            grown[1] += report.pool_growths[1];
+            if report.status == FrameStatus::PoolFull && self.grow_forward()? {
+                // The undone frame is not reported: the same frame runs again.
+                self.frames -= 1;
+                grown[0] += 1 + report.pool_growths[0];
+                continue;
+            }
+            report.pool_growths = [grown[0] + report.pool_growths[0], grown[1]];
+            return Ok(report);
+        }
+    }
+
+    fn grab_once(&mut self, g: Grab) -> Result<FrameReport> {
         let key = format!("interaction[{}]", self.frames);
         if !self.geometry.model_box.contains(g.at) {
             return Err(Error::input(&format!("{key}.at"), format!("grab point {} lies outside the model box", g.at)));
@@ -231,10 +249,23 @@ impl Engine {
             self.forward.release_at_rest(&self.ctx, self.scene.grid.release_epsilon)?;
         }
         let bricks_refused = self.forward.refused(&self.ctx)? - refused_before;
+        let mut pool_growths = [0; 2];
+        if bricks_refused > 0 && self.grow_forward()? {
+            // Relaxation could not reach every brick it asked for: the result stands (as
+            // before growth), and later frames find the room.
+            pool_growths[0] += 1;
+        }
         let violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
-        let inverse_refused_before = self.inverse.refused(&self.ctx)?;
+        let mut inverse_refused_before = self.inverse.refused(&self.ctx)?;
         self.inverse.update_residency(&self.ctx, &self.forward)?;
-        let inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;
+        let mut inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;
+        while inverse_bricks_refused > 0 && self.grow_inverse()? {
+            // The residency step again over the grown pool (it releases, then requests).
+            pool_growths[1] += 1;
+            inverse_refused_before = self.inverse.refused(&self.ctx)?;
+            self.inverse.update_residency(&self.ctx, &self.forward)?;
+            inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;
+        }
         let invert_settings = InvertSettings { half: self.inverse.is_half(), ..p.invert() };
         let inv = self.invert.run(&self.ctx, &self.forward, &self.inverse, &invert_settings)?;
         let status = if !chainmail.converged {
@@ -282,6 +313,7 @@ impl Engine {
             bricks_refused,
             rolled_back: false,
             inverse_bricks_refused,
+            pool_growths,
             verification,
         };
         self.frames += 1;

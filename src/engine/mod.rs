@@ -192,7 +192,13 @@ impl Engine {
         let mut inverse = if forward.is_bricked() {
             let brick = forward.pool().map(|p| p.layout.brick).unwrap_or(8);
             let (_, cap) = scene.grid.capacities(brick);
-            InverseGrid::new_bricked(&ctx, inverse_geometry, brick, cap, scene.grid.precision())
+            InverseGrid::new_bricked(
+                &ctx,
+                inverse_geometry,
+                brick,
+                (cap, scene.grid.pool_chunk),
+                scene.grid.precision(),
+            )
         } else {
             InverseGrid::new(&ctx, inverse_geometry, scene.grid.precision())
         }
@@ -363,6 +369,32 @@ impl Engine {
         self.invert.set_iterations_bias(bias);
     }
 
+    /// Bricked: grows the forward pool by one step and makes every set over its atlases again.
+    /// False when dense or at the budget.
+    fn grow_forward(&mut self) -> Result<bool> {
+        let sources = self.tissue.sources(&self.volume_image, true);
+        if !self.forward.grow(&self.ctx, &sources)? {
+            return Ok(false);
+        }
+        let tissue = self.tissue.bound(&self.forward, &self.volume_image);
+        self.grab.rebind(&self.ctx, &self.forward)?;
+        self.chainmail.rebind(&self.ctx, &self.forward, &tissue)?;
+        self.relax.rebind(&self.ctx, &self.forward, &tissue)?;
+        self.check.rebind(&self.ctx, &self.forward, &tissue)?;
+        self.invert.rebind(&self.ctx, &self.forward, &self.inverse)?;
+        Ok(true)
+    }
+
+    /// Bricked: grows the inverse pool by one step and makes the inversion's sets again (the
+    /// renderer's follow the atlas by id). False when dense or at the budget.
+    fn grow_inverse(&mut self) -> Result<bool> {
+        if !self.inverse.grow(&self.ctx)? {
+            return Ok(false);
+        }
+        self.invert.rebind(&self.ctx, &self.forward, &self.inverse)?;
+        Ok(true)
+    }
+
     /// Both grids' memory now (one small read-back each when bricked).
     pub fn memory(&mut self) -> Result<MemoryReport> {
         let total = |p: Option<&crate::grid::bricks::BrickPool>| p.map(|p| p.layout.brick_count()).unwrap_or(0);
@@ -378,7 +410,7 @@ fn make_forward(ctx: &Context, scene: &Scene, geometry: GridGeometry) -> Result<
     let made = if scene.grid.bricked() {
         let brick = scene.grid.brick_for(ctx.info());
         let (cap, _) = scene.grid.capacities(brick);
-        ForwardGrid::new_bricked(ctx, geometry, brick, cap)
+        ForwardGrid::new_bricked(ctx, geometry, brick, cap, scene.grid.pool_chunk)
     } else {
         ForwardGrid::new(ctx, geometry)
     };

@@ -114,6 +114,10 @@ pub struct FrameReport {
     /// Bricked: inverse-grid brick requests the full inverse pool refused in this frame. Where
     /// they were refused the inverse reads as zero, so the rendering shows that tissue undeformed.
     pub inverse_bricks_refused: u32,
+    /// Bricked: growth steps the pools took in this frame (forward, inverse). A grab the
+    /// forward pool refused is undone, the pool grown and the grab run again; the frames that
+    /// were undone are not reported.
+    pub pool_growths: [u32; 2],
     #[serde(skip_serializing_if = "Option::is_none")]
     pub verification: Option<Verification>,
 }
@@ -126,7 +130,9 @@ pub struct GridMemory {
     /// Brick side (0 when dense).
     pub brick: u32,
     pub bricks_total: u32,
+    /// Slots with memory now (the pool grows in steps up to `bricks_max_capacity`, the budget's).
     pub bricks_capacity: u32,
+    pub bricks_max_capacity: u32,
     pub bricks_resident: u32,
     pub bricks_peak: u32,
     pub bricks_released: u32,
@@ -148,6 +154,7 @@ impl GridMemory {
                 brick: 0,
                 bricks_total: 0,
                 bricks_capacity: 0,
+                bricks_max_capacity: 0,
                 bricks_resident: 0,
                 bricks_peak: 0,
                 bricks_released: 0,
@@ -162,6 +169,7 @@ impl GridMemory {
                 brick: s.brick,
                 bricks_total,
                 bricks_capacity: s.capacity,
+                bricks_max_capacity: s.max_capacity,
                 bricks_resident: s.resident,
                 bricks_peak: s.peak,
                 bricks_released: s.released,
@@ -186,13 +194,14 @@ impl GridMemory {
             return format!("{name}: dense, {:.2} MiB", mib(self.dense_bytes));
         }
         format!(
-            "{name}: bricked {b}^3, {r} of {t} bricks resident (peak {p}, capacity {c}, released {rel}, refused {ref_}); \
-             {rb:.2} MiB resident ({pct:.2}% of dense {db:.2} MiB), peak {pb:.2} MiB, {res:.2} MiB reserved",
+            "{name}: bricked {b}^3, {r} of {t} bricks resident (peak {p}, capacity {c} of at most {mc}, released {rel}, \
+             refused {ref_}); {rb:.2} MiB resident ({pct:.2}% of dense {db:.2} MiB), peak {pb:.2} MiB, {res:.2} MiB reserved",
             b = self.brick,
             r = self.bricks_resident,
             t = self.bricks_total,
             p = self.bricks_peak,
             c = self.bricks_capacity,
+            mc = self.bricks_max_capacity,
             rel = self.bricks_released,
             ref_ = self.bricks_refused,
             rb = mib(self.resident_bytes),

@@ -96,7 +96,8 @@ mod tests {
     /// invariant broken on its own.
     #[test]
     fn the_audit_names_each_broken_invariant() {
-        let l = BrickLayout::new(UVec3::new(16, 16, 8), 8, 4, super::super::bricks::PoolLimits::LAVAPIPE).unwrap();
+        let l =
+            BrickLayout::new(UVec3::new(16, 16, 8), 8, 4, None, super::super::bricks::PoolLimits::LAVAPIPE).unwrap();
         assert_eq!((l.capacity, l.brick_count()), (4, 4));
         let st = BrickState {
             capacity: 4,

@@ -55,10 +55,18 @@ pub struct BrickLayout {
     pub brick: u32,
     pub grid_dims: [u32; 3],
     pub brick_dims: [u32; 3],
+    /// Slots with memory now: whole growth steps, at most `max_capacity`.
     pub capacity: u32,
-    /// Slots per atlas axis.
+    /// Slots the budget allows; the bookkeeping is laid out for them.
+    pub max_capacity: u32,
+    /// Slots per growth step: one z-layer of the atlas.
+    pub chunk: u32,
+    /// Slots per atlas axis now: one wide, `chunk` high, a layer per step.
     pub atlas: [u32; 3],
 }
+
+/// Slots per growth step when the scene does not say (`grid.pool_chunk`).
+pub const DEFAULT_CHUNK: u32 = 512;
 
 /// The device limits a pool must respect.
 #[derive(Clone, Copy, Debug)]
@@ -86,7 +94,9 @@ impl PoolLimits {
 }
 
 impl BrickLayout {
-    pub fn new(grid_dims: UVec3, brick: u32, capacity: u32, limits: PoolLimits) -> Result<Self> {
+    /// A pool of at most `capacity` slots that starts with one growth step of `chunk` slots
+    /// (default [`DEFAULT_CHUNK`]; raised so that the budget's slots fit the atlas's depth).
+    pub fn new(grid_dims: UVec3, brick: u32, capacity: u32, chunk: Option<u32>, limits: PoolLimits) -> Result<Self> {
         if brick != 8 && brick != 16 {
             return Err(Error::input("grid.brick", format!("must be 8 or 16, got {brick}")));
         }
@@ -119,10 +129,9 @@ impl BrickLayout {
         // Slots stacked along y, then z, one slot wide: a slot's rows are contiguous in memory
         // on a linear layout (lavapipe's), so a slot touches B runs of B rows, not B² rows
         // spread over the atlas's width (the memory a used slot pulls in, and its cache lines).
-        let ax = 1;
-        let ay = per_axis.min(capacity);
-        let az = capacity.div_ceil(ax * ay);
-        if az > per_axis {
+        // A growth step adds a z-layer of `chunk` slots, so slots keep their texels.
+        let chunk = chunk.unwrap_or(DEFAULT_CHUNK).max(capacity.div_ceil(per_axis)).min(per_axis).min(capacity).max(1);
+        if capacity.div_ceil(chunk) > per_axis {
             return Err(Error::input(
                 "memory_budget",
                 format!("{capacity} bricks of {brick}^3 do not fit one 3D atlas of {max_image_dim}^3 texels"),
@@ -132,9 +141,22 @@ impl BrickLayout {
             brick,
             grid_dims: grid_dims.to_array(),
             brick_dims: brick_dims.to_array(),
-            capacity,
-            atlas: [ax, ay, az],
+            capacity: chunk,
+            max_capacity: capacity,
+            chunk,
+            atlas: [1, chunk, 1],
         })
+    }
+
+    /// The same pool grown to at least `want` slots (whole steps, at most `max_capacity`).
+    pub fn with_capacity(&self, want: u32) -> Self {
+        let layers = want.min(self.max_capacity).div_ceil(self.chunk).max(1);
+        Self { capacity: (layers * self.chunk).min(self.max_capacity), atlas: [1, self.chunk, layers], ..*self }
+    }
+
+    /// The next growth step: double, at most `max_capacity`; None when at it.
+    pub fn grown(&self) -> Option<Self> {
+        (self.capacity < self.max_capacity).then(|| self.with_capacity(self.capacity.saturating_mul(2)))
     }
 
     pub fn brick_count(&self) -> u32 {
@@ -216,7 +238,9 @@ impl BrickLayout {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct BrickStats {
     pub brick: u32,
+    /// Slots with memory now, and the most the budget allows.
     pub capacity: u32,
+    pub max_capacity: u32,
     pub resident: u32,
     pub peak: u32,
     pub allocated: u32,
@@ -228,7 +252,7 @@ pub struct BrickStats {
     pub resident_bytes: u64,
     pub peak_bytes: u64,
     pub dense_bytes: u64,
-    /// Bytes the pool reserves (all layers at capacity, page table, bookkeeping).
+    /// Bytes the pool reserves now (all layers at its capacity, page table, bookkeeping).
     pub reserved_bytes: u64,
 }
 
@@ -311,9 +335,40 @@ impl BrickPool {
         })
     }
 
+    /// Grows the pool to `to` (a [`BrickLayout::grown`] of its layout): the header's capacity
+    /// and the free stack take the new slots, below the free slots already there, so that the
+    /// stack still hands out the lowest slot never used only when every slot below it is in
+    /// use (`BrickLayout::used_box`). The atlases are the grid's to grow. One read-back and
+    /// one submission.
+    pub fn grow(&mut self, ctx: &Context, to: BrickLayout) -> Result<()> {
+        let old = self.layout;
+        if to.max_capacity != old.max_capacity || to.chunk != old.chunk || to.capacity <= old.capacity {
+            return Err(Error::Check(format!("pool growth from {old:?} to {to:?}")));
+        }
+        let mut words: Vec<u32> = ctx.read_buffer(&self.bricks)?;
+        let s = STATE_WORDS as usize;
+        let mut st = *bytemuck::from_bytes::<BrickState>(bytemuck::cast_slice(&words[..s]));
+        let added = to.capacity - old.capacity;
+        let free: Vec<u32> = words[s..s + st.free_count as usize].to_vec();
+        for i in 0..added {
+            words[s + i as usize] = to.capacity - 1 - i;
+        }
+        words[s + added as usize..s + (added + st.free_count) as usize].copy_from_slice(&free);
+        st.capacity = to.capacity;
+        st.free_count += added;
+        words[..s].copy_from_slice(bytemuck::cast_slice(bytemuck::bytes_of(&st)));
+        let staging = Buffer::staging_with(ctx, "brick pool growth staging", &words[..s + st.free_count as usize])?;
+        ctx.submit("brick pool growth", |rec| {
+            rec.copy_buffer(&staging, &self.bricks, 0, 0, ((s + st.free_count as usize) * 4) as u64);
+            Ok(())
+        })?;
+        self.layout = to;
+        Ok(())
+    }
+
     /// The bookkeeping of an empty pool: the header, then the free stack (slot 0 on top).
     fn initial_words(layout: &BrickLayout) -> Vec<u32> {
-        let cap = layout.capacity;
+        let (cap, max) = (layout.capacity, layout.max_capacity);
         let count = layout.brick_count();
         let state = BrickState {
             capacity: cap,
@@ -321,14 +376,14 @@ impl BrickPool {
             one_r: [1, 1],
             one_f: [1, 1],
             brick_count: count,
-            off_resident: cap,
-            off_fresh: 2 * cap,
-            off_slot_brick: 3 * cap,
-            off_request_flag: 4 * cap,
-            off_request_list: 4 * cap + count,
+            off_resident: max,
+            off_fresh: 2 * max,
+            off_slot_brick: 3 * max,
+            off_request_flag: 4 * max,
+            off_request_list: 4 * max + count,
             ..Default::default()
         };
-        let words = STATE_WORDS as usize + 4 * cap as usize + 2 * count as usize;
+        let words = STATE_WORDS as usize + 4 * max as usize + 2 * count as usize;
         let mut init = vec![0u32; words];
         init[..STATE_WORDS as usize].copy_from_slice(bytemuck::cast_slice(bytemuck::bytes_of(&state)));
         // The free stack pops from its top: slot 0 first.
@@ -358,7 +413,7 @@ impl BrickPool {
         if bricks.len() > 16384 {
             return Err(Error::Check(format!("{} host requests in one step", bricks.len())));
         }
-        let off = (STATE_WORDS + 4 * self.layout.capacity + self.layout.brick_count()) as u64 * 4;
+        let off = (STATE_WORDS + 4 * self.layout.max_capacity + self.layout.brick_count()) as u64 * 4;
         rec.update_buffer(&self.bricks, off, bytemuck::cast_slice(bricks));
         let n = bricks.len() as u32;
         rec.update_buffer(&self.bricks, 6 * 4, bytemuck::bytes_of(&n));
@@ -370,7 +425,7 @@ impl BrickPool {
     /// bricks refused in the last frame go back to 0) and `full` is cleared. No allocation step
     /// is pending at a frame's start, so every flag is 0 or 2 here.
     pub fn record_begin_frame(&self, rec: &mut Recorder<'_>) {
-        let flags = (STATE_WORDS + 4 * self.layout.capacity) as u64 * 4;
+        let flags = (STATE_WORDS + 4 * self.layout.max_capacity) as u64 * 4;
         let full = std::mem::offset_of!(BrickState, full) as u64;
         rec.fill_buffer_range(&self.bricks, flags, self.layout.brick_count() as u64 * 4, 0);
         rec.fill_buffer_range(&self.bricks, full, 4, 0);
@@ -439,6 +494,7 @@ impl BrickPool {
         Ok(BrickStats {
             brick: self.layout.brick,
             capacity: st.capacity,
+            max_capacity: self.layout.max_capacity,
             resident: st.resident,
             peak: st.peak,
             allocated: st.allocated,
@@ -459,7 +515,12 @@ mod tests {
 
     #[test]
     fn layout_fits_the_atlas_and_maps_bricks() {
-        let l = BrickLayout::new(UVec3::splat(256), 8, 5000, PoolLimits::LAVAPIPE).unwrap();
+        let first = BrickLayout::new(UVec3::splat(256), 8, 5000, None, PoolLimits::LAVAPIPE).unwrap();
+        assert_eq!((first.capacity, first.max_capacity, first.chunk, first.atlas), (512, 5000, 512, [1, 512, 1]));
+        // Growth doubles in whole layers of 512 slots, up to the budget's 5000.
+        let steps: Vec<u32> = std::iter::successors(Some(first), |l| l.grown()).map(|l| l.capacity).collect();
+        assert_eq!(steps, [512, 1024, 2048, 4096, 5000]);
+        let l = first.with_capacity(5000);
         assert_eq!(l.brick_dims, [32, 32, 32]);
         assert_eq!(l.atlas, [1, 512, 10]);
         assert!(l.atlas[0] * l.atlas[1] * l.atlas[2] >= 5000);
@@ -476,20 +537,21 @@ mod tests {
         }
         assert_eq!(l.used_box(7).1, [8, 56, 8]);
         assert_eq!(l.used_box(0).1, [0; 3]);
-        let small = BrickLayout::new(UVec3::new(20, 9, 3), 8, 100, PoolLimits::LAVAPIPE).unwrap();
+        let small = BrickLayout::new(UVec3::new(20, 9, 3), 8, 100, None, PoolLimits::LAVAPIPE).unwrap();
         assert_eq!(small.brick_dims, [3, 2, 1]);
         assert_eq!(small.capacity, 6, "never more slots than bricks");
-        assert!(BrickLayout::new(UVec3::splat(64), 4, 10, PoolLimits::LAVAPIPE).is_err());
+        assert!(BrickLayout::new(UVec3::splat(64), 4, 10, None, PoolLimits::LAVAPIPE).is_err());
         // 1024^3: 2^21 bricks of 8^3; the capacity never exceeds one dispatch's workgroups.
-        let big = BrickLayout::new(UVec3::splat(1024), 8, 1 << 20, PoolLimits::LAVAPIPE).unwrap();
+        let big = BrickLayout::new(UVec3::splat(1024), 8, 1 << 20, None, PoolLimits::LAVAPIPE).unwrap();
         assert_eq!(big.brick_count(), 1 << 21);
-        assert_eq!(big.capacity, 65535);
+        assert_eq!((big.capacity, big.max_capacity), (512, 65535));
+        assert_eq!(std::iter::successors(Some(big), |l| l.grown()).last().unwrap().atlas, [1, 512, 128]);
         let e = UVec3::splat(1023);
         assert_eq!(big.brick_of(e), (1 << 21) - 1);
         assert_eq!(big.brick_coord(big.brick_of(e)) * 8, UVec3::splat(1016));
         // 2048^3 of 8^3 bricks: 2^24 bricks, whose bookkeeping (128 MiB) exceeds one binding.
-        let err = BrickLayout::new(UVec3::splat(2048), 8, 1000, PoolLimits::LAVAPIPE).unwrap_err().to_string();
+        let err = BrickLayout::new(UVec3::splat(2048), 8, 1000, None, PoolLimits::LAVAPIPE).unwrap_err().to_string();
         assert!(err.contains("maxStorageBufferRange"), "{err}");
-        assert!(BrickLayout::new(UVec3::splat(2048), 16, 1000, PoolLimits::LAVAPIPE).is_ok());
+        assert!(BrickLayout::new(UVec3::splat(2048), 16, 1000, None, PoolLimits::LAVAPIPE).is_ok());
     }
 }

@@ -63,6 +63,42 @@ struct Upkeep {
     release_set: DescriptorSet,
 }
 
+impl Upkeep {
+    /// The restore and release sets over the pool's atlases.
+    fn sets(
+        ctx: &Context,
+        (restore, release): (&ComputePipeline, &ComputePipeline),
+        pool: &BrickPool,
+        images: &[Image; 2],
+        start: &Image,
+    ) -> Result<(DescriptorSet, DescriptorSet)> {
+        let restore_set = DescriptorSet::new(
+            ctx,
+            restore,
+            "forward brick restore set",
+            &[
+                ("page_table", Bound::StorageImage(&pool.page)),
+                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
+                ("pool_a", Bound::StorageImage(&images[0])),
+                ("pool_b", Bound::StorageImage(&images[1])),
+                ("pool_start", Bound::StorageImage(start)),
+            ],
+        )?;
+        // Between submissions both ping-pong atlases agree: release reads A.
+        let release_set = DescriptorSet::new(
+            ctx,
+            release,
+            "forward brick release set",
+            &[
+                ("page_table", Bound::StorageImage(&pool.page)),
+                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
+                ("pool", Bound::StorageImage(&images[0])),
+            ],
+        )?;
+        Ok((restore_set, release_set))
+    }
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct ReleasePush {
@@ -94,63 +130,76 @@ impl ForwardGrid {
         Ok(Self { geometry, images, start, current: 0, storage: Storage::Dense })
     }
 
-    /// A bricked grid with room for `capacity` resident bricks of `brick`³ elements; nothing is
+    /// A bricked grid with room for up to `capacity` resident bricks of `brick`³ elements,
+    /// starting with one growth step (`chunk` slots, see [`BrickLayout::new`]); nothing is
     /// resident yet. `attach_tissue` must follow before any pass runs.
-    pub fn new_bricked(ctx: &Context, geometry: GridGeometry, brick: u32, capacity: u32) -> Result<Self> {
-        let layout = BrickLayout::new(geometry.dims, brick, capacity, PoolLimits::of(ctx.info()))?;
-        let e = layout.atlas_extent();
-        let images = [
-            Image::storage_3d(ctx, "forward pool A", e, FORMAT)?,
-            Image::storage_3d(ctx, "forward pool B", e, FORMAT)?,
-        ];
-        let start = Image::storage_3d(ctx, "forward pool deformation start", e, FORMAT)?;
-        let materials = Image::storage_3d(ctx, "forward pool materials", e, MATERIAL_FORMAT)?;
-        // No clear: brick_init.comp writes every texel of a slot when it becomes resident, and
-        // nothing reads a slot that is not. Memory the deformation never reaches is never
-        // written (on lavapipe, where device memory is host memory, never touched either).
+    pub fn new_bricked(
+        ctx: &Context,
+        geometry: GridGeometry,
+        brick: u32,
+        capacity: u32,
+        chunk: Option<u32>,
+    ) -> Result<Self> {
+        let layout = BrickLayout::new(geometry.dims, brick, capacity, chunk, PoolLimits::of(ctx.info()))?;
+        let [a, b, start, materials] = Self::atlases(ctx, &layout)?;
         let slot_bytes = 3 * layout.slot_bytes() + 4 * u64::from(layout.brick).pow(3);
         let pool = BrickPool::new(ctx, "forward", layout, slot_bytes, 48)?;
         let spec = pool.layout.spec([1, 1, 1]);
-        let restore = ComputePipeline::new(
-            ctx,
-            "forward brick restore",
-            &shaders::BRICK_RESTORE_COMP,
-            std::mem::size_of::<GridPush>() as u32,
-            &spec,
-        )?;
-        let restore_set = DescriptorSet::new(
-            ctx,
-            &restore,
-            "forward brick restore set",
-            &[
-                ("page_table", Bound::StorageImage(&pool.page)),
-                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
-                ("pool_a", Bound::StorageImage(&images[0])),
-                ("pool_b", Bound::StorageImage(&images[1])),
-                ("pool_start", Bound::StorageImage(&start)),
-            ],
-        )?;
-        let release = ComputePipeline::new(
-            ctx,
-            "forward brick release",
-            &shaders::BRICK_RELEASE_COMP,
-            std::mem::size_of::<ReleasePush>() as u32,
-            &spec,
-        )?;
-        // Between submissions both ping-pong atlases agree: release reads A.
-        let release_set = DescriptorSet::new(
-            ctx,
-            &release,
-            "forward brick release set",
-            &[
-                ("page_table", Bound::StorageImage(&pool.page)),
-                ("Bricks", Bound::StorageBuffer(&pool.bricks)),
-                ("pool", Bound::StorageImage(&images[0])),
-            ],
-        )?;
+        let pipeline = |name: &str, shader, push: usize| ComputePipeline::new(ctx, name, shader, push as u32, &spec);
+        let restore = pipeline("forward brick restore", &shaders::BRICK_RESTORE_COMP, std::mem::size_of::<GridPush>())?;
+        let release =
+            pipeline("forward brick release", &shaders::BRICK_RELEASE_COMP, std::mem::size_of::<ReleasePush>())?;
+        let images = [a, b];
+        let (restore_set, release_set) = Upkeep::sets(ctx, (&restore, &release), &pool, &images, &start)?;
         let upkeep = Upkeep { restore, restore_set, release, release_set };
         let storage = Storage::Bricked(Box::new(Bricked { pool, materials, upkeep, init: None }));
         Ok(Self { geometry, images, start, current: 0, storage })
+    }
+
+    /// A pool's atlases at its capacity: A, B, start (RGBA32F) and the materials (R32_UINT).
+    /// No clear: brick_init.comp writes every texel of a slot when it becomes resident, and
+    /// nothing reads a slot that is not. Memory the deformation never reaches is never written
+    /// (on lavapipe, where device memory is host memory, never touched either).
+    fn atlases(ctx: &Context, layout: &BrickLayout) -> Result<[Image; 4]> {
+        let e = layout.atlas_extent();
+        Ok([
+            Image::storage_3d(ctx, "forward pool A", e, FORMAT)?,
+            Image::storage_3d(ctx, "forward pool B", e, FORMAT)?,
+            Image::storage_3d(ctx, "forward pool deformation start", e, FORMAT)?,
+            Image::storage_3d(ctx, "forward pool materials", e, MATERIAL_FORMAT)?,
+        ])
+    }
+
+    /// Bricked: grows the pool by one step ([`BrickLayout::grown`]: double, up to the budget):
+    /// new atlases, the old ones copied into them (every slot keeps its texels), the free stack
+    /// extended, and this grid's own sets made again (`sources` as for `attach_tissue`). False
+    /// when dense or at the budget. Every other set that binds the atlases must be made again
+    /// (`Engine` does it): the old images are dropped here.
+    pub fn grow(&mut self, ctx: &Context, sources: &[Named<'_>]) -> Result<bool> {
+        let Storage::Bricked(b) = &mut self.storage else { return Ok(false) };
+        let Some(to) = b.pool.layout.grown() else { return Ok(false) };
+        let [a, bb, start, materials] = Self::atlases(ctx, &to)?;
+        let extent = b.pool.layout.atlas_extent();
+        let (old_images, old_start, old_materials) = (&self.images, &self.start, &b.materials);
+        ctx.submit("forward pool growth", |rec| {
+            for (from, to) in
+                [(&old_images[0], &a), (&old_images[1], &bb), (old_start, &start), (old_materials, &materials)]
+            {
+                rec.copy_image_region(from, to, [0; 3], extent);
+            }
+            Ok(())
+        })?;
+        b.pool.grow(ctx, to)?;
+        self.images = [a, bb];
+        self.start = start;
+        b.materials = materials;
+        let u = &mut b.upkeep;
+        (u.restore_set, u.release_set) =
+            Upkeep::sets(ctx, (&u.restore, &u.release), &b.pool, &self.images, &self.start)?;
+        if b.init.is_some() {
+            self.attach_tissue(ctx, sources)?;
+        }
+        Ok(true)
     }
 
     pub fn is_bricked(&self) -> bool {

@@ -55,15 +55,16 @@ impl InverseGrid {
         Ok(Self { geometry, image, storage: Storage::Dense })
     }
 
-    /// A bricked inverse grid with room for `capacity` resident bricks.
+    /// A bricked inverse grid with room for up to `capacity` resident bricks, starting with one
+    /// growth step (`chunk`, see [`BrickLayout::new`]).
     pub fn new_bricked(
         ctx: &Context,
         geometry: GridGeometry,
         brick: u32,
-        capacity: u32,
+        (capacity, chunk): (u32, Option<u32>),
         precision: Precision,
     ) -> Result<Self> {
-        let layout = BrickLayout::new(geometry.dims, brick, capacity, PoolLimits::of(ctx.info()))?;
+        let layout = BrickLayout::new(geometry.dims, brick, capacity, chunk, PoolLimits::of(ctx.info()))?;
         let image = Image::storage_3d(ctx, "inverse pool", layout.atlas_extent(), format_of(precision))?;
         // No clear: the inversion writes every element of a resident brick, starting a fresh
         // slot from u = 0 (`invert.comp`), and nothing reads a slot that is not resident.
@@ -113,6 +114,24 @@ impl InverseGrid {
             ],
         )?);
         Ok(())
+    }
+
+    /// Bricked: grows the pool by one step ([`BrickLayout::grown`]): a new atlas with the old
+    /// one copied in, the free stack extended. False when dense or at the budget. The sets
+    /// that bind the atlas must be made again (the inversion's; the renderer's follow by id).
+    pub fn grow(&mut self, ctx: &Context) -> Result<bool> {
+        let Storage::Bricked(b) = &mut self.storage else { return Ok(false) };
+        let Some(to) = b.pool.layout.grown() else { return Ok(false) };
+        let image = Image::storage_3d(ctx, "inverse pool", to.atlas_extent(), self.image.format())?;
+        let extent = b.pool.layout.atlas_extent();
+        let old = &self.image;
+        ctx.submit("inverse pool growth", |rec| {
+            rec.copy_image_region(old, &image, [0; 3], extent);
+            Ok(())
+        })?;
+        b.pool.grow(ctx, to)?;
+        self.image = image;
+        Ok(true)
     }
 
     /// Bricked, once per frame: the inverse bricks that no resident forward brick reaches any

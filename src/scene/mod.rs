@@ -146,6 +146,11 @@ impl Scene {
         if !r.is_finite() || !(0.0..=0.1).contains(&r) {
             return Err(Error::input("grid.release_epsilon", format!("must lie in [0, 0.1] (units of h), got {r}")));
         }
+        if let Some(c) = self.grid.pool_chunk {
+            if !(1..=65535).contains(&c) {
+                return Err(Error::input("grid.pool_chunk", format!("must lie in 1..=65535 bricks, got {c}")));
+            }
+        }
         if let Some(b) = self.grid.brick {
             if b != 8 && b != 16 {
                 return Err(Error::input("grid.brick", format!("must be 8 or 16, got {b}")));
@@ -155,7 +160,7 @@ impl Scene {
             for b in [self.grid.brick.unwrap_or(8), self.grid.brick.unwrap_or(16)] {
                 let (f, i) = self.grid.capacities(b);
                 if f < 1 || i < 1 {
-                    let need = 16.0 * (b as f64).powi(3) * 4.0 / 1048576.0;
+                    let need = 52.0 * (b as f64).powi(3) / 0.75 / 1048576.0;
                     return Err(Error::input(
                         "grid.memory_budget",
                         format!(

@@ -62,6 +62,12 @@ pub struct GridSpec {
     /// Default: chosen from the device (f16 on integrated and embedded GPUs).
     #[serde(default)]
     pub precision: Option<Precision>,
+    /// Bricked: bricks per growth step of the pools. A pool starts with one step's slots and
+    /// doubles (in whole steps) when a frame needs more, up to `memory_budget`, keeping what it
+    /// grew to (a high-water mark). Default 512 (at least the budget's slots / 512, one atlas
+    /// layer per step).
+    #[serde(default)]
+    pub pool_chunk: Option<u32>,
 }
 
 pub use crate::grid::Precision;
@@ -90,6 +96,7 @@ impl GridSpec {
             memory_budget: None,
             release_epsilon: default_release_epsilon(),
             precision: None,
+            pool_chunk: None,
         }
     }
 
@@ -130,9 +137,10 @@ impl GridSpec {
     /// (forward, inverse) pool capacities in bricks from the budget.
     pub fn capacities(&self, brick: u32) -> (u32, u32) {
         let budget = self.budget_mib() * 1048576.0;
-        let slot = 16.0 * (brick as f64).powi(3);
+        // Forward: A, B and start (RGBA32F) and the material atlas (R32_UINT) per element.
+        let slot = (3.0 * 16.0 + 4.0) * (brick as f64).powi(3);
         let inverse_slot = self.precision().inverse_texel_bytes() as f64 * (brick as f64).powi(3);
-        ((budget * 0.75 / (3.0 * slot)) as u32, (budget * 0.25 / inverse_slot) as u32)
+        ((budget * 0.75 / slot) as u32, (budget * 0.25 / inverse_slot) as u32)
     }
 }
 

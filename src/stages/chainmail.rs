@@ -40,12 +40,29 @@ impl ChainMailStage {
         let (code, spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "chainmail pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 2: chainmail", log_capacity, grid)?;
+        let sets = Self::sets(ctx, &pass, &passes, grid, tissue)?;
+        Ok(Self { pass, sets, passes })
+    }
+
+    /// Makes the sets again over the grid's current images (after its pool grew).
+    pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
+        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, tissue)?;
+        Ok(())
+    }
+
+    fn sets(
+        ctx: &Context,
+        pass: &ComputePipeline,
+        passes: &PassLoop,
+        grid: &ForwardGrid,
+        tissue: &[Named<'_>],
+    ) -> Result<[DescriptorSet; 2]> {
         let (a, b) = grid.images();
         let start = grid.start();
         let state = passes.state();
         let set = |name: &str, src, dst| {
             let mut bound = with_pool(
-                pool,
+                grid.pool(),
                 vec![
                     ("src", Bound::StorageImage(src)),
                     ("dst", Bound::StorageImage(dst)),
@@ -54,10 +71,9 @@ impl ChainMailStage {
                 ],
             );
             bound.extend(tissue.iter().copied());
-            DescriptorSet::new(ctx, &pass, name, &bound)
+            DescriptorSet::new(ctx, pass, name, &bound)
         };
-        let sets = [set("chainmail A->B", a, b)?, set("chainmail B->A", b, a)?];
-        Ok(Self { pass, sets, passes })
+        Ok([set("chainmail A->B", a, b)?, set("chainmail B->A", b, a)?])
     }
 
     /// The global pass number the next pass will carry (shared with the CPU reference).

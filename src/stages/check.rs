@@ -56,6 +56,29 @@ impl ConstraintCheck {
         })
     }
 
+    /// Makes the sets again over the grid's current images (after its pool grew).
+    pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
+        self.sets = Self::sets(ctx, &self.pipeline, &self.result, grid, tissue)?;
+        Ok(())
+    }
+
+    fn sets(
+        ctx: &Context,
+        pipeline: &ComputePipeline,
+        result: &Buffer,
+        grid: &ForwardGrid,
+        tissue: &[Named<'_>],
+    ) -> Result<[DescriptorSet; 2]> {
+        let (a, b) = grid.images();
+        let set = |name: &str, img| {
+            let mut bound =
+                with_pool(grid.pool(), vec![("grid", Bound::StorageImage(img)), ("r", Bound::StorageBuffer(result))]);
+            bound.extend(tissue.iter().copied());
+            DescriptorSet::new(ctx, pipeline, name, &bound)
+        };
+        Ok([set("check A", a)?, set("check B", b)?])
+    }
+
     /// The result buffer: its word 4 holds the largest displacement component's float bits
     /// after `run` (read on the GPU by the inverse grid's residency step).
     pub fn result(&self) -> &Buffer {

@@ -83,29 +83,13 @@ impl InvertStage {
         let groups = groups_for(inverse.geometry.dims, ctx.workgroup());
         let group_count = match inverse.pool() {
             None => groups.iter().map(|&g| g as u64).product::<u64>(),
-            Some(p) => p.layout.capacity as u64,
+            // The most inverse bricks ever resident: its pool may grow to its budget.
+            Some(p) => p.layout.max_capacity as u64,
         };
         let stats = Buffer::storage(ctx, "inverse stats", (STATS_WORDS * 4) as u64)?;
         let partials = Buffer::storage(ctx, "inverse partial sums", group_count * 4)?;
         let readback = Buffer::readback(ctx, "inverse stats readback", (STATS_WORDS * 4) as u64)?;
-        let (a, b) = forward.images();
-        let set = |name: &str, img| {
-            let mut bound = vec![
-                ("grid_image", Bound::StorageImage(img)),
-                ("inverse_grid", Bound::StorageImage(&inverse.image)),
-                ("stats", Bound::StorageBuffer(&stats)),
-                ("Partials", Bound::StorageBuffer(&partials)),
-            ];
-            if let (Some(f), Some(i)) = (forward.pool(), inverse.pool()) {
-                bound.extend([
-                    ("page_table", Bound::StorageImage(&f.page)),
-                    ("inverse_page", Bound::StorageImage(&i.page)),
-                    ("InverseBricks", Bound::StorageBuffer(&i.bricks)),
-                ]);
-            }
-            DescriptorSet::new(ctx, &pipeline, name, &bound)
-        };
-        let sets = [set("invert from A", a)?, set("invert from B", b)?];
+        let sets = Self::sets(ctx, &pipeline, (&stats, &partials), forward, inverse)?;
         let reduce_set = DescriptorSet::new(
             ctx,
             &reduce,
@@ -126,6 +110,39 @@ impl InvertStage {
             group_count: group_count as u32,
             iterations_bias: 0,
         })
+    }
+
+    /// Makes the sets again over the grids' current images (after a pool grew).
+    pub fn rebind(&mut self, ctx: &Context, forward: &ForwardGrid, inverse: &InverseGrid) -> Result<()> {
+        self.sets = Self::sets(ctx, &self.pipeline, (&self.stats, &self.partials), forward, inverse)?;
+        Ok(())
+    }
+
+    fn sets(
+        ctx: &Context,
+        pipeline: &ComputePipeline,
+        (stats, partials): (&Buffer, &Buffer),
+        forward: &ForwardGrid,
+        inverse: &InverseGrid,
+    ) -> Result<[DescriptorSet; 2]> {
+        let (a, b) = forward.images();
+        let set = |name: &str, img| {
+            let mut bound = vec![
+                ("grid_image", Bound::StorageImage(img)),
+                ("inverse_grid", Bound::StorageImage(&inverse.image)),
+                ("stats", Bound::StorageBuffer(stats)),
+                ("Partials", Bound::StorageBuffer(partials)),
+            ];
+            if let (Some(f), Some(i)) = (forward.pool(), inverse.pool()) {
+                bound.extend([
+                    ("page_table", Bound::StorageImage(&f.page)),
+                    ("inverse_page", Bound::StorageImage(&i.page)),
+                    ("InverseBricks", Bound::StorageBuffer(&i.bricks)),
+                ]);
+            }
+            DescriptorSet::new(ctx, pipeline, name, &bound)
+        };
+        Ok([set("invert from A", a)?, set("invert from B", b)?])
     }
 
     /// Tests only: start the iteration total of every run at `bias`.

@@ -112,17 +112,32 @@ impl GrabStage {
             vk::BufferUsageFlags::STORAGE_BUFFER | vk::BufferUsageFlags::TRANSFER_DST,
             crate::vk::MemoryLocation::GpuOnly,
         )?;
+        let sets = Self::set(ctx, &pipeline, &entries, grid)?;
+        Ok(Self { pipeline, sets, entries })
+    }
+
+    /// Makes the set again over the grid's current images (after its pool grew).
+    pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid) -> Result<()> {
+        self.sets = Self::set(ctx, &self.pipeline, &self.entries, grid)?;
+        Ok(())
+    }
+
+    fn set(
+        ctx: &Context,
+        pipeline: &ComputePipeline,
+        entries: &crate::vk::Buffer,
+        grid: &ForwardGrid,
+    ) -> Result<DescriptorSet> {
         let (a, b) = grid.images();
         let mut bound = vec![
             ("grid_a", Bound::StorageImage(a)),
             ("grid_b", Bound::StorageImage(b)),
-            ("Entries", Bound::StorageBuffer(&entries)),
+            ("Entries", Bound::StorageBuffer(entries)),
         ];
-        if let Some(p) = pool {
+        if let Some(p) = grid.pool() {
             bound.extend([("page_table", Bound::StorageImage(&p.page)), ("start", Bound::StorageImage(grid.start()))]);
         }
-        let sets = DescriptorSet::new(ctx, &pipeline, "grab set", &bound)?;
-        Ok(Self { pipeline, sets, entries })
+        DescriptorSet::new(ctx, pipeline, "grab set", &bound)
     }
 
     /// Records the grab (its barriers follow from its set: the grid images and the entries).

@@ -41,11 +41,28 @@ impl RelaxStage {
         let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "relax pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
+        let sets = Self::sets(ctx, &pass, &passes, grid, tissue)?;
+        Ok(Self { pass, sets, passes })
+    }
+
+    /// Makes the sets again over the grid's current images (after its pool grew).
+    pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
+        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, tissue)?;
+        Ok(())
+    }
+
+    fn sets(
+        ctx: &Context,
+        pass: &ComputePipeline,
+        passes: &PassLoop,
+        grid: &ForwardGrid,
+        tissue: &[Named<'_>],
+    ) -> Result<[DescriptorSet; 2]> {
         let (a, b) = grid.images();
         let state = passes.state();
         let set = |name: &str, src, dst| {
             let mut bound = with_pool(
-                pool,
+                grid.pool(),
                 vec![
                     ("src", Bound::StorageImage(src)),
                     ("dst", Bound::StorageImage(dst)),
@@ -53,10 +70,9 @@ impl RelaxStage {
                 ],
             );
             bound.extend(tissue.iter().copied());
-            DescriptorSet::new(ctx, &pass, name, &bound)
+            DescriptorSet::new(ctx, pass, name, &bound)
         };
-        let sets = [set("relax A->B", a, b)?, set("relax B->A", b, a)?];
-        Ok(Self { pass, sets, passes })
+        Ok([set("relax A->B", a, b)?, set("relax B->A", b, a)?])
     }
 
     /// Runs up to `max_passes` passes over `initial`, stopping early once a pass moves nothing.

@@ -247,11 +247,11 @@ impl Recorder<'_> {
         self.copy_image_region(src, dst, [0; 3], src.extent());
     }
 
-    /// Copies the box at `offset` of `extent` texels between images of the same extent and format.
+    /// Copies the box at `offset` of `extent` texels between images of the same format (the box
+    /// inside both; a grown pool's atlas is larger than the one it replaces).
     pub fn copy_image_region(&mut self, src: &Image, dst: &Image, offset: [u32; 3], extent: [u32; 3]) {
-        assert_eq!(src.extent(), dst.extent());
         assert_eq!(src.format(), dst.format());
-        assert!((0..3).all(|a| offset[a] + extent[a] <= src.extent()[a]));
+        assert!((0..3).all(|a| offset[a] + extent[a] <= src.extent()[a].min(dst.extent()[a])));
         if extent.contains(&0) {
             return;
         }
@@ -271,7 +271,7 @@ impl Recorder<'_> {
             dst_offset: o,
             extent: vk::Extent3D { width: e[0], height: e[1], depth: e[2] },
         };
-        // SAFETY: same extent and format; layouts set by the barrier `before` recorded.
+        // SAFETY: same format, the box inside both; layouts set by the barrier `before` recorded.
         unsafe {
             self.dev().cmd_copy_image(
                 self.cmd,
