@@ -144,7 +144,7 @@ fn every_bad_input_gets_its_exact_error_exit_code_2_and_nothing_written() {
         (
             "a memory budget below one brick",
             BASE.replace("dims = [32, 32, 32]", "dims = [32, 32, 32]\nstorage = \"bricked\"\nmemory_budget = 0.001"),
-            "error: grid.memory_budget: 0.001 MiB is below one brick per pool (0.031 MiB for 8³ bricks); raise it or use storage = \"dense\"",
+            "error: grid.memory_budget: 0.001 MiB is below one brick per pool (0.034 MiB for 8³ bricks); raise it or use storage = \"dense\"",
         ),
     ];
     for (i, (what, scene, want)) in rows.iter().enumerate() {

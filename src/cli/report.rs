@@ -64,8 +64,8 @@ pub(crate) fn print_frame(f: &FrameReport) {
     }
     if f.pool_growths != [0, 0] {
         println!(
-            "    pools grew: forward {} step(s), inverse {} step(s) (a grab the forward pool refused is run again after growing)",
-            f.pool_growths[0], f.pool_growths[1]
+            "    pools grew: forward {} step(s), inverse {} step(s) in {:.1} ms (a grab the forward pool refused is run again after growing)",
+            f.pool_growths[0], f.pool_growths[1], f.pool_growth_ms
         );
     }
     if f.inverse_bricks_refused > 0 {

@@ -65,9 +65,11 @@ impl Engine {
     /// after the pool grew by a step, until it fits or the pool is at its budget.
     pub fn grab(&mut self, g: Grab) -> Result<FrameReport> {
         let mut grown = [0, 0];
+        let mut growth_ms = 0.0;
         loop {
             let mut report = self.grab_once(g)?;
             grown[1] += report.pool_growths[1];
+            growth_ms += report.pool_growth_ms;
             if report.status == FrameStatus::PoolFull && self.grow_forward()? {
                 // The undone frame is not reported: the same frame runs again.
                 self.frames -= 1;
@@ -75,6 +77,7 @@ impl Engine {
                 continue;
             }
             report.pool_growths = [grown[0] + report.pool_growths[0], grown[1]];
+            report.pool_growth_ms = growth_ms;
             return Ok(report);
         }
     }
@@ -314,6 +317,7 @@ impl Engine {
             rolled_back: false,
             inverse_bricks_refused,
             pool_growths,
+            pool_growth_ms: std::mem::take(&mut self.growth_ms),
             verification,
         };
         self.frames += 1;

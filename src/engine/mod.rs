@@ -67,6 +67,8 @@ pub struct Engine {
     frames: usize,
     /// The last frame's final constraint check (what the next idle frame starts from).
     last_violation: ViolationReport,
+    /// Wall time of pool growth since the last frame report took it, ms.
+    growth_ms: f64,
 }
 
 impl Engine {
@@ -243,6 +245,7 @@ impl Engine {
             cpu,
             frames: 0,
             last_violation: ViolationReport::default(),
+            growth_ms: 0.0,
         })
     }
 
@@ -372,6 +375,7 @@ impl Engine {
     /// Bricked: grows the forward pool by one step and makes every set over its atlases again.
     /// False when dense or at the budget.
     fn grow_forward(&mut self) -> Result<bool> {
+        let t0 = std::time::Instant::now();
         let sources = self.tissue.sources(&self.volume_image, true);
         if !self.forward.grow(&self.ctx, &sources)? {
             return Ok(false);
@@ -382,16 +386,19 @@ impl Engine {
         self.relax.rebind(&self.ctx, &self.forward, &tissue)?;
         self.check.rebind(&self.ctx, &self.forward, &tissue)?;
         self.invert.rebind(&self.ctx, &self.forward, &self.inverse)?;
+        self.growth_ms += t0.elapsed().as_secs_f64() * 1e3;
         Ok(true)
     }
 
     /// Bricked: grows the inverse pool by one step and makes the inversion's sets again (the
     /// renderer's follow the atlas by id). False when dense or at the budget.
     fn grow_inverse(&mut self) -> Result<bool> {
+        let t0 = std::time::Instant::now();
         if !self.inverse.grow(&self.ctx)? {
             return Ok(false);
         }
         self.invert.rebind(&self.ctx, &self.forward, &self.inverse)?;
+        self.growth_ms += t0.elapsed().as_secs_f64() * 1e3;
         Ok(true)
     }
 

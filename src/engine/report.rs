@@ -118,6 +118,8 @@ pub struct FrameReport {
     /// forward pool refused is undone, the pool grown and the grab run again; the frames that
     /// were undone are not reported.
     pub pool_growths: [u32; 2],
+    /// Wall time of those growth steps (new atlases, copies, sets made again), ms.
+    pub pool_growth_ms: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub verification: Option<Verification>,
 }

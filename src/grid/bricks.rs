@@ -130,28 +130,35 @@ impl BrickLayout {
         // on a linear layout (lavapipe's), so a slot touches B runs of B rows, not B² rows
         // spread over the atlas's width (the memory a used slot pulls in, and its cache lines).
         // A growth step adds a z-layer of `chunk` slots, so slots keep their texels.
-        let chunk = chunk.unwrap_or(DEFAULT_CHUNK).max(capacity.div_ceil(per_axis)).min(per_axis).min(capacity).max(1);
-        if capacity.div_ceil(chunk) > per_axis {
+        // A layer wider than one slot only where one slot wide cannot hold the budget's slots in
+        // maxImageDimension3D layers (devices with small 3D images).
+        let slots_per_layer = per_axis * per_axis;
+        let want = chunk.unwrap_or(DEFAULT_CHUNK).max(capacity.div_ceil(per_axis)).min(capacity).max(1);
+        if want > slots_per_layer || capacity.div_ceil(want.min(slots_per_layer)) > per_axis {
             return Err(Error::input(
                 "memory_budget",
                 format!("{capacity} bricks of {brick}^3 do not fit one 3D atlas of {max_image_dim}^3 texels"),
             ));
         }
+        let ax = want.div_ceil(per_axis);
+        let ay = want.div_ceil(ax);
+        let chunk = ax * ay;
         Ok(Self {
             brick,
             grid_dims: grid_dims.to_array(),
             brick_dims: brick_dims.to_array(),
-            capacity: chunk,
+            capacity: chunk.min(capacity),
             max_capacity: capacity,
             chunk,
-            atlas: [1, chunk, 1],
+            atlas: [ax, ay, 1],
         })
     }
 
     /// The same pool grown to at least `want` slots (whole steps, at most `max_capacity`).
     pub fn with_capacity(&self, want: u32) -> Self {
         let layers = want.min(self.max_capacity).div_ceil(self.chunk).max(1);
-        Self { capacity: (layers * self.chunk).min(self.max_capacity), atlas: [1, self.chunk, layers], ..*self }
+        let [ax, ay, _] = self.atlas;
+        Self { capacity: (layers * self.chunk).min(self.max_capacity), atlas: [ax, ay, layers], ..*self }
     }
 
     /// The next growth step: double, at most `max_capacity`; None when at it.
@@ -553,5 +560,16 @@ mod tests {
         let err = BrickLayout::new(UVec3::splat(2048), 8, 1000, None, PoolLimits::LAVAPIPE).unwrap_err().to_string();
         assert!(err.contains("maxStorageBufferRange"), "{err}");
         assert!(BrickLayout::new(UVec3::splat(2048), 16, 1000, None, PoolLimits::LAVAPIPE).is_ok());
+        // Vulkan's smallest maxImageDimension3D (256): 32 slots of 8^3 per axis. The budget's
+        // 5000 slots need layers two slots wide (64 per step), at most 32 layers deep.
+        let tiny = PoolLimits { max_image_dim: 256, ..PoolLimits::LAVAPIPE };
+        let t = BrickLayout::new(UVec3::splat(256), 8, 5000, None, tiny).unwrap();
+        assert_eq!((t.chunk, t.atlas, t.capacity), (512, [16, 32, 1], 512));
+        let full = t.with_capacity(5000);
+        assert!(full.atlas_extent().iter().all(|&e| e <= 256) && full.capacity == 5000, "{full:?}");
+        for s in [0, 31, 32, 511, 512, 4999] {
+            assert!((full.slot_origin(s) + 8).cmple(UVec3::from_array(full.atlas_extent())).all(), "slot {s}");
+        }
+        assert!(BrickLayout::new(UVec3::splat(512), 8, 40000, None, tiny).is_err(), "over 32^3 slots");
     }
 }

@@ -160,7 +160,11 @@ impl Scene {
             for b in [self.grid.brick.unwrap_or(8), self.grid.brick.unwrap_or(16)] {
                 let (f, i) = self.grid.capacities(b);
                 if f < 1 || i < 1 {
-                    let need = 52.0 * (b as f64).powi(3) / 0.75 / 1048576.0;
+                    // Forward: 52 bytes per element (A, B, start, material) from three quarters;
+                    // inverse: its texel from a quarter.
+                    let n = (b as f64).powi(3);
+                    let inverse = self.grid.precision().inverse_texel_bytes() as f64;
+                    let need = (52.0 * n / 0.75).max(inverse * n / 0.25) / 1048576.0;
                     return Err(Error::input(
                         "grid.memory_budget",
                         format!(
