@@ -8,6 +8,7 @@
 # On lavapipe device memory is host memory, so peak RSS counts the grids too. Usage:
 #   scripts/process-cost.sh [SIZES...]      (default: 64 256 512 1024)
 #   VKDEFORM_BIN=target/release/vkdeform scripts/process-cost.sh
+#   RENDER=0 scripts/process-cost.sh        (no --png: the grid's cost without the render's)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin="${VKDEFORM_BIN:-target/debug/vkdeform}"
@@ -16,6 +17,8 @@ if [ ${#sizes[@]} -eq 0 ]; then sizes=(64 256 512 1024); fi
 [ -x /usr/bin/time ] || { echo "needs /usr/bin/time (apt-get install time)" >&2; exit 2; }
 [ -x "$bin" ] || { echo "no $bin: cargo build first (or set VKDEFORM_BIN)" >&2; exit 2; }
 out=out/process-cost
+render="${RENDER:-1}"
+if [ "$render" = 0 ]; then out=out/process-cost-no-render; fi
 mkdir -p "$out"
 rows=()
 base_wall=""
@@ -60,7 +63,9 @@ TOML
   # it in Mesa's disk cache, so the first run after a build pays LLVM; the timed run is a
   # user's second start.
   "$bin" run "$scene" > /dev/null 2>&1 || true
-  if ! /usr/bin/time -v "$bin" run "$scene" --png "$out/grid-$n.png" > "$log" 2>&1; then
+  png=(--png "$out/grid-$n.png")
+  if [ "$render" = 0 ]; then png=(); fi
+  if ! /usr/bin/time -v "$bin" run "$scene" "${png[@]}" > "$log" 2>&1; then
     echo "${n}³: failed, see $log" >&2
     tail -5 "$log" >&2
     rows+=("| ${n}³ | $storage | failed | | | $(grep -m1 -i error "$log" | cut -c1-80) |")
@@ -71,13 +76,15 @@ TOML
   if [ -z "$base_wall" ]; then base_wall="$wall"; fi
   ratio=$(python3 -c "print(f'{$wall / $base_wall:.2f}')")
   gpu=$(grep -E '^    (chainmail|relaxation|inverse):' "$log" | grep -o '[0-9.]* ms GPU' | awk '{printf "%s%.0f", (NR > 1 ? " / " : ""), $1}')
-  render=$(grep -o 'in [0-9.]* ms GPU' "$log" | awk '{printf "%.0f", $2}')
-  frame="$gpu / $render"
+  render_ms=$(grep -o 'in [0-9.]* ms GPU' "$log" | awk '{printf "%.0f", $2}' || true)
+  frame="$gpu / ${render_ms:--}"
   rows+=("| ${n}³ | $storage | $wall | $ratio | $rss | $frame |")
   echo "${n}³ $storage: wall $wall s (x$ratio), peak RSS $rss MiB"
 done
 {
-  echo "Command: \`scripts/process-cost.sh ${sizes[*]}\` ($bin; $(date -u +%Y-%m-%d))."
+  prefix=""
+  if [ "$render" = 0 ]; then prefix="RENDER=0 "; fi
+  echo "Command: \`${prefix}scripts/process-cost.sh ${sizes[*]}\` ($bin; $(date -u +%Y-%m-%d))."
   echo
   echo "| grid | storage | wall s | wall vs first | peak RSS MiB | GPU ms: ChainMail / relax / invert / render |"
   echo "| --- | --- | ---: | ---: | ---: | --- |"
