@@ -640,3 +640,46 @@ fn pools_grow_in_steps_as_the_deformation_needs_and_match_the_dense_grid() {
     assert!(m.forward.bricks_capacity < 64, "the session needs less than the whole grid: {m:?}");
     common::assert_clean(&ctx);
 }
+
+/// A link across a brick face to a brick that is not resident, worked by hand: a 16³ grid of
+/// stiff material (amin 0.98, amax 1.02, shear 0.01; element 0 soft, amin 0.2, amax 3, so the
+/// table has a second material) whose x = 7 face of brick (0, 0, 0) is pushed +0.1 h along x.
+/// Only that brick is resident. Each of the 64 face elements then has its link to x = 6
+/// stretched to 1.1 h and its link to x = 8, in a brick that is not resident, compressed to
+/// 0.9 h (violated by 0.08 h); the face moves as one, so its links within the face keep their
+/// shape, but the 8 + 8 on its y = 7 and z = 7 edges link to rest elements in bricks that are
+/// not resident, sheared by 0.1 h (violated by 0.09 h): 144 links, 80 of them into bricks that
+/// are not resident. The check reads the far side's material there (`material_of` in
+/// tissue.glsl, classified where read): it must find all 144, as the independent link check
+/// does.
+///
+/// Mutation seen to fail (`bash scripts/mutants.sh lazy-tissue-fallback-material-0`): an
+/// element of a brick that is not resident takes material 0 (soft), and the 80 are missed.
+#[test]
+fn a_link_into_a_brick_that_is_not_resident_is_judged_by_the_far_sides_material() {
+    let ctx = common::gpu();
+    let dims = [16, 16, 16];
+    let unit = ModelBox::unit();
+    let stiff = Coefficients { amin: 0.98, amax: 1.02, shear: 0.01 };
+    let mut coeff = common::uniform(dims, stiff);
+    coeff.coeff[0] = Coefficients { amin: 0.2, amax: 3.0, shear: 1.0 };
+    let scene = bricked(common::scene(dims, vec![], 100), 8);
+    let mut e = Engine::with_coefficients(ctx.clone(), scene, unit, coeff.clone(), false).unwrap();
+    let g = e.geometry;
+    let h = g.spacing().x;
+    let mut field = DisplacementField::at_rest(g);
+    for z in 0..8 {
+        for y in 0..8 {
+            field.texels[g.index(UVec3::new(7, y, z))][0] = 0.1 * h;
+        }
+    }
+    e.set_forward(&field).unwrap();
+    assert_eq!(e.memory().unwrap().forward.bricks_resident, 1, "only brick (0, 0, 0)");
+    let f = e.relax_and_invert(0).unwrap();
+    let v = &f.violation;
+    let ind = common::links::check(dims, unit.extent.to_array(), &field.texels, &coeff.texels(), 1e-4);
+    assert_eq!(ind.over_tolerance, 144, "the independent check: {ind:?}");
+    assert_eq!(v.violated_links, 144, "the GPU check: {v:?}");
+    assert!((v.max_violation_h - 0.09).abs() < 1e-4 && (ind.max_violation_h - 0.09).abs() < 1e-4, "{v:?}");
+    common::assert_clean(&ctx);
+}
