@@ -1,5 +1,5 @@
 //! Stability at the extremes: rigid and near-liquid tissue, grabs of twice the box and past its
-//! faces, 2³, 1×N×N and 512³ (bricked) grids, opposing pins, a fold, a transfer function that
+//! faces, 2³, 1×N×N, 512³ and 1024³ (bricked) grids, opposing pins, a fold, a transfer function that
 //! is transparent everywhere, very anisotropic voxels. Each case asserts: no NaN or Inf in the
 //! forward or inverse grid (read back, or the GPU's own counts where the grid is too large to
 //! read), a bounded number of passes, and converged / not-converged flags that are right
@@ -221,10 +221,24 @@ fn grids_of_2_cubed_and_1_by_n_by_n() {
 /// check: resident elements miss the closed form by 0.40 h).
 #[test]
 fn a_512_cubed_bricked_grid_matches_the_closed_form_where_resident() {
+    bricked_grid_matches_the_closed_form_where_resident(512);
+}
+
+/// The same at 1024³ (issue 14): 2^30 elements, 2^21 bricks of 8³ (a page table of 128³ and
+/// bookkeeping of 16 MiB per pool), classified brick by brick, the pools at their first
+/// growth step; the inversion statistics count 2^30 elements, of which under 0.1 % are
+/// evaluated.
+#[test]
+fn a_1024_cubed_bricked_grid_matches_the_closed_form_where_resident() {
+    bricked_grid_matches_the_closed_form_where_resident(1024);
+}
+
+fn bricked_grid_matches_the_closed_form_where_resident(n: u32) {
     let ctx = common::gpu();
-    let dims = [512, 512, 512];
+    let dims = [n, n, n];
     let c = Coefficients { amin: 0.8, amax: 1.25, shear: 0.2 };
-    let mv = Vec3::new(0.004, 0.0, 0.0);
+    // 2.048 h along x at every size.
+    let mv = Vec3::new(2.048 / n as f32, 0.0, 0.0);
     // ChainMail only in the first frame, so that the grid is the closed form's equilibrium.
     let mut scene = common::scene(dims, vec![common::grab([0.5, 0.5, 0.5], mv.to_array(), false)], 300);
     scene.grid.storage = Storage::Bricked;
@@ -238,7 +252,7 @@ fn a_512_cubed_bricked_grid_matches_the_closed_form_where_resident() {
         shear: c.shear,
         fixed: false,
     }];
-    // Grid elements are classified from a small volume (the coefficients of a 512^3 grid are
+    // Grid elements are classified from a small volume (the coefficients of an n^3 grid are
     // not built on the host).
     let volume = phantom::generate("sphere", UVec3::splat(16), DVec3::ONE).unwrap();
     let mut e = Engine::with_volume(ctx.clone(), scene, volume, false).unwrap();
@@ -290,7 +304,7 @@ fn a_512_cubed_bricked_grid_matches_the_closed_form_where_resident() {
     let tol = e.scene.pipeline.invert_tol;
     let check_inverse = |f: &FrameReport| {
         let i = &f.inverse;
-        assert_eq!(i.elements, 512 * 512 * 512);
+        assert_eq!(i.elements, n * n * n);
         assert!(i.evaluated >= support as u32 && i.evaluated < i.elements / 1000, "evaluated {}", i.evaluated);
         assert_eq!(i.not_converged, 0, "{i:?}");
         assert!(i.max_residual_h <= tol, "max residual {} h over tolerance {tol} h", i.max_residual_h);
