@@ -599,7 +599,7 @@ fn held_grabs_far_apart_make_only_their_own_bricks_resident() {
 /// equals the dense grid's (the twin comparison, which also audits the allocator and asserts
 /// no refusal in the reported frame). The capacity is the first step doubled once per growth
 /// step reported, for both pools; the reserved memory follows it, and stays below what the
-/// budget allows.
+/// budget allows. A field set whole grows the pool to the bricks it needs.
 ///
 /// Mutation seen to fail (`bash scripts/mutants.sh pool-growth-loses-free-slots`): growth
 /// raises the capacity without adding the new slots to the free stack.
@@ -638,6 +638,17 @@ fn pools_grow_in_steps_as_the_deformation_needs_and_match_the_dense_grid() {
         m.forward.reserved_bytes > m0.forward.reserved_bytes && m.inverse.reserved_bytes > m0.inverse.reserved_bytes
     );
     assert!(m.forward.bricks_capacity < 64, "the session needs less than the whole grid: {m:?}");
+    // A field that displaces every element needs every brick: `set_forward` grows the pool
+    // to them (and releases the session's bricks first: the field replaces the state).
+    let mut field = DisplacementField::at_rest(t.bricked.geometry);
+    for (i, tex) in field.texels.iter_mut().enumerate() {
+        tex[0] = 0.01 * h * (i % 7) as f32;
+    }
+    t.bricked.set_forward(&field).unwrap();
+    let m = t.bricked.memory().unwrap();
+    assert_eq!((m.forward.bricks_capacity, m.forward.bricks_resident), (64, 64), "{m:?}");
+    assert_eq!(max_diff_h(&t.bricked.read_forward().unwrap(), &field), 0.0, "the field as given");
+    common::assert_pools_sound(&t.bricked, "after set_forward");
     common::assert_clean(&ctx);
 }
 

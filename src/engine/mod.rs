@@ -168,6 +168,13 @@ impl Engine {
                 ),
             ));
         }
+        // Bricked: the field replaces the whole state, so every brick is released first, and the
+        // pool grows (up to its budget) until the field's bricks fit.
+        if let Some(pool) = self.forward.pool() {
+            pool.reset(&self.ctx)?;
+        }
+        let needed = self.forward.bricks_needed(field).len() as u32;
+        while self.forward.pool().is_some_and(|p| p.layout.capacity < needed) && self.grow_forward()? {}
         self.forward.upload(&self.ctx, field)?;
         self.pins = Pins { pinned: field.pinned().into_iter().map(|e| (e, true)).collect() };
         self.deformed = Region { min: UVec3::ZERO, max: self.geometry.dims };

@@ -408,14 +408,7 @@ impl ForwardGrid {
             return Ok(());
         };
         let l = &pool.layout;
-        let mut needed = vec![false; l.brick_count() as usize];
-        for (i, t) in field.texels.iter().enumerate() {
-            let pinned = field.flags(i) & crate::grid::field::PINNED_BIT != 0;
-            if pinned || t[0] != 0.0 || t[1] != 0.0 || t[2] != 0.0 {
-                needed[l.brick_of(self.geometry.coord(i)) as usize] = true;
-            }
-        }
-        let bricks: Vec<u32> = (0..l.brick_count()).filter(|&b| needed[b as usize]).collect();
+        let bricks = self.bricks_needed(field);
         for chunk in bricks.chunks(16384) {
             self.make_resident_bricks(ctx, chunk)?;
         }
@@ -433,6 +426,21 @@ impl ForwardGrid {
             ctx.upload_image(img, &atlas)?;
         }
         Ok(())
+    }
+
+    /// Bricked: the bricks holding a displaced or pinned element of `field` (what
+    /// [`Self::upload`] makes resident); empty when dense.
+    pub fn bricks_needed(&self, field: &DisplacementField) -> Vec<u32> {
+        let Some(pool) = self.pool() else { return Vec::new() };
+        let l = &pool.layout;
+        let mut needed = vec![false; l.brick_count() as usize];
+        for (i, t) in field.texels.iter().enumerate() {
+            let pinned = field.flags(i) & crate::grid::field::PINNED_BIT != 0;
+            if pinned || t[0] != 0.0 || t[1] != 0.0 || t[2] != 0.0 {
+                needed[l.brick_of(self.geometry.coord(i)) as usize] = true;
+            }
+        }
+        (0..l.brick_count()).filter(|&b| needed[b as usize]).collect()
     }
 
     pub fn read(&self, ctx: &Context) -> Result<DisplacementField> {
