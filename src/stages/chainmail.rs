@@ -6,8 +6,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use super::grid_kernel;
 use super::passes::{GpuPassReport, PassLoop};
-use super::{grid_kernel, with_pool};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::ChainMailSettings;
@@ -57,23 +57,9 @@ impl ChainMailStage {
         grid: &ForwardGrid,
         tissue: &[Named<'_>],
     ) -> Result<[DescriptorSet; 2]> {
-        let (a, b) = grid.images();
-        let start = grid.start();
-        let state = passes.state();
-        let set = |name: &str, src, dst| {
-            let mut bound = with_pool(
-                grid.pool(),
-                vec![
-                    ("src", Bound::StorageImage(src)),
-                    ("dst", Bound::StorageImage(dst)),
-                    ("State", Bound::StorageBuffer(state)),
-                    ("start", Bound::StorageImage(start)),
-                ],
-            );
-            bound.extend(tissue.iter().copied());
-            DescriptorSet::new(ctx, pass, name, &bound)
-        };
-        Ok([set("chainmail A->B", a, b)?, set("chainmail B->A", b, a)?])
+        let mut extra = vec![("start", Bound::StorageImage(grid.start()))];
+        extra.extend(tissue.iter().copied());
+        passes.sets(ctx, pass, grid, "chainmail", &extra)
     }
 
     /// The global pass number the next pass will carry (shared with the CPU reference).

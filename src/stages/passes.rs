@@ -14,7 +14,7 @@ use crate::grid::{ForwardGrid, Region};
 use crate::reference::PassReport;
 use crate::shaders;
 use crate::vk::{
-    vk, Access, Bound, Buffer, ComputePipeline, Context, DescriptorSet, MemoryLocation, Recorder, TimestampPool,
+    vk, Access, Bound, Buffer, ComputePipeline, Context, DescriptorSet, MemoryLocation, Named, Recorder, TimestampPool,
 };
 
 /// Mirror of `PassState` in `shaders_glsl/pass_state.glsl`, field for field.
@@ -143,6 +143,33 @@ impl PassLoop {
     }
 
     /// The control block, for binding into the stage's pass shader.
+    /// The two sets of a pass kernel over the grid's current images: `sets[i]` reads image i
+    /// (`src`) and writes image 1 - i (`dst`), with the loop's `State`, the pool's page table
+    /// and bookkeeping when bricked, and `extra` (the stage's own bindings and the tissue's).
+    pub fn sets(
+        &self,
+        ctx: &Context,
+        pass: &ComputePipeline,
+        grid: &ForwardGrid,
+        stage: &str,
+        extra: &[Named<'_>],
+    ) -> Result<[DescriptorSet; 2]> {
+        let (a, b) = grid.images();
+        let set = |name: String, src, dst| {
+            let mut bound = super::with_pool(
+                grid.pool(),
+                vec![
+                    ("src", Bound::StorageImage(src)),
+                    ("dst", Bound::StorageImage(dst)),
+                    ("State", Bound::StorageBuffer(&self.state)),
+                ],
+            );
+            bound.extend(extra.iter().copied());
+            DescriptorSet::new(ctx, pass, &name, &bound)
+        };
+        Ok([set(format!("{stage} A->B"), a, b)?, set(format!("{stage} B->A"), b, a)?])
+    }
+
     pub fn state(&self) -> &Buffer {
         &self.state
     }

@@ -7,13 +7,13 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use super::grid_kernel;
 use super::passes::{GpuPassReport, PassLoop};
-use super::{grid_kernel, with_pool};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
 use crate::shaders;
-use crate::vk::{Bound, ComputePipeline, Context, DescriptorSet, Named};
+use crate::vk::{ComputePipeline, Context, DescriptorSet, Named};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -41,38 +41,14 @@ impl RelaxStage {
         let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "relax pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
-        let sets = Self::sets(ctx, &pass, &passes, grid, tissue)?;
+        let sets = passes.sets(ctx, &pass, grid, "relax", tissue)?;
         Ok(Self { pass, sets, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
     pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
-        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, tissue)?;
+        self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", tissue)?;
         Ok(())
-    }
-
-    fn sets(
-        ctx: &Context,
-        pass: &ComputePipeline,
-        passes: &PassLoop,
-        grid: &ForwardGrid,
-        tissue: &[Named<'_>],
-    ) -> Result<[DescriptorSet; 2]> {
-        let (a, b) = grid.images();
-        let state = passes.state();
-        let set = |name: &str, src, dst| {
-            let mut bound = with_pool(
-                grid.pool(),
-                vec![
-                    ("src", Bound::StorageImage(src)),
-                    ("dst", Bound::StorageImage(dst)),
-                    ("State", Bound::StorageBuffer(state)),
-                ],
-            );
-            bound.extend(tissue.iter().copied());
-            DescriptorSet::new(ctx, pass, name, &bound)
-        };
-        Ok([set("relax A->B", a, b)?, set("relax B->A", b, a)?])
     }
 
     /// Runs up to `max_passes` passes over `initial`, stopping early once a pass moves nothing.
