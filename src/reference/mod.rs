@@ -9,6 +9,7 @@
 //! - [`invert`]: inversion of the forward grid (fixed point, damped, Newton), with its statistics.
 //! - [`preintegrate`]: the pre-integration table of the optical transfer function.
 //! - [`raymarch`]: a ray-marching renderer and the drag's collision pick.
+//! - [`occupancy`]: empty-space skipping through the deformation (zero runs, cells, leaps).
 //! - [`sample`]: trilinear lookups with texel centres at cell centres, clamped at the edges.
 //! - [`tissue`]: the box filter behind the tissue coefficients.
 
@@ -17,6 +18,7 @@ pub mod constraints;
 pub mod gibson;
 pub mod invert;
 pub mod ldf;
+pub mod occupancy;
 pub mod parallel;
 pub mod preintegrate;
 pub mod raymarch;

@@ -94,27 +94,10 @@ pub fn box_hit(o: Vec3, d: Vec3, extent: Vec3) -> Option<(f32, f32)> {
     (far > near).then_some((near, far))
 }
 
-/// One pixel: front-to-back compositing of pre-integrated segments of length `slab`.
+/// One pixel: front-to-back compositing of pre-integrated segments of length `slab`, sampled at
+/// `t0 + k slab` from the box entry `t0` (without skipping: `occupancy::march`).
 pub fn march(scene: &Scene, o: Vec3, d: Vec3) -> [f32; 4] {
-    let Some((t0, t1)) = box_hit(o, d, scene.box_extent) else { return [0.0; 4] };
-    let mut acc = [0.0f32; 4];
-    let mut t = t0;
-    let mut sf = scene.scalar(o + d * t);
-    while t < t1 && acc[3] < OPAQUE {
-        let tn = t + scene.slab;
-        let sb = scene.scalar(o + d * tn);
-        let mut c = preintegrate::lookup(scene.preint, scene.preint_n, sf, sb);
-        if scene.illumination && c[3] > 0.0 {
-            c = scene.shade(c, o + d * t, d);
-        }
-        let w = 1.0 - acc[3];
-        for i in 0..4 {
-            acc[i] += w * c[i];
-        }
-        sf = sb;
-        t = tn;
-    }
-    acc
+    super::occupancy::march(scene, None, o, d).0
 }
 
 pub fn render(scene: &Scene, view: &View) -> RgbaImage {
