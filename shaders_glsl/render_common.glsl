@@ -15,7 +15,21 @@ layout(set = 0, binding = 0, std140) uniform Params {
     vec4 pick;       // xy = pixel, z = step
     vec4 shading;    // x = ambient, y = diffuse, z = specular, w = shininess
     ivec4 inverse_dims;  // xyz = inverse grid elements (bricked: the atlas is not the grid)
+    vec4 runs[4];        // the TF's zero runs, (lo, hi) normalised-scalar pairs (occupancy)
+    ivec4 skip;          // x = leap over empty cells, y = zero runs in `runs`
+    ivec4 cells;         // xyz = deformed-space cells per axis, w = voxels per cell side
+    vec4 cell_size;      // xyz = a cell's size (model units)
+    ivec4 volume_dims;   // xyz = volume voxels
 } P;
+
+// 1 + the zero run that holds the scalar range [smin, smax], or 0 (reference::occupancy).
+uint zero_run_of(float smin, float smax) {
+    for (int k = 0; k < P.skip.y; k++) {
+        vec2 r = (k & 1) == 0 ? P.runs[k >> 1].xy : P.runs[k >> 1].zw;
+        if (smin >= r.x && smax <= r.y) return uint(k + 1);
+    }
+    return 0u;
+}
 
 layout(set = 0, binding = 1) uniform sampler3D volume_tex;
 layout(set = 0, binding = 2) uniform sampler3D inverse_tex;

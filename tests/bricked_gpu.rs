@@ -313,6 +313,7 @@ fn drags_picks_and_renders_agree_bricked_and_dense() {
             mode,
             inverse_filter: InverseFilter::Manual,
             deform: true,
+            skip: true,
         };
         let camera = t.dense.scene.camera;
         let (a, _) = t.dense.render(&camera, &settings).unwrap();

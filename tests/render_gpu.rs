@@ -38,6 +38,7 @@ fn settings(mode: RenderMode, deform: bool, illumination: bool) -> RenderSetting
         mode,
         inverse_filter: InverseFilter::Hardware,
         deform,
+        skip: true,
     }
 }
 

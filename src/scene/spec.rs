@@ -206,6 +206,13 @@ pub struct RenderSpec {
     pub mode: RenderMode,
     #[serde(default)]
     pub inverse_filter: InverseFilter,
+    /// Empty-space skipping through the deformation (the image does not change).
+    #[serde(default = "default_skip")]
+    pub skip: bool,
+}
+
+fn default_skip() -> bool {
+    true
 }
 
 fn default_viewport() -> u32 {
@@ -224,6 +231,7 @@ impl Default for RenderSpec {
             illumination: false,
             mode: RenderMode::default(),
             inverse_filter: InverseFilter::default(),
+            skip: true,
         }
     }
 }
@@ -238,6 +246,7 @@ impl RenderSpec {
             mode: self.mode,
             inverse_filter: self.inverse_filter,
             deform: true,
+            skip: self.skip,
         }
     }
 }

@@ -9,10 +9,11 @@ use glam::{Mat4, Vec2, Vec3};
 
 use crate::error::{Error, Result};
 use crate::grid::InverseGrid;
+use crate::reference::occupancy::{block_dims, block_side, zero_runs};
 use crate::reference::raymarch::{PickHit, AMBIENT, DIFFUSE, OPAQUE, SHININESS, SPECULAR};
 use crate::render::camera::View;
 use crate::render::png::RgbaImage;
-use crate::render::slices::slice_triangles;
+use crate::render::slices::{slice_planes, slice_triangles, slice_triangles_clipped};
 use crate::shaders;
 use crate::stages::tissue::VolumeImage;
 use crate::vk::{
@@ -21,8 +22,10 @@ use crate::vk::{
 };
 use crate::volume::transfer::{OpticalTf, OPACITY_UNIT_LENGTH};
 
+mod occupancy;
 mod pick;
 mod settings;
+pub use occupancy::{cells_to_draw, slice_boxes, RenderStats};
 mod table;
 use pick::PickResult;
 pub use settings::*;
@@ -43,6 +46,11 @@ struct Params {
     pick: [f32; 4],
     shading: [f32; 4],
     inverse_dims: [i32; 4],
+    runs: [[f32; 4]; 4],
+    skip: [i32; 4],
+    cells: [i32; 4],
+    cell_size: [f32; 4],
+    volume_dims: [i32; 4],
 }
 
 #[repr(C)]
@@ -73,6 +81,11 @@ pub struct Renderer {
     pick_sets: SetCache,
     /// Slices of the last slice render (0 after a ray-cast one).
     pub last_slices: u32,
+    /// What the last render did (samples, skips, early terminations).
+    pub last_stats: RenderStats,
+    occupancy: occupancy::Occupancy,
+    stats: Buffer,
+    stats_readback: Buffer,
     target: Option<Target>,
     /// (TF, slab) the table was built for.
     built_for: Option<(OpticalTf, f32)>,
@@ -173,6 +186,9 @@ impl Renderer {
         let pick_readback = Buffer::readback(ctx, "pick readback", std::mem::size_of::<PickResult>() as u64)?;
         let linear = Sampler::new(ctx, "render sampler (linear, clamped)", true)?;
         let timestamps = TimestampPool::new(ctx, "render timestamps", 2)?;
+        let occupancy = occupancy::Occupancy::new(ctx, pool.is_some(), &spec)?;
+        let stats = Buffer::storage(ctx, "render statistics", 32)?;
+        let stats_readback = Buffer::readback(ctx, "render statistics readback", 32)?;
         Ok(Self {
             slices,
             raycast,
@@ -191,6 +207,10 @@ impl Renderer {
             raycast_sets: SetCache::new(),
             pick_sets: SetCache::new(),
             last_slices: 0,
+            last_stats: RenderStats::default(),
+            occupancy,
+            stats,
+            stats_readback,
             target: None,
             built_for: None,
             tf: tf.clone(),
@@ -227,6 +247,10 @@ impl Renderer {
         let grad_step = box_extent / volume.dims.as_vec3();
         let manual = self.uses_manual_filter(s, inverse);
         let m = |m: Mat4| m.to_cols_array_2d();
+        let (runs, n_runs) = occupancy::packed_runs(&zero_runs(&self.tf.table(TF_TABLE)));
+        let side = block_side(volume.dims);
+        let cells = block_dims(volume.dims, side);
+        let cell_size = box_extent / volume.dims.as_vec3() * side as f32;
         Params {
             view_proj: m(view.view_proj),
             inv_view_proj: m(view.inv_view_proj),
@@ -240,6 +264,11 @@ impl Renderer {
             pick,
             shading: [AMBIENT, DIFFUSE, SPECULAR, SHININESS],
             inverse_dims: [inverse_dims.x as i32, inverse_dims.y as i32, inverse_dims.z as i32, 0],
+            runs,
+            skip: [i32::from(s.skip), n_runs, 0, 0],
+            cells: [cells.x as i32, cells.y as i32, cells.z as i32, side as i32],
+            cell_size: cell_size.extend(0.0).to_array(),
+            volume_dims: [volume.dims.x as i32, volume.dims.y as i32, volume.dims.z as i32, 0],
         }
     }
 
@@ -322,14 +351,59 @@ impl Renderer {
             return Err(Error::input("render.slab", format!("must be a positive number, got {}", s.slab)));
         }
         self.ensure_table(ctx, s.slab)?;
+        self.occupancy.ensure_ranges(ctx, volume)?;
         self.target(ctx, s.width, s.height)?;
         let box_extent = inverse.geometry.model_box.extent;
         let params = self.params(volume, inverse, view, s, [0.0; 4]);
         self.last_slices = 0;
-        let target = self.target.as_mut().expect("created above");
+        let mut stats = RenderStats::default();
+        let period = ctx.info().timestamp_period_ns;
         if s.mode == RenderMode::Slices {
-            let (tris, n_slices) = slice_triangles(box_extent, view.eye, view.forward, s.slab);
+            // The cells first (their classes come back to the host, which clips the slices).
+            let clip = if s.skip {
+                stats.occupancy_ms = self.classify_cells(ctx, volume, inverse, &params, true)?;
+                let grid = self.occupancy.grid.as_ref().expect("made by ensure_ranges");
+                let classes: Vec<u32> = grid.readback.read()?;
+                stats.cells = classes.len() as u64;
+                stats.empty_cells = classes.iter().filter(|&&k| k != 0).count() as u64;
+                let cell = Vec3::from_array([params.cell_size[0], params.cell_size[1], params.cell_size[2]]);
+                let planes = slice_planes(box_extent, view.eye, view.forward, s.slab);
+                match (segment_reach(box_extent, view.eye, view.forward, s.slab), planes) {
+                    (Some(reach), Some((near, n))) => Some(slice_boxes(
+                        &classes,
+                        grid.dims,
+                        cell,
+                        box_extent,
+                        reach,
+                        view.eye,
+                        view.forward,
+                        near,
+                        s.slab,
+                        n,
+                    )),
+                    _ => None,
+                }
+            } else {
+                ctx.submit("stage 5: render parameters", |rec| {
+                    rec.update_buffer(&self.params, 0, bytemuck::bytes_of(&params));
+                    Ok(())
+                })?;
+                None
+            };
+            let full = slice_triangles(box_extent, view.eye, view.forward, s.slab);
+            let (tris, n_slices) = match &clip {
+                None => full.clone(),
+                Some(boxes) => {
+                    slice_triangles_clipped(box_extent, view.eye, view.forward, s.slab, |k| boxes[k as usize])
+                }
+            };
+            stats.slices = n_slices;
+            stats.slices_unclipped = full.1;
+            let drawn = projected_area(&tris, view);
+            stats.samples = 2 * drawn;
+            stats.skipped = 2 * projected_area(&full.0, view).saturating_sub(drawn);
             self.last_slices = n_slices;
+            let target = self.target.as_mut().expect("created above");
             let bytes = (tris.len().max(3) * 12) as u64;
             if target.vertices.as_ref().map(|v| v.size() < bytes).unwrap_or(true) {
                 target.vertices = Some(Buffer::new(
@@ -342,30 +416,31 @@ impl Renderer {
             }
             target.vertices.as_mut().expect("created above").write(0, bytemuck::cast_slice(&tris))?;
             let n = tris.len() as u32;
+            let grid = self.occupancy.grid.as_ref().expect("made by ensure_ranges");
             let bound = render_bindings(
                 shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-                &[],
+                &[("Cells", Bound::StorageBuffer(&grid.classes))],
                 inverse,
             );
             let set = self.slice_sets.graphics(ctx, &self.slices, "render slices set", &bound)?;
             let (color, readback, vertices) =
                 (&target.color, &target.readback, target.vertices.as_ref().expect("created above"));
-            let params_buf = &self.params;
             let pipeline = &self.slices;
             let ts = &self.timestamps;
             ctx.submit("stage 5: render slices", |rec| {
                 rec.reset_queries(ts, 0, 2);
                 rec.begin_label("stage 5: rendering (slices)");
-                rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
                 // Declared ahead, so that the barriers come before the first stamp, not in the
                 // timed region (begin_rendering declares the same, and needs none then).
-                rec.uses_of(&set);
+                rec.uses_of(set);
                 rec.use_image(color, &[Access::ColorAttachmentWrite]);
                 rec.write_timestamp(ts, 0);
-                rec.begin_rendering(color, [0.0; 4], &[&set]);
-                rec.bind_graphics(pipeline, &set);
-                rec.bind_vertex_buffer(vertices);
-                rec.draw(n, 0);
+                rec.begin_rendering(color, [0.0; 4], &[set]);
+                if n > 0 {
+                    rec.bind_graphics(pipeline, set);
+                    rec.bind_vertex_buffer(vertices);
+                    rec.draw(n, 0);
+                }
                 rec.end_rendering();
                 rec.write_timestamp(ts, 1);
                 if read {
@@ -376,7 +451,8 @@ impl Renderer {
                 Ok(())
             })?;
             let t = self.timestamps.ticks(2)?;
-            let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
+            let ms = TimestampPool::ms_between(&t, 0, 1, period) + stats.occupancy_ms;
+            self.last_stats = stats;
             if !read {
                 return Ok((None, ms));
             }
@@ -388,25 +464,44 @@ impl Renderer {
                 .collect();
             return Ok((Some(RgbaImage { width: s.width, height: s.height, pixels }), ms));
         }
+        if s.skip {
+            stats.occupancy_ms = self.classify_cells(ctx, volume, inverse, &params, true)?;
+            let classes: Vec<u32> = self.occupancy.grid.as_ref().expect("made by ensure_ranges").readback.read()?;
+            stats.cells = classes.len() as u64;
+            stats.empty_cells = classes.iter().filter(|&&k| k != 0).count() as u64;
+        } else {
+            ctx.submit("stage 5: render parameters", |rec| {
+                rec.update_buffer(&self.params, 0, bytemuck::bytes_of(&params));
+                Ok(())
+            })?;
+        }
+        let target = self.target.as_mut().expect("created above");
+        let grid = self.occupancy.grid.as_ref().expect("made by ensure_ranges");
         let bound = render_bindings(
             shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
-            &[("target", Bound::StorageImage(&target.storage))],
+            &[
+                ("target", Bound::StorageImage(&target.storage)),
+                ("Cells", Bound::StorageBuffer(&grid.classes)),
+                ("Stats", Bound::StorageBuffer(&self.stats)),
+            ],
             inverse,
         );
         let set = self.raycast_sets.compute(ctx, &self.raycast, "render raycast set", &bound)?;
         let (storage, readback) = (&target.storage, &target.readback);
-        let (params_buf, pipeline, ts) = (&self.params, &self.raycast, &self.timestamps);
+        let (pipeline, ts, stats_buf, stats_rb) = (&self.raycast, &self.timestamps, &self.stats, &self.stats_readback);
         ctx.submit("stage 5: render raycast", |rec| {
             rec.reset_queries(ts, 0, 2);
             rec.begin_label("stage 5: rendering (ray casting)");
-            rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+            rec.fill_buffer(stats_buf, 0);
             // Declared ahead, so that the barriers come before the first stamp, not in the timed
             // region (the dispatch declares the same, and needs none then).
-            rec.uses_of(&set);
+            rec.uses_of(set);
             rec.write_timestamp(ts, 0);
-            rec.bind_compute(pipeline, &set);
+            rec.bind_compute(pipeline, set);
             rec.dispatch([s.width.div_ceil(8), s.height.div_ceil(8), 1]);
             rec.write_timestamp(ts, 1);
+            rec.copy_buffer(stats_buf, stats_rb, 0, 0, 32);
+            rec.use_buffer(stats_rb, &[Access::HostRead]);
             if read {
                 rec.copy_image_to_buffer(storage, readback);
                 rec.use_buffer(readback, &[Access::HostRead]);
@@ -415,7 +510,14 @@ impl Renderer {
             Ok(())
         })?;
         let t = self.timestamps.ticks(2)?;
-        let ms = TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns);
+        let ms = TimestampPool::ms_between(&t, 0, 1, period) + stats.occupancy_ms;
+        let c: Vec<u32> = self.stats_readback.read()?;
+        stats.samples = c[0] as u64 | (c[1] as u64) << 32;
+        stats.skipped = c[2] as u64 | (c[3] as u64) << 32;
+        stats.rays = c[4] as u64;
+        stats.terminated = c[5] as u64;
+        stats.leaps = c[6] as u64;
+        self.last_stats = stats;
         if !read {
             return Ok((None, ms));
         }
@@ -423,6 +525,79 @@ impl Renderer {
         let pixels = px.into_iter().take((s.width * s.height) as usize).collect();
         Ok((Some(RgbaImage { width: s.width, height: s.height, pixels }), ms))
     }
+
+    /// Uploads `params` and classifies the deformed-space cells (`occupancy_cells.comp`);
+    /// with `read`, copies the classes to their readback. Returns the pass's GPU ms.
+    fn classify_cells(
+        &mut self,
+        ctx: &Context,
+        volume: &VolumeImage,
+        inverse: &InverseGrid,
+        params: &Params,
+        read: bool,
+    ) -> Result<f64> {
+        let grid = self.occupancy.grid.as_ref().expect("made by ensure_ranges");
+        let bound = render_bindings(
+            shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
+            &[("Ranges", Bound::StorageBuffer(&grid.ranges)), ("Cells", Bound::StorageBuffer(&grid.classes))],
+            inverse,
+        );
+        let set =
+            self.occupancy.cells_sets.compute(ctx, &self.occupancy.cells_pipeline, "occupancy cells set", &bound)?;
+        let (pipeline, ts, params_buf) = (&self.occupancy.cells_pipeline, &self.timestamps, &self.params);
+        let d = grid.dims;
+        ctx.submit("occupancy: cells", |rec| {
+            rec.reset_queries(ts, 0, 2);
+            rec.begin_label("occupancy: deformed-space cells");
+            rec.update_buffer(params_buf, 0, bytemuck::bytes_of(params));
+            rec.uses_of(set);
+            rec.write_timestamp(ts, 0);
+            rec.bind_compute(pipeline, set);
+            rec.dispatch([d.x.div_ceil(4), d.y.div_ceil(4), d.z.div_ceil(4)]);
+            rec.write_timestamp(ts, 1);
+            if read {
+                rec.copy_buffer(&grid.classes, &grid.readback, 0, 0, grid.classes.size());
+                rec.use_buffer(&grid.readback, &[Access::HostRead]);
+            }
+            rec.end_label();
+            Ok(())
+        })?;
+        let t = self.timestamps.ticks(2)?;
+        Ok(TimestampPool::ms_between(&t, 0, 1, ctx.info().timestamp_period_ns))
+    }
+
+    /// The rest blocks' intensity ranges and the deformed-space cells' classes of the last
+    /// frame rendered with skipping, as the GPU built them (for tests).
+    pub fn read_occupancy(&self, ctx: &Context) -> Result<(Vec<[f32; 2]>, Vec<u32>)> {
+        let g =
+            self.occupancy.grid.as_ref().ok_or_else(|| Error::Check("no occupancy grid yet: render first".into()))?;
+        Ok((self.occupancy.read_ranges(ctx)?, ctx.read_buffer(&g.classes)?))
+    }
+}
+
+/// The longest segment a slice fragment looks along (`slab / cos`, the angle to the view
+/// direction), over the box; `None` when the eye is so close that it is unbounded.
+fn segment_reach(extent: Vec3, eye: Vec3, forward: Vec3, slab: f32) -> Option<f32> {
+    let mut cos = 1.0f32;
+    for i in 0..8 {
+        let c = Vec3::new((i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32) * extent;
+        cos = cos.min((c - eye).normalize_or_zero().dot(forward));
+    }
+    (cos > 0.1).then(|| slab / cos)
+}
+
+/// Pixels the triangles cover on screen (their projected area, rounded).
+fn projected_area(tris: &[[f32; 3]], view: &View) -> u64 {
+    let px = |p: [f32; 3]| {
+        let c = view.view_proj * Vec3::from_array(p).extend(1.0);
+        Vec2::new(c.x / c.w * 0.5 * view.width as f32, c.y / c.w * 0.5 * view.height as f32)
+    };
+    let mut area = 0.0f64;
+    for t in tris.chunks_exact(3) {
+        let (a, b, c) = (px(t[0]), px(t[1]), px(t[2]));
+        area += ((b - a).perp_dot(c - a) as f64).abs() * 0.5;
+    }
+    area.round() as u64
 }
 
 /// A render shader's bindings: the shared ones, `extra`, and a bricked grid's page table.

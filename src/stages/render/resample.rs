@@ -14,6 +14,7 @@ impl Renderer {
             mode: RenderMode::Raycast,
             inverse_filter: InverseFilter::Manual,
             deform: true,
+            skip: false,
         };
         self.ensure_table(ctx, s.slab)?;
         let box_extent = inverse.geometry.model_box.extent;

@@ -38,6 +38,9 @@ pub struct RenderSettings {
     pub inverse_filter: InverseFilter,
     /// Look up the inverse grid (false: the undeformed volume).
     pub deform: bool,
+    /// Empty-space skipping through the deformation: the ray caster leaps over empty cells,
+    /// the slices are clipped to the cells that may show something. The image is the same.
+    pub skip: bool,
 }
 
 /// IEEE half to single precision.
