@@ -319,6 +319,31 @@ impl Recorder<'_> {
                 ApiPath::Vulkan11 => self.dev().cmd_write_timestamp(self.cmd, LEGACY_TIMESTAMP_STAGE, pool.raw, index),
             }
         };
+        // An execution dependency after the stamp (no memory access, so nothing else changes):
+        // lavapipe (Mesa 22.3) writes a stamp recorded after a draw only at its next flush, so
+        // a compute region without a barrier of its own was timed as ~0 ms after a slice render
+        // (both stamps written after the dispatch). A barrier flushes there; on other devices it
+        // only orders the stamp before the work it starts timing.
+        // SAFETY: a plain execution barrier in a recording command buffer.
+        unsafe {
+            match self.ctx.api_path() {
+                ApiPath::Vulkan13 => {
+                    let m = [vk::MemoryBarrier2::default()
+                        .src_stage_mask(vk::PipelineStageFlags2::ALL_COMMANDS)
+                        .dst_stage_mask(vk::PipelineStageFlags2::ALL_COMMANDS)];
+                    self.dev().cmd_pipeline_barrier2(self.cmd, &vk::DependencyInfo::default().memory_barriers(&m))
+                }
+                ApiPath::Vulkan11 => self.dev().cmd_pipeline_barrier(
+                    self.cmd,
+                    vk::PipelineStageFlags::ALL_COMMANDS,
+                    vk::PipelineStageFlags::ALL_COMMANDS,
+                    vk::DependencyFlags::empty(),
+                    &[],
+                    &[],
+                    &[],
+                ),
+            }
+        };
     }
 }
 
