@@ -65,6 +65,8 @@ pub struct DemoReport {
     pub before: RgbaImage,
     pub after: RgbaImage,
     pub render_ms: Vec<f64>,
+    /// What each render did (samples, skips, rays stopped early).
+    pub render_stats: Vec<crate::stages::render::RenderStats>,
     pub preintegration_ms: f64,
     pub written: Vec<PathBuf>,
     pub engine: Engine,
@@ -255,6 +257,7 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
     let (before, ms0) = engine.render(&camera, &settings)?;
     pb.inc(1);
     let mut render_ms = vec![ms0];
+    let mut render_stats = vec![engine.renderer().last_stats];
     let mut frames = Vec::new();
     for (i, it) in engine.scene.interactions.clone().iter().enumerate() {
         pb.set_message(format!("drag {} of {}: pick, ChainMail, relaxation, inversion", i + 1, DRAGS.len()));
@@ -267,6 +270,7 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
     pb.set_message("rendering the deformed volume");
     let (after, ms1) = engine.render(&camera, &settings)?;
     render_ms.push(ms1);
+    render_stats.push(engine.renderer().last_stats);
     pb.inc(1);
     pb.set_message("the displacement on the visible surface (CPU picker)");
     let surface = SurfaceDisplacement::measure(&engine, &volume, &drags)?;
@@ -292,7 +296,18 @@ pub fn run(ctx: Context, o: &DemoOptions) -> Result<DemoReport> {
     // The pull-back transform, for ITK and 3D Slicer (docs/FORMATS.md).
     written.extend(crate::export::write_transform(&o.out, &mut engine)?);
     let memory = engine.memory()?;
-    Ok(DemoReport { frames, before, after, render_ms, preintegration_ms, written, engine, memory, surface })
+    Ok(DemoReport {
+        frames,
+        before,
+        after,
+        render_ms,
+        render_stats,
+        preintegration_ms,
+        written,
+        engine,
+        memory,
+        surface,
+    })
 }
 
 /// The per-stage table: GPU milliseconds (timestamps) and the work done, then accuracy.
@@ -351,6 +366,9 @@ pub fn table(r: &DemoReport) -> String {
         r.render_ms[1],
         r.preintegration_ms
     );
+    for (name, st) in ["before", "after"].iter().zip(&r.render_stats) {
+        s += &format!("  render {name}: {}\n", st.describe());
+    }
     s += &format!(
         "\nmemory:\n  {}\n  {}\n",
         r.memory.forward.describe("forward grid"),

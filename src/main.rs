@@ -149,6 +149,10 @@ enum Command {
         /// Folder for screenshots (S).
         #[arg(long, default_value = "out/view")]
         out: PathBuf,
+        /// Frames per second to hold during a drag or an orbit: the render resolution drops to
+        /// fit, and comes back to --size when the input rests.
+        #[arg(long, default_value_t = 15.0)]
+        fps: f32,
     },
 }
 
@@ -167,6 +171,13 @@ struct BenchArgs {
     /// pass cap, and if memory grows.
     #[arg(long, value_name = "GRABS")]
     soak: Option<u32>,
+    /// The renderer with and without empty-space skipping, both modes, at rest and after the
+    /// demo's drags, at each of --viewports: ms, samples, skips, PSNR (skipping.md/json).
+    #[arg(long)]
+    skipping: bool,
+    /// Skipping: viewport sizes, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "256,512")]
+    viewports: Vec<u32>,
     /// Output folder for the JSON, CSV and Markdown files.
     #[arg(long, default_value = "out/bench")]
     out: PathBuf,
@@ -372,8 +383,8 @@ fn dispatch(cli: &Cli) -> anyhow::Result<()> {
         Command::Info { json, scene } => info(&cli, *json, scene.as_ref()),
         Command::Bench(a) => bench(&cli, a),
         Command::Tradeoff(a) => tradeoff(&cli, a),
-        Command::View { scene, volume, grid, size, window, replay, record, out } => {
-            view(cli, scene.as_ref(), volume.as_ref(), *grid, *size, window, replay, record, out)
+        Command::View { scene, volume, grid, size, window, replay, record, out, fps } => {
+            view(cli, scene.as_ref(), volume.as_ref(), *grid, *size, window, replay, record, out, *fps)
         }
         Command::Run { scenes, export, verify, json, png } => {
             run(cli, scenes, export.as_ref(), *verify, *json, png.as_ref())

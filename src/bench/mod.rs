@@ -6,6 +6,7 @@ pub mod bricks;
 pub mod copy;
 pub mod process;
 pub mod profile;
+pub mod skipping;
 pub mod soak;
 pub mod table1;
 pub mod tradeoff;

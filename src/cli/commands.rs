@@ -272,8 +272,10 @@ pub(crate) fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
         println!("wrote {}", p.display());
         Ok(())
     };
-    if [a.table1, a.bricks, a.soak.is_some()].iter().filter(|&&b| b).count() > 1 {
-        return Err(vkdeform::Error::input("--table1", "choose one of --table1, --bricks and --soak").into());
+    if [a.table1, a.bricks, a.soak.is_some(), a.skipping].iter().filter(|&&b| b).count() > 1 {
+        return Err(
+            vkdeform::Error::input("--table1", "choose one of --table1, --bricks, --soak and --skipping").into()
+        );
     }
     if let Some(n) = a.soak {
         let s = bench::soak::Soak {
@@ -317,6 +319,25 @@ pub(crate) fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
         "raycast" => RenderMode::Raycast,
         m => return Err(vkdeform::Error::input("--mode", format!("`{m}` is not slices or raycast")).into()),
     };
+    if a.skipping {
+        let b = bench::skipping::SkippingBench {
+            volume: a.volume.clone(),
+            grid: a.grid,
+            sizes: a.viewports.clone(),
+            iterations: a.iterations,
+            illumination: a.illumination,
+            storage: cli.storage.as_deref().map(parse_storage).transpose()?,
+            memory_budget: cli.memory_budget,
+        };
+        b.validate()?;
+        let ctx = Context::new(&options(cli))?;
+        let report = b.run(&ctx, |s| eprintln!("bench --skipping: {s}"))?;
+        let md = bench::skipping::markdown(&report);
+        print!("{md}");
+        write("skipping.json", serde_json::to_string_pretty(&report)?.as_bytes())?;
+        write("skipping.md", md.as_bytes())?;
+        return validation_verdict(&ctx);
+    }
     if a.bricks {
         let b = bench::BricksBench {
             sizes: a.sizes.clone(),
@@ -390,7 +411,11 @@ pub(crate) fn view(
     replay: &Option<PathBuf>,
     record: &Option<PathBuf>,
     out: &std::path::Path,
+    fps: f32,
 ) -> anyhow::Result<()> {
+    if !(fps.is_finite() && (0.5..=240.0).contains(&fps)) {
+        return Err(vkdeform::Error::input("--fps", format!("must lie in 0.5..=240, got {fps}")).into());
+    }
     for (k, v, lo, hi) in [("--grid", grid, 2, 512), ("--size", size, 16, 4096)] {
         if !(lo..=hi).contains(&v) {
             return Err(vkdeform::Error::input(k, format!("must lie in {lo}..={hi}, got {v}")).into());
@@ -430,6 +455,7 @@ pub(crate) fn view(
         replay: replay.clone(),
         record: record.clone(),
         out: out.to_path_buf(),
+        fps,
     };
     let mut ctx_options = options(cli);
     // The viewer's session is judged as a whole: validation on when asked for, as elsewhere.
@@ -443,6 +469,21 @@ pub(crate) fn view(
         "links: {} frames ended with a link over 1e-4 h; largest violation {:.3e} h",
         r.frames_over_tolerance, r.max_violation_h
     );
+    if !r.interactive_frame_ms.is_empty() {
+        let mut ms = r.interactive_frame_ms.clone();
+        ms.sort_by(f64::total_cmp);
+        let med = ms[ms.len() / 2];
+        let sides: Vec<u32> = r.interactive_sizes.iter().map(|s| s[0]).collect();
+        println!(
+            "interactive: {} frames during drags and orbits, median {:.0} ms ({:.2} fps), render sides {} to {} (last {})",
+            ms.len(),
+            med,
+            1000.0 / med.max(1e-3),
+            sides.iter().min().unwrap_or(&0),
+            sides.iter().max().unwrap_or(&0),
+            sides.last().unwrap_or(&0)
+        );
+    }
     println!("last title: {}", r.last_title);
     for p in &r.screenshots {
         println!("screenshot {}", p.display());

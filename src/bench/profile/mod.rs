@@ -140,6 +140,8 @@ pub struct ProfileReport {
     pub cpu: CpuComparison,
     /// Host time recording command buffers per frame (median).
     pub host_recording_ms: HostRecording,
+    /// What the last timed render did (samples, skips, rays stopped early).
+    pub render_stats: crate::stages::render::RenderStats,
 }
 
 /// Host-side cost of recording a frame's command buffers, ms (medians over the timed frames).
@@ -274,6 +276,7 @@ impl ProfileBench {
             frame_ms,
             cpu,
             host_recording_ms: HostRecording { deform: median(&mut rec_deform), render: median(&mut rec_render) },
+            render_stats: engine.renderer().last_stats,
         })
     }
 }

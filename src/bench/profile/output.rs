@@ -100,6 +100,7 @@ pub fn table(r: &ProfileReport) -> String {
     let mut fm = r.frame_ms.clone();
     let med = median(&mut fm);
     s += &format!("\nframe (all stages): median {:.2} ms = {:.2} fps\n", med, 1000.0 / med.max(1e-9));
+    s += &format!("rendering: {}\n", r.render_stats.describe());
     s += &format!("copy kernel: {}^3 RGBA32F, {:.2} ms, {:.2} GB/s\n", r.copy.size, r.copy.ms, r.copy.gbps);
     s += &format!(
         "host recording per frame: stages 1-4 {:.3} ms, rendering {:.3} ms\n",
