@@ -9,6 +9,7 @@
 
 mod events;
 pub mod replay;
+pub mod resolution;
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -25,6 +26,7 @@ use crate::vk::swapchain::{surface_extensions, PresentOutcome, Presenter, SWAPCH
 use crate::vk::{Context, ContextOptions};
 use crate::volume::Volume;
 use replay::{Button, Event, Input, Replay};
+use resolution::InteractiveResolution;
 
 /// The key list, as `H` prints it and the README shows it.
 pub const KEY_HELP: &str = "\
@@ -50,6 +52,9 @@ pub struct ViewerOptions {
     pub record: Option<PathBuf>,
     /// Folder for screenshots.
     pub out: PathBuf,
+    /// Frames per second to hold while a drag or an orbit is in progress (the render
+    /// resolution drops to fit; full resolution once the input rests).
+    pub fps: f32,
 }
 
 /// What a viewer session did.
@@ -70,6 +75,10 @@ pub struct ViewerReport {
     /// largest violation any frame ended with, in h.
     pub frames_over_tolerance: u64,
     pub max_violation_h: f32,
+    /// Wall ms of each frame rendered while a drag or an orbit was in progress, and the
+    /// render sizes those frames used.
+    pub interactive_frame_ms: Vec<f64>,
+    pub interactive_sizes: Vec<[u32; 2]>,
 }
 
 /// Figures for the title.
@@ -84,6 +93,9 @@ struct Figures {
     /// ChainMail passes of the last drag (press to release).
     drag_passes: u64,
     bricks: Option<(u32, u32)>,
+    /// The render size of the last frame, and whether it was an interactive one.
+    resolution: [u32; 2],
+    interactive: bool,
 }
 
 struct Live {
@@ -121,6 +133,7 @@ struct App {
     dirty: bool,
     figures: Figures,
     started: Instant,
+    resolution: InteractiveResolution,
 }
 
 /// Runs the viewer until Esc, the window closes or the replay ends.
@@ -167,6 +180,7 @@ pub fn run(options: ContextOptions, o: ViewerOptions) -> Result<ViewerReport> {
         dirty: true,
         figures: Figures::default(),
         started: Instant::now(),
+        resolution: InteractiveResolution::new(o.fps),
     };
     event_loop.run_app(&mut app).map_err(|e| Error::Check(format!("the window's event loop failed: {e}")))?;
     if let Some(e) = app.error.take() {
@@ -373,9 +387,18 @@ impl App {
                 self.drag_last = Some(self.cursor);
             }
         }
-        let e = self.engine();
-        let (camera, settings) = (e.scene.camera, e.scene.render.settings());
-        self.figures.render_ms = e.render_for_display(&camera, &settings)?;
+        // While a drag or an orbit is in progress: the resolution that holds the frame budget.
+        let interacting = self.drag_last.is_some() || self.orbit_last.is_some();
+        let (camera, mut settings) = {
+            let e = self.engine();
+            (e.scene.camera, e.scene.render.settings())
+        };
+        if interacting {
+            [settings.width, settings.height] = self.resolution.size([settings.width, settings.height]);
+        }
+        self.figures.resolution = [settings.width, settings.height];
+        self.figures.interactive = interacting;
+        self.figures.render_ms = self.engine().render_for_display(&camera, &settings)?;
         let live = self.live.as_mut().expect("open");
         let size = live.window.inner_size();
         if size.width > 0 && size.height > 0 && [size.width, size.height] != live.presenter.extent() {
@@ -395,6 +418,11 @@ impl App {
             PresentOutcome::Hidden => {}
         }
         self.figures.frame_ms = t0.elapsed().as_secs_f64() * 1e3;
+        if interacting {
+            self.resolution.update(self.figures.frame_ms, self.figures.render_ms);
+            self.report.interactive_frame_ms.push(self.figures.frame_ms);
+            self.report.interactive_sizes.push(self.figures.resolution);
+        }
         let title = self.title();
         self.live.as_ref().expect("open").window.set_title(&title);
         self.report.last_title = title;
@@ -416,7 +444,7 @@ impl App {
         };
         format!(
             "vkdeform | {:.2} fps | pick {:.1} ms, ChainMail {:.1} ms ({} passes this drag), relax {:.1} ms, \
-             invert {:.1} ms, render {:.1} ms | grid {}^3{bricks} | relax {} | H: help",
+             invert {:.1} ms, render {:.1} ms at {}x{}{} | grid {}^3{bricks} | relax {} | H: help",
             1000.0 / f.frame_ms.max(1e-3),
             f.pick_ms,
             f.chainmail_ms,
@@ -424,6 +452,13 @@ impl App {
             f.relax_ms,
             f.invert_ms,
             f.render_ms,
+            f.resolution[0],
+            f.resolution[1],
+            if f.interactive {
+                format!(" (interactive, {:.0} fps target)", self.resolution.fps)
+            } else {
+                String::new()
+            },
             e.geometry.dims.x,
             if self.relax_on { "on" } else { "off" },
         )
