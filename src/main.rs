@@ -150,9 +150,16 @@ enum Command {
         #[arg(long, default_value = "out/view")]
         out: PathBuf,
         /// Frames per second to hold during a drag or an orbit: the render resolution drops to
-        /// fit, and comes back to --size when the input rests.
+        /// fit, and comes back to --size when the input rests. 0: always --size.
         #[arg(long, default_value_t = 15.0)]
         fps: f32,
+        /// raycast (the default: with empty-space skipping it was the faster mode, and the
+        /// closer to the CPU reference, docs/PERFORMANCE.md) or slices (the paper's). M toggles.
+        #[arg(long)]
+        mode: Option<String>,
+        /// Switch empty-space skipping off (the image is the same; for comparisons).
+        #[arg(long)]
+        no_skip: bool,
     },
 }
 
@@ -383,9 +390,20 @@ fn dispatch(cli: &Cli) -> anyhow::Result<()> {
         Command::Info { json, scene } => info(&cli, *json, scene.as_ref()),
         Command::Bench(a) => bench(&cli, a),
         Command::Tradeoff(a) => tradeoff(&cli, a),
-        Command::View { scene, volume, grid, size, window, replay, record, out, fps } => {
-            view(cli, scene.as_ref(), volume.as_ref(), *grid, *size, window, replay, record, out, *fps)
-        }
+        Command::View { scene, volume, grid, size, window, replay, record, out, fps, mode, no_skip } => view(
+            cli,
+            scene.as_ref(),
+            volume.as_ref(),
+            *grid,
+            *size,
+            window,
+            replay,
+            record,
+            out,
+            *fps,
+            mode.as_deref(),
+            *no_skip,
+        ),
         Command::Run { scenes, export, verify, json, png } => {
             run(cli, scenes, export.as_ref(), *verify, *json, png.as_ref())
         }

@@ -147,6 +147,34 @@ fn a_bad_replay_is_refused_before_any_window_opens() {
     assert!(stderr.contains("xvfb-run"), "{stderr}");
 }
 
+/// A drag and an orbit (examples/view-session.json) with a frame budget no lavapipe frame can
+/// hold: the frames during the input render below --size, the frame after it at --size, and
+/// the title says which.
+#[test]
+fn frames_during_a_drag_and_an_orbit_drop_resolution_and_come_back_at_rest() {
+    let dir = tmp("session");
+    let shots = dir.join("shots");
+    let replay = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/view-session.json");
+    let args = ["view", "--size", "128", "--fps", "240", "--replay", replay, "--out", path(&shots)];
+    let (stdout, stderr) = view_under_xvfb(&args);
+    assert!(stdout.contains("interactive: 22 frames during drags and orbits"), "{stdout}\n{stderr}");
+    let line = stdout.lines().find(|l| l.starts_with("interactive:")).unwrap();
+    let sides: Vec<u32> = line
+        .split("render sides ")
+        .nth(1)
+        .unwrap()
+        .split(|c: char| !c.is_ascii_digit())
+        .filter_map(|t| t.parse().ok())
+        .collect();
+    // min, max, last: below the full 128 while the input moved (240 fps is 4 ms a frame).
+    assert!(sides.len() == 3 && sides[1] < 128 && sides[0] >= 32, "{line}");
+    // The last frames rest (a screenshot, Esc): full resolution, not marked interactive.
+    assert!(stdout.contains("at 128x128 | grid"), "{stdout}");
+    assert!(stdout.contains("validation messages: 0"), "{stdout}\n{stderr}");
+    let (w, h, _) = rgb(&shots.join("screenshot-000.png"));
+    assert_eq!((w, h), (128, 128));
+}
+
 /// Every key, an orbit (right drag and Alt + left drag), the wheel, a resize and a grid change
 /// on a bricked grid: the session runs through with zero validation messages, makes the
 /// swapchain again for the new window size and reports each toggle.
@@ -161,6 +189,7 @@ fn every_key_orbit_zoom_resize_and_grid_change_run_clean() {
     for line in [
         "Backspace        reset the deformation",
         "illumination off",
+        "render mode Slices",
         "relaxation off",
         "deformation reset",
         "grid 64^3",

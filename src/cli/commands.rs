@@ -412,10 +412,18 @@ pub(crate) fn view(
     record: &Option<PathBuf>,
     out: &std::path::Path,
     fps: f32,
+    mode: Option<&str>,
+    no_skip: bool,
 ) -> anyhow::Result<()> {
-    if !(fps.is_finite() && (0.5..=240.0).contains(&fps)) {
-        return Err(vkdeform::Error::input("--fps", format!("must lie in 0.5..=240, got {fps}")).into());
+    if !(fps.is_finite() && (fps == 0.0 || (0.5..=240.0).contains(&fps))) {
+        return Err(vkdeform::Error::input("--fps", format!("must be 0 (off) or lie in 0.5..=240, got {fps}")).into());
     }
+    let mode = match mode {
+        None => None,
+        Some("slices") => Some(RenderMode::Slices),
+        Some("raycast") => Some(RenderMode::Raycast),
+        Some(m) => return Err(vkdeform::Error::input("--mode", format!("`{m}` is not slices or raycast")).into()),
+    };
     for (k, v, lo, hi) in [("--grid", grid, 2, 512), ("--size", size, 16, 4096)] {
         if !(lo..=hi).contains(&v) {
             return Err(vkdeform::Error::input(k, format!("must lie in {lo}..={hi}, got {v}")).into());
@@ -436,7 +444,7 @@ pub(crate) fn view(
                 width: size,
                 height: size,
                 illumination: true,
-                mode: RenderMode::Slices,
+                mode: RenderMode::Raycast,
                 out: out.to_path_buf(),
                 verify: false,
                 progress: false,
@@ -448,6 +456,12 @@ pub(crate) fn view(
         }
     };
     scene.interactions.clear();
+    if let Some(m) = mode {
+        scene.render.mode = m;
+    }
+    if no_skip {
+        scene.render.skip = false;
+    }
     apply_overrides(cli, &mut scene)?;
     let o = vkdeform::viewer::ViewerOptions {
         scene,

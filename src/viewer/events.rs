@@ -19,6 +19,7 @@ fn key_name(key: &Key) -> Option<&'static str> {
         Key::Character(c) => match c.to_uppercase().as_str() {
             "R" => Some("R"),
             "L" => Some("L"),
+            "M" => Some("M"),
             "G" => Some("G"),
             "S" => Some("S"),
             "H" => Some("H"),

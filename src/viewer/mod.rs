@@ -22,6 +22,7 @@ use winit::window::Window;
 use crate::engine::{Engine, FrameReport};
 use crate::error::{Error, Result};
 use crate::scene::Scene;
+use crate::stages::render::RenderMode;
 use crate::vk::swapchain::{surface_extensions, PresentOutcome, Presenter, SWAPCHAIN_EXTENSION};
 use crate::vk::{Context, ContextOptions};
 use crate::volume::Volume;
@@ -35,6 +36,7 @@ right drag       orbit the camera (or Alt + left drag)
 wheel            zoom
 R                relaxation on/off (idle relaxation runs after each drag while on)
 L                illumination on/off
+M                ray casting / slices (the paper's)
 G                next grid resolution (16, 32, 64 elements per axis)
 Backspace        reset the deformation
 S                save a screenshot PNG
@@ -274,6 +276,14 @@ impl App {
                     r.illumination = !r.illumination;
                     println!("illumination {}", if r.illumination { "on" } else { "off" });
                 }
+                "M" => {
+                    let r = &mut self.engine().scene.render;
+                    r.mode = match r.mode {
+                        RenderMode::Slices => RenderMode::Raycast,
+                        RenderMode::Raycast => RenderMode::Slices,
+                    };
+                    println!("render mode {:?}", r.mode);
+                }
                 "G" => self.next_grid()?,
                 "Backspace" => {
                     self.engine().reset()?;
@@ -393,7 +403,7 @@ impl App {
             let e = self.engine();
             (e.scene.camera, e.scene.render.settings())
         };
-        if interacting {
+        if interacting && self.resolution.fps > 0.0 {
             [settings.width, settings.height] = self.resolution.size([settings.width, settings.height]);
         }
         self.figures.resolution = [settings.width, settings.height];
@@ -419,7 +429,9 @@ impl App {
         }
         self.figures.frame_ms = t0.elapsed().as_secs_f64() * 1e3;
         if interacting {
-            self.resolution.update(self.figures.frame_ms, self.figures.render_ms);
+            if self.resolution.fps > 0.0 {
+                self.resolution.update(self.figures.frame_ms, self.figures.render_ms);
+            }
             self.report.interactive_frame_ms.push(self.figures.frame_ms);
             self.report.interactive_sizes.push(self.figures.resolution);
         }
@@ -454,7 +466,7 @@ impl App {
             f.render_ms,
             f.resolution[0],
             f.resolution[1],
-            if f.interactive {
+            if f.interactive && self.resolution.fps > 0.0 {
                 format!(" (interactive, {:.0} fps target)", self.resolution.fps)
             } else {
                 String::new()

@@ -23,7 +23,7 @@ pub const FORMAT: &str = "vkdeform-replay";
 pub const VERSION: u32 = 1;
 
 /// The keys the viewer knows (names as in the replay file).
-pub const KEYS: [&str; 9] = ["R", "L", "G", "Backspace", "S", "H", "Escape", "Alt", "AltUp"];
+pub const KEYS: [&str; 10] = ["R", "L", "M", "G", "Backspace", "S", "H", "Escape", "Alt", "AltUp"];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

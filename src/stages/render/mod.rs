@@ -86,7 +86,10 @@ pub struct Renderer {
     occupancy: occupancy::Occupancy,
     stats: Buffer,
     stats_readback: Buffer,
-    target: Option<Target>,
+    /// Render targets by size, the current one first: a few are kept, so that the viewer's
+    /// interactive resolution does not make them again at every change (and never destroys
+    /// one the presenter may still be copying from).
+    targets: Vec<Target>,
     /// (TF, slab) the table was built for.
     built_for: Option<(OpticalTf, f32)>,
     tf: OpticalTf,
@@ -103,6 +106,8 @@ struct Target {
 }
 
 const COLOR_FORMAT: vk::Format = vk::Format::R16G16B16A16_SFLOAT;
+/// Render targets kept (by size).
+const KEPT_TARGETS: usize = 4;
 
 impl Renderer {
     /// The renderer for `inverse` (dense, or bricked: then the shaders look the inverse grid up
@@ -211,7 +216,7 @@ impl Renderer {
             occupancy,
             stats,
             stats_readback,
-            target: None,
+            targets: Vec::new(),
             built_for: None,
             tf: tf.clone(),
             // RGBA16F must support linear filtering (Vulkan's required format features).
@@ -273,8 +278,15 @@ impl Renderer {
     }
 
     fn target(&mut self, ctx: &Context, width: u32, height: u32) -> Result<()> {
-        if self.target.as_ref().map(|t| t.width == width && t.height == height).unwrap_or(false) {
+        if let Some(i) = self.targets.iter().position(|t| t.width == width && t.height == height) {
+            let t = self.targets.remove(i);
+            self.targets.insert(0, t);
             return Ok(());
+        }
+        if self.targets.len() >= KEPT_TARGETS {
+            // The oldest may still be the source of a presenter's copy in flight.
+            ctx.wait_idle()?;
+            self.targets.pop();
         }
         let color = Image::new(
             ctx,
@@ -293,7 +305,7 @@ impl Renderer {
             vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC,
         )?;
         let readback = Buffer::readback(ctx, "render readback", width as u64 * height as u64 * 16)?;
-        self.target = Some(Target { width, height, color, storage, readback, vertices: None });
+        self.targets.insert(0, Target { width, height, color, storage, readback, vertices: None });
         Ok(())
     }
 
@@ -327,7 +339,7 @@ impl Renderer {
     /// The image the last render wrote (in TransferRead): the slice target's colour image or
     /// the ray caster's storage image.
     pub fn displayed(&self, mode: RenderMode) -> Option<&Image> {
-        let t = self.target.as_ref()?;
+        let t = self.targets.first()?;
         match mode {
             RenderMode::Slices if t.color.written() => Some(&t.color),
             RenderMode::Raycast if t.storage.written() => Some(&t.storage),
@@ -403,7 +415,7 @@ impl Renderer {
             stats.samples = 2 * drawn;
             stats.skipped = 2 * projected_area(&full.0, view).saturating_sub(drawn);
             self.last_slices = n_slices;
-            let target = self.target.as_mut().expect("created above");
+            let target = self.targets.first_mut().expect("created above");
             let bytes = (tris.len().max(3) * 12) as u64;
             if target.vertices.as_ref().map(|v| v.size() < bytes).unwrap_or(true) {
                 target.vertices = Some(Buffer::new(
@@ -475,7 +487,7 @@ impl Renderer {
                 Ok(())
             })?;
         }
-        let target = self.target.as_mut().expect("created above");
+        let target = self.targets.first_mut().expect("created above");
         let grid = self.occupancy.grid.as_ref().expect("made by ensure_ranges");
         let bound = render_bindings(
             shared_bindings(&self.params, volume, inverse, &self.linear, &self.preint),
