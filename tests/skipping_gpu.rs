@@ -45,10 +45,14 @@ fn scene(storage: Storage, interactions: Vec<Interaction>) -> Scene {
 }
 
 fn settings(mode: RenderMode, skip: bool) -> RenderSettings {
+    settings_at(mode, skip, SLAB)
+}
+
+fn settings_at(mode: RenderMode, skip: bool, slab: f32) -> RenderSettings {
     RenderSettings {
         width: SIZE,
         height: SIZE,
-        slab: SLAB,
+        slab,
         illumination: true,
         mode,
         inverse_filter: InverseFilter::Manual,
@@ -59,14 +63,18 @@ fn settings(mode: RenderMode, skip: bool) -> RenderSettings {
 
 /// Renders with and without skipping; asserts the images agree to 60 dB. Returns the stats.
 fn compare(engine: &mut Engine, mode: RenderMode, label: &str) -> (RenderStats, RenderStats) {
+    compare_at(engine, mode, SLAB, label)
+}
+
+fn compare_at(engine: &mut Engine, mode: RenderMode, slab: f32, label: &str) -> (RenderStats, RenderStats) {
     let cam = Camera::default();
-    let (a, _) = engine.render(&cam, &settings(mode, false)).unwrap();
+    let (a, _) = engine.render(&cam, &settings_at(mode, false, slab)).unwrap();
     let off = engine.renderer().last_stats;
-    let (b, _) = engine.render(&cam, &settings(mode, true)).unwrap();
+    let (b, _) = engine.render(&cam, &settings_at(mode, true, slab)).unwrap();
     let on = engine.renderer().last_stats;
     let p = b.psnr(&a);
     eprintln!(
-        "{label} {mode:?}: PSNR {p:.1} dB, largest channel difference {:.2e}, samples {} -> {} ({} skipped), \
+        "{label} {mode:?} slab {slab}: PSNR {p:.1} dB, largest channel difference {:.2e}, samples {} -> {} ({} skipped), \
          {} of {} cells empty, {} of {} rays stopped early",
         b.max_channel_diff(&a),
         off.samples,
@@ -78,6 +86,10 @@ fn compare(engine: &mut Engine, mode: RenderMode, label: &str) -> (RenderStats, 
         on.rays
     );
     assert!(p >= 60.0, "{label} {mode:?}: skipping changed the image, PSNR {p:.1} dB");
+    // Per pixel too: lavapipe gave 0 (ray casting) and 4.9e-4 (slices: the clipped triangles'
+    // interpolation); a wrongly dropped segment at a surface shows as whole 8-bit levels.
+    let worst = b.max_channel_diff(&a);
+    assert!(worst <= 1.5 / 255.0, "{label} {mode:?} slab {slab}: a pixel changed by {worst:.2e}");
     assert!(a.coverage() > 0.2, "{label}: the head fills the view ({})", a.coverage());
     (off, on)
 }
@@ -101,6 +113,11 @@ fn skipping_leaves_the_image_unchanged_after_grabs_dense_and_bricked() {
             assert_eq!((on.rays, on.terminated), (off.rays, off.terminated), "{label}: the same rays stop");
             let (off, on) = compare(&mut engine, RenderMode::Slices, &label);
             assert!(on.slices <= off.slices && on.samples < off.samples, "{label}: the clip removed fragments");
+            // A slab of three voxels: segments reach past the cells' one-voxel halo, so a
+            // segment from an empty cell into tissue is not zero (the rule must see both ends).
+            for mode in [RenderMode::Raycast, RenderMode::Slices] {
+                compare_at(&mut engine, mode, 1.0 / 16.0, &format!("{label} coarse"));
+            }
         }
         common::assert_clean(&ctx);
     }

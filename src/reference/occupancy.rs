@@ -50,11 +50,12 @@ pub struct ZeroRun {
 }
 
 /// The zero runs of a TF table (`n` entries, entry `i` at scalar `i / (n - 1)`), which must have
-/// the pre-integration table's size. The pre-integration entry `(i, j)` integrates the TF over
-/// entries `min(i, j) ..= max(i, j)`, and a bilinear lookup at scalar `s` reads entries
-/// `floor(s (n - 1))` and the next: so a run of zero-opacity entries `a ..= b` gives the scalars
-/// `[a, b - 1] / (n - 1)` (to 0 or 1 where the run reaches an end of the table, since the
-/// scalar is clamped). The `MAX_RUNS` longest, in increasing order.
+/// the pre-integration table's size. The pre-integration entry `(i, j)` integrates the TF
+/// strictly between the scalars of entries `i` and `j`, reading TF entries `min(i, j) ..=
+/// max(i, j)`; a bilinear lookup at scalar `s` reads entries `floor(s (n - 1))` and the next. So
+/// a run of zero-opacity entries `a ..= b` gives the scalars `[a, b) / (n - 1)`, by a margin
+/// (to 0 or 1 where the run reaches an end of the table, since the scalar is clamped). The
+/// `MAX_RUNS` longest, in increasing order.
 pub fn zero_runs(tf_table: &[[f32; 4]]) -> Vec<ZeroRun> {
     let n = tf_table.len();
     let step = 1.0 / (n - 1) as f32;
@@ -78,7 +79,7 @@ pub fn zero_runs(tf_table: &[[f32; 4]]) -> Vec<ZeroRun> {
     runs.into_iter()
         .map(|(a, b)| ZeroRun {
             lo: if a == 0 { f32::NEG_INFINITY } else { a as f32 * step + SCALAR_MARGIN },
-            hi: if b == n - 1 { f32::INFINITY } else { (b - 1) as f32 * step - SCALAR_MARGIN },
+            hi: if b == n - 1 { f32::INFINITY } else { b as f32 * step - SCALAR_MARGIN },
         })
         .filter(|r| r.hi > r.lo)
         .collect()
@@ -352,9 +353,9 @@ mod tests {
         let r = zero_runs(&t);
         assert_eq!(r.len(), 2);
         assert_eq!(r[0].lo, f32::NEG_INFINITY);
-        assert!((r[0].hi - (98.0 / 255.0 - SCALAR_MARGIN)).abs() < 1e-7);
+        assert!((r[0].hi - (99.0 / 255.0 - SCALAR_MARGIN)).abs() < 1e-7);
         assert!((r[1].lo - (200.0 / 255.0 + SCALAR_MARGIN)).abs() < 1e-7);
-        assert!((r[1].hi - (208.0 / 255.0 - SCALAR_MARGIN)).abs() < 1e-7);
+        assert!((r[1].hi - (209.0 / 255.0 - SCALAR_MARGIN)).abs() < 1e-7);
         // A lone zero entry is no run; a run reaching the top is unbounded there.
         let t = table(|i| if i == 50 || i >= 250 { 0.0 } else { 0.2 });
         let r = zero_runs(&t);
@@ -386,11 +387,15 @@ mod tests {
                     assert_eq!(preintegrate::lookup(&pre, 256, sf, sb), [0.0; 4], "{sf} {sb}");
                 }
             }
-            // Just past the run's end the segment is not zero: the runs are not too wide by more
-            // than the lookup's reach (one entry) and the margin.
+            // Just past the run's ends the segment is not zero: the runs are as wide as they
+            // can be, to the margin.
             if b < 1.0 {
-                let past = b + 1.0 / 255.0 + 2.0 * SCALAR_MARGIN;
-                assert!(preintegrate::lookup(&pre, 256, past, past)[3] > 0.0);
+                let past = b + 2.0 * SCALAR_MARGIN;
+                assert!(preintegrate::lookup(&pre, 256, past, past)[3] > 0.0, "past {b}");
+            }
+            if a > 0.0 {
+                let before = a - 2.0 * SCALAR_MARGIN;
+                assert!(preintegrate::lookup(&pre, 256, before, before)[3] > 0.0, "before {a}");
             }
         }
     }
