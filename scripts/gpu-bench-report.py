@@ -227,6 +227,7 @@ def main():
     )
     out += md_section(root, st, "bricks", "Bricked against dense: `bench --bricks --uniform`", "bricks.json", "bricks.md")
     out += md_section(root, st, "tradeoff", "What accuracy costs: `tradeoff`", "tradeoff.json", "tradeoff.md")
+    out += md_section(root, st, "skipping", "Empty-space skipping: `bench --skipping`", "skipping.json", "skipping.md")
     print("\n".join(out))
     if tmp:
         tmp.cleanup()

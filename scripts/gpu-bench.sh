@@ -14,6 +14,7 @@
 #   table1-goal/     the same at grid 256 and 1024² only (the goal: ≥ 60 fps on an H100)
 #   bricks/          `bench --bricks --uniform`
 #   tradeoff/        `tradeoff`, a small sweep
+#   skipping/        `bench --skipping`: the renderer with and without empty-space skipping
 #   demo/            `demo` under validation; its log must end with "validation messages: 0"
 #   <step>.log       each step's stdout and stderr
 #
@@ -88,6 +89,7 @@ if [ $dry_run = 1 ]; then
   TRADEOFF_ARGS=(--grids 8,16 --relax 0,2 --iterations 1,3 --precision f32,f16 --filter hardware --size 64 --frames 1)
   DEMO_ARGS=(--size 64 --grid 8 --phantom-size 64)
   PROFILE_EXTRA=(--iterations 2)
+  SKIP_ARGS=(--viewports 64 --iterations 1 --grid 8)
   T_INFO=60; T_PROFILE=120; T_TABLE1=240; T_BRICKS=240; T_TRADEOFF=240; T_DEMO=240
 else
   GRIDS=(64 128); VIEWS=(512 1024)
@@ -96,6 +98,7 @@ else
   TRADEOFF_ARGS=(--grids 64,128 --relax 0,5 --iterations 1,3 --precision f32,f16 --filter hardware,manual --size 1024 --frames 3)
   DEMO_ARGS=(--size 1024)
   PROFILE_EXTRA=(--iterations 10 --warmup 2)
+  SKIP_ARGS=(--viewports 512,1024 --iterations 5)
   T_INFO=30; T_PROFILE=30; T_TABLE1=90; T_BRICKS=90; T_TRADEOFF=90; T_DEMO=90
 fi
 MODES=(slices raycast)
@@ -117,6 +120,7 @@ expected_files() {
     for f in table1.json table1.csv table1.md; do echo "$t/$f"; done; echo "$t.log"
   done
   for f in bricks.json bricks.csv bricks.md; do echo "bricks/$f"; done; echo bricks.log
+  for f in skipping.json skipping.md; do echo "skipping/$f"; done; echo skipping.log
   for f in tradeoff.json tradeoff.csv tradeoff.md tradeoff.png reference.png; do echo "tradeoff/$f"; done; echo tradeoff.log
   for f in before.png after.png side_by_side.png; do echo "demo/$f"; done; echo demo.log
 }
@@ -250,6 +254,7 @@ done
 
 step bricks "$T_BRICKS" "$bin" bench --bricks --sizes "$BRICK_SIZES" --uniform "${BRICK_ARGS[@]}" --out "$out/bricks"
 step tradeoff "$T_TRADEOFF" "$bin" tradeoff "${TRADEOFF_ARGS[@]}" --out "$out/tradeoff"
+step skipping "$T_PROFILE" "$bin" bench --skipping "${SKIP_ARGS[@]}" --out "$out/skipping"
 
 # The tables, then the check that every expected file is there.
 if command -v python3 >/dev/null; then
