@@ -13,8 +13,9 @@
 //! start) per element, 8 x 16 B (a trilinear forward lookup) per iteration and writes 16 B; a
 //! slice fragment reads the inverse grid (8 x 16 B), two volume samples (2 x 8 x 2 B), a table
 //! entry (16 B), with illumination six more volume samples for the gradient (6 x 8 x 2 B), and
-//! blends into an RGBA16F target (8 B read, 8 B written). Fragments are counted as slices x
-//! viewport pixels, an upper bound.
+//! blends into an RGBA16F target (8 B read, 8 B written). Fragments are the drawn slices'
+//! projected area in pixels (clipped by empty-space skipping; those the shader discards after
+//! one cell lookup included), an upper bound.
 
 mod output;
 
@@ -234,7 +235,7 @@ impl ProfileBench {
             let (_, ms) = engine.render(&camera, &settings)?;
             rec_deform.push((r1 - r0).as_secs_f64() * 1e3);
             rec_render.push((ctx.recording_time() - r1).as_secs_f64() * 1e3);
-            render.push((ms, engine.renderer().last_slices));
+            render.push((ms, engine.renderer().last_slices, engine.renderer().last_stats.samples / 2));
             frames.push(f);
         }
         let mut cpu = cpu.expect("one warm-up at least");
@@ -339,7 +340,7 @@ fn stage(
 
 fn stage_profiles(
     frames: &[FrameReport],
-    render: &[(f64, u32)],
+    render: &[(f64, u32, u64)],
     checked: u64,
     b: &ProfileBench,
     copy: &CopyBandwidth,
@@ -348,9 +349,8 @@ fn stage_profiles(
     let col = |g: &dyn Fn(&FrameReport) -> f64| frames.iter().map(g).collect::<Vec<f64>>();
     let check_elements = 2 * checked;
     let inv = &f.inverse;
-    let pixels = (b.width * b.height) as u64;
     let slices = render[0].1 as u64;
-    let fragments = slices * pixels;
+    let fragments = if slices > 0 { render[0].2 } else { 0 };
     let frag_read = FRAGMENT_READ_BYTES - 8 * (16 - b.precision.inverse_texel_bytes())
         + if b.illumination { FRAGMENT_GRADIENT_BYTES } else { 0 };
     vec![
