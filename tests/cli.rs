@@ -434,6 +434,56 @@ fn bench_refuses_absurd_sizes_with_exit_code_2() {
 }
 
 #[test]
+fn the_viewer_and_the_skipping_bench_refuse_bad_arguments_with_exit_code_2() {
+    for (args, expect) in [
+        (&["view", "--fps=-3"][..], "--fps: must be 0 (off) or lie in 0.5..=240, got -3"),
+        (&["view", "--fps", "NaN"][..], "--fps"),
+        (&["view", "--mode", "voxels"][..], "--mode: `voxels` is not slices or raycast"),
+        (&["bench", "--skipping", "--viewports", "256,5"][..], "--viewports: viewport sizes must lie in 16..=4096"),
+        (&["bench", "--skipping", "--iterations", "0"][..], "--iterations: must lie in 1..=100"),
+        (&["bench", "--skipping", "--table1"][..], "choose one of --table1, --bricks, --soak and --skipping"),
+    ] {
+        let o = vkdeform(args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(expect), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn bench_skipping_writes_its_files_and_the_skipped_images_agree() {
+    let dir = tmp("skipping");
+    let out = dir.join("out");
+    let o = vkdeform(&[
+        "bench",
+        "--skipping",
+        "--viewports",
+        "48",
+        "--iterations",
+        "1",
+        "--grid",
+        "8",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("skipping.json")).unwrap()).unwrap();
+    let rows = doc["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 4, "rest and deformed, two modes, one viewport");
+    for r in rows {
+        // An infinite PSNR (identical images) is JSON null.
+        let psnr = r["psnr_db"].as_f64().unwrap_or(f64::INFINITY);
+        assert!(psnr >= 60.0, "{r}");
+        let (on, off) = (r["on"]["samples"].as_u64().unwrap(), r["off"]["samples"].as_u64().unwrap());
+        assert!(on < off && r["on"]["empty_cells"].as_u64().unwrap() > 0, "{r}");
+    }
+    let md = std::fs::read_to_string(out.join("skipping.md")).unwrap();
+    assert!(md.contains("| deformed | raycast | 48² |"), "{md}");
+    assert!(doc["provenance"]["device"].as_str().is_some());
+}
+
+#[test]
 fn bench_profile_table1_and_bricks_write_their_files() {
     let dir = tmp("bench");
     let out = dir.join("out");

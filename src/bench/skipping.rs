@@ -57,7 +57,10 @@ pub struct SkippingReport {
 impl SkippingBench {
     pub fn validate(&self) -> Result<()> {
         if self.sizes.is_empty() || self.sizes.iter().any(|s| !(16..=4096).contains(s)) {
-            return Err(Error::input("--sizes", format!("viewport sizes must lie in 16..=4096, got {:?}", self.sizes)));
+            return Err(Error::input(
+                "--viewports",
+                format!("viewport sizes must lie in 16..=4096, got {:?}", self.sizes),
+            ));
         }
         if !(1..=100).contains(&self.iterations) {
             return Err(Error::input("--iterations", format!("must lie in 1..=100, got {}", self.iterations)));
