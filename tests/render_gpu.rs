@@ -229,19 +229,8 @@ fn the_gpu_pick_matches_the_cpu_on_a_deformed_volume_and_misses_are_reported() {
 
 #[test]
 fn the_cranium_ct_renders_and_a_drag_changes_it() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/cranium.mha");
-    if !path.exists() {
-        // The data is GPL-2 and fetched, not committed. CI runs scripts/fetch-ct-head.sh first
-        // and sets VKDEFORM_REQUIRE_CT=1, so there this cannot pass without the CT.
-        assert!(
-            std::env::var("VKDEFORM_REQUIRE_CT").is_err(),
-            "VKDEFORM_REQUIRE_CT is set but data/cranium.mha is absent: run scripts/fetch-ct-head.sh"
-        );
-        eprintln!("data/cranium.mha is absent (run scripts/fetch-ct-head.sh); this test checks it only when present");
-        return;
-    }
+    let Some(volume) = common::cranium() else { return };
     let ctx = common::gpu();
-    let volume = vkdeform::volume::load_file(&path).unwrap();
     assert_eq!(volume.dims, UVec3::new(256, 256, 108));
     let drag = Interaction::Drag { from: [48.0, 51.0], to: [56.0, 51.0], hold: false };
     let mut s = scene(vec![drag]);

@@ -294,18 +294,8 @@ fn the_cpu_march_with_leaps_is_the_march_without_them() {
 
 #[test]
 fn skipping_leaves_the_cranium_ct_unchanged_after_a_drag() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/cranium.mha");
-    if !path.exists() {
-        // GPL-2 data, fetched by scripts/fetch-ct-head.sh; CI sets VKDEFORM_REQUIRE_CT=1.
-        assert!(
-            std::env::var("VKDEFORM_REQUIRE_CT").is_err(),
-            "VKDEFORM_REQUIRE_CT is set but data/cranium.mha is absent: run scripts/fetch-ct-head.sh"
-        );
-        eprintln!("data/cranium.mha is absent (run scripts/fetch-ct-head.sh); this test checks it only when present");
-        return;
-    }
+    let Some(volume) = common::cranium() else { return };
     let ctx = common::gpu();
-    let volume = vkdeform::volume::load_file(&path).unwrap();
     // The face pulled out to the side, into the air.
     let drag = Interaction::Drag { from: [48.0, 51.0], to: [60.0, 51.0], hold: false };
     let mut s = scene(Storage::Bricked, vec![drag]);

@@ -159,3 +159,20 @@ pub fn assert_counts_close(a: u32, b: u32, what: &str) {
 pub fn assert_moves_close(a: u64, b: u64, what: &str) {
     assert!(a.abs_diff(b) <= 8 + a.max(b) / 100, "{what}: {a} and {b} moves (allowed: 1 % + 8)");
 }
+
+/// The Cranium CT (data/cranium.mha), or `None` with a note when it has not been fetched. The
+/// data is GPL-2 and fetched, not committed; CI runs scripts/fetch-ct-head.sh first and sets
+/// VKDEFORM_REQUIRE_CT=1, so there a test cannot pass without the CT.
+#[allow(dead_code)]
+pub fn cranium() -> Option<vkdeform::volume::Volume> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/cranium.mha");
+    if !path.exists() {
+        assert!(
+            std::env::var("VKDEFORM_REQUIRE_CT").is_err(),
+            "VKDEFORM_REQUIRE_CT is set but data/cranium.mha is absent: run scripts/fetch-ct-head.sh"
+        );
+        eprintln!("data/cranium.mha is absent (run scripts/fetch-ct-head.sh); this test checks it only when present");
+        return None;
+    }
+    Some(vkdeform::volume::load_file(&path).unwrap())
+}

@@ -396,10 +396,6 @@ impl Renderer {
                     _ => None,
                 }
             } else {
-                ctx.submit("stage 5: render parameters", |rec| {
-                    rec.update_buffer(&self.params, 0, bytemuck::bytes_of(&params));
-                    Ok(())
-                })?;
                 None
             };
             let full = slice_triangles(box_extent, view.eye, view.forward, s.slab);
@@ -437,11 +433,15 @@ impl Renderer {
             let set = self.slice_sets.graphics(ctx, &self.slices, "render slices set", &bound)?;
             let (color, readback, vertices) =
                 (&target.color, &target.readback, target.vertices.as_ref().expect("created above"));
-            let pipeline = &self.slices;
+            let (pipeline, params_buf) = (&self.slices, &self.params);
             let ts = &self.timestamps;
             ctx.submit("stage 5: render slices", |rec| {
                 rec.reset_queries(ts, 0, 2);
                 rec.begin_label("stage 5: rendering (slices)");
+                if !s.skip {
+                    // (With skipping, the classification's submission uploaded them.)
+                    rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+                }
                 // Declared ahead, so that the barriers come before the first stamp, not in the
                 // timed region (begin_rendering declares the same, and needs none then).
                 rec.uses_of(set);
@@ -481,11 +481,6 @@ impl Renderer {
             let classes: Vec<u32> = self.occupancy.grid.as_ref().expect("made by ensure_ranges").readback.read()?;
             stats.cells = classes.len() as u64;
             stats.empty_cells = classes.iter().filter(|&&k| k != 0).count() as u64;
-        } else {
-            ctx.submit("stage 5: render parameters", |rec| {
-                rec.update_buffer(&self.params, 0, bytemuck::bytes_of(&params));
-                Ok(())
-            })?;
         }
         let target = self.targets.first_mut().expect("created above");
         let grid = self.occupancy.grid.as_ref().expect("made by ensure_ranges");
@@ -501,9 +496,13 @@ impl Renderer {
         let set = self.raycast_sets.compute(ctx, &self.raycast, "render raycast set", &bound)?;
         let (storage, readback) = (&target.storage, &target.readback);
         let (pipeline, ts, stats_buf, stats_rb) = (&self.raycast, &self.timestamps, &self.stats, &self.stats_readback);
+        let params_buf = &self.params;
         ctx.submit("stage 5: render raycast", |rec| {
             rec.reset_queries(ts, 0, 2);
             rec.begin_label("stage 5: rendering (ray casting)");
+            if !s.skip {
+                rec.update_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+            }
             rec.fill_buffer(stats_buf, 0);
             // Declared ahead, so that the barriers come before the first stamp, not in the timed
             // region (the dispatch declares the same, and needs none then).
