@@ -30,6 +30,11 @@ struct PassState {
     uint first_pass;      // number of this run's first pass: flags >= it mean "moved in this run"
     uint processed;       // elements the current pass processed (atomic; logged by the step)
     uint moved_total_hi;  // high word of moved_total: the sum is 64-bit
+    uint local_iterations;        // block schedule: local iterations of the current pass, over its blocks (atomic)
+    uint evaluated;               // block schedule: rule applications of the current pass (atomic)
+    uint local_iterations_total;  // ... over the run
+    uint evaluated_total;         // ... over the run, low word (evaluated_total_hi holds the carries)
+    uint evaluated_total_hi;
 };
 
 // Folds a thread's move (units of h, non-negative) into the workgroup's shared maximum.

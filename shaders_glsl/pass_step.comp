@@ -19,12 +19,12 @@ layout(local_size_x = 1) in;
 
 layout(set = 0, binding = 0, std430) coherent buffer State { PassState s; };
 // Per pass that ran: (moved count, float bits of the largest move in units of h, elements
-// processed, 0).
+// processed, local iterations (block schedule; else 0)).
 layout(set = 0, binding = 1, std430) buffer PassLog { uvec4 pass_log[]; };
 
 layout(push_constant) uniform Push {
     uvec4 dims;        // xyz = grid dims, w = consecutive passes that move nothing to converge
-    uvec4 local_size;  // xyz = the ChainMail pass's workgroup size
+    uvec4 local_size;  // xyz = the pass's workgroup size, w = block side of the block schedule (0: per element)
 } pc;
 
 void main() {
@@ -34,7 +34,7 @@ void main() {
         // The previous pass of this run moved nothing too (read before this pass is logged).
         bool quiet_before = s.passes_run > 0u && s.last_moved == 0u;
         if (s.passes_run < s.log_capacity) {
-            pass_log[s.passes_run] = uvec4(moved, s.max_move_bits, s.processed, 0u);
+            pass_log[s.passes_run] = uvec4(moved, s.max_move_bits, s.processed, s.local_iterations);
         }
         s.last_max_move_bits = s.max_move_bits;
         s.peak_max_move_bits = max(s.peak_max_move_bits, s.max_move_bits);
@@ -42,6 +42,10 @@ void main() {
         uint before = s.moved_total;
         s.moved_total = before + moved;
         if (s.moved_total < before) s.moved_total_hi += 1u;
+        s.local_iterations_total += s.local_iterations;
+        uint ebefore = s.evaluated_total;
+        s.evaluated_total = ebefore + s.evaluated;
+        if (s.evaluated_total < ebefore) s.evaluated_total_hi += 1u;
         s.last_moved = moved;
         s.pass += 1u;
         if (moved == 0u) {
@@ -59,8 +63,16 @@ void main() {
     }
     uvec3 ext = uvec3(s.region_max_x - s.region_min_x, s.region_max_y - s.region_min_y, s.region_max_z - s.region_min_z);
     uvec3 groups = (ext + pc.local_size.xyz - 1u) / pc.local_size.xyz;
+    uint block = pc.local_size.w;
+    if (block > 0u) {
+        // Block schedule: one workgroup per block that meets the region.
+        uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
+        uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);
+        groups = (rmax + block - 1u) / block - rmin / block;
+    }
 #ifdef BRICKED
-    groups = uvec3(bs.resident, 1u, 1u);
+    uint per_brick = block > 0u ? (uint(BRICK) / block) * (uint(BRICK) / block) * (uint(BRICK) / block) : 1u;
+    groups = uvec3(bs.resident * per_brick, 1u, 1u);
 #endif
     if (s.converged != 0u || s.passes_run >= s.max_passes) {
         groups = uvec3(0u);
@@ -68,6 +80,8 @@ void main() {
     s.dispatch_x = groups.x; s.dispatch_y = groups.y; s.dispatch_z = groups.z;
     s.moved = 0u;
     s.processed = 0u;
+    s.local_iterations = 0u;
+    s.evaluated = 0u;
     s.max_move_bits = 0u;
     s.bbox_min_x = 0xffffffffu; s.bbox_min_y = 0xffffffffu; s.bbox_min_z = 0xffffffffu;
     s.bbox_max_x = 0u; s.bbox_max_y = 0u; s.bbox_max_z = 0u;

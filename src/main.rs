@@ -182,6 +182,10 @@ struct BenchArgs {
     /// demo's drags, at each of --viewports: ms, samples, skips, PSNR (skipping.md/json).
     #[arg(long)]
     skipping: bool,
+    /// Storage images against storage buffers (brick-linear): a 128³ RGBA32F grid copied and
+    /// read as the seven-point stencil, each layout, --iterations runs (at least 3).
+    #[arg(long)]
+    layouts: bool,
     /// Skipping: viewport sizes, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "256,512")]
     viewports: Vec<u32>,
@@ -237,6 +241,14 @@ struct BenchArgs {
     /// Inverse-grid storage: f32 (RGBA32F) or f16 (RGBA16F) (profile, Table 1).
     #[arg(long, default_value = "f32")]
     precision: String,
+    /// ChainMail schedule: block (local iterations in 8³ blocks per pass) or global (one rule
+    /// application per element per pass) (profile, Table 1).
+    #[arg(long, default_value = "block")]
+    schedule: String,
+    /// ChainMail block schedule: most local iterations of a block per pass (1 ..= 4096; default:
+    /// the scene's, 64) (profile, Table 1).
+    #[arg(long)]
+    local_cap: Option<u32>,
 }
 
 #[derive(clap::Args)]
@@ -271,6 +283,14 @@ struct TradeoffArgs {
     /// Output folder.
     #[arg(long, default_value = "out/tradeoff")]
     out: PathBuf,
+}
+
+fn parse_schedule(s: &str) -> anyhow::Result<vkdeform::reference::ChainMailSchedule> {
+    match s {
+        "block" => Ok(vkdeform::reference::ChainMailSchedule::Block),
+        "global" => Ok(vkdeform::reference::ChainMailSchedule::Global),
+        _ => Err(vkdeform::Error::input("--schedule", format!("`{s}` is not block or global")).into()),
+    }
 }
 
 fn parse_precision(s: &str) -> anyhow::Result<vkdeform::scene::Precision> {

@@ -145,14 +145,16 @@ fn chainmail_scenes_agree_bricked_and_dense() {
     .run();
     assert_ne!(frames[1].1.status, FrameStatus::Equilibrium);
     assert!(frames[1].1.violation.violated_links > 0);
-    let scene = common::scene(
+    let mut scene = common::scene(
         [24, 24, 24],
         vec![
             common::grab([0.5, 0.5, 0.5], [0.2, 0.0, 0.0], false),
             common::grab([0.3, 0.3, 0.3], [0.0, 0.02, 0.0], false),
         ],
-        5,
+        2,
     );
+    // Four local iterations per block and pass: two passes cannot reach equilibrium.
+    scene.pipeline.chainmail_local_cap = 4;
     let c = Coefficients { amin: 0.9, amax: 1.1, shear: 0.05 };
     let frames = Twin::synthetic(&ctx, "pass cap", scene, unit, common::uniform([24, 24, 24], c), 8).run();
     assert!(frames.iter().all(|(_, b)| b.status == FrameStatus::PassCap));

@@ -6,7 +6,7 @@ mod common;
 use glam::{UVec3, Vec3};
 use vkdeform::engine::{max_diff_h, Engine, FrameStatus};
 use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, ModelBox, Region};
-use vkdeform::reference::{self, closed_form, ldf};
+use vkdeform::reference::{self, closed_form, ldf, ChainMailSchedule};
 
 fn pinned_region(geometry: &GridGeometry, at: [f32; 3]) -> Region {
     let mut r = Region::EMPTY;
@@ -149,26 +149,35 @@ fn the_pass_cap_is_reported_with_the_remaining_count() {
     let ctx = common::gpu();
     let dims = [24, 24, 24];
     let c = Coefficients { amin: 0.9, amax: 1.1, shear: 0.05 };
-    let scene = common::scene(
-        dims,
-        vec![
-            common::grab([0.5, 0.5, 0.5], [0.2, 0.0, 0.0], false),
-            common::grab([0.3, 0.3, 0.3], [0.0, 0.02, 0.0], false),
-        ],
-        5,
-    );
-    let mut engine =
-        Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform(dims, c), true).unwrap();
-    let frames = engine.run_scene().unwrap();
-    for f in &frames {
-        assert_eq!(f.status, FrameStatus::PassCap);
-        assert!(!f.chainmail.converged);
-        assert_eq!(f.chainmail.passes, 5);
-        assert!(f.chainmail.last_moved > 0);
-        assert_eq!(f.chainmail.last_moved, *f.chainmail.moved_per_pass.last().unwrap());
-        // The CPU reference with the same cap stops at the same place, also in the next frame,
-        // which only holds if the ping-pong images were made to agree after the cap.
-        assert!(f.verification.as_ref().unwrap().forward_max_diff_h < 1e-5, "{:?}", f.verification);
+    // The global schedule capped at 5 passes; the block schedule with one local iteration per
+    // pass (the same passes), and with four local iterations capped at 2 passes.
+    for (schedule, local_cap, cap) in
+        [(ChainMailSchedule::Global, 1, 5), (ChainMailSchedule::Block, 1, 5), (ChainMailSchedule::Block, 4, 2)]
+    {
+        let mut scene = common::scene(
+            dims,
+            vec![
+                common::grab([0.5, 0.5, 0.5], [0.2, 0.0, 0.0], false),
+                common::grab([0.3, 0.3, 0.3], [0.0, 0.02, 0.0], false),
+            ],
+            cap,
+        );
+        scene.pipeline.chainmail_schedule = schedule;
+        scene.pipeline.chainmail_local_cap = local_cap;
+        let mut engine =
+            Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform(dims, c), true).unwrap();
+        let frames = engine.run_scene().unwrap();
+        for f in &frames {
+            let label = format!("{schedule:?} local cap {local_cap}, frame {}", f.index);
+            assert_eq!(f.status, FrameStatus::PassCap, "{label}");
+            assert!(!f.chainmail.converged);
+            assert_eq!(f.chainmail.passes, cap);
+            assert!(f.chainmail.last_moved > 0);
+            assert_eq!(f.chainmail.last_moved, *f.chainmail.moved_per_pass.last().unwrap());
+            // The CPU reference with the same cap stops at the same place, also in the next
+            // frame, which only holds if the ping-pong images were made to agree after the cap.
+            assert!(f.verification.as_ref().unwrap().forward_max_diff_h < 1e-5, "{label}: {:?}", f.verification);
+        }
     }
     common::assert_clean(&ctx);
 }
@@ -226,4 +235,55 @@ fn a_grab_into_tissue_displaced_by_an_earlier_grab_still_reaches_equilibrium() {
         assert!(f.verification.as_ref().unwrap().forward_max_diff_h < 1e-5);
     }
     common::assert_clean(&ctx);
+}
+
+#[test]
+fn the_block_schedule_matches_its_twin_and_the_closed_form_dense_and_bricked() {
+    use vkdeform::scene::Storage;
+    let ctx = common::gpu();
+    let dims = [40, 36, 34];
+    let c = Coefficients { amin: 0.7, amax: 1.4, shear: 0.3 };
+    let geometry = GridGeometry::new(UVec3::from_array(dims), ModelBox::unit()).unwrap();
+    let at = [0.45, 0.5, 0.55];
+    let mv = Vec3::new(7.0, -4.0, 3.0) * geometry.spacing();
+    let coeff = common::uniform(dims, c);
+    // The CPU twin of the block schedule, and the global rule, from the same grabbed field.
+    let mut grabbed = DisplacementField::at_rest(geometry);
+    grabbed.grab(&geometry.nearest_eight(Vec3::from_array(at)), mv, false);
+    let mut twin = grabbed.clone();
+    let settings = reference::ChainMailSettings::default();
+    assert_eq!(settings.schedule, ChainMailSchedule::Block);
+    let rt = reference::parallel_chainmail(&mut twin, &coeff.coeff, &settings, &mut 1);
+    let mut global = grabbed.clone();
+    let global_settings = reference::ChainMailSettings { schedule: ChainMailSchedule::Global, ..settings };
+    let rg = reference::parallel_chainmail(&mut global, &coeff.coeff, &global_settings, &mut 1);
+    assert!(rt.converged && rg.converged);
+    assert!(rt.passes * 4 <= rg.passes, "{} block passes against {} global", rt.passes, rg.passes);
+    assert!(max_diff_h(&twin, &global) < 1e-5, "block vs global on the CPU");
+    let expected = closed_form::homogeneous_grab(&geometry, &c, &pinned_region(&geometry, at), mv);
+    let local_total: u64 = rt.local_iterations_per_pass.iter().map(|&n| n as u64).sum();
+    for (storage, brick) in [(Storage::Dense, None), (Storage::Bricked, Some(8)), (Storage::Bricked, Some(16))] {
+        let label = format!("{storage:?} {brick:?}");
+        let mut scene = common::scene(dims, vec![common::grab(at, mv.to_array(), false)], 1000);
+        scene.grid.storage = storage;
+        scene.grid.brick = brick;
+        let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff.clone(), false).unwrap();
+        let f = &engine.run_scene().unwrap()[0];
+        assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
+        let gpu = engine.read_forward().unwrap();
+        // Seen on lavapipe: equal counts and 0 h. Portable bounds: tests/common.
+        assert!(max_diff_h(&gpu, &twin) <= common::TWIN_TOL_H, "{label}: GPU vs twin {} h", max_diff_h(&gpu, &twin));
+        assert!(diff_to(&gpu, &expected) < 1e-3, "{label}: GPU vs closed form {} h", diff_to(&gpu, &expected));
+        common::assert_passes_close(f.chainmail.passes, rt.passes, &label);
+        common::assert_moves_close(f.chainmail.moved_total, rt.moved_total, &label);
+        let gpu_local: u64 = f.chainmail.local_iterations_per_pass.iter().map(|&n| n as u64).sum();
+        common::assert_moves_close(gpu_local, local_total, &format!("{label}: local iterations"));
+        common::assert_moves_close(
+            f.chainmail.evaluated_total,
+            rt.evaluated_total,
+            &format!("{label}: rule applications"),
+        );
+        assert!(local_total > rt.passes as u64 * 8, "the blocks iterated: {local_total} local iterations");
+        common::assert_clean(&ctx);
+    }
 }

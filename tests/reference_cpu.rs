@@ -8,7 +8,7 @@ use vkdeform::engine::max_diff_h;
 use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, ModelBox, Region};
 use vkdeform::reference::gibson::gibson_chainmail;
 use vkdeform::reference::ldf::ldf_chainmail;
-use vkdeform::reference::{closed_form, parallel_chainmail, violations, ChainMailSettings};
+use vkdeform::reference::{closed_form, parallel_chainmail, violations, ChainMailSchedule, ChainMailSettings};
 
 struct Case {
     geometry: GridGeometry,
@@ -35,6 +35,14 @@ fn diff_to(field: &DisplacementField, expected: &[Vec3]) -> f64 {
     let h = field.geometry.spacing().min_element() as f64;
     (0..expected.len()).map(|i| (field.displacement(i) - expected[i]).abs().max_element() as f64).fold(0.0, f64::max)
         / h
+}
+
+fn global() -> ChainMailSettings {
+    ChainMailSettings { schedule: ChainMailSchedule::Global, ..ChainMailSettings::default() }
+}
+
+fn block(local_cap: u32) -> ChainMailSettings {
+    ChainMailSettings { schedule: ChainMailSchedule::Block, local_cap, ..ChainMailSettings::default() }
 }
 
 const SOFT: Coefficients = Coefficients { amin: 0.7, amax: 1.4, shear: 0.3 };
@@ -119,7 +127,7 @@ proptest! {
         let c = case(dims, Vec3::ONE, Vec3::new(ax, ay, az), Vec3::new(mx, my, mz));
         let coeff = common::random_coefficients(dims, seed).coeff;
         let mut p = c.grabbed.clone();
-        let r = parallel_chainmail(&mut p, &coeff, &ChainMailSettings::default(), &mut 1);
+        let r = parallel_chainmail(&mut p, &coeff, &global(), &mut 1);
         prop_assert!(r.converged);
         prop_assert!(r.passes <= nx + ny + nz + 50, "{} passes", r.passes);
         prop_assert!(!p.has_non_finite());
@@ -128,5 +136,133 @@ proptest! {
         let mut l = c.grabbed.clone();
         ldf_chainmail(&mut l, &coeff, &c.start, 1e-6);
         prop_assert!(max_diff_h(&p, &l) < 1e-5, "{}", max_diff_h(&p, &l));
+    }
+}
+
+/// A chain of 16 elements along x (two 8-element blocks), amin = 0.5: each link may shorten by
+/// h / 2. Element 0 is pinned and pushed by `push_h` h.
+fn chain(push_h: f32) -> (DisplacementField, Vec<Coefficients>, f32) {
+    let geometry =
+        GridGeometry::new(UVec3::new(16, 1, 1), ModelBox { extent: Vec3::new(1.0, 0.0625, 0.0625) }).unwrap();
+    let h = geometry.spacing().x;
+    assert_eq!(h, 0.0625);
+    let mut field = DisplacementField::at_rest(geometry);
+    field.grab(&[UVec3::ZERO], Vec3::new(push_h * h, 0.0, 0.0), false);
+    (field, vec![Coefficients { amin: 0.5, amax: 1.5, shear: 0.3 }; 16], h)
+}
+
+#[test]
+fn a_pushed_chain_settles_in_the_hand_worked_block_passes() {
+    // Equilibrium: u_k = max(0, push - k / 2) h, exact in binary for these pushes.
+    // Push 3 h (inside block 0). Pass 1, block 0: local iteration k moves element k + 1 (the
+    // wave runs down the chain inside the block); iteration 5 moves nothing: 6 iterations, 5
+    // moves. Awake per iteration: {1}, {1,2}, {1,3}, {1,2,4}, {1,3,5}, {1,4,6}: 14 rule
+    // applications. Pass 2: elements 1..=6 wake (a neighbour moved in pass 1), none moves: 1
+    // iteration, 6 applications; converged. The global rule takes 6 passes.
+    let (mut f, coeff, h) = chain(3.0);
+    let r = parallel_chainmail(&mut f, &coeff, &block(64), &mut 1);
+    let u: Vec<f32> = (0..16).map(|i| f.displacement(i).x / h).collect();
+    assert_eq!(u, [3.0, 2.5, 2.0, 1.5, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    assert!(r.converged);
+    assert_eq!(r.moved_per_pass, [5, 0]);
+    assert_eq!(r.local_iterations_per_pass, [6, 1]);
+    assert_eq!(r.evaluated_total, 20);
+    let g = parallel_chainmail(&mut chain(3.0).0, &coeff, &global(), &mut 1);
+    assert_eq!(g.moved_per_pass, [1, 1, 1, 1, 1, 0]);
+
+    // Push 6 h: the wave crosses into block 1. Pass 1: block 0 moves 1..=7 in 8 iterations
+    // (block 1 does not meet the region yet). Pass 2: block 1 moves 8..=11 (4 moves, 5
+    // iterations); block 0 rules once on 1..=7 and nothing moves (1 iteration). Pass 3: both
+    // blocks rule once, nothing moves.
+    let (mut f, coeff, h) = chain(6.0);
+    let r = parallel_chainmail(&mut f, &coeff, &block(64), &mut 1);
+    let u: Vec<f32> = (0..16).map(|i| f.displacement(i).x / h).collect();
+    let expected: Vec<f32> = (0..16).map(|k| (6.0 - 0.5 * k as f32).max(0.0)).collect();
+    assert_eq!(u, expected);
+    assert!(r.converged);
+    assert_eq!(r.moved_per_pass, [7, 4, 0]);
+    assert_eq!(r.local_iterations_per_pass, [8, 6, 2]);
+    // The flags carry the pass of each element's last move.
+    let passes: Vec<u32> = (0..16).map(|i| f.flags(i) & vkdeform::grid::field::PASS_MASK).collect();
+    assert_eq!(passes, [0, 1, 1, 1, 1, 1, 1, 1, 2, 2, 2, 2, 0, 0, 0, 0]);
+    // A cap of 3 local iterations splits block 0's wave over passes: 3 moves per pass.
+    let (mut f, coeff, _) = chain(6.0);
+    let r = parallel_chainmail(&mut f, &coeff, &block(3), &mut 1);
+    assert!(r.converged);
+    assert_eq!(&r.moved_per_pass[..2], [3, 3]);
+    assert!(max_diff_h(&f, &chain_at(6.0)) == 0.0);
+}
+
+fn chain_at(push_h: f32) -> DisplacementField {
+    let (mut f, _, h) = chain(push_h);
+    for k in 0..16 {
+        f.texels[k][0] = (push_h - 0.5 * k as f32).max(0.0) * h;
+    }
+    f
+}
+
+#[test]
+fn one_local_iteration_per_pass_is_the_global_rule_bit_for_bit() {
+    let dims = [19, 17, 11];
+    let c = case(dims, Vec3::ONE, Vec3::new(0.4, 0.55, 0.5), Vec3::new(5.0, -3.0, 2.0));
+    let coeff = common::random_coefficients(dims, 7).coeff;
+    let mut a = c.grabbed.clone();
+    let ra = parallel_chainmail(&mut a, &coeff, &global(), &mut 1);
+    let mut b = c.grabbed.clone();
+    let rb = parallel_chainmail(&mut b, &coeff, &block(1), &mut 1);
+    assert!(ra.converged && ra.passes > 10);
+    assert_eq!(ra.moved_per_pass, rb.moved_per_pass);
+    assert_eq!(ra.max_move_per_pass_h, rb.max_move_per_pass_h);
+    let bits = |f: &DisplacementField| f.texels.iter().flat_map(|t| t.map(f32::to_bits)).collect::<Vec<u32>>();
+    assert!(bits(&a) == bits(&b), "the fields differ");
+}
+
+#[test]
+fn block_schedule_reaches_the_closed_form_in_a_quarter_of_the_passes() {
+    for (at, mv) in
+        [(Vec3::splat(0.5), Vec3::new(8.0, 0.0, 0.0)), (Vec3::new(0.3, 0.6, 0.5), Vec3::new(6.0, -4.5, 3.0))]
+    {
+        let c = case([40, 36, 32], Vec3::new(1.0, 0.9, 0.8), at, mv);
+        let coeff = vec![SOFT; c.geometry.len()];
+        let expected = closed_form::homogeneous_grab(&c.geometry, &SOFT, &c.pinned, c.mv);
+        let mut g = c.grabbed.clone();
+        let rg = parallel_chainmail(&mut g, &coeff, &global(), &mut 1);
+        let mut b = c.grabbed.clone();
+        let rb = parallel_chainmail(&mut b, &coeff, &block(64), &mut 1);
+        assert!(rg.converged && rb.converged);
+        assert!(diff_to(&b, &expected) < 1e-3, "block vs closed form: {}", diff_to(&b, &expected));
+        assert!(max_diff_h(&b, &g) < 1e-5, "block vs global: {}", max_diff_h(&b, &g));
+        assert_eq!(violations(&b, &coeff, 1e-4).violated_links, 0);
+        assert!(rb.passes * 4 <= rg.passes, "{} block passes against {} global", rb.passes, rg.passes);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    /// For any material, grab and local cap, the block schedule converges, keeps every link,
+    /// and reaches the largest-displacement-first equilibrium, over grids of several blocks.
+    #[test]
+    fn block_schedule_reaches_the_ldf_equilibrium(
+        nx in 2u32..26, ny in 1u32..20, nz in 1u32..18,
+        ax in 0.0f32..1.0, ay in 0.0f32..1.0, az in 0.0f32..1.0,
+        mx in -8.0f32..8.0, my in -8.0f32..8.0, mz in -8.0f32..8.0,
+        seed in 1u64..1000, local_cap in 1u32..80,
+    ) {
+        let dims = [nx, ny, nz];
+        let c = case(dims, Vec3::ONE, Vec3::new(ax, ay, az), Vec3::new(mx, my, mz));
+        let coeff = common::random_coefficients(dims, seed).coeff;
+        let mut p = c.grabbed.clone();
+        let r = parallel_chainmail(&mut p, &coeff, &block(local_cap), &mut 1);
+        prop_assert!(r.converged);
+        prop_assert!(!p.has_non_finite());
+        let v = violations(&p, &coeff, 1e-4);
+        prop_assert_eq!(v.violated_links, 0, "{:?}", v);
+        let mut l = c.grabbed.clone();
+        ldf_chainmail(&mut l, &coeff, &c.start, 1e-6);
+        prop_assert!(max_diff_h(&p, &l) < 1e-5, "{}", max_diff_h(&p, &l));
+        let mut g = c.grabbed.clone();
+        let rg = parallel_chainmail(&mut g, &coeff, &global(), &mut 1);
+        prop_assert!(r.passes <= rg.passes, "{} block passes against {} global", r.passes, rg.passes);
     }
 }

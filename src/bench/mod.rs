@@ -4,6 +4,7 @@
 
 pub mod bricks;
 pub mod copy;
+pub mod layouts;
 pub mod process;
 pub mod profile;
 pub mod skipping;

@@ -10,8 +10,8 @@ use vkdeform::vk::{self, Context};
 
 use crate::report::{print_frame, print_memory, yes};
 use crate::{
-    apply_overrides, options, parse_filter, parse_precision, parse_storage, validation_verdict, BenchArgs, Cli,
-    TradeoffArgs,
+    apply_overrides, options, parse_filter, parse_precision, parse_schedule, parse_storage, validation_verdict,
+    BenchArgs, Cli, TradeoffArgs,
 };
 
 pub(crate) fn tradeoff(cli: &Cli, a: &TradeoffArgs) -> anyhow::Result<()> {
@@ -272,10 +272,30 @@ pub(crate) fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
         println!("wrote {}", p.display());
         Ok(())
     };
-    if [a.table1, a.bricks, a.soak.is_some(), a.skipping].iter().filter(|&&b| b).count() > 1 {
-        return Err(
-            vkdeform::Error::input("--table1", "choose one of --table1, --bricks, --soak and --skipping").into()
+    if [a.table1, a.bricks, a.soak.is_some(), a.skipping, a.layouts].iter().filter(|&&b| b).count() > 1 {
+        return Err(vkdeform::Error::input(
+            "--table1",
+            "choose one of --table1, --bricks, --soak, --skipping and --layouts",
+        )
+        .into());
+    }
+    if a.layouts {
+        let ctx = Context::new(&options(cli))?;
+        let runs = bench::layouts::measure(&ctx, 128, a.iterations.max(3))?;
+        let prov = bench::Provenance::of(&ctx);
+        let md = format!(
+            "device: {} ({}), {} build, restricted {}\n\n{}",
+            prov.device,
+            prov.driver,
+            prov.profile,
+            prov.restricted,
+            bench::layouts::markdown(&runs)
         );
+        print!("{md}");
+        let doc = serde_json::json!({ "provenance": prov, "runs": runs });
+        write("layouts.json", serde_json::to_string_pretty(&doc)?.as_bytes())?;
+        write("layouts.md", md.as_bytes())?;
+        return validation_verdict(&ctx);
     }
     if let Some(n) = a.soak {
         let s = bench::soak::Soak {
@@ -374,6 +394,8 @@ pub(crate) fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
         warmup: a.warmup,
         iterations: a.iterations,
         precision: parse_precision(&a.precision)?,
+        schedule: parse_schedule(&a.schedule)?,
+        local_cap: a.local_cap,
         ..Default::default()
     };
     p.validate()?;

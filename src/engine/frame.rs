@@ -142,7 +142,11 @@ impl Engine {
         let cm_violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
         let cm_check_ms = self.check.last_ms;
         let refused = self.forward.refused(&self.ctx)? - refused_before;
-        if refused > 0 && (cm_violation.violated_links > 0 || !cm.report.converged) {
+        // A refused brick costs a growth step while the pool can grow, even when the deformation
+        // settled without it: the frame then runs on the grid a dense one would have (a brick
+        // asked for by a move within the links' slack may be wanted by relaxation next). At the
+        // budget, a deformation that settled without violations stands.
+        if refused > 0 && (cm_violation.violated_links > 0 || !cm.report.converged || self.forward.can_grow()) {
             // The full pool cut the deformation short: undo it, keep the earlier state.
             self.forward.restore(&self.ctx, first_pass)?;
             self.pins = pins_before;
@@ -155,6 +159,10 @@ impl Engine {
         let mut cpu_cm = None;
         if let Some(m) = &mut self.cpu {
             manipulate::apply_cpu(&mut m.field, &entries, g.mv);
+            // Benchmarks: the paper's global rule on the same input too (timed, and its
+            // equilibrium against the schedule's).
+            let global_input = (m.time_global_rule && cm_settings.schedule != ChainMailSchedule::Global)
+                .then(|| (m.field.clone(), m.pass_counter));
             let t0 = std::time::Instant::now();
             let r = reference::parallel_chainmail_over(
                 &mut m.field,
@@ -164,6 +172,28 @@ impl Engine {
                 initial,
             );
             cpu_cm = Some((r.passes, t0.elapsed().as_secs_f64() * 1e3));
+            m.global_rule = global_input.map(|(input, counter)| {
+                // The median of three runs: one run's time on a shared machine varies by 2x.
+                let settings = ChainMailSettings { schedule: ChainMailSchedule::Global, ..cm_settings };
+                let mut times = Vec::new();
+                let mut last = None;
+                for _ in 0..3 {
+                    let (mut field, mut counter) = (input.clone(), counter);
+                    let t1 = std::time::Instant::now();
+                    let rg = reference::parallel_chainmail_over(
+                        &mut field,
+                        &m.coeff.coeff,
+                        &settings,
+                        &mut counter,
+                        initial,
+                    );
+                    times.push(t1.elapsed().as_secs_f64() * 1e3);
+                    last = Some((rg.passes, field));
+                }
+                times.sort_by(f64::total_cmp);
+                let (passes, field) = last.expect("three runs");
+                GlobalRuleTiming { passes, ms: times[1], max_diff_h: super::max_diff_h(&field, &m.field) }
+            });
         }
         let mut report = self.finish_frame(
             FrameKind::Grab,

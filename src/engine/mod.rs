@@ -20,7 +20,7 @@ use crate::grid::Material;
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry, InverseGrid, ModelBox, Region, TissueCoefficients};
 use crate::reference::invert::InvertSettings;
 use crate::reference::raymarch::PickHit;
-use crate::reference::{self, PassReport, ViolationReport};
+use crate::reference::{self, ChainMailSchedule, ChainMailSettings, PassReport, ViolationReport};
 use crate::render::png::RgbaImage;
 use crate::render::Camera;
 use crate::scene::{Interaction, Scene};
@@ -334,6 +334,14 @@ impl Engine {
 
     pub fn pinned(&self) -> Vec<UVec3> {
         self.pins.elements()
+    }
+
+    /// Benchmarks: with the CPU references on, also run and time the paper's global ChainMail
+    /// rule beside a block-scheduled one (`Verification::cpu_global_rule`).
+    pub fn time_global_rule(&mut self, on: bool) {
+        if let Some(m) = &mut self.cpu {
+            m.time_global_rule = on;
+        }
     }
 
     /// Switches the CPU references off (after a verified frame, so that timing runs alone).

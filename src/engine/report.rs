@@ -59,6 +59,18 @@ pub struct Verification {
     pub cpu_chainmail_ms: f64,
     pub cpu_relax_ms: f64,
     pub cpu_invert_ms: f64,
+    /// Benchmarks (`Engine::time_global_rule`): the paper's global rule on the CPU from the
+    /// same input as a block-scheduled ChainMail.
+    pub cpu_global_rule: Option<GlobalRuleTiming>,
+}
+
+/// The global ChainMail rule on the CPU beside the block schedule's twin.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct GlobalRuleTiming {
+    pub passes: u32,
+    pub ms: f64,
+    /// Largest difference of its equilibrium from the block schedule's, in units of h.
+    pub max_diff_h: f64,
 }
 
 /// What a drag's collision pick found.

@@ -8,6 +8,10 @@ pub(super) struct CpuMirror {
     pub(super) inverse: DisplacementField,
     pub(super) coeff: TissueCoefficients,
     pub(super) pass_counter: u32,
+    /// Also run the global rule beside a block-scheduled ChainMail (benchmarks).
+    pub(super) time_global_rule: bool,
+    /// The last frame's global-rule run, when `time_global_rule`.
+    pub(super) global_rule: Option<GlobalRuleTiming>,
 }
 
 impl CpuMirror {
@@ -61,13 +65,21 @@ impl CpuMirror {
             cpu_chainmail_ms,
             cpu_relax_ms,
             cpu_invert_ms,
+            cpu_global_rule: self.global_rule.take(),
         })
     }
 
     pub(super) fn new(geometry: GridGeometry, inverse: GridGeometry, coeff: TissueCoefficients) -> Self {
         let mut field = DisplacementField::at_rest(geometry);
         field.set_fixed(&coeff.fixed);
-        Self { field, inverse: DisplacementField::at_rest(inverse), coeff, pass_counter: 1 }
+        Self {
+            field,
+            inverse: DisplacementField::at_rest(inverse),
+            coeff,
+            pass_counter: 1,
+            time_global_rule: false,
+            global_rule: None,
+        }
     }
 }
 

@@ -170,6 +170,14 @@ impl ForwardGrid {
         ])
     }
 
+    /// Bricked: whether [`Self::grow`] would grow the pool (it is under its budget).
+    pub fn can_grow(&self) -> bool {
+        match &self.storage {
+            Storage::Bricked(b) => b.pool.layout.grown().is_some(),
+            _ => false,
+        }
+    }
+
     /// Bricked: grows the pool by one step ([`BrickLayout::grown`]: double, up to the budget):
     /// new atlases, the old ones copied into them (every slot keeps its texels), the free stack
     /// extended, and this grid's own sets made again (`sources` as for `attach_tissue`). False

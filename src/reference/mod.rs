@@ -1,6 +1,7 @@
 //! CPU references, plain Rust without Vulkan. Every GPU kernel is checked against one of these.
 //!
 //! - [`parallel`]: the GPU's parallel inverted ChainMail rule, pass for pass.
+//! - [`block`]: the same rule iterated to a local fixed point inside 8³ blocks per pass.
 //! - [`gibson`]: Gibson's sequential ChainMail (sponsor-only box, FIFO list, fixed order).
 //! - [`ldf`]: largest-displacement-first sequential ChainMail (Schill), a per-axis Dijkstra.
 //! - [`closed_form`]: the exact equilibrium of one grab in homogeneous material.
@@ -13,6 +14,7 @@
 //! - [`sample`]: trilinear lookups with texel centres at cell centres, clamped at the edges.
 //! - [`tissue`]: the box filter behind the tissue coefficients.
 
+pub mod block;
 pub mod closed_form;
 pub mod constraints;
 pub mod gibson;
@@ -28,5 +30,6 @@ pub mod tissue;
 
 pub use constraints::{violations, ViolationReport};
 pub use parallel::{
-    parallel_chainmail, parallel_chainmail_over, run_passes, ChainMailReport, ChainMailSettings, PassReport,
+    parallel_chainmail, parallel_chainmail_over, run_passes, ChainMailReport, ChainMailSchedule, ChainMailSettings,
+    PassReport,
 };

@@ -17,11 +17,41 @@ pub struct ChainMailSettings {
     /// Every element of the initial region is awake in the first pass (the engine sets it
     /// when the last frame ended with violated links, so that they are ruled on again).
     pub repair: bool,
+    /// How a pass is scheduled: the paper's one rule application per element per pass, or
+    /// iteration to a local fixed point inside each 8³ block per pass (`reference::block`).
+    pub schedule: ChainMailSchedule,
+    /// Block schedule: most local iterations of one block in one pass (then the block runs on
+    /// in the next pass). 1 gives the global rule's passes exactly.
+    pub local_cap: u32,
 }
+
+/// The schedule of a ChainMail pass (scene key `pipeline.chainmail_schedule`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ChainMailSchedule {
+    /// Each pass loads every 8³ block of the active region with a one-element halo into shared
+    /// memory and iterates the rule there until the block is still (or `local_cap`).
+    #[default]
+    Block,
+    /// Each pass applies the rule once to every element of the active region (the paper).
+    Global,
+}
+
+/// Elements per side of a block of the block schedule (the halo makes it 10³ in shared memory).
+pub const CHAINMAIL_BLOCK: u32 = 8;
+
+/// Default local iteration cap: enough for a wave to cross a block and come back (3 × 8 per way).
+pub const DEFAULT_LOCAL_CAP: u32 = 64;
 
 impl Default for ChainMailSettings {
     fn default() -> Self {
-        Self { max_passes: 10_000, epsilon: 1e-6, repair: false }
+        Self {
+            max_passes: 10_000,
+            epsilon: 1e-6,
+            repair: false,
+            schedule: ChainMailSchedule::Block,
+            local_cap: DEFAULT_LOCAL_CAP,
+        }
     }
 }
 
@@ -45,6 +75,11 @@ pub struct PassReport {
     pub peak_max_move_h: f32,
     /// The final active region (min inclusive, max exclusive).
     pub region: [[u32; 3]; 2],
+    /// Block schedule: local iterations of each pass that ran, summed over its blocks (empty
+    /// for the global schedule and relaxation).
+    pub local_iterations_per_pass: Vec<u32>,
+    /// Rule applications (awake elements ruled on), over all passes and local iterations.
+    pub evaluated_total: u64,
 }
 
 pub type ChainMailReport = PassReport;
@@ -110,21 +145,39 @@ pub fn update_element(
         return None;
     }
     let h = g.spacing();
+    let neighbours = g.neighbours(e).map(|(axis, dir, n)| {
+        let ni = g.index(n);
+        (axis, dir, src.displacement(ni), &coeff[ni])
+    });
+    // The conflict rule measures from where the element was when this deformation began.
+    let (nd, m) = rule(src.displacement(idx), start.displacement(idx), &coeff[idx], neighbours, h, epsilon)?;
+    Some(([nd.x, nd.y, nd.z, f32::from_bits((flags & HELD_BITS) | (pass & PASS_MASK))], m))
+}
+
+/// The rule itself, for an awake element at `d` that stood at `d0` when this deformation began:
+/// clamp into the intersection of the boxes its neighbours (`(axis, dir, displacement,
+/// coefficients)`) allow; on an empty axis take the bound farther from `d0`. `None` when the
+/// correction is at most `epsilon * h` on every axis; else the new displacement and the move in
+/// units of h. The same float operations as `chainmail.comp` and `chainmail_block.comp`.
+#[inline]
+pub fn rule<'c>(
+    d: Vec3,
+    d0: Vec3,
+    ce: &Coefficients,
+    neighbours: impl Iterator<Item = (usize, i32, Vec3, &'c Coefficients)>,
+    h: Vec3,
+    epsilon: f32,
+) -> Option<(Vec3, f32)> {
     let mut lo = Vec3::splat(f32::NEG_INFINITY);
     let mut hi = Vec3::splat(f32::INFINITY);
-    for (axis, dir, n) in g.neighbours(e) {
-        let ni = g.index(n);
-        let dn = src.displacement(ni);
-        let link = Coefficients::link(&coeff[idx], &coeff[ni]);
+    for (axis, dir, dn, cn) in neighbours {
+        let link = Coefficients::link(ce, cn);
         for c in 0..3 {
             let (bl, bh) = link.allowed_offset(axis, dir, c, h[axis]);
             lo[c] = lo[c].max(dn[c] + bl);
             hi[c] = hi[c].min(dn[c] + bh);
         }
     }
-    let d = src.displacement(idx);
-    // The conflict rule measures from where the element was when this deformation began.
-    let d0 = start.displacement(idx);
     let mut nd = d;
     for c in 0..3 {
         nd[c] = if lo[c] <= hi[c] {
@@ -138,7 +191,7 @@ pub fn update_element(
     let tol = h * epsilon;
     let delta = (nd - d).abs();
     if delta.cmpgt(tol).any() {
-        Some(([nd.x, nd.y, nd.z, f32::from_bits((flags & HELD_BITS) | (pass & PASS_MASK))], move_in_h(delta, h)))
+        Some((nd, move_in_h(delta, h)))
     } else {
         None
     }
@@ -165,6 +218,9 @@ pub fn parallel_chainmail_over(
     pass_counter: &mut u32,
     initial: Region,
 ) -> ChainMailReport {
+    if settings.schedule == ChainMailSchedule::Block {
+        return super::block::block_chainmail_over(field, coeff, settings, pass_counter, initial);
+    }
     let eps = settings.epsilon;
     let start = field.clone();
     let first = *pass_counter;

@@ -8,7 +8,7 @@ use glam::Vec3;
 use crate::error::{Error, Result};
 use crate::reference::invert::{InvertMethod, InvertSettings};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
-use crate::reference::ChainMailSettings;
+use crate::reference::{ChainMailSchedule, ChainMailSettings};
 use crate::stages::render::{InverseFilter, RenderMode, RenderSettings};
 use crate::vk::DeviceInfo;
 use crate::volume::raw::{Endian, VoxelType};
@@ -262,6 +262,14 @@ pub struct PipelineSpec {
     /// Corrections of at most `epsilon * h` are dropped (ChainMail and relaxation).
     #[serde(default = "default_epsilon")]
     pub epsilon: f32,
+    /// `block` (default: each pass iterates the rule to a local fixed point inside every 8³
+    /// block of the active region, in shared memory) or `global` (the paper's one rule
+    /// application per element per pass).
+    #[serde(default)]
+    pub chainmail_schedule: ChainMailSchedule,
+    /// Block schedule: most local iterations of a block per pass (1 = the global rule's passes).
+    #[serde(default = "default_local_cap")]
+    pub chainmail_local_cap: u32,
     /// `median` (the paper's) or `gibson`.
     #[serde(default)]
     pub relax_rule: RelaxRule,
@@ -310,6 +318,9 @@ pub const MAX_MOVE: f32 = 10.0;
 fn default_max_passes() -> u32 {
     10_000
 }
+fn default_local_cap() -> u32 {
+    crate::reference::parallel::DEFAULT_LOCAL_CAP
+}
 fn default_batch() -> u32 {
     32
 }
@@ -347,6 +358,8 @@ impl Default for PipelineSpec {
             max_passes: default_max_passes(),
             batch: default_batch(),
             epsilon: default_epsilon(),
+            chainmail_schedule: ChainMailSchedule::default(),
+            chainmail_local_cap: default_local_cap(),
             relax_rule: RelaxRule::default(),
             relax_steps: default_relax_steps(),
             relax_schedule: RelaxSchedule::default(),
@@ -365,7 +378,13 @@ impl Default for PipelineSpec {
 
 impl PipelineSpec {
     pub fn chainmail(&self) -> ChainMailSettings {
-        ChainMailSettings { max_passes: self.max_passes, epsilon: self.epsilon, repair: false }
+        ChainMailSettings {
+            max_passes: self.max_passes,
+            epsilon: self.epsilon,
+            repair: false,
+            schedule: self.chainmail_schedule,
+            local_cap: self.chainmail_local_cap,
+        }
     }
 
     pub fn relax(&self) -> RelaxSettings {

@@ -2,7 +2,11 @@
 //! (`stages::passes`, `pass_step.comp`): each pass reads one forward-grid image and writes the
 //! other; a one-thread step counts, grows the region and writes the next indirect dispatch.
 //!
-//! CPU reference: `reference::parallel::parallel_chainmail`, pass for pass.
+//! Two schedules (`ChainMailSchedule`): `chainmail_block.comp` iterates the rule inside each 8³
+//! block of the region per pass (default), `chainmail.comp` applies it once per element per pass.
+//!
+//! CPU reference: `reference::parallel::parallel_chainmail` (global) and
+//! `reference::block::block_chainmail_over` (block), pass for pass.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -10,9 +14,10 @@ use super::grid_kernel;
 use super::passes::{GpuPassReport, PassLoop};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
-use crate::reference::ChainMailSettings;
+use crate::reference::parallel::CHAINMAIL_BLOCK;
+use crate::reference::{ChainMailSchedule, ChainMailSettings};
 use crate::shaders;
-use crate::vk::{Bound, ComputePipeline, Context, DescriptorSet, Named};
+use crate::vk::{Bound, Buffer, ComputePipeline, Context, DescriptorSet, Named};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -25,6 +30,11 @@ pub struct ChainMailStage {
     pass: ComputePipeline,
     /// sets[i] reads image i and writes image 1 - i.
     sets: [DescriptorSet; 2],
+    /// The block schedule's pass and sets.
+    block: ComputePipeline,
+    block_sets: [DescriptorSet; 2],
+    /// Per 8³ block and pass parity: the last pass in which it moved (`chainmail_block.comp`).
+    marks: Buffer,
     passes: PassLoop,
 }
 
@@ -39,14 +49,26 @@ impl ChainMailStage {
         let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "chainmail pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
+        let (code, spec) =
+            grid_kernel(ctx, pool, &shaders::CHAINMAIL_BLOCK_COMP, &shaders::CHAINMAIL_BLOCK_BRICKED_COMP);
+        let block =
+            ComputePipeline::new(ctx, "chainmail block pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 2: chainmail", log_capacity, grid)?;
-        let sets = Self::sets(ctx, &pass, &passes, grid, tissue)?;
-        Ok(Self { pass, sets, passes })
+        let nb = (grid.geometry.dims + CHAINMAIL_BLOCK - 1) / CHAINMAIL_BLOCK;
+        let marks = Buffer::storage(ctx, "chainmail block marks", 2 * 4 * nb.as_u64vec3().element_product())?;
+        ctx.submit("chainmail block marks: clear", |rec| {
+            rec.fill_buffer(&marks, 0);
+            Ok(())
+        })?;
+        let sets = Self::sets(ctx, &pass, &passes, grid, tissue, None)?;
+        let block_sets = Self::sets(ctx, &block, &passes, grid, tissue, Some(&marks))?;
+        Ok(Self { pass, sets, block, block_sets, marks, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
     pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
-        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, tissue)?;
+        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, tissue, None)?;
+        self.block_sets = Self::sets(ctx, &self.block, &self.passes, grid, tissue, Some(&self.marks))?;
         Ok(())
     }
 
@@ -56,9 +78,13 @@ impl ChainMailStage {
         passes: &PassLoop,
         grid: &ForwardGrid,
         tissue: &[Named<'_>],
+        marks: Option<&Buffer>,
     ) -> Result<[DescriptorSet; 2]> {
         let mut extra = vec![("start", Bound::StorageImage(grid.start()))];
         extra.extend(tissue.iter().copied());
+        if let Some(m) = marks {
+            extra.push(("BlockMarks", Bound::StorageBuffer(m)));
+        }
         passes.sets(ctx, pass, grid, "chainmail", &extra)
     }
 
@@ -79,12 +105,18 @@ impl ChainMailStage {
     ) -> Result<GpuPassReport> {
         let dims = grid.geometry.dims;
         let h = grid.geometry.spacing();
-        let push = PassPush {
-            dims: [dims.x as i32, dims.y as i32, dims.z as i32, settings.repair as i32],
-            h: [h.x, h.y, h.z, settings.epsilon],
+        let block = settings.schedule == ChainMailSchedule::Block;
+        // Global: w = repair. Block: w = repair | local iteration cap << 1.
+        let w = if block {
+            settings.repair as i32 | (settings.local_cap.clamp(1, 1 << 20) as i32) << 1
+        } else {
+            settings.repair as i32
         };
-        let (pipeline, sets) = (&self.pass, &self.sets);
-        self.passes.run(ctx, grid, initial, settings.max_passes, batch, 1, |rec, src| {
+        let push =
+            PassPush { dims: [dims.x as i32, dims.y as i32, dims.z as i32, w], h: [h.x, h.y, h.z, settings.epsilon] };
+        let (pipeline, sets) = if block { (&self.block, &self.block_sets) } else { (&self.pass, &self.sets) };
+        let side = if block { CHAINMAIL_BLOCK } else { 0 };
+        self.passes.run(ctx, grid, initial, settings.max_passes, batch, 1, side, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })

@@ -41,13 +41,18 @@ pub struct PassState {
     pub processed: u32,
     /// High word of `moved_total` (the sum is 64-bit).
     pub moved_total_hi: u32,
+    pub local_iterations: u32,
+    pub evaluated: u32,
+    pub local_iterations_total: u32,
+    pub evaluated_total: u32,
+    pub evaluated_total_hi: u32,
 }
 
 pub const STATE_WORDS: usize = std::mem::size_of::<PassState>() / 4;
 const STATE_BYTES: u64 = std::mem::size_of::<PassState>() as u64;
-/// One pass-log entry: moved, largest move bits, processed, 0.
+/// One pass-log entry: moved, largest move bits, processed, local iterations.
 const LOG_ENTRY_BYTES: u64 = 16;
-const _: () = assert!(STATE_WORDS == 29);
+const _: () = assert!(STATE_WORDS == 34);
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -67,6 +72,9 @@ pub struct GpuPassReport {
     /// Elements each logged pass processed (read, ruled on and written), and their sum.
     pub processed_per_pass: Vec<u32>,
     pub processed_total: u64,
+    /// Block schedule: local iterations of the run, over its passes and blocks (also complete
+    /// when the pass log was too short to hold every pass).
+    pub local_iterations_total: u64,
 }
 
 pub struct PassLoop {
@@ -185,7 +193,9 @@ impl PassLoop {
     /// and agree again on return. Whatever else the pass's set binds (ChainMail's
     /// deformation-start image, the tissue) it declares itself. The loop has converged after
     /// `quiet_to_converge` consecutive passes that moved nothing (1, or 2 for red-black
-    /// relaxation: one pass of each colour).
+    /// relaxation: one pass of each colour). `block` > 0: the pass runs one workgroup per
+    /// `block`³ block that meets the region (ChainMail's block schedule), else one invocation
+    /// per element of the region.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
@@ -195,6 +205,7 @@ impl PassLoop {
         max_passes: u32,
         batch: u32,
         quiet_to_converge: u32,
+        block: u32,
         mut bind_pass: impl FnMut(&mut Recorder<'_>, usize),
     ) -> Result<GpuPassReport> {
         let mut out = GpuPassReport::default();
@@ -208,7 +219,13 @@ impl PassLoop {
             pass: self.next_pass,
             first_pass: self.next_pass,
             // Bricked: a first step (that does not count as a pass) dispatches the resident bricks.
-            dispatch: if bricked { [0; 3] } else { super::groups_for(initial.extent(), ctx.workgroup()) },
+            dispatch: if bricked {
+                [0; 3]
+            } else if block > 0 {
+                ((initial.max + block - 1) / block - initial.min / block).to_array()
+            } else {
+                super::groups_for(initial.extent(), ctx.workgroup())
+            },
             bbox_min: [u32::MAX; 3],
             region_min: initial.min.to_array(),
             region_max: initial.max.to_array(),
@@ -222,7 +239,7 @@ impl PassLoop {
             dims: [dims.x, dims.y, dims.z, quiet_to_converge.max(1)],
             local_size: {
                 let w = ctx.workgroup();
-                [w[0], w[1], w[2], 0]
+                [w[0], w[1], w[2], block]
             },
         };
         let period = ctx.info().timestamp_period_ns;
@@ -281,6 +298,9 @@ impl PassLoop {
                 out.report.moved_per_pass = log.chunks(4).map(|p| p[0]).collect();
                 out.report.max_move_per_pass_h = log.chunks(4).map(|p| f32::from_bits(p[1])).collect();
                 out.processed_per_pass = log.chunks(4).map(|p| p[2]).collect();
+                if block > 0 {
+                    out.report.local_iterations_per_pass = log.chunks(4).map(|p| p[3]).collect();
+                }
                 out.processed_total = out.processed_per_pass.iter().map(|&p| p as u64).sum();
                 break;
             }
@@ -300,6 +320,10 @@ impl PassLoop {
         r.last_max_move_h = f32::from_bits(state.last_max_move_bits);
         r.peak_max_move_h = f32::from_bits(state.peak_max_move_bits);
         r.region = [state.region_min, state.region_max];
+        if block > 0 {
+            r.evaluated_total = (state.evaluated_total_hi as u64) << 32 | state.evaluated_total as u64;
+            out.local_iterations_total = state.local_iterations_total as u64;
+        }
         if !r.converged {
             // Stopped by the cap: the images differ inside the region; make them agree again.
             // Bricked: the slots ever handed out, which are the first `peak` (see

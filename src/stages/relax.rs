@@ -75,7 +75,7 @@ impl RelaxStage {
         };
         let (pipeline, sets) = (&self.pass, &self.sets);
         let quiet = settings.schedule.quiet_to_converge();
-        self.passes.run(ctx, grid, initial, max_passes, batch, quiet, |rec, src| {
+        self.passes.run(ctx, grid, initial, max_passes, batch, quiet, 0, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })

@@ -56,6 +56,10 @@ pub struct ProfileBench {
     pub mode: RenderMode,
     pub warmup: u32,
     pub iterations: u32,
+    /// ChainMail's schedule (`--schedule`) and the block schedule's local iteration cap
+    /// (`--local-cap`; None: the scene's default).
+    pub schedule: crate::reference::ChainMailSchedule,
+    pub local_cap: Option<u32>,
     /// Edge of the copy kernel's RGBA32F image.
     pub copy_size: u32,
     /// Storage of the inverse grid.
@@ -78,6 +82,8 @@ impl Default for ProfileBench {
             iterations: 5,
             copy_size: 128,
             precision: Precision::F32,
+            schedule: crate::reference::ChainMailSchedule::Block,
+            local_cap: None,
         }
     }
 }
@@ -119,6 +125,28 @@ pub struct CpuComparison {
     pub inverse_max_diff_h: f64,
     pub cpu_chainmail_passes: u32,
     pub gpu_chainmail_passes: u32,
+    /// The paper's global rule on the CPU from the same input (when the block schedule ran):
+    /// its passes, time, GPU time over it, and its equilibrium against the block schedule's.
+    pub global_cpu_passes: Option<u32>,
+    pub global_cpu_ms: Option<f64>,
+    pub chainmail_gpu_over_global_cpu: Option<f64>,
+    pub global_max_diff_h: Option<f64>,
+}
+
+/// What ChainMail dispatched in one frame (the first timed one): global dispatches (passes),
+/// local iterations over all blocks, rule applications, and the modelled bytes.
+#[derive(Clone, Debug, Serialize)]
+pub struct ChainMailDispatches {
+    pub schedule: crate::reference::ChainMailSchedule,
+    pub local_cap: u32,
+    pub dispatches: u32,
+    pub local_iterations: u64,
+    /// Rule applications (awake elements ruled on), block schedule only.
+    pub evaluated: u64,
+    /// Elements read and written by the passes (each pass: its blocks' elements, or the region's).
+    pub processed: u64,
+    pub bytes_read: u64,
+    pub bytes_written: u64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -132,6 +160,8 @@ pub struct ProfileReport {
     pub viewport: [u32; 2],
     pub illumination: bool,
     pub mode: String,
+    /// ChainMail's schedule and what it dispatched in the first timed frame.
+    pub chainmail: ChainMailDispatches,
     pub warmup: u32,
     pub iterations: u32,
     pub copy: CopyBandwidth,
@@ -161,6 +191,7 @@ impl ProfileBench {
             ("--iterations", self.iterations, 1, 1000),
             ("--warmup", self.warmup, 1, 100),
             ("--copy-size", self.copy_size, 8, 512),
+            ("--local-cap", self.local_cap.unwrap_or(1), 1, 4096),
         ] {
             if !(lo..=hi).contains(&v) {
                 return Err(Error::input(k, format!("must lie in {lo}..={hi}, got {v}")));
@@ -193,6 +224,10 @@ impl ProfileBench {
         scene.pipeline.relax_idle_max_passes = 0;
         scene.interactions.truncate(1);
         scene.grid.precision = Some(self.precision);
+        scene.pipeline.chainmail_schedule = self.schedule;
+        if let Some(cap) = self.local_cap {
+            scene.pipeline.chainmail_local_cap = cap;
+        }
         scene.validate()?;
         scene.validate_for_device(ctx.info())?;
         let volume = match &o.volume {
@@ -208,6 +243,7 @@ impl ProfileBench {
         let copy = copy::measure(ctx, self.copy_size, 5)?;
         progress("building the scene");
         let mut engine = self.engine(ctx)?;
+        engine.time_global_rule(true);
         let drag = engine.scene.interactions[0].clone();
         let settings = engine.scene.render.settings();
         let camera = engine.scene.camera;
@@ -248,6 +284,19 @@ impl ProfileBench {
         let stages = stage_profiles(&frames, &render, checked, self, &copy);
         cpu.chainmail_gpu_ms = stages[1].median_ms;
         cpu.chainmail_gpu_over_cpu = cpu.chainmail_gpu_ms / cpu.chainmail_cpu_ms.max(1e-9);
+        cpu.chainmail_gpu_over_global_cpu = cpu.global_cpu_ms.map(|g| cpu.chainmail_gpu_ms / g.max(1e-9));
+        let f0 = &frames[0];
+        let (bytes_read, bytes_written) = chainmail_bytes(self.schedule, f0.chainmail_processed);
+        let chainmail = ChainMailDispatches {
+            schedule: self.schedule,
+            local_cap: engine.scene.pipeline.chainmail_local_cap,
+            dispatches: f0.chainmail.passes,
+            local_iterations: f0.chainmail.local_iterations_per_pass.iter().map(|&n| n as u64).sum(),
+            evaluated: f0.chainmail.evaluated_total,
+            processed: f0.chainmail_processed,
+            bytes_read,
+            bytes_written,
+        };
         cpu.relax_gpu_ms = stages[3].median_ms;
         cpu.invert_gpu_ms = stages[4].median_ms;
         let frame_ms = (0..frames.len())
@@ -278,6 +327,7 @@ impl ProfileBench {
             cpu,
             host_recording_ms: HostRecording { deform: median(&mut rec_deform), render: median(&mut rec_render) },
             render_stats: engine.renderer().last_stats,
+            chainmail,
         })
     }
 }
@@ -304,7 +354,23 @@ fn verify_first(f: &FrameReport) -> Result<CpuComparison> {
         inverse_max_diff_h: v.inverse_max_diff_h,
         cpu_chainmail_passes: v.cpu_chainmail_passes,
         gpu_chainmail_passes: f.chainmail.passes,
+        global_cpu_passes: v.cpu_global_rule.map(|g| g.passes),
+        global_cpu_ms: v.cpu_global_rule.map(|g| g.ms),
+        chainmail_gpu_over_global_cpu: None,
+        global_max_diff_h: v.cpu_global_rule.map(|g| g.max_diff_h),
     })
+}
+
+/// ChainMail's modelled traffic per processed element. Global schedule: its texel and six
+/// neighbours' (16 bytes each) and seven material indices read, its texel written. Block
+/// schedule (8³ blocks; processed = the elements of the blocks that ran): per block 512
+/// elements and a 384-element halo read once (texel and material index, 17 bytes each), and at
+/// most every element written (only those that moved in the pass or the one before are).
+pub fn chainmail_bytes(schedule: crate::reference::ChainMailSchedule, processed: u64) -> (u64, u64) {
+    match schedule {
+        crate::reference::ChainMailSchedule::Global => (processed * PASS_READ_BYTES, processed * PASS_WRITE_BYTES),
+        crate::reference::ChainMailSchedule::Block => (processed * 896 * 17 / 512, processed * PASS_WRITE_BYTES),
+    }
 }
 
 /// Below this a stage's timestamps say little (lavapipe reported 0.02–1 ms for the same short
@@ -360,8 +426,8 @@ fn stage_profiles(
             col(&|x| x.chainmail_gpu_ms),
             f.chainmail.passes as u64,
             f.chainmail_processed,
-            f.chainmail_processed * PASS_READ_BYTES,
-            f.chainmail_processed * PASS_WRITE_BYTES,
+            chainmail_bytes(b.schedule, f.chainmail_processed).0,
+            chainmail_bytes(b.schedule, f.chainmail_processed).1,
             copy,
         ),
         stage(

@@ -118,5 +118,26 @@ pub fn table(r: &ProfileReport) -> String {
         c.relax_cpu_ms,
         c.invert_cpu_ms
     );
+    let d = &r.chainmail;
+    s += &format!(
+        "ChainMail ({:?} schedule, local cap {}): {} dispatches, {} local iterations, {} rule applications, \
+         {} elements read and written, {:.2} MB read / {:.2} MB written (modelled)\n",
+        d.schedule,
+        d.local_cap,
+        d.dispatches,
+        d.local_iterations,
+        d.evaluated,
+        d.processed,
+        d.bytes_read as f64 / 1e6,
+        d.bytes_written as f64 / 1e6
+    );
+    if let (Some(p), Some(ms), Some(ratio), Some(diff)) =
+        (c.global_cpu_passes, c.global_cpu_ms, c.chainmail_gpu_over_global_cpu, c.global_max_diff_h)
+    {
+        s += &format!(
+            "the paper's global rule on the CPU, same input: {p} passes, {ms:.2} ms; ChainMail GPU over it {ratio:.2}; \
+             its equilibrium against the block schedule's {diff:.1e} h\n"
+        );
+    }
     s
 }

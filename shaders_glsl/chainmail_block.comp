@@ -1,0 +1,334 @@
+#version 460
+#extension GL_EXT_control_flow_attributes : require
+// variants: BRICKED
+// One pass of the block schedule of the parallel ChainMail rule (stage 2; CPU twin:
+// src/reference/block.rs). One workgroup per 8³ block that meets the active region (dense) or
+// per 8³ block of a resident brick (BRICKED; a 16³ brick has eight). The block and a halo of
+// its face neighbours are read from `src` into shared memory; the rule of chainmail.comp is
+// applied to the block's elements in local iterations, each a Jacobi step with a barrier,
+// until one moves nothing or the cap (`pc.dims.w >> 1`) ran; then the elements that moved in
+// this pass or the previous one are written to `dst` (the others agree in both images). The halo stays as `src` had it: a move across a face reaches the next block in the
+// next pass, as the global rule's moves reach the next element.
+//
+// Waking as in chainmail.comp: in the first local iteration a neighbour that moved in the
+// previous pass (or is pinned) wakes an element; in a later one a neighbour of the block that
+// moved in the previous local iteration (or is pinned). An element that moved carries this
+// pass's number. Moves of at most eps * h are dropped.
+//
+// Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), a
+// small material table and counters: under the 16 KiB every Vulkan device has.
+#include "common.glsl"
+#include "pass_state.glsl"
+
+layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+
+layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
+layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
+layout(set = 0, binding = 3, std430) coherent buffer State { PassState s; };
+layout(set = 0, binding = 4, rgba32f) uniform image3D start;
+#ifdef BRICKED
+#define PAGE_BINDING 6
+#define BRICKS_BINDING 7
+#include "bricks.glsl"
+#define MATERIAL_ATLAS_BINDING 8
+#define TISSUE_VOLUME_BINDING 9
+#endif
+#define MATERIAL_INDEX_BINDING 2
+#define MATERIAL_TABLE_BINDING 5
+#ifdef BRICKED
+#define MARKS_BINDING 10
+#else
+#define MARKS_BINDING 6
+#endif
+#include "tissue.glsl"
+#include "grid_io.glsl"
+GRID_LOADER(load_src, src)
+
+// Per block of the grid (8³, from the origin), by pass parity: the last pass in which one of its
+// elements moved ([parity * block_count + block]). A pass writes its own parity's half and reads
+// the other's, so no block reads what another writes in the same pass.
+layout(set = 0, binding = MARKS_BINDING, std430) buffer BlockMarks { uint block_moved[]; };
+
+layout(push_constant) uniform Push {
+    ivec4 dims;   // xyz = grid dims, w = repair (bit 0) | local iteration cap << 1
+    vec4 h;       // xyz = rest spacing, w = eps (relative to h)
+} pc;
+
+const int B = 8;             // block side (CHAINMAIL_BLOCK)
+const int S = B + 2;         // with the halo
+const uint NS = uint(S * S * S);
+const uint NB = uint(B * B * B);
+const uint PER = NB / 64u;   // block elements per invocation (64 invocations: check_workgroup)
+
+// The facts word of a shared element.
+const uint MAT_MASK = 0xffffu;        // material index
+const uint EXISTS = 1u << 16;         // inside the grid (corners and edges of the halo are not read)
+const uint PINNED = 1u << 17;
+const uint HELD = 1u << 18;           // pinned or fixed: never moves
+const uint WOKE_PASS = 1u << 19;      // moved in the previous pass
+const uint WOKE_LOCAL = 1u << 20;     // moved in the previous local iteration (block elements only)
+const uint MOVED_BEFORE = 1u << 21;   // moved in this deformation: its start texel is saved
+const uint MOVED_NOW = 1u << 22;      // moved in this pass
+const uint REPAIR = 1u << 23;         // awake in the first local iteration (repair, in the region)
+
+shared float sx[NS];
+shared float sy[NS];
+shared float sz[NS];
+shared uint sinfo[NS];
+shared uint g_eval[2];
+shared uint g_mov[2];
+shared uint g_max_move;
+shared uint g_min[3];
+shared uint g_max[3];
+shared uint g_processed;
+shared uint g_run;
+// The material table's (amin, amax, shear) when it has at most CACHED_MATERIALS entries.
+const uint CACHED_MATERIALS = 16u;
+shared float m_amin[CACHED_MATERIALS];
+shared float m_amax[CACHED_MATERIALS];
+shared float m_shear[CACHED_MATERIALS];
+
+int sidx(ivec3 l) { return (l.x + 1) + S * ((l.y + 1) + S * (l.z + 1)); }
+
+const int NSTEP[6] = int[6](-1, 1, -S, S, -S * S, S * S);
+
+bool cached_table() { return uint(tissue.grid.w) <= CACHED_MATERIALS; }
+
+vec3 coeff_of(uint info) {
+    uint k = info & MAT_MASK;
+    if (cached_table()) return vec3(m_amin[k], m_amax[k], m_shear[k]);
+    MaterialEntry m = materials[k];
+    return vec3(m.amin, m.amax, m.shear);
+}
+
+void main() {
+    uint lid = gl_LocalInvocationIndex;
+    uint wg = gl_WorkGroupSize.x * gl_WorkGroupSize.y * gl_WorkGroupSize.z;
+    uint pass = s.pass;
+    bool repair = (pc.dims.w & 1) != 0 && pass == s.first_pass;
+    uint cap = max(uint(pc.dims.w) >> 1, 1u);
+    ivec3 dims = pc.dims.xyz;
+    ivec3 rmin = ivec3(s.region_min_x, s.region_min_y, s.region_min_z);
+    ivec3 rmax = ivec3(s.region_max_x, s.region_max_y, s.region_max_z);
+#ifdef BRICKED
+    ivec3 bdims = brick_dims(dims);
+    int nsub = BRICK / B;
+    uint per_brick = uint(nsub * nsub * nsub);
+    uint b = data[bs.off_resident + gl_WorkGroupID.x / per_brick];
+    uint sub = gl_WorkGroupID.x % per_brick;
+    ivec3 subc = ivec3(int(sub) % nsub, (int(sub) / nsub) % nsub, int(sub) / (nsub * nsub));
+    ivec3 base = brick_coord(b, bdims) * BRICK + subc * B;
+    uint sl = imageLoad(page_table, base / BRICK).r;
+#else
+    ivec3 base = (rmin / B) * B + ivec3(gl_WorkGroupID) * B;
+    uint sl = 0u;
+#endif
+    // Only blocks that meet the active region run (outside it both images agree). Uniform
+    // over the workgroup, so returning before the barriers is allowed.
+    if (any(greaterThanEqual(base, min(rmax, dims))) || any(lessThanEqual(base + B, rmin))) return;
+
+    // A block runs in the run's first pass, and after that only when it or a face neighbour
+    // moved in the previous pass: otherwise no element of it can be awake but beside a pin,
+    // whose box it was already clamped into when last ruled on, and both images agree on it.
+    ivec3 nblocks = (dims + B - 1) / B;
+    ivec3 bc = base / B;
+    uint block_count = uint(nblocks.x * nblocks.y * nblocks.z);
+    uint self_index = uint(bc.x + nblocks.x * (bc.y + nblocks.y * bc.z));
+    if (lid == 0u) {
+        bool run = pass == s.first_pass;
+        uint prev = ((pass - 1u) & 1u) * block_count;
+        for (int n = -1; n < 6 && !run; n++) {
+            ivec3 c = bc;
+            if (n >= 0) c += (((n & 1) == 0) ? -AXIS_STEP[n >> 1] : AXIS_STEP[n >> 1]);
+            if (any(lessThan(c, ivec3(0))) || any(greaterThanEqual(c, nblocks))) continue;
+            run = block_moved[prev + uint(c.x + nblocks.x * (c.y + nblocks.y * c.z))] == pass - 1u;
+        }
+        g_run = run ? 1u : 0u;
+    }
+    barrier();
+    if (g_run == 0u) return;
+    if (lid == 0u) {
+        g_eval[0] = 0u; g_eval[1] = 0u; g_mov[0] = 0u; g_mov[1] = 0u;
+        g_max_move = 0u; g_processed = 0u;
+        g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
+        g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
+    }
+    if (lid < CACHED_MATERIALS && cached_table() && lid < uint(tissue.grid.w)) {
+        MaterialEntry m = materials[lid];
+        m_amin[lid] = m.amin; m_amax[lid] = m.amax; m_shear[lid] = m.shear;
+    }
+    // Load the block and its face halo.
+    for (uint i = lid; i < NS; i += wg) {
+        ivec3 l = ivec3(int(i) % S, (int(i) / S) % S, int(i) / (S * S)) - 1;
+        ivec3 e = base + l;
+        int outside = int(l.x < 0 || l.x >= B) + int(l.y < 0 || l.y >= B) + int(l.z < 0 || l.z >= B);
+        uint info = 0u;
+        vec3 d = vec3(0.0);
+        if (outside <= 1 && all(greaterThanEqual(e, ivec3(0))) && all(lessThan(e, dims))) {
+            vec4 t = load_src(e);
+            uint f = floatBitsToUint(t.w);
+            uint np = f & PASS_MASK;
+            info = EXISTS | (material_of(e) & MAT_MASK);
+            if ((f & PINNED_BIT) != 0u) info |= PINNED;
+            if ((f & HELD_BITS) != 0u) info |= HELD;
+            if (np != 0u && np + 1u == pass) info |= WOKE_PASS;
+            if (np != 0u && np >= s.first_pass) info |= MOVED_BEFORE;
+            if (repair && all(greaterThanEqual(e, rmin)) && all(lessThan(e, rmax))) info |= REPAIR;
+            d = t.xyz;
+        }
+        sx[i] = d.x; sy[i] = d.y; sz[i] = d.z;
+        sinfo[i] = info;
+    }
+    barrier();
+
+    uint it = 0u;
+    uint moved_sum = 0u;
+    uint evaluated_sum = 0u;
+    vec3 nd[PER];
+    while (true) {
+        uint ev = 0u, mvc = 0u, mvmask = 0u;
+        float mm = 0.0;
+        uint wake = PINNED | (it == 0u ? WOKE_PASS : WOKE_LOCAL);
+        [[unroll]] for (uint k = 0u; k < PER; k++) {
+            uint i = lid + k * wg;
+            ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
+            int si = sidx(l);
+            uint info = sinfo[si];
+            vec3 d = vec3(sx[si], sy[si], sz[si]);
+            nd[k] = d;
+            if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
+            bool awake = it == 0u && (info & REPAIR) != 0u;
+            [[unroll]] for (int n = 0; n < 6; n++) {
+                uint ni = sinfo[si + NSTEP[n]];
+                awake = awake || ((ni & EXISTS) != 0u && (ni & wake) != 0u);
+            }
+            if (!awake) continue;
+            ev++;
+            vec3 ce = coeff_of(info);
+            vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
+            vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
+            [[unroll]] for (int n = 0; n < 6; n++) {
+                int ns = si + NSTEP[n];
+                uint ni = sinfo[ns];
+                if ((ni & EXISTS) == 0u) continue;
+                int axis = n >> 1;
+                int dir = ((n & 1) == 0) ? -1 : 1;
+                vec3 dn = vec3(sx[ns], sy[ns], sz[ns]);
+                vec3 link = link_coefficients(ce, coeff_of(ni));
+                for (int c = 0; c < 3; c++) {
+                    vec2 bo = allowed_offset(link, axis, dir, c, pc.h[axis]);
+                    precise float lc = dn[c] + bo.x;
+                    precise float uc = dn[c] + bo.y;
+                    lo[c] = max(lo[c], lc);
+                    hi[c] = min(hi[c], uc);
+                }
+            }
+            ivec3 e = base + l;
+            vec3 d0 = d;
+            if (any(greaterThan(lo, hi)) && (info & MOVED_BEFORE) != 0u) d0 = GRID_LOAD_IN(start, sl, e).xyz;
+            vec3 v;
+            for (int c = 0; c < 3; c++) {
+                if (lo[c] <= hi[c]) {
+                    v[c] = min(max(d[c], lo[c]), hi[c]);
+                } else {
+                    precise float dl = abs(lo[c] - d0[c]);
+                    precise float dh = abs(hi[c] - d0[c]);
+                    v[c] = dl >= dh ? lo[c] : hi[c];
+                }
+            }
+            precise vec3 delta = abs(v - d);
+            precise vec3 tol = pc.h.w * pc.h.xyz;
+            if (any(greaterThan(delta, tol))) {
+                if ((info & MOVED_BEFORE) == 0u) {
+                    // The start texel carries this deformation's marker and the held flags
+                    // (brick_restore.comp undoes a deformation from it), as in chainmail.comp.
+                    vec4 saved = vec4(d, uintBitsToFloat(s.first_pass & PASS_MASK));
+#ifdef BRICKED
+                    if ((floatBitsToUint(GRID_LOAD_IN(start, sl, e).w) & PASS_MASK) != (s.first_pass & PASS_MASK))
+                        GRID_STORE_IN(start, sl, e, saved);
+#else
+                    GRID_STORE_IN(start, sl, e, saved);
+#endif
+                }
+                precise vec3 rel = delta / pc.h.xyz;
+                mm = max(mm, max(rel.x, max(rel.y, rel.z)));
+                nd[k] = v;
+                mvmask |= 1u << k;
+                mvc++;
+            }
+        }
+        barrier();
+        [[unroll]] for (uint k = 0u; k < PER; k++) {
+            uint i = lid + k * wg;
+            ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
+            int si = sidx(l);
+            uint info = sinfo[si];
+            if ((mvmask & (1u << k)) != 0u) {
+                sx[si] = nd[k].x; sy[si] = nd[k].y; sz[si] = nd[k].z;
+                info |= WOKE_LOCAL | MOVED_NOW | MOVED_BEFORE;
+            } else {
+                info &= ~WOKE_LOCAL;
+            }
+            sinfo[si] = info;
+        }
+        if (ev > 0u) atomicAdd(g_eval[it & 1u], ev);
+        if (mvc > 0u) {
+            atomicAdd(g_mov[it & 1u], mvc);
+            atomicMax(g_max_move, MOVE_BITS(mm));
+        }
+        if (lid == 0u) { g_eval[(it + 1u) & 1u] = 0u; g_mov[(it + 1u) & 1u] = 0u; }
+        barrier();
+        uint evaluated = g_eval[it & 1u];
+        uint moved = g_mov[it & 1u];
+        if (evaluated == 0u) break;
+        it++;
+        evaluated_sum += evaluated;
+        moved_sum += moved;
+        if (moved == 0u || it >= cap) break;
+    }
+
+    // Write the block back; moved elements carry this pass's number.
+    uint processed = 0u;
+    for (uint k = 0u; k < PER; k++) {
+        uint i = lid + k * wg;
+        ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
+        int si = sidx(l);
+        uint info = sinfo[si];
+        if ((info & EXISTS) == 0u) continue;
+        ivec3 e = base + l;
+        processed++;
+        if ((info & MOVED_NOW) != 0u) {
+            GRID_STORE_IN(dst, sl, e, vec4(sx[si], sy[si], sz[si], uintBitsToFloat(pass & PASS_MASK)));
+            uvec3 eu = uvec3(e);
+            atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
+            atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
+        } else if ((info & WOKE_PASS) != 0u) {
+            // Moved in the previous pass only: `dst` still holds its texel from before that, so
+            // copy it over (the texel as read: its displacement and the previous pass's number).
+            vec4 t = (info & HELD) != 0u ? GRID_LOAD_IN(src, sl, e)
+                                         : vec4(sx[si], sy[si], sz[si], uintBitsToFloat((pass - 1u) & PASS_MASK));
+            GRID_STORE_IN(dst, sl, e, t);
+        }
+        // Otherwise it moved neither now nor in the previous pass: both images hold the same
+        // texel already (the block ran in every pass after its elements' last moves).
+#ifdef BRICKED
+        if ((info & (MOVED_NOW | PINNED)) != 0u) request_across_faces(e, bdims);
+#endif
+    }
+    if (processed > 0u) atomicAdd(g_processed, processed);
+    barrier();
+    if (lid == 0u) {
+        atomicAdd(s.processed, g_processed);
+        if (it > 0u) {
+            atomicAdd(s.local_iterations, it);
+            atomicAdd(s.evaluated, evaluated_sum);
+        }
+        if (moved_sum > 0u) {
+            block_moved[(pass & 1u) * block_count + self_index] = pass;
+            atomicAdd(s.moved, moved_sum);
+            atomicMax(s.max_move_bits, g_max_move);
+            atomicMin(s.bbox_min_x, g_min[0]); atomicMin(s.bbox_min_y, g_min[1]); atomicMin(s.bbox_min_z, g_min[2]);
+            atomicMax(s.bbox_max_x, g_max[0]); atomicMax(s.bbox_max_y, g_max[1]); atomicMax(s.bbox_max_z, g_max[2]);
+        }
+    }
+}

@@ -1,0 +1,224 @@
+//! The block schedule of the parallel ChainMail rule on the CPU, pass for pass as
+//! `chainmail_block.comp` runs it.
+//!
+//! A pass covers every 8³ block (aligned to the grid's origin) that meets the active region.
+//! A block reads its elements and a one-element halo of face neighbours from the pass's source
+//! grid, then applies the rule of [`super::parallel::rule`] to its own elements in local
+//! iterations, each a Jacobi step over the block (an element reads the previous local
+//! iteration's values of its neighbours in the block and the frozen halo), until an iteration
+//! moves nothing or `local_cap` iterations ran. Then it writes its elements to the destination.
+//!
+//! Waking follows the global rule: in the first local iteration an element is awake when a
+//! neighbour moved in the previous pass (its flags carry that pass number) or is pinned; in a
+//! later one, when a neighbour in the block moved in the previous local iteration or is pinned.
+//! With `local_cap = 1` this is the global rule pass for pass. An element that moved in a pass
+//! carries that pass's number. A pass's moved count is the sum of its local moves.
+//!
+//! After the run's first pass a block runs only when it or a face neighbour moved in the
+//! previous pass (else it could only re-rule elements beside a pin, with the inputs it was
+//! clamped to); a block that does not run is neither read nor written (both images agree).
+//! A block whose first local iteration has no awake element runs no iteration (it is copied);
+//! so a block of a brick that is not resident, where nothing can be awake, does the same work
+//! dense and bricked.
+
+use glam::{UVec3, Vec3};
+
+use super::parallel::{rule, ChainMailSettings, PassReport, CHAINMAIL_BLOCK};
+use crate::grid::field::{HELD_BITS, PASS_MASK, PINNED_BIT};
+use crate::grid::{Coefficients, DisplacementField, Region};
+
+/// The blocks (block coordinates, min inclusive, max exclusive) that meet `region`.
+pub fn blocks_of(region: &Region) -> (UVec3, UVec3) {
+    let b = CHAINMAIL_BLOCK;
+    (region.min / b, (region.max + b - 1) / b)
+}
+
+/// What one pass over the blocks did.
+struct PassCounts {
+    moved: u32,
+    max_move: f32,
+    bbox: Region,
+    local_iterations: u32,
+    evaluated: u64,
+}
+
+/// [`super::parallel_chainmail_over`] with the block schedule.
+pub fn block_chainmail_over(
+    field: &mut DisplacementField,
+    coeff: &[Coefficients],
+    settings: &ChainMailSettings,
+    pass_counter: &mut u32,
+    initial: Region,
+) -> PassReport {
+    let g = field.geometry;
+    let mut report = PassReport::default();
+    if initial.is_empty() {
+        report.converged = true;
+        return report;
+    }
+    let start = field.clone();
+    let first = *pass_counter;
+    let mut region = initial;
+    let mut dst = field.clone();
+    // Blocks that moved in the previous pass; a block runs in the first pass, and after that only
+    // when it or a face neighbour moved in the previous one (see chainmail_block.comp).
+    let nb = (g.dims + CHAINMAIL_BLOCK - 1) / CHAINMAIL_BLOCK;
+    let block_index = |b: UVec3| (b.x + nb.x * (b.y + nb.y * b.z)) as usize;
+    let mut moved_before = vec![false; block_index(nb - 1) + 1];
+    while report.passes < settings.max_passes {
+        let pass = *pass_counter;
+        let repair = settings.repair && pass == first;
+        let mut counts = PassCounts { moved: 0, max_move: 0.0, bbox: Region::EMPTY, local_iterations: 0, evaluated: 0 };
+        let mut moved_now = vec![false; moved_before.len()];
+        let (bmin, bmax) = blocks_of(&region);
+        for bz in bmin.z..bmax.z {
+            for by in bmin.y..bmax.y {
+                for bx in bmin.x..bmax.x {
+                    let b = UVec3::new(bx, by, bz);
+                    let near = |d: glam::IVec3| {
+                        let c = b.as_ivec3() + d;
+                        c.cmpge(glam::IVec3::ZERO).all()
+                            && c.cmplt(nb.as_ivec3()).all()
+                            && moved_before[block_index(c.as_uvec3())]
+                    };
+                    let run = pass == first
+                        || near(glam::IVec3::ZERO)
+                        || [glam::IVec3::X, glam::IVec3::Y, glam::IVec3::Z].iter().any(|&a| near(-a) || near(a));
+                    if !run {
+                        continue;
+                    }
+                    let before = counts.moved;
+                    let ctx = BlockPass { src: field, start: &start, coeff, pass, repair, region: &region };
+                    ctx.run_block(b * CHAINMAIL_BLOCK, settings, &mut dst, &mut counts);
+                    moved_now[block_index(b)] = counts.moved > before;
+                }
+            }
+        }
+        moved_before = moved_now;
+        std::mem::swap(field, &mut dst);
+        report.record_pass(counts.moved, counts.max_move);
+        report.local_iterations_per_pass.push(counts.local_iterations);
+        report.evaluated_total += counts.evaluated;
+        *pass_counter = pass.wrapping_add(1);
+        if counts.moved == 0 {
+            report.converged = true;
+            break;
+        }
+        region = region.union(&counts.bbox.grown(g.dims));
+    }
+    report.region = [region.min.to_array(), region.max.to_array()];
+    report
+}
+
+struct BlockPass<'a> {
+    src: &'a DisplacementField,
+    start: &'a DisplacementField,
+    coeff: &'a [Coefficients],
+    pass: u32,
+    repair: bool,
+    region: &'a Region,
+}
+
+impl BlockPass<'_> {
+    /// Runs the block at `base` and writes its elements into `dst`.
+    fn run_block(
+        &self,
+        base: UVec3,
+        settings: &ChainMailSettings,
+        dst: &mut DisplacementField,
+        counts: &mut PassCounts,
+    ) {
+        let g = self.src.geometry;
+        let h = g.spacing();
+        let b = CHAINMAIL_BLOCK;
+        let end = (base + b).min(g.dims);
+        let ext = end - base;
+        let local = |e: UVec3| -> usize {
+            let l = e - base;
+            (l.x + ext.x * (l.y + ext.y * l.z)) as usize
+        };
+        let inside = |e: UVec3| e.cmpge(base).all() && e.cmplt(end).all();
+        let n = (ext.x * ext.y * ext.z) as usize;
+        let mut elems = Vec::with_capacity(n);
+        for z in base.z..end.z {
+            for y in base.y..end.y {
+                for x in base.x..end.x {
+                    elems.push(UVec3::new(x, y, z));
+                }
+            }
+        }
+        // Local state: displacement, moved in the previous local iteration, moved in this pass.
+        let mut disp: Vec<Vec3> = elems.iter().map(|&e| self.src.displacement(g.index(e))).collect();
+        let mut woke = vec![false; n];
+        let mut moved_now = vec![false; n];
+        let pinned = |i: usize| self.src.flags(i) & PINNED_BIT != 0;
+        let moved_last_pass = |i: usize| {
+            let np = self.src.flags(i) & PASS_MASK;
+            np != 0 && np.wrapping_add(1) == self.pass
+        };
+        let mut it = 0u32;
+        loop {
+            let mut next = disp.clone();
+            let mut next_woke = vec![false; n];
+            let (mut evaluated, mut moved) = (0u32, 0u32);
+            for (li, &e) in elems.iter().enumerate() {
+                let idx = g.index(e);
+                if self.src.flags(idx) & HELD_BITS != 0 {
+                    continue;
+                }
+                let awake = (it == 0 && self.repair && self.region.contains(e))
+                    || g.neighbours(e).any(|(_, _, nb)| {
+                        let ni = g.index(nb);
+                        if pinned(ni) {
+                            return true;
+                        }
+                        if it == 0 {
+                            moved_last_pass(ni)
+                        } else {
+                            inside(nb) && woke[local(nb)]
+                        }
+                    });
+                if !awake {
+                    continue;
+                }
+                evaluated += 1;
+                let neighbours = g.neighbours(e).map(|(axis, dir, nb)| {
+                    let ni = g.index(nb);
+                    let dn = if inside(nb) { disp[local(nb)] } else { self.src.displacement(ni) };
+                    (axis, dir, dn, &self.coeff[ni])
+                });
+                let d0 = self.start.displacement(idx);
+                if let Some((nd, m)) = rule(disp[li], d0, &self.coeff[idx], neighbours, h, settings.epsilon) {
+                    next[li] = nd;
+                    next_woke[li] = true;
+                    moved_now[li] = true;
+                    moved += 1;
+                    counts.max_move = counts.max_move.max(m.max(0.0));
+                    counts.bbox.include(e);
+                }
+            }
+            if evaluated == 0 {
+                break;
+            }
+            it += 1;
+            counts.evaluated += evaluated as u64;
+            counts.moved += moved;
+            disp = next;
+            woke = next_woke;
+            if moved == 0 || it >= settings.local_cap.max(1) {
+                break;
+            }
+        }
+        counts.local_iterations += it;
+        for (li, &e) in elems.iter().enumerate() {
+            let idx = g.index(e);
+            dst.texels[idx] = if moved_now[li] {
+                let held = self.src.flags(idx) & HELD_BITS;
+                let d = disp[li];
+                [d.x, d.y, d.z, f32::from_bits(held | (self.pass & PASS_MASK))]
+            } else {
+                self.src.texels[idx]
+            };
+        }
+    }
+}
