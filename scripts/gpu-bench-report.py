@@ -174,6 +174,20 @@ def md_section(root, st, step, title, json_name, md_name):
     return out
 
 
+def chainmail_section(root, st):
+    out = ["## ChainMail: block schedule against the global rule (`bench --schedule`)", ""]
+    for sched in ("block", "global"):
+        log = read_text(os.path.join(root, f"chainmail-{sched}.log"))
+        if log is None:
+            out += [step_note(st, f"chainmail-{sched}"), ""]
+            continue
+        cmd = st.get(f"chainmail-{sched}", ("", "", "", "(unknown)"))[3]
+        keep = [l for l in log.splitlines() if l.startswith("| 2 ChainMail") or l.startswith("ChainMail (")
+                or l.startswith("the paper's global rule") or l.startswith("CPU references")]
+        out += [f"Command: `{cmd}`", ""] + [f"- {l}" for l in keep] + [""]
+    return out
+
+
 def demo_section(root, st):
     out = ["## The demo under validation", ""]
     log = read_text(os.path.join(root, "demo.log"))
@@ -228,6 +242,8 @@ def main():
     out += md_section(root, st, "bricks", "Bricked against dense: `bench --bricks --uniform`", "bricks.json", "bricks.md")
     out += md_section(root, st, "tradeoff", "What accuracy costs: `tradeoff`", "tradeoff.json", "tradeoff.md")
     out += md_section(root, st, "skipping", "Empty-space skipping: `bench --skipping`", "skipping.json", "skipping.md")
+    out += md_section(root, st, "layouts", "Storage images against buffers: `bench --layouts`", "layouts.json", "layouts.md")
+    out += chainmail_section(root, st)
     print("\n".join(out))
     if tmp:
         tmp.cleanup()

@@ -15,6 +15,9 @@
 #   bricks/          `bench --bricks --uniform`
 #   tradeoff/        `tradeoff`, a small sweep
 #   skipping/        `bench --skipping`: the renderer with and without empty-space skipping
+#   layouts/         `bench --layouts`: storage images against storage buffers (issue 15)
+#   chainmail-block/, chainmail-global/  `bench` at the second grid, 64² viewport, with each
+#                    ChainMail schedule: dispatches, local iterations, ms (issue 15)
 #   demo/            `demo` under validation; its log must end with "validation messages: 0"
 #   <step>.log       each step's stdout and stderr
 #
@@ -121,6 +124,8 @@ expected_files() {
   done
   for f in bricks.json bricks.csv bricks.md; do echo "bricks/$f"; done; echo bricks.log
   for f in skipping.json skipping.md; do echo "skipping/$f"; done; echo skipping.log
+  for f in layouts.json layouts.md; do echo "layouts/$f"; done; echo layouts.log
+  for t in chainmail-block chainmail-global; do echo "$t/bench.json"; echo "$t.log"; done
   for f in tradeoff.json tradeoff.csv tradeoff.md tradeoff.png reference.png; do echo "tradeoff/$f"; done; echo tradeoff.log
   for f in before.png after.png side_by_side.png; do echo "demo/$f"; done; echo demo.log
 }
@@ -255,6 +260,11 @@ done
 step bricks "$T_BRICKS" "$bin" bench --bricks --sizes "$BRICK_SIZES" --uniform "${BRICK_ARGS[@]}" --out "$out/bricks"
 step tradeoff "$T_TRADEOFF" "$bin" tradeoff "${TRADEOFF_ARGS[@]}" --out "$out/tradeoff"
 step skipping "$T_PROFILE" "$bin" bench --skipping "${SKIP_ARGS[@]}" --out "$out/skipping"
+step layouts "$T_PROFILE" "$bin" bench --layouts --iterations 9 --out "$out/layouts"
+for sched in block global; do
+  step "chainmail-$sched" "$T_PROFILE" "$bin" bench --grid "${GRIDS[1]}" --size 64 --schedule "$sched" \
+    "${PROFILE_EXTRA[@]}" --out "$out/chainmail-$sched"
+done
 
 # The tables, then the check that every expected file is there.
 if command -v python3 >/dev/null; then

@@ -44,10 +44,11 @@ layout(set = 0, binding = 4, rgba32f) uniform image3D start;
 #include "grid_io.glsl"
 GRID_LOADER(load_src, src)
 
-// Per block of the grid (8³, from the origin), by pass parity: the last pass in which one of its
-// elements moved ([parity * block_count + block]). A pass writes its own parity's half and reads
-// the other's, so no block reads what another writes in the same pass.
-layout(set = 0, binding = MARKS_BINDING, std430) buffer BlockMarks { uint block_moved[]; };
+// The block schedule of the passes after a run's first: `sched[b]` (the latest pass block b
+// was put on a list for), then two lists of block indices by pass parity, `block_count` each.
+// A pass appends the blocks of the next pass to the other parity's list (counted in
+// `s.block_list`), the one-thread step dispatches that many workgroups.
+layout(set = 0, binding = MARKS_BINDING, std430) coherent buffer BlockSchedule { uint sched[]; };
 
 layout(push_constant) uniform Push {
     ivec4 dims;   // xyz = grid dims, w = repair (bit 0) | local iteration cap << 1
@@ -81,7 +82,7 @@ shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
 shared uint g_processed;
-shared uint g_run;
+shared uint g_faces;  // bit f: an element on face f (-x, +x, -y, +y, -z, +z) moved in this pass
 // The material table's (amin, amax, shear) when it has at most CACHED_MATERIALS entries.
 const uint CACHED_MATERIALS = 16u;
 shared float m_amin[CACHED_MATERIALS];
@@ -91,6 +92,16 @@ shared float m_shear[CACHED_MATERIALS];
 int sidx(ivec3 l) { return (l.x + 1) + S * ((l.y + 1) + S * (l.z + 1)); }
 
 const int NSTEP[6] = int[6](-1, 1, -S, S, -S * S, S * S);
+
+// Puts block c on the list of pass q, once.
+void schedule_block(ivec3 c, ivec3 nblocks, uint block_count, uint q) {
+    if (any(lessThan(c, ivec3(0))) || any(greaterThanEqual(c, nblocks))) return;
+    uint b = uint(c.x + nblocks.x * (c.y + nblocks.y * c.z));
+    if (atomicMax(sched[b], q) < q) {
+        uint i = atomicAdd(s.block_list[q & 1u], 1u);
+        sched[block_count + (q & 1u) * block_count + i] = b;
+    }
+}
 
 bool cached_table() { return uint(tissue.grid.w) <= CACHED_MATERIALS; }
 
@@ -110,46 +121,47 @@ void main() {
     ivec3 dims = pc.dims.xyz;
     ivec3 rmin = ivec3(s.region_min_x, s.region_min_y, s.region_min_z);
     ivec3 rmax = ivec3(s.region_max_x, s.region_max_y, s.region_max_z);
+    ivec3 nblocks = (dims + B - 1) / B;
+    uint block_count = uint(nblocks.x * nblocks.y * nblocks.z);
+    ivec3 base;
+    uint sl = 0u;
 #ifdef BRICKED
     ivec3 bdims = brick_dims(dims);
-    int nsub = BRICK / B;
-    uint per_brick = uint(nsub * nsub * nsub);
-    uint b = data[bs.off_resident + gl_WorkGroupID.x / per_brick];
-    uint sub = gl_WorkGroupID.x % per_brick;
-    ivec3 subc = ivec3(int(sub) % nsub, (int(sub) / nsub) % nsub, int(sub) / (nsub * nsub));
-    ivec3 base = brick_coord(b, bdims) * BRICK + subc * B;
-    uint sl = imageLoad(page_table, base / BRICK).r;
-#else
-    ivec3 base = (rmin / B) * B + ivec3(gl_WorkGroupID) * B;
-    uint sl = 0u;
 #endif
-    // Only blocks that meet the active region run (outside it both images agree). Uniform
-    // over the workgroup, so returning before the barriers is allowed.
-    if (any(greaterThanEqual(base, min(rmax, dims))) || any(lessThanEqual(base + B, rmin))) return;
-
-    // A block runs in the run's first pass, and after that only when it or a face neighbour
-    // moved in the previous pass: otherwise no element of it can be awake but beside a pin,
-    // whose box it was already clamped into when last ruled on, and both images agree on it.
-    ivec3 nblocks = (dims + B - 1) / B;
-    ivec3 bc = base / B;
-    uint block_count = uint(nblocks.x * nblocks.y * nblocks.z);
-    uint self_index = uint(bc.x + nblocks.x * (bc.y + nblocks.y * bc.z));
-    if (lid == 0u) {
-        bool run = pass == s.first_pass;
-        uint prev = ((pass - 1u) & 1u) * block_count;
-        for (int n = -1; n < 6 && !run; n++) {
-            ivec3 c = bc;
-            if (n >= 0) c += (((n & 1) == 0) ? -AXIS_STEP[n >> 1] : AXIS_STEP[n >> 1]);
-            if (any(lessThan(c, ivec3(0))) || any(greaterThanEqual(c, nblocks))) continue;
-            run = block_moved[prev + uint(c.x + nblocks.x * (c.y + nblocks.y * c.z))] == pass - 1u;
-        }
-        g_run = run ? 1u : 0u;
+    if (pass == s.first_pass) {
+        // The run's first pass: every block that meets the active region (its pins grown by one,
+        // or the deformed region of a repair). Uniform over the workgroup, so returning before
+        // the barriers is allowed.
+#ifdef BRICKED
+        int nsub = BRICK / B;
+        uint per_brick = uint(nsub * nsub * nsub);
+        uint b = data[bs.off_resident + gl_WorkGroupID.x / per_brick];
+        uint sub = gl_WorkGroupID.x % per_brick;
+        ivec3 subc = ivec3(int(sub) % nsub, (int(sub) / nsub) % nsub, int(sub) / (nsub * nsub));
+        base = brick_coord(b, bdims) * BRICK + subc * B;
+        sl = imageLoad(page_table, base / BRICK).r;
+#else
+        base = (rmin / B) * B + ivec3(gl_WorkGroupID) * B;
+#endif
+        if (any(greaterThanEqual(base, min(rmax, dims))) || any(lessThanEqual(base + B, rmin))) return;
+    } else {
+        // Later passes: the blocks the previous pass listed, each a block that moved in it or
+        // one across a face on which an element moved. Any other block could only rule again on
+        // elements beside a pin with the inputs it was already clamped to, which changes
+        // nothing, and both images agree on it.
+        uint b = sched[block_count + (pass & 1u) * block_count + gl_WorkGroupID.x];
+        ivec3 bc = ivec3(int(b) % nblocks.x, (int(b) / nblocks.x) % nblocks.y, int(b) / (nblocks.x * nblocks.y));
+        base = bc * B;
+#ifdef BRICKED
+        sl = imageLoad(page_table, base / BRICK).r;
+        if (sl == NOT_RESIDENT) return;  // refused by the full pool: its elements stay at rest
+#endif
     }
-    barrier();
-    if (g_run == 0u) return;
+    ivec3 bc = base / B;
+
     if (lid == 0u) {
         g_eval[0] = 0u; g_eval[1] = 0u; g_mov[0] = 0u; g_mov[1] = 0u;
-        g_max_move = 0u; g_processed = 0u;
+        g_max_move = 0u; g_processed = 0u; g_faces = 0u;
         g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
@@ -302,6 +314,12 @@ void main() {
             uvec3 eu = uvec3(e);
             atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
             atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
+            uint faces = 0u;
+            for (int a = 0; a < 3; a++) {
+                if (l[a] == 0) faces |= 1u << (2 * a);
+                if (l[a] == B - 1) faces |= 1u << (2 * a + 1);
+            }
+            if (faces != 0u) atomicOr(g_faces, faces);
         } else if ((info & WOKE_PASS) != 0u) {
             // Moved in the previous pass only: `dst` still holds its texel from before that, so
             // copy it over (the texel as read: its displacement and the previous pass's number).
@@ -324,7 +342,13 @@ void main() {
             atomicAdd(s.evaluated, evaluated_sum);
         }
         if (moved_sum > 0u) {
-            block_moved[(pass & 1u) * block_count + self_index] = pass;
+            // The next pass runs this block and those across the faces where elements moved.
+            schedule_block(bc, nblocks, block_count, pass + 1u);
+            for (int f = 0; f < 6; f++) {
+                if ((g_faces & (1u << f)) == 0u) continue;
+                ivec3 step = ((f & 1) == 0) ? -AXIS_STEP[f >> 1] : AXIS_STEP[f >> 1];
+                schedule_block(bc + step, nblocks, block_count, pass + 1u);
+            }
             atomicAdd(s.moved, moved_sum);
             atomicMax(s.max_move_bits, g_max_move);
             atomicMin(s.bbox_min_x, g_min[0]); atomicMin(s.bbox_min_y, g_min[1]); atomicMin(s.bbox_min_z, g_min[2]);

@@ -35,6 +35,7 @@ struct PassState {
     uint local_iterations_total;  // ... over the run
     uint evaluated_total;         // ... over the run, low word (evaluated_total_hi holds the carries)
     uint evaluated_total_hi;
+    uint block_list[2];           // block schedule: blocks listed for the passes of each parity (atomic)
 };
 
 // Folds a thread's move (units of h, non-negative) into the workgroup's shared maximum.

@@ -74,6 +74,12 @@ void main() {
     uint per_brick = block > 0u ? (uint(BRICK) / block) * (uint(BRICK) / block) * (uint(BRICK) / block) : 1u;
     groups = uvec3(bs.resident * per_brick, 1u, 1u);
 #endif
+    if (block > 0u && ran) {
+        // Block schedule after the run's first pass: the blocks the last pass listed for this
+        // one; the list it read is emptied for the pass after.
+        groups = uvec3(s.block_list[s.pass & 1u], 1u, 1u);
+        s.block_list[(s.pass + 1u) & 1u] = 0u;
+    }
     if (s.converged != 0u || s.passes_run >= s.max_passes) {
         groups = uvec3(0u);
     }

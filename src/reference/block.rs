@@ -14,9 +14,10 @@
 //! With `local_cap = 1` this is the global rule pass for pass. An element that moved in a pass
 //! carries that pass's number. A pass's moved count is the sum of its local moves.
 //!
-//! After the run's first pass a block runs only when it or a face neighbour moved in the
-//! previous pass (else it could only re-rule elements beside a pin, with the inputs it was
-//! clamped to); a block that does not run is neither read nor written (both images agree).
+//! After the run's first pass a block runs only when it moved in the previous pass, or a face
+//! neighbour did on the face they share (else it could only re-rule elements beside a pin, with
+//! the inputs it was clamped to); a block that does not run is neither read nor written (both
+//! images agree).
 //! A block whose first local iteration has no awake element runs no iteration (it is copied);
 //! so a block of a brick that is not resident, where nothing can be awake, does the same work
 //! dense and bricked.
@@ -60,41 +61,55 @@ pub fn block_chainmail_over(
     let first = *pass_counter;
     let mut region = initial;
     let mut dst = field.clone();
-    // Blocks that moved in the previous pass; a block runs in the first pass, and after that only
-    // when it or a face neighbour moved in the previous one (see chainmail_block.comp).
+    // After the run's first pass, the blocks listed by the previous one: each block that moved
+    // in it, and each across a face on which one of its elements moved (see
+    // chainmail_block.comp). The first pass runs every block that meets the region.
     let nb = (g.dims + CHAINMAIL_BLOCK - 1) / CHAINMAIL_BLOCK;
     let block_index = |b: UVec3| (b.x + nb.x * (b.y + nb.y * b.z)) as usize;
-    let mut moved_before = vec![false; block_index(nb - 1) + 1];
+    let mut listed: Vec<UVec3> = Vec::new();
     while report.passes < settings.max_passes {
         let pass = *pass_counter;
         let repair = settings.repair && pass == first;
         let mut counts = PassCounts { moved: 0, max_move: 0.0, bbox: Region::EMPTY, local_iterations: 0, evaluated: 0 };
-        let mut moved_now = vec![false; moved_before.len()];
-        let (bmin, bmax) = blocks_of(&region);
-        for bz in bmin.z..bmax.z {
-            for by in bmin.y..bmax.y {
-                for bx in bmin.x..bmax.x {
-                    let b = UVec3::new(bx, by, bz);
-                    let near = |d: glam::IVec3| {
-                        let c = b.as_ivec3() + d;
-                        c.cmpge(glam::IVec3::ZERO).all()
-                            && c.cmplt(nb.as_ivec3()).all()
-                            && moved_before[block_index(c.as_uvec3())]
-                    };
-                    let run = pass == first
-                        || near(glam::IVec3::ZERO)
-                        || [glam::IVec3::X, glam::IVec3::Y, glam::IVec3::Z].iter().any(|&a| near(-a) || near(a));
-                    if !run {
-                        continue;
+        let blocks: Vec<UVec3> = if pass == first {
+            let (bmin, bmax) = blocks_of(&region);
+            let mut v = Vec::new();
+            for bz in bmin.z..bmax.z {
+                for by in bmin.y..bmax.y {
+                    for bx in bmin.x..bmax.x {
+                        v.push(UVec3::new(bx, by, bz));
                     }
-                    let before = counts.moved;
-                    let ctx = BlockPass { src: field, start: &start, coeff, pass, repair, region: &region };
-                    ctx.run_block(b * CHAINMAIL_BLOCK, settings, &mut dst, &mut counts);
-                    moved_now[block_index(b)] = counts.moved > before;
+                }
+            }
+            v
+        } else {
+            std::mem::take(&mut listed)
+        };
+        let mut on_list = vec![false; block_index(nb - 1) + 1];
+        for b in blocks {
+            let before = counts.moved;
+            let ctx = BlockPass { src: field, start: &start, coeff, pass, repair, region: &region };
+            let faces = ctx.run_block(b * CHAINMAIL_BLOCK, settings, &mut dst, &mut counts);
+            if counts.moved == before {
+                continue;
+            }
+            let mut list = |c: glam::IVec3| {
+                if c.cmpge(glam::IVec3::ZERO).all() && c.cmplt(nb.as_ivec3()).all() {
+                    let c = c.as_uvec3();
+                    if !std::mem::replace(&mut on_list[block_index(c)], true) {
+                        listed.push(c);
+                    }
+                }
+            };
+            list(b.as_ivec3());
+            for f in 0..6 {
+                if faces & (1 << f) != 0 {
+                    let mut step = glam::IVec3::ZERO;
+                    step[f / 2] = if f % 2 == 0 { -1 } else { 1 };
+                    list(b.as_ivec3() + step);
                 }
             }
         }
-        moved_before = moved_now;
         std::mem::swap(field, &mut dst);
         report.record_pass(counts.moved, counts.max_move);
         report.local_iterations_per_pass.push(counts.local_iterations);
@@ -120,14 +135,15 @@ struct BlockPass<'a> {
 }
 
 impl BlockPass<'_> {
-    /// Runs the block at `base` and writes its elements into `dst`.
+    /// Runs the block at `base` and writes its elements into `dst`; returns the faces (bit f:
+    /// -x, +x, -y, +y, -z, +z) on which an element moved.
     fn run_block(
         &self,
         base: UVec3,
         settings: &ChainMailSettings,
         dst: &mut DisplacementField,
         counts: &mut PassCounts,
-    ) {
+    ) -> u32 {
         let g = self.src.geometry;
         let h = g.spacing();
         let b = CHAINMAIL_BLOCK;
@@ -210,9 +226,19 @@ impl BlockPass<'_> {
             }
         }
         counts.local_iterations += it;
+        let mut faces = 0u32;
         for (li, &e) in elems.iter().enumerate() {
             let idx = g.index(e);
             dst.texels[idx] = if moved_now[li] {
+                let l = e - base;
+                for a in 0..3 {
+                    if l[a] == 0 {
+                        faces |= 1 << (2 * a);
+                    }
+                    if l[a] == b - 1 {
+                        faces |= 1 << (2 * a + 1);
+                    }
+                }
                 let held = self.src.flags(idx) & HELD_BITS;
                 let d = disp[li];
                 [d.x, d.y, d.z, f32::from_bits(held | (self.pass & PASS_MASK))]
@@ -220,5 +246,6 @@ impl BlockPass<'_> {
                 self.src.texels[idx]
             };
         }
+        faces
     }
 }

@@ -33,7 +33,8 @@ pub struct ChainMailStage {
     /// The block schedule's pass and sets.
     block: ComputePipeline,
     block_sets: [DescriptorSet; 2],
-    /// Per 8³ block and pass parity: the last pass in which it moved (`chainmail_block.comp`).
+    /// The block schedule's lists of blocks for the next pass (`BlockSchedule` in
+    /// `chainmail_block.comp`): three words per 8³ block.
     marks: Buffer,
     passes: PassLoop,
 }
@@ -55,8 +56,8 @@ impl ChainMailStage {
             ComputePipeline::new(ctx, "chainmail block pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 2: chainmail", log_capacity, grid)?;
         let nb = (grid.geometry.dims + CHAINMAIL_BLOCK - 1) / CHAINMAIL_BLOCK;
-        let marks = Buffer::storage(ctx, "chainmail block marks", 2 * 4 * nb.as_u64vec3().element_product())?;
-        ctx.submit("chainmail block marks: clear", |rec| {
+        let marks = Buffer::storage(ctx, "chainmail block schedule", 3 * 4 * nb.as_u64vec3().element_product())?;
+        ctx.submit("chainmail block schedule: clear", |rec| {
             rec.fill_buffer(&marks, 0);
             Ok(())
         })?;
@@ -83,7 +84,7 @@ impl ChainMailStage {
         let mut extra = vec![("start", Bound::StorageImage(grid.start()))];
         extra.extend(tissue.iter().copied());
         if let Some(m) = marks {
-            extra.push(("BlockMarks", Bound::StorageBuffer(m)));
+            extra.push(("BlockSchedule", Bound::StorageBuffer(m)));
         }
         passes.sets(ctx, pass, grid, "chainmail", &extra)
     }

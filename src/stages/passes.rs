@@ -46,13 +46,14 @@ pub struct PassState {
     pub local_iterations_total: u32,
     pub evaluated_total: u32,
     pub evaluated_total_hi: u32,
+    pub block_list: [u32; 2],
 }
 
 pub const STATE_WORDS: usize = std::mem::size_of::<PassState>() / 4;
 const STATE_BYTES: u64 = std::mem::size_of::<PassState>() as u64;
 /// One pass-log entry: moved, largest move bits, processed, local iterations.
 const LOG_ENTRY_BYTES: u64 = 16;
-const _: () = assert!(STATE_WORDS == 34);
+const _: () = assert!(STATE_WORDS == 36);
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
