@@ -67,7 +67,9 @@ const uint EXISTS = 1u << 16;         // inside the grid (corners and edges of t
 const uint PINNED = 1u << 17;
 const uint HELD = 1u << 18;           // pinned or fixed: never moves
 const uint WOKE_PASS = 1u << 19;      // moved in the previous pass
-const uint WOKE_LOCAL = 1u << 20;     // moved in the previous local iteration (block elements only)
+const uint AWAKE_EVEN = 1u << 20;     // block elements: awake in the next even / odd local iteration
+const uint AWAKE_ODD = 1u << 24;      // (a neighbour moved in the one before, or the first's rule)
+const uint PIN_ADJ = 1u << 25;        // block elements: a neighbour is pinned (awake in every iteration)
 const uint MOVED_BEFORE = 1u << 21;   // moved in this deformation: its start texel is saved
 const uint MOVED_NOW = 1u << 22;      // moved in this pass
 const uint REPAIR = 1u << 23;         // awake in the first local iteration (repair, in the region)
@@ -193,28 +195,55 @@ void main() {
     }
     barrier();
 
+    // Who is awake in the first local iteration (a neighbour moved in the previous pass or is
+    // pinned, or a repair), and who beside a pin (awake in every one): read from the
+    // neighbours once, then stored in each element's facts. Later iterations are woken by the
+    // elements that move, which mark their neighbours (fewer shared reads than each element
+    // looking at its six).
+    uint first_bits[PER];
+    [[unroll]] for (uint k = 0u; k < PER; k++) {
+        uint i = lid + k * wg;
+        ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
+        int si = sidx(l);
+        uint info = sinfo[si];
+        first_bits[k] = 0u;
+        if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
+        bool awake = (info & REPAIR) != 0u;
+        bool pin_adj = false;
+        [[unroll]] for (int n = 0; n < 6; n++) {
+            uint ni = sinfo[si + NSTEP[n]];
+            bool exists = (ni & EXISTS) != 0u;
+            awake = awake || (exists && (ni & (PINNED | WOKE_PASS)) != 0u);
+            pin_adj = pin_adj || (exists && (ni & PINNED) != 0u);
+        }
+        first_bits[k] = (awake ? AWAKE_EVEN : 0u) | (pin_adj ? PIN_ADJ : 0u);
+    }
+    barrier();
+    [[unroll]] for (uint k = 0u; k < PER; k++) {
+        if (first_bits[k] == 0u) continue;
+        uint i = lid + k * wg;
+        ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
+        sinfo[sidx(l)] |= first_bits[k];
+    }
+    barrier();
+
     uint it = 0u;
     uint moved_sum = 0u;
     uint evaluated_sum = 0u;
     vec3 nd[PER];
     while (true) {
-        uint ev = 0u, mvc = 0u, mvmask = 0u;
+        uint ev = 0u, mvc = 0u, mvmask = 0u, awmask = 0u;
         float mm = 0.0;
-        uint wake = PINNED | (it == 0u ? WOKE_PASS : WOKE_LOCAL);
+        uint awake_bit = (it & 1u) == 0u ? AWAKE_EVEN : AWAKE_ODD;
         [[unroll]] for (uint k = 0u; k < PER; k++) {
             uint i = lid + k * wg;
             ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
             int si = sidx(l);
             uint info = sinfo[si];
+            nd[k] = vec3(0.0);
+            if ((info & (awake_bit | PIN_ADJ)) == 0u || (info & HELD) != 0u) continue;
+            awmask |= 1u << k;
             vec3 d = vec3(sx[si], sy[si], sz[si]);
-            nd[k] = d;
-            if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
-            bool awake = it == 0u && (info & REPAIR) != 0u;
-            [[unroll]] for (int n = 0; n < 6; n++) {
-                uint ni = sinfo[si + NSTEP[n]];
-                awake = awake || ((ni & EXISTS) != 0u && (ni & wake) != 0u);
-            }
-            if (!awake) continue;
             ev++;
             vec3 ce = coeff_of(info);
             vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
@@ -227,7 +256,7 @@ void main() {
                 int dir = ((n & 1) == 0) ? -1 : 1;
                 vec3 dn = vec3(sx[ns], sy[ns], sz[ns]);
                 vec3 link = link_coefficients(ce, coeff_of(ni));
-                for (int c = 0; c < 3; c++) {
+                [[unroll]] for (int c = 0; c < 3; c++) {
                     vec2 bo = allowed_offset(link, axis, dir, c, pc.h[axis]);
                     precise float lc = dn[c] + bo.x;
                     precise float uc = dn[c] + bo.y;
@@ -239,7 +268,7 @@ void main() {
             vec3 d0 = d;
             if (any(greaterThan(lo, hi)) && (info & MOVED_BEFORE) != 0u) d0 = GRID_LOAD_IN(start, sl, e).xyz;
             vec3 v;
-            for (int c = 0; c < 3; c++) {
+            [[unroll]] for (int c = 0; c < 3; c++) {
                 if (lo[c] <= hi[c]) {
                     v[c] = min(max(d[c], lo[c]), hi[c]);
                 } else {
@@ -270,18 +299,21 @@ void main() {
             }
         }
         barrier();
+        // The moves are stored; each mover wakes its neighbours in the block for the next
+        // iteration, and the awake elements' mark for this one is cleared.
+        uint next_bit = awake_bit ^ (AWAKE_EVEN | AWAKE_ODD);
         [[unroll]] for (uint k = 0u; k < PER; k++) {
             uint i = lid + k * wg;
             ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
             int si = sidx(l);
-            uint info = sinfo[si];
-            if ((mvmask & (1u << k)) != 0u) {
-                sx[si] = nd[k].x; sy[si] = nd[k].y; sz[si] = nd[k].z;
-                info |= WOKE_LOCAL | MOVED_NOW | MOVED_BEFORE;
-            } else {
-                info &= ~WOKE_LOCAL;
+            if ((awmask & (1u << k)) != 0u) atomicAnd(sinfo[si], ~awake_bit);
+            if ((mvmask & (1u << k)) == 0u) continue;
+            sx[si] = nd[k].x; sy[si] = nd[k].y; sz[si] = nd[k].z;
+            atomicOr(sinfo[si], MOVED_NOW | MOVED_BEFORE);
+            [[unroll]] for (int n = 0; n < 6; n++) {
+                ivec3 m = l + (((n & 1) == 0) ? -AXIS_STEP[n >> 1] : AXIS_STEP[n >> 1]);
+                if (all(greaterThanEqual(m, ivec3(0))) && all(lessThan(m, ivec3(B)))) atomicOr(sinfo[si + NSTEP[n]], next_bit);
             }
-            sinfo[si] = info;
         }
         if (ev > 0u) atomicAdd(g_eval[it & 1u], ev);
         if (mvc > 0u) {
