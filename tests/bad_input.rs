@@ -142,6 +142,16 @@ fn every_bad_input_gets_its_exact_error_exit_code_2_and_nothing_written() {
             "error: grid.dims: [5000, 8, 8] exceeds the device's maxImageDimension3D of",
         ),
         (
+            "a ChainMail local iteration cap of 0",
+            BASE.replace("max_passes = 2000", "max_passes = 2000\nchainmail_local_cap = 0"),
+            "error: pipeline.chainmail_local_cap: must be between 1 and 4096, got 0",
+        ),
+        (
+            "an unknown ChainMail schedule",
+            BASE.replace("max_passes = 2000", "max_passes = 2000\nchainmail_schedule = \"diagonal\""),
+            "unknown variant `diagonal`, expected `block` or `global`",
+        ),
+        (
             "a memory budget below one brick",
             BASE.replace("dims = [32, 32, 32]", "dims = [32, 32, 32]\nstorage = \"bricked\"\nmemory_budget = 0.001"),
             "error: grid.memory_budget: 0.001 MiB is below one brick per pool (0.034 MiB for 8³ bricks); raise it or use storage = \"dense\"",

@@ -441,7 +441,14 @@ fn the_viewer_and_the_skipping_bench_refuse_bad_arguments_with_exit_code_2() {
         (&["view", "--mode", "voxels"][..], "--mode: `voxels` is not slices or raycast"),
         (&["bench", "--skipping", "--viewports", "256,5"][..], "--viewports: viewport sizes must lie in 16..=4096"),
         (&["bench", "--skipping", "--iterations", "0"][..], "--iterations: must lie in 1..=100"),
-        (&["bench", "--skipping", "--table1"][..], "choose one of --table1, --bricks, --soak and --skipping"),
+        (
+            &["bench", "--skipping", "--table1"][..],
+            "choose one of --table1, --bricks, --soak, --skipping and --layouts",
+        ),
+        (&["bench", "--layouts", "--bricks"][..], "choose one of --table1, --bricks, --soak, --skipping and --layouts"),
+        (&["bench", "--schedule", "sideways"][..], "--schedule: `sideways` is not block or global"),
+        (&["bench", "--local-cap", "0"][..], "--local-cap: must lie in 1..=4096, got 0"),
+        (&["bench", "--local-cap", "5000"][..], "--local-cap: must lie in 1..=4096, got 5000"),
     ] {
         let o = vkdeform(args);
         let stderr = String::from_utf8_lossy(&o.stderr);
