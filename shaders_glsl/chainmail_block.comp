@@ -2,21 +2,23 @@
 #extension GL_EXT_control_flow_attributes : require
 // variants: BRICKED
 // One pass of the block schedule of the parallel ChainMail rule (stage 2; CPU twin:
-// src/reference/block.rs). One workgroup per 8³ block that meets the active region (dense) or
-// per 8³ block of a resident brick (BRICKED; a 16³ brick has eight). The block and a halo of
-// its face neighbours are read from `src` into shared memory; the rule of chainmail.comp is
-// applied to the block's elements in local iterations, each a Jacobi step with a barrier,
-// until one moves nothing or the cap (`pc.dims.w >> 1`) ran; then the elements that moved in
-// this pass or the previous one are written to `dst` (the others agree in both images). The halo stays as `src` had it: a move across a face reaches the next block in the
-// next pass, as the global rule's moves reach the next element.
+// src/reference/block.rs). One workgroup per 8³ block: in a run's first pass every block that
+// meets the active region (dense) or every 8³ block of a resident brick there (BRICKED; a 16³
+// brick has eight); after it, the blocks the previous pass listed (BlockSchedule below). The
+// block and a halo of its face neighbours are read from `src` into shared memory; the rule of
+// chainmail.comp is applied to the block's elements in local iterations, each a Jacobi step
+// between barriers, until one moves nothing or the cap (`pc.dims.w >> 1`) ran; then the
+// elements that moved in this pass or the previous one are written to `dst` (the others agree
+// in both images). The halo stays as `src` had it: a move across a face reaches the next block
+// in the next pass, as the global rule's moves reach the next element.
 //
 // Waking as in chainmail.comp: in the first local iteration a neighbour that moved in the
 // previous pass (or is pinned) wakes an element; in a later one a neighbour of the block that
-// moved in the previous local iteration (or is pinned). An element that moved carries this
-// pass's number. Moves of at most eps * h are dropped.
+// moved in the previous local iteration (the mover marks it) or a pinned one. An element that
+// moved carries this pass's number. Moves of at most eps * h are dropped.
 //
 // Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), a
-// small material table and counters: under the 16 KiB every Vulkan device has.
+// 16-material table and counters: 16,244 bytes, under the 16 KiB every Vulkan device has.
 #include "common.glsl"
 #include "pass_state.glsl"
 
