@@ -18,6 +18,7 @@
 // brick, neighbours across brick faces through the page table, and a moved (or pinned) element
 // on a brick face requests the brick across it for the next pass.
 #include "common.glsl"
+#include "chainmail_rule.glsl"
 #include "pass_state.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -72,39 +73,22 @@ float process(ivec3 e, uint sl, uint pass) {
         }
         if (awake) {
             vec3 ce = coeff_at(e);
-            vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
-            vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
+            vec3 lo, hi;
+            rule_open(lo, hi);
             for (int k = 0; k < 6; k++) {
                 int axis = k >> 1;
                 int dir = ((k & 1) == 0) ? -1 : 1;
                 ivec3 n = e + dir * AXIS_STEP[axis];
                 if (any(lessThan(n, ivec3(0))) || any(greaterThanEqual(n, pc.dims.xyz))) continue;
-                vec3 link = link_coefficients(ce, coeff_at(n));
-                for (int c = 0; c < 3; c++) {
-                    vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
-                    precise float l = n_tex[k][c] + b.x;
-                    precise float u = n_tex[k][c] + b.y;
-                    lo[c] = max(lo[c], l);
-                    hi[c] = min(hi[c], u);
-                }
+                rule_narrow(lo, hi, ce, coeff_at(n), n_tex[k].xyz, axis, dir, pc.h[axis]);
             }
             vec3 d = old.xyz;
             uint own = flags & PASS_MASK;
             bool moved_before = own != 0u && own >= s.first_pass;
             vec3 d0 = moved_before ? GRID_LOAD_IN(start, sl, e).xyz : d;
-            vec3 nd;
-            for (int c = 0; c < 3; c++) {
-                if (lo[c] <= hi[c]) {
-                    nd[c] = min(max(d[c], lo[c]), hi[c]);
-                } else {
-                    precise float dl = abs(lo[c] - d0[c]);
-                    precise float dh = abs(hi[c] - d0[c]);
-                    nd[c] = dl >= dh ? lo[c] : hi[c];
-                }
-            }
-            precise vec3 delta = abs(nd - d);
-            precise vec3 tol = pc.h.w * pc.h.xyz;
-            if (any(greaterThan(delta, tol))) {
+            vec3 nd = rule_choose(d, d0, lo, hi);
+            float m = rule_move_h(d, nd, pc.h);
+            if (m >= 0.0) {
                 // The start texel carries this deformation's marker (its first pass) and the
                 // held flags, so that brick_restore.comp can undo the deformation. A grabbed
                 // element saved its start in grab.comp already.
@@ -115,8 +99,7 @@ float process(ivec3 e, uint sl, uint pass) {
 #else
                 if (!moved_before) GRID_STORE_IN(start, sl, e, saved);
 #endif
-                precise vec3 rel = delta / pc.h.xyz;
-                move_h = max(rel.x, max(rel.y, rel.z));
+                move_h = m;
                 outv = vec4(nd, uintBitsToFloat((flags & HELD_BITS) | (pass & PASS_MASK)));
             }
         }

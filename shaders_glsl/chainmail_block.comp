@@ -5,21 +5,25 @@
 // src/reference/block.rs). One workgroup per 8³ block: in a run's first pass every block that
 // meets the active region (dense) or every 8³ block of a resident brick there (BRICKED; a 16³
 // brick has eight); after it, the blocks the previous pass listed (BlockSchedule below). The
-// block and a halo of its face neighbours are read from `src` into shared memory; the rule of
-// chainmail.comp is applied to the block's elements in local iterations, each a Jacobi step
-// between barriers, until one moves nothing or the cap (`pc.dims.w >> 1`) ran; then the
-// elements that moved in this pass or the previous one are written to `dst` (the others agree
-// in both images). The halo stays as `src` had it: a move across a face reaches the next block
-// in the next pass, as the global rule's moves reach the next element.
+// block and a halo of its face neighbours are read from `src` into shared memory; the rule
+// (chainmail_rule.glsl, as in chainmail.comp) is applied to the block's elements in local
+// iterations, red-black: iteration t rules on the elements whose x + y + z has the parity of
+// t, in place, between barriers (their neighbours are all of the other colour), until an
+// iteration after both colours' first moves nothing or the cap (`pc.dims.w >> 1`, at least 2)
+// ran; then the elements that moved in this pass or the previous one are written to `dst` (the
+// others agree in both images). The halo stays as `src` had it: a move across a face reaches
+// the next block in the next pass, as the global rule's moves reach the next element.
 //
-// Waking as in chainmail.comp: in the first local iteration a neighbour that moved in the
-// previous pass (or is pinned) wakes an element; in a later one a neighbour of the block that
-// moved in the previous local iteration (the mover marks it) or a pinned one. An element that
-// moved carries this pass's number. Moves of at most eps * h are dropped.
+// Waking as in chainmail.comp: in the first local iteration of its colour a neighbour that
+// moved in the previous pass (or is pinned) wakes an element; in a later one a neighbour of the
+// block that moved in the iteration before (the mover sets its bit) or a pinned one. An element
+// that moved carries this pass's number. Moves of at most eps * h are dropped.
 //
 // Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), a
-// 16-material table and counters: 16,244 bytes, under the 16 KiB every Vulkan device has.
+// 16-material table, 512 wake bits and counters: 16,316 bytes, under the 16 KiB every Vulkan
+// device has.
 #include "common.glsl"
+#include "chainmail_rule.glsl"
 #include "pass_state.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -69,8 +73,6 @@ const uint EXISTS = 1u << 16;         // inside the grid (corners and edges of t
 const uint PINNED = 1u << 17;
 const uint HELD = 1u << 18;           // pinned or fixed: never moves
 const uint WOKE_PASS = 1u << 19;      // moved in the previous pass
-const uint AWAKE_EVEN = 1u << 20;     // block elements: awake in the next even / odd local iteration
-const uint AWAKE_ODD = 1u << 24;      // (a neighbour moved in the one before, or the first's rule)
 const uint PIN_ADJ = 1u << 25;        // block elements: a neighbour is pinned (awake in every iteration)
 const uint MOVED_BEFORE = 1u << 21;   // moved in this deformation: its start texel is saved
 const uint MOVED_NOW = 1u << 22;      // moved in this pass
@@ -80,8 +82,9 @@ shared float sx[NS];
 shared float sy[NS];
 shared float sz[NS];
 shared uint sinfo[NS];
-shared uint g_eval[2];
-shared uint g_mov[2];
+shared uint g_eval[3];
+shared uint g_mov[3];
+shared uint s_awake[NB / 32u];  // bit i: block element i is woken for its colour's next iteration
 shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
@@ -121,7 +124,7 @@ void main() {
     uint wg = gl_WorkGroupSize.x * gl_WorkGroupSize.y * gl_WorkGroupSize.z;
     uint pass = s.pass;
     bool repair = (pc.dims.w & 1) != 0 && pass == s.first_pass;
-    uint cap = max(uint(pc.dims.w) >> 1, 1u);
+    uint cap = max(uint(pc.dims.w) >> 1, 2u);
     ivec3 dims = pc.dims.xyz;
     ivec3 rmin = ivec3(s.region_min_x, s.region_min_y, s.region_min_z);
     ivec3 rmax = ivec3(s.region_max_x, s.region_max_y, s.region_max_z);
@@ -169,6 +172,7 @@ void main() {
         g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
+    if (lid < NB / 32u) s_awake[lid] = 0u;
     if (lid < CACHED_MATERIALS && cached_table() && lid < uint(tissue.grid.w)) {
         MaterialEntry m = materials[lid];
         m_amin[lid] = m.amin; m_amax[lid] = m.amax; m_shear[lid] = m.shear;
@@ -197,11 +201,10 @@ void main() {
     }
     barrier();
 
-    // Who is awake in the first local iteration (a neighbour moved in the previous pass or is
-    // pinned, or a repair), and who beside a pin (awake in every one): read from the
-    // neighbours once, then stored in each element's facts. Later iterations are woken by the
-    // elements that move, which mark their neighbours (fewer shared reads than each element
-    // looking at its six).
+    // Who is awake in the first local iteration of its colour (a neighbour moved in the
+    // previous pass or is pinned, or a repair): bits of `s_awake`; who beside a pin (awake in
+    // every one): PIN_ADJ in the element's facts. Read from the neighbours once. Later local
+    // iterations are woken by the elements that move, which set their neighbours' bits.
     uint first_bits[PER];
     [[unroll]] for (uint k = 0u; k < PER; k++) {
         uint i = lid + k * wg;
@@ -218,119 +221,108 @@ void main() {
             awake = awake || (exists && (ni & (PINNED | WOKE_PASS)) != 0u);
             pin_adj = pin_adj || (exists && (ni & PINNED) != 0u);
         }
-        first_bits[k] = (awake ? AWAKE_EVEN : 0u) | (pin_adj ? PIN_ADJ : 0u);
+        first_bits[k] = (awake ? 1u : 0u) | (pin_adj ? PIN_ADJ : 0u);
     }
     barrier();
     [[unroll]] for (uint k = 0u; k < PER; k++) {
         if (first_bits[k] == 0u) continue;
         uint i = lid + k * wg;
         ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
-        sinfo[sidx(l)] |= first_bits[k];
+        if ((first_bits[k] & PIN_ADJ) != 0u) sinfo[sidx(l)] |= PIN_ADJ;
+        if ((first_bits[k] & 1u) != 0u) atomicOr(s_awake[i >> 5], 1u << (i & 31u));
     }
     barrier();
 
-    uint it = 0u;
+    // Local iterations, red-black: iteration t rules on the elements of colour t & 1 (the
+    // parity of x + y + z), whose six neighbours are all of the other colour, so each updates
+    // in place with one barrier per iteration. Invocation `lid` takes the colour's elements
+    // lid and lid + 64 .. (four of 256), eight of one row's colour per eight invocations.
+    uint t = 0u;        // iterations run (both colours' first run even when empty)
+    uint it = 0u;       // iterations that ruled on an element (reported)
     uint moved_sum = 0u;
     uint evaluated_sum = 0u;
-    vec3 nd[PER];
     while (true) {
-        uint ev = 0u, mvc = 0u, mvmask = 0u, awmask = 0u;
+        uint colour = t & 1u;
+        uint ev = 0u, mvc = 0u;
         float mm = 0.0;
-        uint awake_bit = (it & 1u) == 0u ? AWAKE_EVEN : AWAKE_ODD;
-        [[unroll]] for (uint k = 0u; k < PER; k++) {
-            uint i = lid + k * wg;
-            ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
+        [[unroll]] for (uint k = 0u; k < PER / 2u; k++) {
+            uint j = lid + k * wg;
+            int y = int(j >> 2) & 7, z = int(j >> 5);
+            ivec3 l = ivec3(2 * int(j & 3u) + ((y + z + int(colour)) & 1), y, z);
+            uint i = uint(l.x + B * (l.y + B * l.z));
             int si = sidx(l);
             uint info = sinfo[si];
-            nd[k] = vec3(0.0);
-            if ((info & (awake_bit | PIN_ADJ)) == 0u || (info & HELD) != 0u) continue;
-            awmask |= 1u << k;
+            if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
+            // Take this element's wake bit (neighbours of the other colour set bits only of
+            // this colour's elements, in the other colour's iterations).
+            bool woken = (atomicAnd(s_awake[i >> 5], ~(1u << (i & 31u))) & (1u << (i & 31u))) != 0u;
+            if (!woken && (info & PIN_ADJ) == 0u) continue;
             vec3 d = vec3(sx[si], sy[si], sz[si]);
             ev++;
             vec3 ce = coeff_of(info);
-            vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
-            vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
+            vec3 lo, hi;
+            rule_open(lo, hi);
             [[unroll]] for (int n = 0; n < 6; n++) {
                 int ns = si + NSTEP[n];
                 uint ni = sinfo[ns];
                 if ((ni & EXISTS) == 0u) continue;
                 int axis = n >> 1;
                 int dir = ((n & 1) == 0) ? -1 : 1;
-                vec3 dn = vec3(sx[ns], sy[ns], sz[ns]);
-                vec3 link = link_coefficients(ce, coeff_of(ni));
-                [[unroll]] for (int c = 0; c < 3; c++) {
-                    vec2 bo = allowed_offset(link, axis, dir, c, pc.h[axis]);
-                    precise float lc = dn[c] + bo.x;
-                    precise float uc = dn[c] + bo.y;
-                    lo[c] = max(lo[c], lc);
-                    hi[c] = min(hi[c], uc);
-                }
+                rule_narrow(lo, hi, ce, coeff_of(ni), vec3(sx[ns], sy[ns], sz[ns]), axis, dir, pc.h[axis]);
             }
             ivec3 e = base + l;
+            // The start is read only where a conflict needs it (rule_choose ignores d0 else).
             vec3 d0 = d;
-            if (any(greaterThan(lo, hi)) && (info & MOVED_BEFORE) != 0u) d0 = GRID_LOAD_IN(start, sl, e).xyz;
-            vec3 v;
-            [[unroll]] for (int c = 0; c < 3; c++) {
-                if (lo[c] <= hi[c]) {
-                    v[c] = min(max(d[c], lo[c]), hi[c]);
-                } else {
-                    precise float dl = abs(lo[c] - d0[c]);
-                    precise float dh = abs(hi[c] - d0[c]);
-                    v[c] = dl >= dh ? lo[c] : hi[c];
-                }
-            }
-            precise vec3 delta = abs(v - d);
-            precise vec3 tol = pc.h.w * pc.h.xyz;
-            if (any(greaterThan(delta, tol))) {
-                if ((info & MOVED_BEFORE) == 0u) {
-                    // The start texel carries this deformation's marker and the held flags
-                    // (brick_restore.comp undoes a deformation from it), as in chainmail.comp.
-                    vec4 saved = vec4(d, uintBitsToFloat(s.first_pass & PASS_MASK));
+            if (rule_conflict(lo, hi) && (info & MOVED_BEFORE) != 0u) d0 = GRID_LOAD_IN(start, sl, e).xyz;
+            vec3 v = rule_choose(d, d0, lo, hi);
+            float mh = rule_move_h(d, v, pc.h);
+            if (mh < 0.0) continue;
+            if ((info & MOVED_BEFORE) == 0u) {
+                // The start texel carries this deformation's marker and the held flags
+                // (brick_restore.comp undoes a deformation from it), as in chainmail.comp.
+                vec4 saved = vec4(d, uintBitsToFloat(s.first_pass & PASS_MASK));
 #ifdef BRICKED
-                    if ((floatBitsToUint(GRID_LOAD_IN(start, sl, e).w) & PASS_MASK) != (s.first_pass & PASS_MASK))
-                        GRID_STORE_IN(start, sl, e, saved);
-#else
+                if ((floatBitsToUint(GRID_LOAD_IN(start, sl, e).w) & PASS_MASK) != (s.first_pass & PASS_MASK))
                     GRID_STORE_IN(start, sl, e, saved);
+#else
+                GRID_STORE_IN(start, sl, e, saved);
 #endif
-                }
-                precise vec3 rel = delta / pc.h.xyz;
-                mm = max(mm, max(rel.x, max(rel.y, rel.z)));
-                nd[k] = v;
-                mvmask |= 1u << k;
-                mvc++;
             }
-        }
-        barrier();
-        // The moves are stored; each mover wakes its neighbours in the block for the next
-        // iteration, and the awake elements' mark for this one is cleared.
-        uint next_bit = awake_bit ^ (AWAKE_EVEN | AWAKE_ODD);
-        [[unroll]] for (uint k = 0u; k < PER; k++) {
-            uint i = lid + k * wg;
-            ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
-            int si = sidx(l);
-            if ((awmask & (1u << k)) != 0u) atomicAnd(sinfo[si], ~awake_bit);
-            if ((mvmask & (1u << k)) == 0u) continue;
-            sx[si] = nd[k].x; sy[si] = nd[k].y; sz[si] = nd[k].z;
-            atomicOr(sinfo[si], MOVED_NOW | MOVED_BEFORE);
+            mm = max(mm, mh);
+            mvc++;
+            // In place: no element of this colour reads it in this iteration.
+            sx[si] = v.x; sy[si] = v.y; sz[si] = v.z;
+            sinfo[si] = info | MOVED_NOW | MOVED_BEFORE;
+            // Wake its neighbours in the block (the other colour) for the next iteration.
             [[unroll]] for (int n = 0; n < 6; n++) {
                 ivec3 m = l + (((n & 1) == 0) ? -AXIS_STEP[n >> 1] : AXIS_STEP[n >> 1]);
-                if (all(greaterThanEqual(m, ivec3(0))) && all(lessThan(m, ivec3(B)))) atomicOr(sinfo[si + NSTEP[n]], next_bit);
+                if (all(greaterThanEqual(m, ivec3(0))) && all(lessThan(m, ivec3(B)))) {
+                    uint mi = uint(m.x + B * (m.y + B * m.z));
+                    atomicOr(s_awake[mi >> 5], 1u << (mi & 31u));
+                }
             }
         }
-        if (ev > 0u) atomicAdd(g_eval[it & 1u], ev);
+        // Counters in three slots: this iteration's, the next one's (cleared here), and the
+        // previous one's, which an invocation may still be reading.
+        uint slot = t % 3u;
+        if (ev > 0u) atomicAdd(g_eval[slot], ev);
         if (mvc > 0u) {
-            atomicAdd(g_mov[it & 1u], mvc);
+            atomicAdd(g_mov[slot], mvc);
             atomicMax(g_max_move, MOVE_BITS(mm));
         }
-        if (lid == 0u) { g_eval[(it + 1u) & 1u] = 0u; g_mov[(it + 1u) & 1u] = 0u; }
+        if (lid == 0u) { g_eval[(t + 1u) % 3u] = 0u; g_mov[(t + 1u) % 3u] = 0u; }
         barrier();
-        uint evaluated = g_eval[it & 1u];
-        uint moved = g_mov[it & 1u];
-        if (evaluated == 0u) break;
-        it++;
-        evaluated_sum += evaluated;
-        moved_sum += moved;
-        if (moved == 0u || it >= cap) break;
+        uint evaluated = g_eval[slot];
+        uint moved = g_mov[slot];
+        t++;
+        if (evaluated > 0u) {
+            it++;
+            evaluated_sum += evaluated;
+            moved_sum += moved;
+        }
+        // Still when an iteration after both colours' first moved nothing: the other colour
+        // has no wake bit left (only its pin neighbours, which rule as before).
+        if ((moved == 0u && t >= 2u) || t >= cap) break;
     }
 
     // Write the block back; moved elements carry this pass's number.

@@ -144,7 +144,7 @@ fn every_bad_input_gets_its_exact_error_exit_code_2_and_nothing_written() {
         (
             "a ChainMail local iteration cap of 0",
             BASE.replace("max_passes = 2000", "max_passes = 2000\nchainmail_local_cap = 0"),
-            "error: pipeline.chainmail_local_cap: must be between 1 and 4096, got 0",
+            "error: pipeline.chainmail_local_cap: must be between 2 and 4096, got 0",
         ),
         (
             "an unknown ChainMail schedule",

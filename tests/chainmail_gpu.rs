@@ -149,10 +149,10 @@ fn the_pass_cap_is_reported_with_the_remaining_count() {
     let ctx = common::gpu();
     let dims = [24, 24, 24];
     let c = Coefficients { amin: 0.9, amax: 1.1, shear: 0.05 };
-    // The global schedule capped at 5 passes; the block schedule with one local iteration per
-    // pass (the same passes), and with four local iterations capped at 2 passes.
+    // The global schedule capped at 5 passes; the block schedule with one red and one black
+    // local iteration per pass capped at 5 passes, and with four capped at 2 passes.
     for (schedule, local_cap, cap) in
-        [(ChainMailSchedule::Global, 1, 5), (ChainMailSchedule::Block, 1, 5), (ChainMailSchedule::Block, 4, 2)]
+        [(ChainMailSchedule::Global, 2, 5), (ChainMailSchedule::Block, 2, 5), (ChainMailSchedule::Block, 4, 2)]
     {
         let mut scene = common::scene(
             dims,

@@ -447,8 +447,8 @@ fn the_viewer_and_the_skipping_bench_refuse_bad_arguments_with_exit_code_2() {
         ),
         (&["bench", "--layouts", "--bricks"][..], "choose one of --table1, --bricks, --soak, --skipping and --layouts"),
         (&["bench", "--schedule", "sideways"][..], "--schedule: `sideways` is not block or global"),
-        (&["bench", "--local-cap", "0"][..], "--local-cap: must lie in 1..=4096, got 0"),
-        (&["bench", "--local-cap", "5000"][..], "--local-cap: must lie in 1..=4096, got 5000"),
+        (&["bench", "--local-cap", "0"][..], "--local-cap: must lie in 2..=4096, got 0"),
+        (&["bench", "--local-cap", "5000"][..], "--local-cap: must lie in 2..=4096, got 5000"),
     ] {
         let o = vkdeform(args);
         let stderr = String::from_utf8_lossy(&o.stderr);

@@ -153,27 +153,33 @@ fn chain(push_h: f32) -> (DisplacementField, Vec<Coefficients>, f32) {
 
 #[test]
 fn a_pushed_chain_settles_in_the_hand_worked_block_passes() {
-    // Equilibrium: u_k = max(0, push - k / 2) h, exact in binary for these pushes.
-    // Push 3 h (inside block 0). Pass 1, block 0: local iteration k moves element k + 1 (the
-    // wave runs down the chain inside the block); iteration 5 moves nothing: 6 iterations, 5
-    // moves. Awake per iteration: {1}, {1,2}, {1,3}, {1,2,4}, {1,3,5}, {1,4,6}: 14 rule
-    // applications. Pass 2: elements 1..=6 wake (a neighbour moved in pass 1), none moves: 1
-    // iteration, 6 applications; converged. The global rule takes 6 passes.
+    // Equilibrium: u_k = max(0, push - k / 2) h, exact in binary for these pushes. Local
+    // iterations are red-black: iteration t rules on the elements of parity t (here x), in
+    // place. Element 1 is beside the pin (awake in every iteration of its colour).
+    // Push 3 h (inside block 0). Pass 1, block 0: iteration 0 (even) has nothing awake;
+    // iteration t >= 1 moves element t (the wave runs down the chain, one element per
+    // iteration); iteration 6 rules on {4, 6} and moves nothing. Awake per iteration: {}, {1},
+    // {2}, {1,3}, {2,4}, {1,3,5}, {4,6}: 6 iterations that rule, 11 applications, 5 moves.
+    // Pass 2: the even {2,4,6}, then the odd {1,3,5} wake (a neighbour moved in pass 1), none
+    // moves: 2 iterations, 6 applications; converged. The global rule takes 6 passes.
     let (mut f, coeff, h) = chain(3.0);
     let r = parallel_chainmail(&mut f, &coeff, &block(64), &mut 1);
     let u: Vec<f32> = (0..16).map(|i| f.displacement(i).x / h).collect();
     assert_eq!(u, [3.0, 2.5, 2.0, 1.5, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     assert!(r.converged);
     assert_eq!(r.moved_per_pass, [5, 0]);
-    assert_eq!(r.local_iterations_per_pass, [6, 1]);
-    assert_eq!(r.evaluated_total, 20);
+    assert_eq!(r.local_iterations_per_pass, [6, 2]);
+    assert_eq!(r.evaluated_total, 17);
     let g = parallel_chainmail(&mut chain(3.0).0, &coeff, &global(), &mut 1);
     assert_eq!(g.moved_per_pass, [1, 1, 1, 1, 1, 0]);
 
-    // Push 6 h: the wave crosses into block 1. Pass 1: block 0 moves 1..=7 in 8 iterations
-    // (block 1 does not meet the region yet). Pass 2: block 1 moves 8..=11 (4 moves, 5
-    // iterations); block 0 rules once on 1..=7 and nothing moves (1 iteration). Pass 3: both
-    // blocks rule once, nothing moves.
+    // Push 6 h: the wave crosses into block 1. Pass 1: block 0 moves 1..=7 in iterations 1..=7
+    // (element 7 takes the conflict's far bound against the frozen halo 8 at rest), iteration 8
+    // rules on {6}: 8 iterations, 15 applications (block 1 does not meet the region yet).
+    // Pass 2: block 0 rules on {2,4,6} and {1,3,5,7}, nothing moves (2 iterations); block 1
+    // moves 8 (woken by the halo's 7), 9, 10, 11 in iterations 0..=3, iteration 4 rules on
+    // {10, 12}: 5 iterations. Pass 3: block 0 rules on {1, 7} (odd; the even iteration has
+    // nothing), block 1 on {8,10,12} and {9,11}: 1 + 2 iterations, nothing moves.
     let (mut f, coeff, h) = chain(6.0);
     let r = parallel_chainmail(&mut f, &coeff, &block(64), &mut 1);
     let u: Vec<f32> = (0..16).map(|i| f.displacement(i).x / h).collect();
@@ -181,15 +187,18 @@ fn a_pushed_chain_settles_in_the_hand_worked_block_passes() {
     assert_eq!(u, expected);
     assert!(r.converged);
     assert_eq!(r.moved_per_pass, [7, 4, 0]);
-    assert_eq!(r.local_iterations_per_pass, [8, 6, 2]);
+    assert_eq!(r.local_iterations_per_pass, [8, 7, 3]);
+    assert_eq!(r.evaluated_total, 15 + 7 + 8 + 2 + 5);
     // The flags carry the pass of each element's last move.
     let passes: Vec<u32> = (0..16).map(|i| f.flags(i) & vkdeform::grid::field::PASS_MASK).collect();
     assert_eq!(passes, [0, 1, 1, 1, 1, 1, 1, 1, 2, 2, 2, 2, 0, 0, 0, 0]);
-    // A cap of 3 local iterations splits block 0's wave over passes: 3 moves per pass.
+    // A cap of 4 iterations splits the wave over passes: pass 1 moves 1..=3 (iteration 0 is
+    // empty); pass 2 moves 4..=7; pass 3, block 1 moves 8..=11 (block 0 is still); pass 4
+    // moves nothing.
     let (mut f, coeff, _) = chain(6.0);
-    let r = parallel_chainmail(&mut f, &coeff, &block(3), &mut 1);
+    let r = parallel_chainmail(&mut f, &coeff, &block(4), &mut 1);
     assert!(r.converged);
-    assert_eq!(&r.moved_per_pass[..2], [3, 3]);
+    assert_eq!(r.moved_per_pass, [3, 4, 4, 0]);
     assert!(max_diff_h(&f, &chain_at(6.0)) == 0.0);
 }
 
@@ -199,22 +208,6 @@ fn chain_at(push_h: f32) -> DisplacementField {
         f.texels[k][0] = (push_h - 0.5 * k as f32).max(0.0) * h;
     }
     f
-}
-
-#[test]
-fn one_local_iteration_per_pass_is_the_global_rule_bit_for_bit() {
-    let dims = [19, 17, 11];
-    let c = case(dims, Vec3::ONE, Vec3::new(0.4, 0.55, 0.5), Vec3::new(5.0, -3.0, 2.0));
-    let coeff = common::random_coefficients(dims, 7).coeff;
-    let mut a = c.grabbed.clone();
-    let ra = parallel_chainmail(&mut a, &coeff, &global(), &mut 1);
-    let mut b = c.grabbed.clone();
-    let rb = parallel_chainmail(&mut b, &coeff, &block(1), &mut 1);
-    assert!(ra.converged && ra.passes > 10);
-    assert_eq!(ra.moved_per_pass, rb.moved_per_pass);
-    assert_eq!(ra.max_move_per_pass_h, rb.max_move_per_pass_h);
-    let bits = |f: &DisplacementField| f.texels.iter().flat_map(|t| t.map(f32::to_bits)).collect::<Vec<u32>>();
-    assert!(bits(&a) == bits(&b), "the fields differ");
 }
 
 #[test]
@@ -247,7 +240,7 @@ proptest! {
         nx in 2u32..26, ny in 1u32..20, nz in 1u32..18,
         ax in 0.0f32..1.0, ay in 0.0f32..1.0, az in 0.0f32..1.0,
         mx in -8.0f32..8.0, my in -8.0f32..8.0, mz in -8.0f32..8.0,
-        seed in 1u64..1000, local_cap in 1u32..80,
+        seed in 1u64..1000, local_cap in 2u32..80,
     ) {
         let dims = [nx, ny, nz];
         let c = case(dims, Vec3::ONE, Vec3::new(ax, ay, az), Vec3::new(mx, my, mz));

@@ -4,21 +4,22 @@
 //! A pass covers every 8³ block (aligned to the grid's origin) that meets the active region.
 //! A block reads its elements and a one-element halo of face neighbours from the pass's source
 //! grid, then applies the rule of [`super::parallel::rule`] to its own elements in local
-//! iterations, each a Jacobi step over the block (an element reads the previous local
-//! iteration's values of its neighbours in the block and the frozen halo), until an iteration
-//! moves nothing or `local_cap` iterations ran. Then it writes its elements to the destination.
+//! iterations, red-black: iteration t rules on the elements whose x + y + z has the parity of
+//! t, in place (their neighbours are all of the other colour: the block's latest values and
+//! the frozen halo), until an iteration after both colours' first moves nothing or
+//! `local_cap` (at least 2) iterations ran. Then it writes its elements to the destination.
 //!
-//! Waking follows the global rule: in the first local iteration an element is awake when a
-//! neighbour moved in the previous pass (its flags carry that pass number) or is pinned; in a
-//! later one, when a neighbour in the block moved in the previous local iteration or is pinned.
-//! With `local_cap = 1` this is the global rule pass for pass. An element that moved in a pass
-//! carries that pass's number. A pass's moved count is the sum of its local moves.
+//! Waking follows the global rule: in the first local iteration of its colour an element is
+//! awake when a neighbour moved in the previous pass (its flags carry that pass number) or is
+//! pinned; in a later one, when a neighbour in the block moved in the iteration before or is
+//! pinned. An element that moved in a pass carries that pass's number. A pass's moved count is
+//! the sum of its local moves; its local iterations count those that ruled on an element.
 //!
 //! After the run's first pass a block runs only when it moved in the previous pass, or a face
 //! neighbour did on the face they share (else it could only re-rule elements beside a pin, with
 //! the inputs it was clamped to); a block that does not run is neither read nor written (both
 //! images agree).
-//! A block whose first local iteration has no awake element runs no iteration (it is copied);
+//! A block whose first two local iterations find no awake element rules on nothing (it is copied);
 //! so a block of a brick that is not resident, where nothing can be awake, does the same work
 //! dense and bricked.
 
@@ -163,7 +164,8 @@ impl BlockPass<'_> {
                 }
             }
         }
-        // Local state: displacement, moved in the previous local iteration, moved in this pass.
+        // Local state: displacement, woken for the colour's next iteration (by a neighbour's
+        // move in the iteration before), moved in this pass.
         let mut disp: Vec<Vec3> = elems.iter().map(|&e| self.src.displacement(g.index(e))).collect();
         let mut woke = vec![false; n];
         let mut moved_now = vec![false; n];
@@ -172,27 +174,26 @@ impl BlockPass<'_> {
             let np = self.src.flags(i) & PASS_MASK;
             np != 0 && np.wrapping_add(1) == self.pass
         };
-        let mut it = 0u32;
+        let colour_of = |e: UVec3| (e.x + e.y + e.z) & 1;
+        let cap = settings.local_cap.max(2);
+        // `t` counts the iterations run (the first of each colour runs even when nothing of it
+        // is awake), `it` those that ruled on an element.
+        let (mut t, mut it) = (0u32, 0u32);
         loop {
-            let mut next = disp.clone();
-            let mut next_woke = vec![false; n];
+            let colour = t & 1;
             let (mut evaluated, mut moved) = (0u32, 0u32);
+            // The elements of one colour read only the other's: in place, in any order.
             for (li, &e) in elems.iter().enumerate() {
                 let idx = g.index(e);
-                if self.src.flags(idx) & HELD_BITS != 0 {
+                if colour_of(e) != colour || self.src.flags(idx) & HELD_BITS != 0 {
                     continue;
                 }
-                let awake = (it == 0 && self.repair && self.region.contains(e))
+                let first = t < 2;
+                let awake = std::mem::take(&mut woke[li])
+                    || (first && self.repair && self.region.contains(e))
                     || g.neighbours(e).any(|(_, _, nb)| {
                         let ni = g.index(nb);
-                        if pinned(ni) {
-                            return true;
-                        }
-                        if it == 0 {
-                            moved_last_pass(ni)
-                        } else {
-                            inside(nb) && woke[local(nb)]
-                        }
+                        pinned(ni) || (first && moved_last_pass(ni))
                     });
                 if !awake {
                     continue;
@@ -205,23 +206,27 @@ impl BlockPass<'_> {
                 });
                 let d0 = self.start.displacement(idx);
                 if let Some((nd, m)) = rule(disp[li], d0, &self.coeff[idx], neighbours, h, settings.epsilon) {
-                    next[li] = nd;
-                    next_woke[li] = true;
+                    disp[li] = nd;
                     moved_now[li] = true;
                     moved += 1;
                     counts.max_move = counts.max_move.max(m.max(0.0));
                     counts.bbox.include(e);
+                    for (_, _, nb) in g.neighbours(e) {
+                        if inside(nb) {
+                            woke[local(nb)] = true;
+                        }
+                    }
                 }
             }
-            if evaluated == 0 {
-                break;
+            t += 1;
+            if evaluated > 0 {
+                it += 1;
+                counts.evaluated += evaluated as u64;
+                counts.moved += moved;
             }
-            it += 1;
-            counts.evaluated += evaluated as u64;
-            counts.moved += moved;
-            disp = next;
-            woke = next_woke;
-            if moved == 0 || it >= settings.local_cap.max(1) {
+            // After both colours' first iteration, one that moves nothing leaves the other
+            // colour nothing to do (beside a pin it rules again on unchanged inputs).
+            if (moved == 0 && t >= 2) || t >= cap {
                 break;
             }
         }

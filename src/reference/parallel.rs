@@ -21,7 +21,8 @@ pub struct ChainMailSettings {
     /// iteration to a local fixed point inside each 8³ block per pass (`reference::block`).
     pub schedule: ChainMailSchedule,
     /// Block schedule: most local iterations of one block in one pass (then the block runs on
-    /// in the next pass). 1 gives the global rule's passes exactly.
+    /// in the next pass); each iteration rules on one colour of a red-black split, so at least
+    /// 2 (one of each).
     pub local_cap: u32,
 }
 
@@ -158,7 +159,7 @@ pub fn update_element(
 /// clamp into the intersection of the boxes its neighbours (`(axis, dir, displacement,
 /// coefficients)`) allow; on an empty axis take the bound farther from `d0`. `None` when the
 /// correction is at most `epsilon * h` on every axis; else the new displacement and the move in
-/// units of h. The same float operations as `chainmail.comp` and `chainmail_block.comp`.
+/// units of h. The same float operations as `chainmail_rule.glsl` (both kernels).
 #[inline]
 pub fn rule<'c>(
     d: Vec3,

@@ -93,10 +93,10 @@ impl Scene {
         if p.batch == 0 || p.batch > 1024 {
             return Err(Error::input("pipeline.batch", format!("must be between 1 and 1024, got {}", p.batch)));
         }
-        if p.chainmail_local_cap == 0 || p.chainmail_local_cap > 4096 {
+        if p.chainmail_local_cap < 2 || p.chainmail_local_cap > 4096 {
             return Err(Error::input(
                 "pipeline.chainmail_local_cap",
-                format!("must be between 1 and 4096, got {}", p.chainmail_local_cap),
+                format!("must be between 2 and 4096, got {}", p.chainmail_local_cap),
             ));
         }
         if !p.epsilon.is_finite() || p.epsilon < 0.0 || p.epsilon > 0.1 {

@@ -109,7 +109,7 @@ impl ChainMailStage {
         let block = settings.schedule == ChainMailSchedule::Block;
         // Global: w = repair. Block: w = repair | local iteration cap << 1.
         let w = if block {
-            settings.repair as i32 | (settings.local_cap.clamp(1, 1 << 20) as i32) << 1
+            settings.repair as i32 | (settings.local_cap.clamp(2, 1 << 20) as i32) << 1
         } else {
             settings.repair as i32
         };

@@ -191,7 +191,7 @@ impl ProfileBench {
             ("--iterations", self.iterations, 1, 1000),
             ("--warmup", self.warmup, 1, 100),
             ("--copy-size", self.copy_size, 8, 512),
-            ("--local-cap", self.local_cap.unwrap_or(1), 1, 4096),
+            ("--local-cap", self.local_cap.unwrap_or(2), 2, 4096),
         ] {
             if !(lo..=hi).contains(&v) {
                 return Err(Error::input(k, format!("must lie in {lo}..={hi}, got {v}")));
