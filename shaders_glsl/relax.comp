@@ -51,6 +51,12 @@ shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
 
+// The median of an even count: the mean of the middle two.
+float middle_two(float a, float b) {
+    precise float m = (a + b) * 0.5;
+    return m;
+}
+
 float median_of(float v[6], int n) {
     // Insertion sort of the first n values; n is 1..6.
     for (int i = 1; i < n; i++) {
@@ -60,8 +66,26 @@ float median_of(float v[6], int n) {
         v[j + 1] = x;
     }
     if ((n & 1) == 1) return v[n >> 1];
-    precise float m = (v[(n >> 1) - 1] + v[n >> 1]) * 0.5;
-    return m;
+    return middle_two(v[(n >> 1) - 1], v[n >> 1]);
+}
+
+void sort2(inout vec3 a, inout vec3 b) {
+    vec3 lo = min(a, b);
+    b = max(a, b);
+    a = lo;
+}
+
+// The per-axis median of six values (an element with all six neighbours: every element but
+// those on the grid's faces). A sorting network (12 compare-exchanges, no branch, each axis at
+// once), where the insertion sort of median_of branches per value: the same middle two values,
+// so the same result.
+vec3 median6(vec3 v[6]) {
+    sort2(v[0], v[5]); sort2(v[1], v[3]); sort2(v[2], v[4]);
+    sort2(v[1], v[2]); sort2(v[3], v[4]);
+    sort2(v[0], v[3]); sort2(v[2], v[5]);
+    sort2(v[0], v[1]); sort2(v[2], v[3]); sort2(v[4], v[5]);
+    sort2(v[1], v[2]); sort2(v[3], v[4]);
+    return vec3(middle_two(v[2].x, v[3].x), middle_two(v[2].y, v[3].y), middle_two(v[2].z, v[3].z));
 }
 
 // Relaxes element e (stored in slot `sl` when bricked); returns its move in units of h, or a
@@ -76,7 +100,8 @@ float process(ivec3 e, uint sl) {
     if ((flags & HELD_BITS) == 0u && my_turn) {
         vec3 d = old.xyz;
         vec3 nd = d;
-        float vx[6]; float vy[6]; float vz[6];
+        vec3 dn6[6];     // by neighbour k (static indices: registers), `have` bit k: it exists
+        uint have = 0u;
         int n = 0;
         precise vec3 sum = vec3(0.0);
         vec3 band_co = vec3(1.0 - pc.band.x, 1.0 + pc.band.x, pc.band.x);
@@ -91,7 +116,8 @@ float process(ivec3 e, uint sl) {
             ivec3 q = e + dir * AXIS_STEP[axis];
             if (any(lessThan(q, ivec3(0))) || any(greaterThanEqual(q, pc.dims.xyz))) continue;
             vec3 dn = load_src(q).xyz;
-            vx[n] = dn.x; vy[n] = dn.y; vz[n] = dn.z;
+            dn6[k] = dn;
+            have |= 1u << k;
             n++;
             if (constrained) {
                 vec3 link = link_coefficients(ce, coeff_at(q));
@@ -117,7 +143,17 @@ float process(ivec3 e, uint sl) {
                 precise vec3 mean = sum / float(n);
                 precise vec3 r = d + mean;
                 nd = r;
+            } else if (n == 6) {
+                nd = median6(dn6);
             } else {
+                // On a face: the existing neighbours in order, as the CPU reference lists them.
+                float vx[6]; float vy[6]; float vz[6];
+                int m = 0;
+                for (int k = 0; k < 6; k++) {
+                    if ((have & (1u << k)) == 0u) continue;
+                    vx[m] = dn6[k].x; vy[m] = dn6[k].y; vz[m] = dn6[k].z;
+                    m++;
+                }
                 nd = vec3(median_of(vx, n), median_of(vy, n), median_of(vz, n));
             }
             if (constrained) {

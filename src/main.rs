@@ -245,7 +245,7 @@ struct BenchArgs {
     /// application per element per pass) (profile, Table 1).
     #[arg(long, default_value = "block")]
     schedule: String,
-    /// ChainMail block schedule: most local iterations of a block per pass (1 ..= 4096; default:
+    /// ChainMail block schedule: most local iterations of a block per pass (2 ..= 4096; default:
     /// the scene's, 64) (profile, Table 1).
     #[arg(long)]
     local_cap: Option<u32>,
