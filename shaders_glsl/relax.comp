@@ -1,4 +1,5 @@
 #version 460
+#extension GL_EXT_control_flow_attributes : require
 // variants: BRICKED
 // Stage 3, relaxation: one pass over the active region, reading `src` and writing `dst`
 // (ping-pong like ChainMail). Pinned and fixed elements stay. Every other element moves to
@@ -110,7 +111,7 @@ float process(ivec3 e, uint sl) {
         vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
         vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
         vec3 ce = constrained ? coeff_at(e) : vec3(0.0);
-        for (int k = 0; k < 6; k++) {
+        [[unroll]] for (int k = 0; k < 6; k++) {
             int axis = k >> 1;
             int dir = ((k & 1) == 0) ? -1 : 1;
             ivec3 q = e + dir * AXIS_STEP[axis];
@@ -121,7 +122,7 @@ float process(ivec3 e, uint sl) {
             n++;
             if (constrained) {
                 vec3 link = link_coefficients(ce, coeff_at(q));
-                for (int c = 0; c < 3; c++) {
+                [[unroll]] for (int c = 0; c < 3; c++) {
                     vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
                     precise float l = dn[c] + b.x;
                     precise float u = dn[c] + b.y;
@@ -130,7 +131,7 @@ float process(ivec3 e, uint sl) {
                 }
             }
             if (rule == 1) {
-                for (int c = 0; c < 3; c++) {
+                [[unroll]] for (int c = 0; c < 3; c++) {
                     vec2 b = allowed_offset(band_co, axis, dir, c, pc.h[axis]);
                     precise float off = d[c] - dn[c];
                     precise float fix = min(max(off, b.x), b.y) - off;
@@ -157,7 +158,7 @@ float process(ivec3 e, uint sl) {
                 nd = vec3(median_of(vx, n), median_of(vy, n), median_of(vz, n));
             }
             if (constrained) {
-                for (int c = 0; c < 3; c++) {
+                [[unroll]] for (int c = 0; c < 3; c++) {
                     if (lo[c] <= hi[c]) nd[c] = min(max(nd[c], lo[c]), hi[c]);
                     else if (red_black) nd[c] = d[c];
                     else nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];  // Jacobi: as before
