@@ -111,6 +111,30 @@ fn passes_grow_with_the_affected_region_not_the_grid() {
     assert!(ext.iter().all(|&e| e < 20), "region {:?}", r.region);
 }
 
+/// Grabs the element nearest `at` in random materials (`seed`) and moves it by `mv` h, runs
+/// the parallel rule with `settings`, and checks what every schedule must reach: converged, no
+/// NaN, no violated link, and the largest-displacement-first equilibrium within 1e-5 h.
+fn reaches_the_ldf_equilibrium(
+    dims: [u32; 3],
+    at: Vec3,
+    mv: Vec3,
+    seed: u64,
+    settings: &ChainMailSettings,
+) -> Result<vkdeform::reference::parallel::PassReport, TestCaseError> {
+    let c = case(dims, Vec3::ONE, at, mv);
+    let coeff = common::random_coefficients(dims, seed).coeff;
+    let mut p = c.grabbed.clone();
+    let r = parallel_chainmail(&mut p, &coeff, settings, &mut 1);
+    prop_assert!(r.converged);
+    prop_assert!(!p.has_non_finite());
+    let v = violations(&p, &coeff, 1e-4);
+    prop_assert_eq!(v.violated_links, 0, "{:?}", v);
+    let mut l = c.grabbed.clone();
+    ldf_chainmail(&mut l, &coeff, &c.start, 1e-6);
+    prop_assert!(max_diff_h(&p, &l) < 1e-5, "{}", max_diff_h(&p, &l));
+    Ok(r)
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
 
@@ -123,19 +147,9 @@ proptest! {
         mx in -4.0f32..4.0, my in -4.0f32..4.0, mz in -4.0f32..4.0,
         seed in 1u64..1000,
     ) {
-        let dims = [nx, ny, nz];
-        let c = case(dims, Vec3::ONE, Vec3::new(ax, ay, az), Vec3::new(mx, my, mz));
-        let coeff = common::random_coefficients(dims, seed).coeff;
-        let mut p = c.grabbed.clone();
-        let r = parallel_chainmail(&mut p, &coeff, &global(), &mut 1);
-        prop_assert!(r.converged);
+        let r = reaches_the_ldf_equilibrium(
+            [nx, ny, nz], Vec3::new(ax, ay, az), Vec3::new(mx, my, mz), seed, &global())?;
         prop_assert!(r.passes <= nx + ny + nz + 50, "{} passes", r.passes);
-        prop_assert!(!p.has_non_finite());
-        let v = violations(&p, &coeff, 1e-4);
-        prop_assert_eq!(v.violated_links, 0, "{:?}", v);
-        let mut l = c.grabbed.clone();
-        ldf_chainmail(&mut l, &coeff, &c.start, 1e-6);
-        prop_assert!(max_diff_h(&p, &l) < 1e-5, "{}", max_diff_h(&p, &l));
     }
 }
 
@@ -242,20 +256,12 @@ proptest! {
         mx in -8.0f32..8.0, my in -8.0f32..8.0, mz in -8.0f32..8.0,
         seed in 1u64..1000, local_cap in 2u32..80,
     ) {
-        let dims = [nx, ny, nz];
-        let c = case(dims, Vec3::ONE, Vec3::new(ax, ay, az), Vec3::new(mx, my, mz));
-        let coeff = common::random_coefficients(dims, seed).coeff;
-        let mut p = c.grabbed.clone();
-        let r = parallel_chainmail(&mut p, &coeff, &block(local_cap), &mut 1);
-        prop_assert!(r.converged);
-        prop_assert!(!p.has_non_finite());
-        let v = violations(&p, &coeff, 1e-4);
-        prop_assert_eq!(v.violated_links, 0, "{:?}", v);
-        let mut l = c.grabbed.clone();
-        ldf_chainmail(&mut l, &coeff, &c.start, 1e-6);
-        prop_assert!(max_diff_h(&p, &l) < 1e-5, "{}", max_diff_h(&p, &l));
+        let at = Vec3::new(ax, ay, az);
+        let mv = Vec3::new(mx, my, mz);
+        let r = reaches_the_ldf_equilibrium([nx, ny, nz], at, mv, seed, &block(local_cap))?;
+        let c = case([nx, ny, nz], Vec3::ONE, at, mv);
         let mut g = c.grabbed.clone();
-        let rg = parallel_chainmail(&mut g, &coeff, &global(), &mut 1);
+        let rg = parallel_chainmail(&mut g, &common::random_coefficients([nx, ny, nz], seed).coeff, &global(), &mut 1);
         prop_assert!(r.passes <= rg.passes, "{} block passes against {} global", r.passes, rg.passes);
     }
 }
