@@ -139,11 +139,14 @@ void main() {
     ivec3 rmin = ivec3(s.region_min_x, s.region_min_y, s.region_min_z);
     ivec3 rmax = ivec3(s.region_max_x, s.region_max_y, s.region_max_z);
     bool brick_active = all(lessThan(base, rmax)) && all(greaterThan(base + BRICK, rmin));
-    ivec3 local_size = ivec3(gl_WorkGroupSize);
+    // The workgroup's sides as scalars: a vector of them is a specialization-constant composite,
+    // which the specialization folding in the validation layer's SPIRV-Tools (1.3.239) emits
+    // before a constant it refers to (invalid SPIR-V, VUID-...-06719, docs/TESTING.md).
+    int ls_x = int(gl_WorkGroupSize.x), ls_y = int(gl_WorkGroupSize.y), ls_z = int(gl_WorkGroupSize.z);
     uint processed = 0u;
-    for (int z = 0; z < BRICK; z += local_size.z)
-        for (int y = 0; y < BRICK; y += local_size.y)
-            for (int x = 0; x < BRICK; x += local_size.x) {
+    for (int z = 0; z < BRICK; z += ls_z)
+        for (int y = 0; y < BRICK; y += ls_y)
+            for (int x = 0; x < BRICK; x += ls_x) {
                 ivec3 e = base + ivec3(x, y, z) + ivec3(gl_LocalInvocationID);
                 if (!brick_active || any(greaterThanEqual(e, pc.dims.xyz))) continue;
                 if (any(lessThan(e, rmin)) || any(greaterThanEqual(e, rmax))) continue;

@@ -226,10 +226,13 @@ void main() {
     }
     barrier();
     warm_slot = g_fresh_slot == 0u;
-    ivec3 ls = ivec3(gl_WorkGroupSize);
-    for (int z = 0; z < BRICK; z += ls.z)
-        for (int y = 0; y < BRICK; y += ls.y)
-            for (int x = 0; x < BRICK; x += ls.x) {
+    // The workgroup's sides as scalars: a vector of them is a specialization-constant composite,
+    // which the specialization folding in the validation layer's SPIRV-Tools (1.3.239) emits
+    // before a constant it refers to (invalid SPIR-V, VUID-...-06719, docs/TESTING.md).
+    int ls_x = int(gl_WorkGroupSize.x), ls_y = int(gl_WorkGroupSize.y), ls_z = int(gl_WorkGroupSize.z);
+    for (int z = 0; z < BRICK; z += ls_z)
+        for (int y = 0; y < BRICK; y += ls_y)
+            for (int x = 0; x < BRICK; x += ls_x) {
                 ivec3 j = bc * BRICK + ivec3(x, y, z) + ivec3(gl_LocalInvocationID);
                 if (any(greaterThanEqual(j, pc.inv_dims.xyz))) continue;
                 process(j, inv_texel(sl, j));

@@ -262,13 +262,10 @@ fn the_block_schedule_matches_its_twin_and_the_closed_form_dense_and_bricked() {
     assert!(max_diff_h(&twin, &global) < 1e-5, "block vs global on the CPU");
     let expected = closed_form::homogeneous_grab(&geometry, &c, &pinned_region(&geometry, at), mv);
     let local_total: u64 = rt.local_iterations_per_pass.iter().map(|&n| n as u64).sum();
-    // 16³ bricks (eight blocks each) except in restricted mode, whose bricks are 8³: there the
-    // global kernels' BRICKED variants fail validation with 16³ bricks (invalid SPIR-V after
-    // specialization, a known gap noted in docs/TESTING.md).
-    let mut storages = vec![(Storage::Dense, None), (Storage::Bricked, Some(8))];
-    if !vkdeform::vk::restricted_from_env() {
-        storages.push((Storage::Bricked, Some(16)));
-    }
+    // 16³ bricks (eight blocks each) in restricted mode too, whose own choice is 8³ (with 16³
+    // the specialization there once made the validation layer see invalid SPIR-V:
+    // docs/TESTING.md, "Specialization and the validation layer").
+    let storages = [(Storage::Dense, None), (Storage::Bricked, Some(8)), (Storage::Bricked, Some(16))];
     for (storage, brick) in storages {
         let label = format!("{storage:?} {brick:?}");
         let mut scene = common::scene(dims, vec![common::grab(at, mv.to_array(), false)], 1000);
