@@ -88,7 +88,7 @@ float process(ivec3 e, uint sl, uint pass) {
             vec3 d0 = moved_before ? GRID_LOAD_IN(start, sl, e).xyz : d;
             vec3 nd = rule_choose(d, d0, lo, hi);
             float m = rule_move_h(d, nd, pc.h);
-            if (m >= 0.0) {
+            if (!(m < 0.0)) {  // moved (rule_move_h gives -1 when not), as in chainmail_block.comp
                 // The start texel carries this deformation's marker (its first pass) and the
                 // held flags, so that brick_restore.comp can undo the deformation. A grabbed
                 // element saved its start in grab.comp already.

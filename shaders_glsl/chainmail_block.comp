@@ -236,7 +236,8 @@ void main() {
     // Local iterations, red-black: iteration t rules on the elements of colour t & 1 (the
     // parity of x + y + z), whose six neighbours are all of the other colour, so each updates
     // in place with one barrier per iteration. Invocation `lid` takes the colour's elements
-    // lid and lid + 64 .. (four of 256), eight of one row's colour per eight invocations.
+    // lid, lid + 64, lid + 128 and lid + 192 of its 256: four consecutive invocations take the
+    // four elements of one row's colour, so a subgroup holds one colour only.
     uint t = 0u;        // iterations run (both colours' first run even when empty)
     uint it = 0u;       // iterations that ruled on an element (reported)
     uint moved_sum = 0u;

@@ -79,7 +79,8 @@ void sort2(inout vec3 a, inout vec3 b) {
 // The per-axis median of six values (an element with all six neighbours: every element but
 // those on the grid's faces). A sorting network (12 compare-exchanges, no branch, each axis at
 // once), where the insertion sort of median_of branches per value: the same middle two values,
-// so the same result.
+// so the same result (up to the sign of a zero: min and max may return either of -0 and +0,
+// where the CPU's sort keeps both; the two compare equal).
 vec3 median6(vec3 v[6]) {
     sort2(v[0], v[5]); sort2(v[1], v[3]); sort2(v[2], v[4]);
     sort2(v[1], v[2]); sort2(v[3], v[4]);
