@@ -175,7 +175,8 @@ impl BlockPass<'_> {
             np != 0 && np.wrapping_add(1) == self.pass
         };
         let colour_of = |e: UVec3| (e.x + e.y + e.z) & 1;
-        let cap = settings.local_cap.clamp(2, 1 << 20); // as stages/chainmail.rs passes it
+        // The cap as stages/chainmail.rs passes it to the kernel.
+        let cap = settings.local_cap.clamp(2, 1 << 20);
         // `t` counts the iterations run (the first of each colour runs even when nothing of it
         // is awake), `it` those that ruled on an element.
         let (mut t, mut it) = (0u32, 0u32);
