@@ -147,6 +147,11 @@ fn every_bad_input_gets_its_exact_error_exit_code_2_and_nothing_written() {
             "error: pipeline.chainmail_local_cap: must be between 2 and 4096, got 0",
         ),
         (
+            "a ChainMail local iteration cap of 1 (red-black needs one iteration per colour)",
+            BASE.replace("max_passes = 2000", "max_passes = 2000\nchainmail_local_cap = 1"),
+            "error: pipeline.chainmail_local_cap: must be between 2 and 4096, got 1",
+        ),
+        (
             "an unknown ChainMail schedule",
             BASE.replace("max_passes = 2000", "max_passes = 2000\nchainmail_schedule = \"diagonal\""),
             "unknown variant `diagonal`, expected `block` or `global`",
