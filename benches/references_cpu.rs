@@ -30,7 +30,14 @@ fn bench(c: &mut Criterion) {
         let (f, coeff) = deformed(n, co);
         let all = Region { min: UVec3::ZERO, max: UVec3::splat(n) };
         for rule in [RelaxRule::Median, RelaxRule::Gibson] {
-            let s = RelaxSettings { rule, band: 0.05, constrained: true, epsilon: 1e-6, schedule: Default::default() };
+            let s = RelaxSettings {
+                rule,
+                band: 0.05,
+                constrained: true,
+                epsilon: 1e-6,
+                schedule: Default::default(),
+                local_sweeps: 2,
+            };
             group.bench_with_input(BenchmarkId::new(format!("relax_5_passes_{rule:?}"), n), &n, |b, _| {
                 b.iter(|| {
                     let mut x = f.clone();

@@ -24,8 +24,14 @@ layout(set = 0, binding = 1, std430) buffer PassLog { uvec4 pass_log[]; };
 
 layout(push_constant) uniform Push {
     uvec4 dims;        // xyz = grid dims, w = consecutive passes that move nothing to converge
-    uvec4 local_size;  // xyz = the pass's workgroup size, w = block side of the block schedule (0: per element)
+    uvec4 local_size;  // xyz = the pass's workgroup size, w = block side of a block pass (bits 0-15;
+                       // 0: per element) | EVERY_PASS_BLOCKS
+
 } pc;
+
+// Set in local_size.w: every pass runs the blocks that meet the region (relaxation in blocks),
+// not the blocks the previous pass listed (ChainMail's block schedule).
+const uint EVERY_PASS_BLOCKS = 1u << 16;
 
 void main() {
     bool ran = s.dispatch_x > 0u && s.dispatch_y > 0u && s.dispatch_z > 0u;
@@ -63,7 +69,8 @@ void main() {
     }
     uvec3 ext = uvec3(s.region_max_x - s.region_min_x, s.region_max_y - s.region_min_y, s.region_max_z - s.region_min_z);
     uvec3 groups = (ext + pc.local_size.xyz - 1u) / pc.local_size.xyz;
-    uint block = pc.local_size.w;
+    uint block = pc.local_size.w & 0xffffu;
+    bool listed = (pc.local_size.w & EVERY_PASS_BLOCKS) == 0u;
     if (block > 0u) {
         // Block schedule: one workgroup per block that meets the region.
         uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
@@ -74,7 +81,7 @@ void main() {
     uint per_brick = block > 0u ? (uint(BRICK) / block) * (uint(BRICK) / block) * (uint(BRICK) / block) : 1u;
     groups = uvec3(bs.resident * per_brick, 1u, 1u);
 #endif
-    if (block > 0u && ran) {
+    if (block > 0u && ran && listed) {
         // Block schedule after the run's first pass: the blocks the last pass listed for this
         // one; the list it read is emptied for the pass after.
         groups = uvec3(s.block_list[s.pass & 1u], 1u, 1u);

@@ -18,7 +18,7 @@
 // The Jacobi schedule (every element every pass, each clamped against its neighbours' old
 // positions while they move too) is kept for measurement; it can break links.
 // Corrections of at most eps * h are dropped (the texel is kept bit for bit). Flags are kept.
-// CPU reference: reference::relax.
+// The rule itself is relax_rule.glsl (shared with relax_block.comp). CPU reference: reference::relax.
 #include "common.glsl"
 #include "pass_state.glsl"
 
@@ -38,6 +38,7 @@ layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
 #define MATERIAL_TABLE_BINDING 4
 #include "tissue.glsl"
 #include "grid_io.glsl"
+#include "relax_rule.glsl"
 GRID_LOADER(load_src, src)
 
 layout(push_constant) uniform Push {
@@ -52,44 +53,6 @@ shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
 
-// The median of an even count: the mean of the middle two.
-float middle_two(float a, float b) {
-    precise float m = (a + b) * 0.5;
-    return m;
-}
-
-float median_of(float v[6], int n) {
-    // Insertion sort of the first n values; n is 1..6.
-    for (int i = 1; i < n; i++) {
-        float x = v[i];
-        int j = i - 1;
-        while (j >= 0 && v[j] > x) { v[j + 1] = v[j]; j--; }
-        v[j + 1] = x;
-    }
-    if ((n & 1) == 1) return v[n >> 1];
-    return middle_two(v[(n >> 1) - 1], v[n >> 1]);
-}
-
-void sort2(inout vec3 a, inout vec3 b) {
-    vec3 lo = min(a, b);
-    b = max(a, b);
-    a = lo;
-}
-
-// The per-axis median of six values (an element with all six neighbours: every element but
-// those on the grid's faces). A sorting network (12 compare-exchanges, no branch, each axis at
-// once), where the insertion sort of median_of branches per value: the same middle two values,
-// so the same result (up to the sign of a zero: min and max may return either of -0 and +0,
-// where the CPU's sort keeps both; the two compare equal).
-vec3 median6(vec3 v[6]) {
-    sort2(v[0], v[5]); sort2(v[1], v[3]); sort2(v[2], v[4]);
-    sort2(v[1], v[2]); sort2(v[3], v[4]);
-    sort2(v[0], v[3]); sort2(v[2], v[5]);
-    sort2(v[0], v[1]); sort2(v[2], v[3]); sort2(v[4], v[5]);
-    sort2(v[1], v[2]); sort2(v[3], v[4]);
-    return vec3(middle_two(v[2].x, v[3].x), middle_two(v[2].y, v[3].y), middle_two(v[2].z, v[3].z));
-}
-
 // Relaxes element e (stored in slot `sl` when bricked); returns its move in units of h, or a
 // negative number when it stays.
 float process(ivec3 e, uint sl) {
@@ -101,77 +64,28 @@ float process(ivec3 e, uint sl) {
     bool my_turn = !red_black || uint((e.x + e.y + e.z) & 1) == ((s.pass - s.first_pass) & 1u);
     if ((flags & HELD_BITS) == 0u && my_turn) {
         vec3 d = old.xyz;
-        vec3 nd = d;
         vec3 dn6[6];     // by neighbour k (static indices: registers), `have` bit k: it exists
+        vec3 cn6[6];
         uint have = 0u;
         int n = 0;
-        precise vec3 sum = vec3(0.0);
-        vec3 band_co = vec3(1.0 - pc.band.x, 1.0 + pc.band.x, pc.band.x);
-        int rule = pc.dims.w & 1;
-        bool constrained = (pc.dims.w & 2) != 0;
-        vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
-        vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
+        bool constrained = (pc.dims.w & RELAX_CONSTRAINED) != 0;
         vec3 ce = constrained ? coeff_at(e) : vec3(0.0);
         [[unroll]] for (int k = 0; k < 6; k++) {
             int axis = k >> 1;
             int dir = ((k & 1) == 0) ? -1 : 1;
             ivec3 q = e + dir * AXIS_STEP[axis];
+            dn6[k] = vec3(0.0);
+            cn6[k] = vec3(0.0);
             if (any(lessThan(q, ivec3(0))) || any(greaterThanEqual(q, pc.dims.xyz))) continue;
-            vec3 dn = load_src(q).xyz;
-            dn6[k] = dn;
+            dn6[k] = load_src(q).xyz;
+            if (constrained) cn6[k] = coeff_at(q);
             have |= 1u << k;
             n++;
-            if (constrained) {
-                vec3 link = link_coefficients(ce, coeff_at(q));
-                [[unroll]] for (int c = 0; c < 3; c++) {
-                    vec2 b = allowed_offset(link, axis, dir, c, pc.h[axis]);
-                    precise float l = dn[c] + b.x;
-                    precise float u = dn[c] + b.y;
-                    lo[c] = max(lo[c], l);
-                    hi[c] = min(hi[c], u);
-                }
-            }
-            if (rule == 1) {
-                [[unroll]] for (int c = 0; c < 3; c++) {
-                    vec2 b = allowed_offset(band_co, axis, dir, c, pc.h[axis]);
-                    precise float off = d[c] - dn[c];
-                    precise float fix = min(max(off, b.x), b.y) - off;
-                    sum[c] += fix;
-                }
-            }
         }
         if (n > 0) {
-            if (rule == 1) {
-                precise vec3 mean = sum / float(n);
-                precise vec3 r = d + mean;
-                nd = r;
-            } else if (n == 6) {
-                nd = median6(dn6);
-            } else {
-                // On a face: the existing neighbours in order, as the CPU reference lists them.
-                float vx[6]; float vy[6]; float vz[6];
-                int m = 0;
-                for (int k = 0; k < 6; k++) {
-                    if ((have & (1u << k)) == 0u) continue;
-                    vx[m] = dn6[k].x; vy[m] = dn6[k].y; vz[m] = dn6[k].z;
-                    m++;
-                }
-                nd = vec3(median_of(vx, n), median_of(vy, n), median_of(vz, n));
-            }
-            if (constrained) {
-                [[unroll]] for (int c = 0; c < 3; c++) {
-                    if (lo[c] <= hi[c]) nd[c] = min(max(nd[c], lo[c]), hi[c]);
-                    else if (red_black) nd[c] = d[c];
-                    else nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];  // Jacobi: as before
-                }
-            }
-        }
-        precise vec3 delta = abs(nd - d);
-        precise vec3 tol = pc.h.w * pc.h.xyz;
-        if (any(greaterThan(delta, tol))) {
-            precise vec3 rel = delta / pc.h.xyz;
-            move_h = max(rel.x, max(rel.y, rel.z));
-            outv = vec4(nd, old.w);
+            vec3 nd = relax_rule(d, ce, dn6, cn6, have, n, pc.dims.w & 3, pc.h.xyz, pc.band.x, red_black);
+            move_h = relax_move_h(d, nd, pc.h.xyz, pc.h.w);
+            if (move_h >= 0.0) outv = vec4(nd, old.w);
         }
     }
     GRID_STORE_IN(dst, sl, e, outv);

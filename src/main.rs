@@ -249,6 +249,9 @@ struct BenchArgs {
     /// the scene's, 64) (profile, Table 1).
     #[arg(long)]
     local_cap: Option<u32>,
+    /// Relaxation schedule: red_black, block or jacobi (default: the scene's) (profile, Table 1).
+    #[arg(long)]
+    relax_schedule: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -290,6 +293,16 @@ fn parse_schedule(s: &str) -> anyhow::Result<vkdeform::reference::ChainMailSched
         "block" => Ok(vkdeform::reference::ChainMailSchedule::Block),
         "global" => Ok(vkdeform::reference::ChainMailSchedule::Global),
         _ => Err(vkdeform::Error::input("--schedule", format!("`{s}` is not block or global")).into()),
+    }
+}
+
+fn parse_relax_schedule(s: &str) -> anyhow::Result<vkdeform::reference::relax::RelaxSchedule> {
+    use vkdeform::reference::relax::RelaxSchedule;
+    match s {
+        "red_black" => Ok(RelaxSchedule::RedBlack),
+        "block" => Ok(RelaxSchedule::Block),
+        "jacobi" => Ok(RelaxSchedule::Jacobi),
+        _ => Err(vkdeform::Error::input("--relax-schedule", format!("`{s}` is not red_black, block or jacobi")).into()),
     }
 }
 

@@ -8,7 +8,7 @@ use glam::{DVec3, UVec3, Vec3};
 use vkdeform::engine::{max_diff_h, Engine, FrameReport, FrameStatus};
 use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, ModelBox, TissueCoefficients};
 use vkdeform::reference::invert::InvertMethod;
-use vkdeform::reference::relax::RelaxRule;
+use vkdeform::reference::relax::{RelaxRule, RelaxSchedule};
 use vkdeform::scene::{Interaction, Scene, Storage, TransferFunctionSpec};
 use vkdeform::stages::render::{InverseFilter, RenderMode, RenderSettings};
 use vkdeform::vk::Context;
@@ -183,6 +183,29 @@ fn chainmail_scenes_agree_bricked_and_dense() {
             brick,
         )
         .run();
+    }
+    common::assert_clean(&ctx);
+}
+
+/// Relaxation in blocks, bricked against dense (8³ bricks: a block is a brick; 16³: eight
+/// blocks a brick), each frame also against the CPU twin.
+#[test]
+fn block_relaxation_agrees_bricked_and_dense() {
+    let ctx = common::gpu();
+    let unit = ModelBox::unit();
+    let dims = [20, 20, 20];
+    for (rule, brick) in [(RelaxRule::Median, 8), (RelaxRule::Gibson, 16)] {
+        let grabs = vec![
+            common::grab([0.5, 0.5, 0.5], [0.15, 0.0, 0.0], false),
+            common::grab([0.4, 0.55, 0.6], [0.1, -0.075, 0.05], false),
+        ];
+        let mut scene = common::scene(dims, grabs, 1000);
+        scene.pipeline.relax_steps = 5;
+        scene.pipeline.relax_rule = rule;
+        scene.pipeline.relax_schedule = RelaxSchedule::Block;
+        scene.pipeline.relax_idle_max_passes = 40;
+        let coeff = common::random_coefficients(dims, 4243);
+        Twin::synthetic(&ctx, &format!("block relax {rule:?} brick {brick}"), scene, unit, coeff, brick).run();
     }
     common::assert_clean(&ctx);
 }

@@ -7,7 +7,7 @@ use glam::{Mat3, UVec3, Vec3};
 use vkdeform::engine::{max_diff_h, Engine, FrameReport};
 use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, ModelBox};
 use vkdeform::reference::invert::{hist_quantile, InverseStats, InvertMethod};
-use vkdeform::reference::relax::RelaxRule;
+use vkdeform::reference::relax::{RelaxRule, RelaxSchedule};
 use vkdeform::scene::Scene;
 
 fn with_relax(mut s: Scene, steps: u32, rule: RelaxRule) -> Scene {
@@ -148,6 +148,99 @@ fn relaxation_rules_match_the_cpu_with_and_without_constraints() {
             assert!(idle.relax.passes <= 300);
         }
     }
+    common::assert_clean(&ctx);
+}
+
+/// Relaxation in blocks (`relax_block.comp`) against its twin (`reference::relax_block`)
+/// frame by frame, on a grid of 3 x 3 x 3 blocks with random materials, every rule with and
+/// without constraints, then idle relaxation; constrained, no link is violated after it.
+#[test]
+fn block_relaxation_matches_its_twin_and_keeps_the_links() {
+    let ctx = common::gpu();
+    let dims = [20, 18, 17];
+    for rule in [RelaxRule::Median, RelaxRule::Gibson] {
+        for constrained in [true, false] {
+            let grabs = vec![
+                common::grab([0.5, 0.5, 0.5], [0.12, 0.05, 0.0], false),
+                common::grab([0.35, 0.6, 0.45], [-0.05, 0.0, 0.08], false),
+            ];
+            let mut scene = with_relax(common::scene(dims, grabs, 1000), 5, rule);
+            scene.pipeline.relax_schedule = RelaxSchedule::Block;
+            scene.pipeline.relax_constrained = constrained;
+            scene.pipeline.relax_idle_max_passes = 60;
+            let coeff = common::random_coefficients(dims, 7);
+            let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff, true).unwrap();
+            let frames = run_checked(&mut engine);
+            assert_eq!(frames.len(), 3, "two grabs + idle relaxation");
+            for f in &frames[..2] {
+                assert_eq!(f.relax.passes, 2, "{rule:?}: one pass per block colour");
+                assert!(f.relax.moved_total > 0);
+                assert_eq!(f.relax.local_iterations_per_pass.len(), 2);
+                assert!(f.relax.local_iterations_per_pass.iter().all(|&n| n >= 2), "{:?}", f.relax);
+            }
+            if constrained {
+                for f in &frames {
+                    assert!(f.violation.max_violation_h < 1e-4, "{rule:?}: {:?}", f.violation);
+                }
+            }
+            let idle = &frames[2];
+            if idle.relax.converged {
+                assert_eq!(idle.relax.last_moved, 0, "{:?}", idle.relax);
+            } else {
+                assert_eq!(idle.relax.passes, 60, "{:?}", idle.relax);
+            }
+        }
+    }
+    common::assert_clean(&ctx);
+}
+
+/// The chain worked by hand in tests/relax_block_cpu.rs, on the GPU: element 8 of 16 bumped by
+/// h, unconstrained median, four sweeps per pass, two passes. Every value is a short binary
+/// fraction and the rule adds and halves, which Vulkan rounds exactly: equal on any device.
+#[test]
+fn the_hand_worked_chain_relaxes_in_blocks_on_the_gpu() {
+    let ctx = common::gpu();
+    let dims = [16, 1, 1];
+    let model = ModelBox { extent: Vec3::new(1.0, 0.0625, 0.0625) };
+    let geometry = GridGeometry::new(UVec3::from_array(dims), model).unwrap();
+    let h = geometry.spacing().x;
+    let mut scene = with_relax(common::scene(dims, vec![], 100), 2, RelaxRule::Median);
+    scene.pipeline.relax_schedule = RelaxSchedule::Block;
+    scene.pipeline.relax_constrained = false;
+    scene.pipeline.relax_epsilon = 1e-6;
+    let coeff = common::uniform(dims, Coefficients { amin: 0.5, amax: 1.5, shear: 0.3 });
+    let mut engine = Engine::with_coefficients(ctx.clone(), scene, model, coeff, true).unwrap();
+    let mut field = DisplacementField::at_rest(geometry);
+    field.texels[8][0] = h;
+    engine.set_forward(&field).unwrap();
+    let f = engine.relax_and_invert(2).unwrap();
+    let got = engine.read_forward().unwrap();
+    let u: Vec<f32> = (0..16).map(|i| got.displacement(i).x / h).collect();
+    let expected = [
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        1.0 / 8.0,
+        1.0 / 4.0,
+        5.0 / 8.0,
+        25.0 / 64.0,
+        15.0 / 64.0,
+        5.0 / 64.0,
+        5.0 / 128.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    ];
+    assert_eq!(u, expected);
+    assert_eq!(f.relax.moved_per_pass, [4, 6]);
+    assert_eq!(f.relax.local_iterations_per_pass, [4, 4]);
+    assert_eq!(f.relax.evaluated_total, 32);
+    // The largest moves are quotients (delta / h): bounds, not equality.
+    let m = &f.relax.max_move_per_pass_h;
+    assert!((m[0] - 0.5).abs() < 1e-6 && (m[1] - 11.0 / 16.0).abs() < 1e-6, "{m:?}");
     common::assert_clean(&ctx);
 }
 

@@ -265,6 +265,35 @@ fn twenty_four_face_grabs_keep_every_link_bricked() {
     assert!(seen.relax_passes >= 24 * 10, "every frame relaxed its 5 steps: {seen:?}");
 }
 
+/// Relaxation in blocks (two passes a frame, 10 sweeps a block) keeps every link too.
+#[test]
+fn twenty_four_face_grabs_keep_every_link_with_block_relaxation_dense() {
+    let ctx = common::gpu();
+    let mut e = head_engine(&ctx, 32, Storage::Dense, RelaxSchedule::Block, true);
+    let seen = session(&mut e, &face_grabs(), "face-block-dense");
+    assert_eq!((seen.conflicts, seen.inherited, seen.compatible_sets), (0, 0, 0), "{seen:?}");
+    assert!(seen.relax_passes >= 24 * 2, "every frame relaxed both block colours: {seen:?}");
+}
+
+#[test]
+fn twenty_four_face_grabs_keep_every_link_with_block_relaxation_bricked() {
+    let ctx = common::gpu();
+    let mut e = head_engine(&ctx, 32, Storage::Bricked, RelaxSchedule::Block, true);
+    let seen = session(&mut e, &face_grabs(), "face-block-bricked");
+    assert_eq!((seen.conflicts, seen.inherited, seen.compatible_sets), (0, 0, 0), "{seen:?}");
+    assert!(seen.relax_passes >= 24 * 2, "every frame relaxed both block colours: {seen:?}");
+}
+
+#[test]
+fn a_hundred_random_grabs_stay_sound_with_block_relaxation() {
+    let ctx = common::gpu();
+    let mut e = head_engine(&ctx, 24, Storage::Dense, RelaxSchedule::Block, true);
+    let h = e.geometry.spacing().min_element();
+    let seen = session(&mut e, &random_grabs(100, 0x5eed_0002, h, 1.0, None), "random-block-dense");
+    assert_eq!((seen.conflicts, seen.inherited, seen.compatible_sets), (0, 0, 0), "{seen:?}");
+    assert!(seen.max_displacement > 0.5 * h, "the grabs deformed the grid by over h/2: {seen:?}");
+}
+
 /// The deliberate mutation: the old (Jacobi) relaxation schedule breaks links in the same
 /// session, and both the GPU check and the independent one see it.
 #[test]

@@ -10,8 +10,8 @@ use vkdeform::vk::{self, Context};
 
 use crate::report::{print_frame, print_memory, yes};
 use crate::{
-    apply_overrides, options, parse_filter, parse_precision, parse_schedule, parse_storage, validation_verdict,
-    BenchArgs, Cli, TradeoffArgs,
+    apply_overrides, options, parse_filter, parse_precision, parse_relax_schedule, parse_schedule, parse_storage,
+    validation_verdict, BenchArgs, Cli, TradeoffArgs,
 };
 
 pub(crate) fn tradeoff(cli: &Cli, a: &TradeoffArgs) -> anyhow::Result<()> {
@@ -396,6 +396,7 @@ pub(crate) fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
         precision: parse_precision(&a.precision)?,
         schedule: parse_schedule(&a.schedule)?,
         local_cap: a.local_cap,
+        relax_schedule: a.relax_schedule.as_deref().map(parse_relax_schedule).transpose()?,
         ..Default::default()
     };
     p.validate()?;

@@ -7,6 +7,7 @@
 //! - [`closed_form`]: the exact equilibrium of one grab in homogeneous material.
 //! - [`constraints`]: link-constraint violations of a field.
 //! - [`relax`]: relaxation (median and Gibson's rules), pass for pass.
+//! - [`relax_block`]: relaxation in 8³ blocks, one block colour per pass, sweeps inside each.
 //! - [`invert`]: inversion of the forward grid (fixed point, damped, Newton), with its statistics.
 //! - [`preintegrate`]: the pre-integration table of the optical transfer function.
 //! - [`raymarch`]: a ray-marching renderer and the drag's collision pick.
@@ -25,6 +26,7 @@ pub mod parallel;
 pub mod preintegrate;
 pub mod raymarch;
 pub mod relax;
+pub mod relax_block;
 pub mod sample;
 pub mod tissue;
 

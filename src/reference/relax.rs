@@ -18,7 +18,9 @@
 //! component whose box is empty (a link already broken on entry) stays where it is. The run has
 //! converged after two consecutive passes that move nothing. Jacobi (the old schedule, kept to
 //! measure against): every element every pass, clamped against neighbours that move in the
-//! same pass, so together they can leave a link violated.
+//! same pass, so together they can leave a link violated. Blocks ([`super::relax_block`]): a
+//! pass relaxes the 8³ blocks of one colour of a checkerboard over blocks, each in
+//! `local_sweeps` red-black sweeps of its own, in place.
 
 use glam::{UVec3, Vec3};
 use serde::{Deserialize, Serialize};
@@ -43,15 +45,24 @@ pub enum RelaxSchedule {
     RedBlack,
     /// Every element every pass (the old schedule): can break links; kept for measurement.
     Jacobi,
+    /// One colour of a checkerboard over 8³ blocks per pass; each such block runs
+    /// `local_sweeps` red-black sweeps over its elements in shared memory (`relax_block.comp`).
+    Block,
 }
 
 impl RelaxSchedule {
     /// Consecutive passes that move nothing before the run has converged.
     pub fn quiet_to_converge(self) -> u32 {
         match self {
-            RelaxSchedule::RedBlack => 2,
+            RelaxSchedule::RedBlack | RelaxSchedule::Block => 2,
             RelaxSchedule::Jacobi => 1,
         }
+    }
+
+    /// Whether an element moves only while its neighbours stay (so a constrained relaxation
+    /// keeps every link that held): all but Jacobi.
+    pub fn keeps_links(self) -> bool {
+        self != RelaxSchedule::Jacobi
     }
 
     /// Whether element `e` is relaxed in the pass `pass_in_run` passes after the run's first.
@@ -60,6 +71,11 @@ impl RelaxSchedule {
         match self {
             RelaxSchedule::RedBlack => (e.x + e.y + e.z) & 1 == pass_in_run & 1,
             RelaxSchedule::Jacobi => true,
+            // Blocks of the pass's colour, every element, one colour per sweep (relax_block).
+            RelaxSchedule::Block => {
+                let b = e / super::relax_block::RELAX_BLOCK;
+                (b.x + b.y + b.z) & 1 == pass_in_run & 1
+            }
         }
     }
 }
@@ -73,6 +89,8 @@ pub struct RelaxSettings {
     pub constrained: bool,
     pub epsilon: f32,
     pub schedule: RelaxSchedule,
+    /// Block schedule: red-black sweeps of a block per pass (at least 2: one of each colour).
+    pub local_sweeps: u32,
 }
 
 /// Median of the first `n` values (1..=6), as `relax.comp` computes it.
@@ -95,11 +113,23 @@ pub fn relax_element(
     pass_in_run: u32,
     s: &RelaxSettings,
 ) -> Option<([f32; 4], f32)> {
-    let g = src.geometry;
-    let idx = g.index(e);
-    if src.is_held(idx) || !s.schedule.updates(e, pass_in_run) {
+    if src.is_held(src.geometry.index(e)) || !s.schedule.updates(e, pass_in_run) {
         return None;
     }
+    relaxed_texel(src, coeff, e, s)
+}
+
+/// The rule itself for element `e` (not held), reading its neighbours in `src`: the new texel
+/// and its move in units of h, or `None` when the move is at most `epsilon * h`. The same float
+/// operations as `relax_rule.glsl` (`relax.comp`, `relax_block.comp`).
+pub fn relaxed_texel(
+    src: &DisplacementField,
+    coeff: &[Coefficients],
+    e: UVec3,
+    s: &RelaxSettings,
+) -> Option<([f32; 4], f32)> {
+    let g = src.geometry;
+    let idx = g.index(e);
     let h = g.spacing();
     let d = src.displacement(idx);
     let band = Coefficients { amin: 1.0 - s.band, amax: 1.0 + s.band, shear: s.band };
@@ -143,7 +173,7 @@ pub fn relax_element(
         for c in 0..3 {
             nd[c] = if lo[c] <= hi[c] {
                 nd[c].max(lo[c]).min(hi[c])
-            } else if s.schedule == RelaxSchedule::RedBlack {
+            } else if s.schedule.keeps_links() {
                 d[c]
             } else if lo[c].abs() >= hi[c].abs() {
                 lo[c]
@@ -170,6 +200,9 @@ pub fn relax(
     settings: &RelaxSettings,
     max_passes: u32,
 ) -> PassReport {
+    if settings.schedule == RelaxSchedule::Block {
+        return super::relax_block::relax_blocks(field, coeff, initial, settings, max_passes);
+    }
     let first = 1;
     let mut counter = first;
     run_passes(field, initial, max_passes, &mut counter, settings.schedule.quiet_to_converge(), |src, e, pass| {

@@ -278,7 +278,10 @@ pub struct PipelineSpec {
     #[serde(default = "default_relax_steps")]
     pub relax_steps: u32,
     /// `red_black` (default: no two neighbours move in the same pass, so a constrained pass
-    /// cannot break a link) or `jacobi` (the old schedule, which can; kept for measurement).
+    /// cannot break a link), `block` (one colour of a checkerboard over 8³ blocks per pass, each
+    /// block sweeping red-black `2 relax_steps` times in shared memory: two passes per frame;
+    /// cannot break a link either) or `jacobi` (the old schedule, which can; kept for
+    /// measurement).
     #[serde(default)]
     pub relax_schedule: RelaxSchedule,
     /// Gibson's equilibrium band, in units of h.
@@ -394,16 +397,18 @@ impl PipelineSpec {
             constrained: self.relax_constrained,
             epsilon: self.relax_epsilon,
             schedule: self.relax_schedule,
+            local_sweeps: self.relax_steps.saturating_mul(2).max(2),
         }
     }
 
-    /// Relaxation passes of one frame: `relax_steps` steps of the schedule's passes each.
+    /// Relaxation passes of one frame: `relax_steps` steps of the schedule's passes each, or
+    /// for blocks one pass per block colour, each block sweeping `relax_steps` times per colour.
     pub fn relax_passes_per_frame(&self) -> u32 {
-        let per_step = match self.relax_schedule {
-            RelaxSchedule::RedBlack => 2,
-            RelaxSchedule::Jacobi => 1,
-        };
-        self.relax_steps.saturating_mul(per_step)
+        match self.relax_schedule {
+            RelaxSchedule::RedBlack => self.relax_steps.saturating_mul(2),
+            RelaxSchedule::Jacobi => self.relax_steps,
+            RelaxSchedule::Block => 2 * u32::from(self.relax_steps > 0),
+        }
     }
 
     pub fn invert(&self) -> InvertSettings {

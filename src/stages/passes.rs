@@ -55,6 +55,11 @@ const STATE_BYTES: u64 = std::mem::size_of::<PassState>() as u64;
 const LOG_ENTRY_BYTES: u64 = 16;
 const _: () = assert!(STATE_WORDS == 36);
 
+/// Or'ed into a pass loop's `block` side: every pass runs one workgroup per block that meets
+/// the region (relaxation in blocks), not the blocks the previous pass listed (ChainMail's
+/// block schedule). `EVERY_PASS_BLOCKS` in `pass_step.comp`.
+pub const EVERY_PASS_BLOCKS: u32 = 1 << 16;
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct StepPush {
@@ -195,8 +200,9 @@ impl PassLoop {
     /// deformation-start image, the tissue) it declares itself. The loop has converged after
     /// `quiet_to_converge` consecutive passes that moved nothing (1, or 2 for red-black
     /// relaxation: one pass of each colour). `block` > 0: the pass runs one workgroup per
-    /// `block`³ block that meets the region (ChainMail's block schedule), else one invocation
-    /// per element of the region.
+    /// `block`³ block that meets the region (ChainMail's block schedule: after the first pass
+    /// the blocks the previous pass listed; with [`EVERY_PASS_BLOCKS`] or'ed in, the region's
+    /// blocks in every pass), else one invocation per element of the region.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
@@ -216,14 +222,15 @@ impl PassLoop {
             return Ok(out);
         }
         let dims = grid.geometry.dims;
+        let side = block & 0xffff;
         let init = PassState {
             pass: self.next_pass,
             first_pass: self.next_pass,
             // Bricked: a first step (that does not count as a pass) dispatches the resident bricks.
             dispatch: if bricked {
                 [0; 3]
-            } else if block > 0 {
-                ((initial.max + block - 1) / block - initial.min / block).to_array()
+            } else if side > 0 {
+                ((initial.max + side - 1) / side - initial.min / side).to_array()
             } else {
                 super::groups_for(initial.extent(), ctx.workgroup())
             },

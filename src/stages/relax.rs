@@ -1,17 +1,20 @@
 //! Stage 3, relaxation on the GPU (`relax.comp`), driven by the shared pass loop: passes over
 //! the active region (growing by one element per pass where elements moved), one colour of the
 //! checkerboard each (red-black, the default) or every element (Jacobi), with the same
-//! GPU-side counters as ChainMail (moved elements, largest move).
+//! GPU-side counters as ChainMail (moved elements, largest move). The block schedule
+//! (`relax_block.comp`) relaxes one colour of a checkerboard over 8³ blocks per pass, each
+//! block sweeping red-black in shared memory.
 //!
-//! CPU reference: `reference::relax`.
+//! CPU reference: `reference::relax` and `reference::relax_block`.
 
 use bytemuck::{Pod, Zeroable};
 
 use super::grid_kernel;
-use super::passes::{GpuPassReport, PassLoop};
+use super::passes::{GpuPassReport, PassLoop, EVERY_PASS_BLOCKS};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
+use crate::reference::relax_block::{sweeps, RELAX_BLOCK};
 use crate::shaders;
 use crate::vk::{ComputePipeline, Context, DescriptorSet, Named};
 
@@ -26,6 +29,9 @@ struct Push {
 pub struct RelaxStage {
     pass: ComputePipeline,
     sets: [DescriptorSet; 2],
+    /// The block schedule's pass and sets.
+    block: ComputePipeline,
+    block_sets: [DescriptorSet; 2],
     passes: PassLoop,
 }
 
@@ -40,14 +46,18 @@ impl RelaxStage {
         let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "relax pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
+        let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_BLOCK_COMP, &shaders::RELAX_BLOCK_BRICKED_COMP);
+        let block = ComputePipeline::new(ctx, "relax block pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
         let sets = passes.sets(ctx, &pass, grid, "relax", tissue)?;
-        Ok(Self { pass, sets, passes })
+        let block_sets = passes.sets(ctx, &block, grid, "relax blocks", tissue)?;
+        Ok(Self { pass, sets, block, block_sets, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
     pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
         self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", tissue)?;
+        self.block_sets = self.passes.sets(ctx, &self.block, grid, "relax blocks", tissue)?;
         Ok(())
     }
 
@@ -63,19 +73,25 @@ impl RelaxStage {
     ) -> Result<GpuPassReport> {
         let dims = grid.geometry.dims;
         let h = grid.geometry.spacing();
-        let rule = match settings.rule {
+        let mode = match settings.rule {
             RelaxRule::Median => 0,
             RelaxRule::Gibson => 1,
-        } | if settings.constrained { 2 } else { 0 }
-            | if settings.schedule == RelaxSchedule::RedBlack { 4 } else { 0 };
+        } | if settings.constrained { 2 } else { 0 };
+        // relax.comp: w = mode | 4 if red-black. relax_block.comp: w = mode | sweeps << 2.
+        let (w, pipeline, sets, side) = match settings.schedule {
+            RelaxSchedule::RedBlack => (mode | 4, &self.pass, &self.sets, 0),
+            RelaxSchedule::Jacobi => (mode, &self.pass, &self.sets, 0),
+            RelaxSchedule::Block => {
+                ((sweeps(settings) << 2) as i32 | mode, &self.block, &self.block_sets, RELAX_BLOCK | EVERY_PASS_BLOCKS)
+            }
+        };
         let push = Push {
-            dims: [dims.x as i32, dims.y as i32, dims.z as i32, rule],
+            dims: [dims.x as i32, dims.y as i32, dims.z as i32, w],
             h: [h.x, h.y, h.z, settings.epsilon],
             band: [settings.band, 0.0, 0.0, 0.0],
         };
-        let (pipeline, sets) = (&self.pass, &self.sets);
         let quiet = settings.schedule.quiet_to_converge();
-        self.passes.run(ctx, grid, initial, max_passes, batch, quiet, 0, |rec, src| {
+        self.passes.run(ctx, grid, initial, max_passes, batch, quiet, side, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })

@@ -60,6 +60,8 @@ pub struct ProfileBench {
     /// (`--local-cap`; None: the scene's default).
     pub schedule: crate::reference::ChainMailSchedule,
     pub local_cap: Option<u32>,
+    /// Relaxation's schedule (`--relax-schedule`; None: the scene's default).
+    pub relax_schedule: Option<crate::reference::relax::RelaxSchedule>,
     /// Edge of the copy kernel's RGBA32F image.
     pub copy_size: u32,
     /// Storage of the inverse grid.
@@ -84,6 +86,7 @@ impl Default for ProfileBench {
             precision: Precision::F32,
             schedule: crate::reference::ChainMailSchedule::Block,
             local_cap: None,
+            relax_schedule: None,
         }
     }
 }
@@ -227,6 +230,9 @@ impl ProfileBench {
         scene.pipeline.chainmail_schedule = self.schedule;
         if let Some(cap) = self.local_cap {
             scene.pipeline.chainmail_local_cap = cap;
+        }
+        if let Some(r) = self.relax_schedule {
+            scene.pipeline.relax_schedule = r;
         }
         scene.validate()?;
         scene.validate_for_device(ctx.info())?;
@@ -373,6 +379,18 @@ pub fn chainmail_bytes(schedule: crate::reference::ChainMailSchedule, processed:
     }
 }
 
+/// Relaxation's modelled traffic per processed element. Red-black and Jacobi: as the global
+/// ChainMail pass (its texel, six neighbours and seven material indices read, its texel
+/// written). Blocks (processed = the elements of the blocks that ran): per block 512 elements
+/// and a 384-element halo read once (texel and material index, 17 bytes each), and at most
+/// every element written to both images (only those that moved are).
+pub fn relax_bytes(schedule: crate::reference::relax::RelaxSchedule, processed: u64) -> (u64, u64) {
+    match schedule {
+        crate::reference::relax::RelaxSchedule::Block => (processed * 896 * 17 / 512, processed * 2 * PASS_WRITE_BYTES),
+        _ => (processed * PASS_READ_BYTES, processed * PASS_WRITE_BYTES),
+    }
+}
+
 /// Below this a stage's timestamps say little (lavapipe reported 0.02–1 ms for the same short
 /// dispatch), so no bandwidth is derived from them.
 pub const MIN_TIMED_MS: f64 = 1.0;
@@ -412,6 +430,8 @@ fn stage_profiles(
     copy: &CopyBandwidth,
 ) -> Vec<StageProfile> {
     let f = &frames[0];
+    // The demo's scene keeps the default schedule unless `--relax-schedule` says otherwise.
+    let relax_schedule = b.relax_schedule.unwrap_or_default();
     let col = |g: &dyn Fn(&FrameReport) -> f64| frames.iter().map(g).collect::<Vec<f64>>();
     let check_elements = 2 * checked;
     let inv = &f.inverse;
@@ -444,8 +464,8 @@ fn stage_profiles(
             col(&|x| x.relax_gpu_ms),
             f.relax.passes as u64,
             f.relax_processed,
-            f.relax_processed * PASS_READ_BYTES,
-            f.relax_processed * PASS_WRITE_BYTES,
+            relax_bytes(relax_schedule, f.relax_processed).0,
+            relax_bytes(relax_schedule, f.relax_processed).1,
             copy,
         ),
         stage(

@@ -1,0 +1,279 @@
+#version 460
+#extension GL_EXT_control_flow_attributes : require
+// variants: BRICKED
+// One pass of relaxation in blocks (stage 3; CPU twin: src/reference/relax_block.rs). One
+// workgroup per 8³ block that meets the active region (dense) or per 8³ block of a resident
+// brick there (BRICKED; a 16³ brick has eight). The blocks are coloured like a checkerboard,
+// (bx + by + bz) & 1; pass p of a run (from 0) relaxes the blocks of colour p & 1, and the
+// others return at once. A relaxing block reads itself and its face halo into shared memory
+// and runs red-black sweeps over its elements (all of them, in the region or not): sweep t
+// applies the rule of relax_rule.glsl (as relax.comp) to the elements whose x + y + z has the
+// parity of t, in place, between barriers, until two sweeps in a row move nothing or the cap
+// (`pc.dims.w >> 2`, at least 2) ran. Pinned and fixed elements stay; moves of at most eps * h
+// are dropped; flags are kept.
+//
+// Every element moves while its six neighbours stay: inside the block they have the other
+// element colour, across a face they lie in a block of the other block colour, which does not
+// run in this pass. So a constrained pass keeps every link that held when it began. For the
+// same reason no workgroup reads an element that another one writes, so a block writes the
+// elements that moved to both images (`src` too): the images agree after every pass, and the
+// blocks that do not run need not copy anything.
+//
+// Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), a
+// 16-material table and counters: 16,248 bytes, under the 16 KiB every Vulkan device has.
+#include "common.glsl"
+#include "pass_state.glsl"
+
+layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+
+// Read and written (see above); both images agree on entry to a pass.
+layout(set = 0, binding = 0, rgba32f) uniform image3D src;
+layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
+layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
+#ifdef BRICKED
+#define PAGE_BINDING 5
+#define BRICKS_BINDING 6
+#include "bricks.glsl"
+#define MATERIAL_ATLAS_BINDING 7
+#define TISSUE_VOLUME_BINDING 8
+#endif
+#define MATERIAL_INDEX_BINDING 3
+#define MATERIAL_TABLE_BINDING 4
+#include "tissue.glsl"
+#include "grid_io.glsl"
+#include "relax_rule.glsl"
+GRID_LOADER(load_src, src)
+
+layout(push_constant) uniform Push {
+    ivec4 dims;   // xyz = grid dims, w = rule (0 median, 1 gibson) | 2 if constrained | sweeps << 2
+    vec4 h;       // xyz = rest spacing, w = eps (relative to h)
+    vec4 band;    // x = Gibson equilibrium band (units of h)
+} pc;
+
+const int B = 8;             // block side (RELAX_BLOCK)
+const int S = B + 2;         // with the halo
+const uint NS = uint(S * S * S);
+const uint NB = uint(B * B * B);
+const uint PER = NB / 64u;   // block elements per invocation (64 invocations: check_workgroup)
+
+// The facts word of a shared element.
+const uint MAT_MASK = 0xffffu;   // material index
+const uint EXISTS = 1u << 16;    // inside the grid (corners and edges of the halo are not read)
+const uint HELD = 1u << 17;      // pinned or fixed: never moves
+const uint MOVED = 1u << 18;     // moved in a sweep of this pass
+
+shared float sx[NS];
+shared float sy[NS];
+shared float sz[NS];
+shared uint sinfo[NS];
+shared uint g_eval[3];
+shared uint g_mov[3];
+shared uint g_max_move;
+shared uint g_min[3];
+shared uint g_max[3];
+shared uint g_processed;
+const uint CACHED_MATERIALS = 16u;
+shared float m_amin[CACHED_MATERIALS];
+shared float m_amax[CACHED_MATERIALS];
+shared float m_shear[CACHED_MATERIALS];
+
+int sidx(ivec3 l) { return (l.x + 1) + S * ((l.y + 1) + S * (l.z + 1)); }
+
+const int NSTEP[6] = int[6](-1, 1, -S, S, -S * S, S * S);
+
+bool cached_table() { return uint(tissue.grid.w) <= CACHED_MATERIALS; }
+
+vec3 coeff_of(uint info) {
+    uint k = info & MAT_MASK;
+    if (cached_table()) return vec3(m_amin[k], m_amax[k], m_shear[k]);
+    MaterialEntry m = materials[k];
+    return vec3(m.amin, m.amax, m.shear);
+}
+
+uint facts(ivec3 e, vec4 t) {
+    return EXISTS | (material_of(e) & MAT_MASK) | ((floatBitsToUint(t.w) & HELD_BITS) != 0u ? HELD : 0u);
+}
+
+void main() {
+    uint lid = gl_LocalInvocationIndex;
+    uint wg = gl_WorkGroupSize.x * gl_WorkGroupSize.y * gl_WorkGroupSize.z;
+    uint pass_in_run = s.pass - s.first_pass;
+    ivec3 dims = pc.dims.xyz;
+    ivec3 rmin = ivec3(s.region_min_x, s.region_min_y, s.region_min_z);
+    ivec3 rmax = ivec3(s.region_max_x, s.region_max_y, s.region_max_z);
+    ivec3 base;
+    uint sl = 0u;
+#ifdef BRICKED
+    ivec3 bdims = brick_dims(dims);
+    int nsub = BRICK / B;
+    uint per_brick = uint(nsub * nsub * nsub);
+    uint b = data[bs.off_resident + gl_WorkGroupID.x / per_brick];
+    uint sub = gl_WorkGroupID.x % per_brick;
+    ivec3 subc = ivec3(int(sub) % nsub, (int(sub) / nsub) % nsub, int(sub) / (nsub * nsub));
+    base = brick_coord(b, bdims) * BRICK + subc * B;
+    sl = imageLoad(page_table, base / BRICK).r;
+#else
+    base = (rmin / B) * B + ivec3(gl_WorkGroupID) * B;
+#endif
+    // Uniform over the workgroup, so returning before the barriers is allowed.
+    if (any(greaterThanEqual(base, min(rmax, dims))) || any(lessThanEqual(base + B, rmin))) return;
+    ivec3 bc = base / B;
+    if (uint((bc.x + bc.y + bc.z) & 1) != (pass_in_run & 1u)) return;
+
+    int mode = pc.dims.w & 3;
+    bool constrained = (mode & RELAX_CONSTRAINED) != 0;
+    uint cap = max(uint(pc.dims.w) >> 2, 2u);
+    if (lid == 0u) {
+        g_eval[0] = 0u; g_eval[1] = 0u; g_mov[0] = 0u; g_mov[1] = 0u;
+        g_max_move = 0u; g_processed = 0u;
+        g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
+        g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
+    }
+    if (lid < CACHED_MATERIALS && cached_table() && lid < uint(tissue.grid.w)) {
+        MaterialEntry m = materials[lid];
+        m_amin[lid] = m.amin; m_amax[lid] = m.amax; m_shear[lid] = m.shear;
+    }
+    // The block's own elements; each invocation keeps the flags of its eight for the write-back.
+    uint wbits[PER];
+    [[unroll]] for (uint k = 0u; k < PER; k++) {
+        uint i = lid + k * wg;
+        ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
+        ivec3 e = base + l;
+        uint info = 0u;
+        vec3 d = vec3(0.0);
+        wbits[k] = 0u;
+        if (all(lessThan(e, dims))) {
+            vec4 t = GRID_LOAD_IN(src, sl, e);
+            info = facts(e, t);
+            d = t.xyz;
+            wbits[k] = floatBitsToUint(t.w);
+        }
+        int si = sidx(l);
+        sx[si] = d.x; sy[si] = d.y; sz[si] = d.z;
+        sinfo[si] = info;
+    }
+    // The face halo: 6 faces of 8 x 8.
+    for (uint i = lid; i < 6u * uint(B * B); i += wg) {
+        uint f = i / uint(B * B), u = i % uint(B * B);
+        int axis = int(f >> 1);
+        ivec3 l = ivec3(0);
+        l[axis] = (f & 1u) == 0u ? -1 : B;
+        l[(axis + 1) % 3] = int(u) % B;
+        l[(axis + 2) % 3] = int(u) / B;
+        ivec3 e = base + l;
+        uint info = 0u;
+        vec3 d = vec3(0.0);
+        if (all(greaterThanEqual(e, ivec3(0))) && all(lessThan(e, dims))) {
+            vec4 t = load_src(e);
+            info = facts(e, t);
+            d = t.xyz;
+        }
+        int si = sidx(l);
+        sx[si] = d.x; sy[si] = d.y; sz[si] = d.z;
+        sinfo[si] = info;
+    }
+    barrier();
+
+    // Sweeps, red-black: sweep t relaxes the elements of colour t & 1, whose six neighbours
+    // are all of the other colour (in the block or the halo), in place, one barrier per sweep.
+    // Invocation `lid` takes the colour's elements lid, lid + 64, lid + 128 and lid + 192 of
+    // its 256 (four consecutive invocations take one row's four).
+    uint t = 0u, quiet = 0u, it = 0u, moved_sum = 0u, evaluated_sum = 0u;
+    while (true) {
+        uint colour = t & 1u;
+        uint ev = 0u, mvc = 0u;
+        float mm = 0.0;
+        [[unroll]] for (uint k = 0u; k < PER / 2u; k++) {
+            uint j = lid + k * wg;
+            int y = int(j >> 2) & 7, z = int(j >> 5);
+            ivec3 l = ivec3(2 * int(j & 3u) + ((y + z + int(colour)) & 1), y, z);
+            int si = sidx(l);
+            uint info = sinfo[si];
+            if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
+            ev++;
+            vec3 d = vec3(sx[si], sy[si], sz[si]);
+            vec3 dn6[6];
+            vec3 cn6[6];
+            uint have = 0u;
+            int n = 0;
+            [[unroll]] for (int q = 0; q < 6; q++) {
+                int ns = si + NSTEP[q];
+                uint ni = sinfo[ns];
+                dn6[q] = vec3(0.0);
+                cn6[q] = vec3(0.0);
+                if ((ni & EXISTS) == 0u) continue;
+                dn6[q] = vec3(sx[ns], sy[ns], sz[ns]);
+                if (constrained) cn6[q] = coeff_of(ni);
+                have |= 1u << q;
+                n++;
+            }
+            if (n == 0) continue;
+            vec3 ce = constrained ? coeff_of(info) : vec3(0.0);
+            vec3 nd = relax_rule(d, ce, dn6, cn6, have, n, mode, pc.h.xyz, pc.band.x, true);
+            float mh = relax_move_h(d, nd, pc.h.xyz, pc.h.w);
+            if (mh < 0.0) continue;
+            // In place: no element of this colour reads it in this sweep.
+            sx[si] = nd.x; sy[si] = nd.y; sz[si] = nd.z;
+            sinfo[si] = info | MOVED;
+            mvc++;
+            mm = max(mm, mh);
+        }
+        // Counters in three slots: this sweep's, the next one's (cleared here), and the
+        // previous one's, which an invocation may still be reading.
+        uint slot = t % 3u;
+        if (ev > 0u) atomicAdd(g_eval[slot], ev);
+        if (mvc > 0u) {
+            atomicAdd(g_mov[slot], mvc);
+            atomicMax(g_max_move, MOVE_BITS(mm));
+        }
+        if (lid == 0u) { g_eval[(t + 1u) % 3u] = 0u; g_mov[(t + 1u) % 3u] = 0u; }
+        barrier();
+        uint evaluated = g_eval[slot];
+        uint moved = g_mov[slot];
+        t++;
+        if (evaluated > 0u) {
+            it++;
+            evaluated_sum += evaluated;
+        }
+        moved_sum += moved;
+        quiet = moved == 0u ? quiet + 1u : 0u;
+        if (quiet >= 2u || t >= cap) break;
+    }
+
+    // Write the elements that moved to both images (the others agree in both already).
+    uint processed = 0u;
+    [[unroll]] for (uint k = 0u; k < PER; k++) {
+        uint i = lid + k * wg;
+        ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
+        int si = sidx(l);
+        uint info = sinfo[si];
+        if ((info & EXISTS) == 0u) continue;
+        processed++;
+        if ((info & MOVED) == 0u) continue;
+        ivec3 e = base + l;
+        vec4 v = vec4(sx[si], sy[si], sz[si], uintBitsToFloat(wbits[k]));
+        GRID_STORE_IN(src, sl, e, v);
+        GRID_STORE_IN(dst, sl, e, v);
+        uvec3 eu = uvec3(e);
+        atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
+        atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
+#ifdef BRICKED
+        request_across_faces(e, bdims);
+#endif
+    }
+    if (processed > 0u) atomicAdd(g_processed, processed);
+    barrier();
+    if (lid == 0u) {
+        atomicAdd(s.processed, g_processed);
+        if (it > 0u) {
+            atomicAdd(s.local_iterations, it);
+            atomicAdd(s.evaluated, evaluated_sum);
+        }
+        if (moved_sum > 0u) {
+            atomicAdd(s.moved, moved_sum);
+            atomicMax(s.max_move_bits, g_max_move);
+            atomicMin(s.bbox_min_x, g_min[0]); atomicMin(s.bbox_min_y, g_min[1]); atomicMin(s.bbox_min_z, g_min[2]);
+            atomicMax(s.bbox_max_x, g_max[0]); atomicMax(s.bbox_max_y, g_max[1]); atomicMax(s.bbox_max_z, g_max[2]);
+        }
+    }
+}
