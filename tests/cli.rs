@@ -449,6 +449,10 @@ fn the_viewer_and_the_skipping_bench_refuse_bad_arguments_with_exit_code_2() {
         (&["bench", "--schedule", "sideways"][..], "--schedule: `sideways` is not block or global"),
         (&["bench", "--local-cap", "0"][..], "--local-cap: must lie in 2..=4096, got 0"),
         (&["bench", "--local-cap", "5000"][..], "--local-cap: must lie in 2..=4096, got 5000"),
+        (
+            &["bench", "--relax-schedule", "diagonal"][..],
+            "--relax-schedule: `diagonal` is not red_black, block or jacobi",
+        ),
     ] {
         let o = vkdeform(args);
         let stderr = String::from_utf8_lossy(&o.stderr);
