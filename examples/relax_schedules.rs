@@ -1,8 +1,9 @@
-//! Red-black against Jacobi relaxation over a session: the 24 grabs on the head phantom's
+//! Red-black against Jacobi and block relaxation over a session: the 24 grabs on the head phantom's
 //! face (nose, both cheeks, forehead, each pushed 0.02 along -y and pulled back; 32³ grid,
 //! `ct-head` preset), then idle relaxation until it settles. Per schedule and relax_epsilon:
 //! frames that ended with a link over 1e-4 h, the largest violation, relaxation passes over the
-//! 24 frames, idle passes to settle, and the final image against the Jacobi (old) schedule's.
+//! 24 frames, idle passes to settle, and the final image against the Jacobi (old) schedule's
+//! and the red-black (default) one's.
 //! Runs on the GPU (the CPU references agree pass for pass; tests/session_gpu.rs).
 //!
 //! cargo run --release --example relax_schedules
@@ -87,15 +88,17 @@ fn main() {
         run(&ctx, RelaxSchedule::Jacobi, 1e-4),
         run(&ctx, RelaxSchedule::RedBlack, 1e-4),
         run(&ctx, RelaxSchedule::RedBlack, 1e-5),
+        run(&ctx, RelaxSchedule::Block, 1e-5),
     ];
     println!(
-        "| schedule | frames with a link over {VIOLATION_TOL_H:e} h (of 24) | most links over, one frame | largest violation (h) | relaxation passes, 24 frames | elements processed | relaxation GPU ms | idle passes (settled) | after idle (h) | image vs Jacobi: mean / max / pixels > 2 |"
+        "| schedule | frames with a link over {VIOLATION_TOL_H:e} h (of 24) | most links over, one frame | largest violation (h) | relaxation passes, 24 frames | elements processed | relaxation GPU ms | idle passes (settled) | after idle (h) | image vs Jacobi: mean / max / pixels > 2 | vs red-black 1e-5 |"
     );
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |");
     for r in &rows {
         let (mean, max, over) = image_diff(&r.image, &rows[0].image);
+        let (rmean, rmax, rover) = image_diff(&r.image, &rows[2].image);
         println!(
-            "| {} | {} | {} | {:.3e} | {} | {} | {:.0} | {} ({}) | {:.3e} | {mean:.3} / {max} / {over} |",
+            "| {} | {} | {} | {:.3e} | {} | {} | {:.0} | {} ({}) | {:.3e} | {mean:.3} / {max} / {over} | {rmean:.3} / {rmax} / {rover} |",
             r.name,
             r.frames_over,
             r.links_over_max,
