@@ -249,7 +249,8 @@ struct BenchArgs {
     /// the scene's, 64) (profile, Table 1).
     #[arg(long)]
     local_cap: Option<u32>,
-    /// Relaxation schedule: red_black, block or jacobi (default: the scene's) (profile, Table 1).
+    /// Relaxation schedule: red_black, block or jacobi (default: the scene's) (profile, Table 1,
+    /// soak).
     #[arg(long)]
     relax_schedule: Option<String>,
 }

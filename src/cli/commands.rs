@@ -304,6 +304,10 @@ pub(crate) fn bench(cli: &Cli, a: &BenchArgs) -> anyhow::Result<()> {
             volume: a.volume.clone(),
             storage: cli.storage.as_deref().map(parse_storage).transpose()?,
             memory_budget: cli.memory_budget,
+            relax_schedule: match a.relax_schedule.as_deref() {
+                Some(r) => parse_relax_schedule(r)?,
+                None => bench::soak::Soak::default().relax_schedule,
+            },
             ..Default::default()
         };
         s.validate()?;

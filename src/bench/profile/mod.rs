@@ -152,6 +152,24 @@ pub struct ChainMailDispatches {
     pub bytes_written: u64,
 }
 
+/// Relaxation's schedule and what it dispatched in the first timed frame.
+#[derive(Clone, Debug, Serialize)]
+pub struct RelaxDispatches {
+    pub schedule: crate::reference::relax::RelaxSchedule,
+    /// Block schedule: red-black sweeps of a block per pass (at most).
+    pub local_sweeps: u32,
+    pub dispatches: u32,
+    /// Block schedule: sweeps that ruled on an element, over the frame's blocks.
+    pub local_iterations: u64,
+    /// Block schedule: rule applications (elements relaxed, moved or not).
+    pub evaluated: u64,
+    /// Moves (an element that moves in two sweeps counts twice).
+    pub moved: u64,
+    pub processed: u64,
+    pub bytes_read: u64,
+    pub bytes_written: u64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct ProfileReport {
     pub provenance: Provenance,
@@ -165,6 +183,8 @@ pub struct ProfileReport {
     pub mode: String,
     /// ChainMail's schedule and what it dispatched in the first timed frame.
     pub chainmail: ChainMailDispatches,
+    /// Relaxation's schedule and what it dispatched in the first timed frame.
+    pub relax: RelaxDispatches,
     pub warmup: u32,
     pub iterations: u32,
     pub copy: CopyBandwidth,
@@ -287,7 +307,7 @@ impl ProfileBench {
             "dense" => engine.geometry.len() as u64,
             _ => m.forward.bricks_resident as u64 * (m.forward.brick as u64).pow(3),
         };
-        let stages = stage_profiles(&frames, &render, checked, self, &copy);
+        let stages = stage_profiles(&frames, &render, checked, self, engine.scene.pipeline.relax_schedule, &copy);
         cpu.chainmail_gpu_ms = stages[1].median_ms;
         cpu.chainmail_gpu_over_cpu = cpu.chainmail_gpu_ms / cpu.chainmail_cpu_ms.max(1e-9);
         cpu.chainmail_gpu_over_global_cpu = cpu.global_cpu_ms.map(|g| cpu.chainmail_gpu_ms / g.max(1e-9));
@@ -300,6 +320,19 @@ impl ProfileBench {
             local_iterations: f0.chainmail.local_iterations_per_pass.iter().map(|&n| n as u64).sum(),
             evaluated: f0.chainmail.evaluated_total,
             processed: f0.chainmail_processed,
+            bytes_read,
+            bytes_written,
+        };
+        let relax_schedule = engine.scene.pipeline.relax_schedule;
+        let (bytes_read, bytes_written) = relax_bytes(relax_schedule, f0.relax_processed);
+        let relax = RelaxDispatches {
+            schedule: relax_schedule,
+            local_sweeps: engine.scene.pipeline.relax().local_sweeps,
+            dispatches: f0.relax.passes,
+            local_iterations: f0.relax.local_iterations_per_pass.iter().map(|&n| n as u64).sum(),
+            evaluated: f0.relax.evaluated_total,
+            moved: f0.relax.moved_total,
+            processed: f0.relax_processed,
             bytes_read,
             bytes_written,
         };
@@ -334,6 +367,7 @@ impl ProfileBench {
             host_recording_ms: HostRecording { deform: median(&mut rec_deform), render: median(&mut rec_render) },
             render_stats: engine.renderer().last_stats,
             chainmail,
+            relax,
         })
     }
 }
@@ -427,11 +461,10 @@ fn stage_profiles(
     render: &[(f64, u32, u64)],
     checked: u64,
     b: &ProfileBench,
+    relax_schedule: crate::reference::relax::RelaxSchedule,
     copy: &CopyBandwidth,
 ) -> Vec<StageProfile> {
     let f = &frames[0];
-    // The demo's scene keeps the default schedule unless `--relax-schedule` says otherwise.
-    let relax_schedule = b.relax_schedule.unwrap_or_default();
     let col = |g: &dyn Fn(&FrameReport) -> f64| frames.iter().map(g).collect::<Vec<f64>>();
     let check_elements = 2 * checked;
     let inv = &f.inverse;

@@ -109,13 +109,16 @@ pub fn table(r: &ProfileReport) -> String {
     let c = &r.cpu;
     s += &format!(
         "CPU references (the verified warm-up frame, results equal: forward {:.1e} h, inverse {:.1e} h): \
-         ChainMail GPU {:.2} ms / CPU {:.2} ms = {:.2}; relaxation CPU {:.2} ms; inversion CPU {:.2} ms\n",
+         ChainMail GPU {:.2} ms / CPU {:.2} ms = {:.2}; relaxation GPU {:.2} ms / CPU {:.2} ms = {:.2}; \
+         inversion CPU {:.2} ms\n",
         c.forward_max_diff_h,
         c.inverse_max_diff_h,
         c.chainmail_gpu_ms,
         c.chainmail_cpu_ms,
         c.chainmail_gpu_over_cpu,
+        c.relax_gpu_ms,
         c.relax_cpu_ms,
+        c.relax_gpu_ms / c.relax_cpu_ms.max(1e-9),
         c.invert_cpu_ms
     );
     let d = &r.chainmail;
@@ -130,6 +133,20 @@ pub fn table(r: &ProfileReport) -> String {
         d.processed,
         d.bytes_read as f64 / 1e6,
         d.bytes_written as f64 / 1e6
+    );
+    let x = &r.relax;
+    s += &format!(
+        "relaxation ({:?} schedule, {} sweeps a block): {} dispatches, {} local iterations, {} rule applications, \
+         {} moves, {} elements read, {:.2} MB read / {:.2} MB written (modelled)\n",
+        x.schedule,
+        x.local_sweeps,
+        x.dispatches,
+        x.local_iterations,
+        x.evaluated,
+        x.moved,
+        x.processed,
+        x.bytes_read as f64 / 1e6,
+        x.bytes_written as f64 / 1e6
     );
     if let (Some(p), Some(ms), Some(ratio), Some(diff)) =
         (c.global_cpu_passes, c.global_cpu_ms, c.chainmail_gpu_over_global_cpu, c.global_max_diff_h)
