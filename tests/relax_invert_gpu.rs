@@ -184,6 +184,9 @@ fn block_relaxation_matches_its_twin_and_keeps_the_links() {
                 }
             }
             let idle = &frames[2];
+            // Idle relaxation sweeps each block twice a pass (`PipelineSpec::relax_idle`): at
+            // most 2 x 14 local iterations a pass over the 14 blocks of a colour.
+            assert!(idle.relax.local_iterations_per_pass.iter().all(|&n| n <= 28), "{:?}", idle.relax);
             if idle.relax.converged {
                 assert_eq!(idle.relax.last_moved, 0, "{:?}", idle.relax);
             } else {

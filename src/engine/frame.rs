@@ -197,7 +197,7 @@ impl Engine {
         }
         let mut report = self.finish_frame(
             FrameKind::Grab,
-            p.relax_passes_per_frame(),
+            (p.relax_passes_per_frame(), p.relax()),
             cm.report,
             cm_violation,
             cm.batches,
@@ -228,8 +228,15 @@ impl Engine {
         chainmail_gpu_ms: f64,
     ) -> Result<FrameReport> {
         let violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
-        let mut report =
-            self.finish_frame(FrameKind::Grab, 0, chainmail, violation, batches, chainmail_gpu_ms, None)?;
+        let mut report = self.finish_frame(
+            FrameKind::Grab,
+            (0, self.scene.pipeline.relax()),
+            chainmail,
+            violation,
+            batches,
+            chainmail_gpu_ms,
+            None,
+        )?;
         report.status = FrameStatus::PoolFull;
         report.rolled_back = true;
         report.bricks_refused = refused;
@@ -242,26 +249,32 @@ impl Engine {
     /// Relaxation until the largest move is at most epsilon (or the idle cap), then check and
     /// inversion: what happens while no interaction is pending.
     pub fn idle_relaxation(&mut self) -> Result<FrameReport> {
-        self.relax_and_invert(self.scene.pipeline.relax_idle_max_passes)
+        let settings = self.scene.pipeline.relax_idle();
+        self.relax_then_invert(self.scene.pipeline.relax_idle_max_passes, settings)
     }
 
     /// A frame without interaction: up to `relax_passes` relaxation passes (0: none), then
     /// the constraint and fold check and the inversion.
     /// Its `chainmail_violation` is the state it started from (the last frame's final check), so
     /// links broken before it are reported as stuck, not as broken by this relaxation.
+    /// Relaxation runs with a frame's settings (`PipelineSpec::relax`).
     pub fn relax_and_invert(&mut self, relax_passes: u32) -> Result<FrameReport> {
-        let passes = relax_passes;
+        let settings = self.scene.pipeline.relax();
+        self.relax_then_invert(relax_passes, settings)
+    }
+
+    fn relax_then_invert(&mut self, relax_passes: u32, settings: RelaxSettings) -> Result<FrameReport> {
         self.forward.begin_frame(&self.ctx)?;
         let idle = PassReport { converged: true, ..Default::default() };
         let entering = self.last_violation;
-        self.finish_frame(FrameKind::IdleRelaxation, passes, idle, entering, 0, 0.0, None)
+        self.finish_frame(FrameKind::IdleRelaxation, (relax_passes, settings), idle, entering, 0, 0.0, None)
     }
 
     #[allow(clippy::too_many_arguments)]
     fn finish_frame(
         &mut self,
         kind: FrameKind,
-        relax_passes: u32,
+        (relax_passes, relax_settings): (u32, RelaxSettings),
         chainmail: PassReport,
         chainmail_violation: ViolationReport,
         batches: u32,
@@ -272,7 +285,7 @@ impl Engine {
         let relax_initial = self.deformed.grown(self.geometry.dims);
         let refused_before = self.forward.refused(&self.ctx)?;
         let relax = if relax_passes > 0 && !relax_initial.is_empty() {
-            self.relax.run(&self.ctx, &mut self.forward, relax_initial, &p.relax(), relax_passes, p.batch)?
+            self.relax.run(&self.ctx, &mut self.forward, relax_initial, &relax_settings, relax_passes, p.batch)?
         } else {
             Default::default()
         };
@@ -317,7 +330,7 @@ impl Engine {
                 &self.ctx,
                 (&self.forward, &self.inverse),
                 &p,
-                (relax_initial, relax_passes),
+                (relax_initial, relax_passes, &relax_settings),
                 &invert_settings,
                 cpu_chainmail,
             )?),

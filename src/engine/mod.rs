@@ -20,6 +20,7 @@ use crate::grid::Material;
 use crate::grid::{DisplacementField, ForwardGrid, GridGeometry, InverseGrid, ModelBox, Region, TissueCoefficients};
 use crate::reference::invert::InvertSettings;
 use crate::reference::raymarch::PickHit;
+use crate::reference::relax::RelaxSettings;
 use crate::reference::{self, ChainMailSchedule, ChainMailSettings, PassReport, ViolationReport};
 use crate::render::png::RgbaImage;
 use crate::render::Camera;

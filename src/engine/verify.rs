@@ -22,13 +22,13 @@ impl CpuMirror {
         ctx: &Context,
         (forward_grid, inverse_grid): (&ForwardGrid, &InverseGrid),
         p: &crate::scene::PipelineSpec,
-        (relax_initial, relax_passes): (Region, u32),
+        (relax_initial, relax_passes, relax_settings): (Region, u32, &RelaxSettings),
         invert_settings: &InvertSettings,
         cpu_chainmail: Option<(u32, f64)>,
     ) -> Result<Verification> {
         let t0 = std::time::Instant::now();
         let cpu_relax = if relax_passes > 0 && !relax_initial.is_empty() {
-            reference::relax::relax(&mut self.field, &self.coeff.coeff, relax_initial, &p.relax(), relax_passes)
+            reference::relax::relax(&mut self.field, &self.coeff.coeff, relax_initial, relax_settings, relax_passes)
         } else {
             PassReport::default()
         };

@@ -401,6 +401,14 @@ impl PipelineSpec {
         }
     }
 
+    /// Idle relaxation's settings: as a frame's, but the block schedule sweeps each block twice
+    /// a pass (one red-black step), so that a pass of idle relaxation relaxes each element of
+    /// its blocks once, as a red-black pass does the elements of its colour, and
+    /// `relax_idle_max_passes` caps the same work under either schedule.
+    pub fn relax_idle(&self) -> RelaxSettings {
+        RelaxSettings { local_sweeps: 2, ..self.relax() }
+    }
+
     /// Relaxation passes of one frame: `relax_steps` steps of the schedule's passes each, or
     /// for blocks one pass per block colour, each block sweeping `relax_steps` times per colour.
     pub fn relax_passes_per_frame(&self) -> u32 {
