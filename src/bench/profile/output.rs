@@ -135,14 +135,19 @@ pub fn table(r: &ProfileReport) -> String {
         d.bytes_written as f64 / 1e6
     );
     let x = &r.relax;
+    let blocks = if x.schedule == crate::reference::relax::RelaxSchedule::Block {
+        format!(
+            ", {} sweeps a block: {} local iterations, {} rule applications",
+            x.local_sweeps, x.local_iterations, x.evaluated
+        )
+    } else {
+        String::new()
+    };
     s += &format!(
-        "relaxation ({:?} schedule, {} sweeps a block): {} dispatches, {} local iterations, {} rule applications, \
-         {} moves, {} elements read, {:.2} MB read / {:.2} MB written (modelled)\n",
+        "relaxation ({:?} schedule{blocks}): {} dispatches, {} moves, {} elements read, {:.2} MB read / {:.2} MB \
+         written (modelled)\n",
         x.schedule,
-        x.local_sweeps,
         x.dispatches,
-        x.local_iterations,
-        x.evaluated,
         x.moved,
         x.processed,
         x.bytes_read as f64 / 1e6,
