@@ -188,13 +188,14 @@ fn chainmail_scenes_agree_bricked_and_dense() {
 }
 
 /// Relaxation in blocks, bricked against dense (8³ bricks: a block is a brick; 16³: eight
-/// blocks a brick), each frame also against the CPU twin.
+/// blocks a brick); the dense engine against the CPU twin is `relax_invert_gpu
+/// block_relaxation_matches_its_twin_and_keeps_the_links`.
 #[test]
 fn block_relaxation_agrees_bricked_and_dense() {
     let ctx = common::gpu();
     let unit = ModelBox::unit();
     let dims = [20, 20, 20];
-    for (rule, brick) in [(RelaxRule::Median, 8), (RelaxRule::Gibson, 16)] {
+    for (rule, brick) in [(RelaxRule::Median, 8), (RelaxRule::Median, 16), (RelaxRule::Gibson, 16)] {
         let grabs = vec![
             common::grab([0.5, 0.5, 0.5], [0.15, 0.0, 0.0], false),
             common::grab([0.4, 0.55, 0.6], [0.1, -0.075, 0.05], false),

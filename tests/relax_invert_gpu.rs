@@ -183,10 +183,27 @@ fn block_relaxation_matches_its_twin_and_keeps_the_links() {
                     assert!(f.violation.max_violation_h < 1e-4, "{rule:?}: {:?}", f.violation);
                 }
             }
+            // The counters against the twin's, pass for pass. The median rule only adds and
+            // halves, so a move at the epsilon edge rounds alike on any device; Gibson's divides
+            // (2.5 ulp in Vulkan), where a block could stop a sweep earlier or later.
+            for f in &frames {
+                let cpu = &f.verification.as_ref().unwrap().cpu_relax;
+                if rule == RelaxRule::Median {
+                    assert_eq!(f.relax.moved_per_pass, cpu.moved_per_pass, "{rule:?} {constrained}");
+                    assert_eq!(f.relax.local_iterations_per_pass, cpu.local_iterations_per_pass);
+                    assert_eq!(f.relax.evaluated_total, cpu.evaluated_total);
+                    assert_eq!(f.relax.region, cpu.region);
+                } else {
+                    let (g, c) = (f.relax.moved_total as f64, cpu.moved_total as f64);
+                    assert!((g - c).abs() <= 0.01 * c + 2.0, "{rule:?}: moves {g} against {c}");
+                }
+            }
             let idle = &frames[2];
-            // Idle relaxation sweeps each block twice a pass (`PipelineSpec::relax_idle`): at
-            // most 2 x 14 local iterations a pass over the 14 blocks of a colour.
+            // Idle relaxation sweeps each block twice a pass (`PipelineSpec::relax_idle`): two
+            // local iterations per block that relaxed an element, so at most 2 x 14 a pass over
+            // the 14 blocks of a colour; a frame's passes sweep up to 10 times.
             assert!(idle.relax.local_iterations_per_pass.iter().all(|&n| n <= 28), "{:?}", idle.relax);
+            assert!(frames[0].relax.local_iterations_per_pass.iter().any(|&n| n > 28), "{:?}", frames[0].relax);
             if idle.relax.converged {
                 assert_eq!(idle.relax.last_moved, 0, "{:?}", idle.relax);
             } else {

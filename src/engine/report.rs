@@ -54,6 +54,10 @@ pub struct Verification {
     pub inverse_converged_mismatch: u32,
     pub cpu_chainmail_passes: u32,
     pub cpu_relax_passes: u32,
+    /// The CPU reference's whole relaxation report (per-pass moves, local iterations, rule
+    /// applications), for tests that compare the counters; not written to reports.
+    #[serde(skip)]
+    pub cpu_relax: PassReport,
     /// The CPU references' statistics of the same inversion.
     pub cpu_inverse: InverseStats,
     pub cpu_chainmail_ms: f64,

@@ -61,6 +61,7 @@ impl CpuMirror {
             inverse_converged_mismatch: mismatch,
             cpu_chainmail_passes,
             cpu_relax_passes: cpu_relax.passes,
+            cpu_relax,
             cpu_inverse,
             cpu_chainmail_ms,
             cpu_relax_ms,

@@ -71,7 +71,9 @@ impl RelaxSchedule {
         match self {
             RelaxSchedule::RedBlack => (e.x + e.y + e.z) & 1 == pass_in_run & 1,
             RelaxSchedule::Jacobi => true,
-            // Blocks of the pass's colour, every element, one colour per sweep (relax_block).
+            // The elements of the blocks that run in this pass; those blocks are swept by
+            // `relax_block::relax_blocks` (which `relax` calls), not updated once each by
+            // `relax_element`.
             RelaxSchedule::Block => {
                 let b = e / super::relax_block::RELAX_BLOCK;
                 (b.x + b.y + b.z) & 1 == pass_in_run & 1

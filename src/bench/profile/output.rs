@@ -144,7 +144,7 @@ pub fn table(r: &ProfileReport) -> String {
         String::new()
     };
     s += &format!(
-        "relaxation ({:?} schedule{blocks}): {} dispatches, {} moves, {} elements read, {:.2} MB read / {:.2} MB \
+        "relaxation ({:?} schedule{blocks}): {} dispatches, {} moves, {} elements processed, {:.2} MB read / {:.2} MB \
          written (modelled)\n",
         x.schedule,
         x.dispatches,
