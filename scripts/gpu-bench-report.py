@@ -185,6 +185,15 @@ def chainmail_section(root, st):
         keep = [l for l in log.splitlines() if l.startswith("| 2 ChainMail") or l.startswith("ChainMail (")
                 or l.startswith("the paper's global rule") or l.startswith("CPU references")]
         out += [f"Command: `{cmd}`", ""] + [f"- {l}" for l in keep] + [""]
+    out += ["## Relaxation: red-black passes against blocks (`bench --relax-schedule`)", ""]
+    for step in ("chainmail-block", "relax-block"):
+        log = read_text(os.path.join(root, f"{step}.log"))
+        if log is None:
+            out += [step_note(st, step), ""]
+            continue
+        cmd = st.get(step, ("", "", "", "(unknown)"))[3]
+        keep = [l for l in log.splitlines() if l.startswith("| 3 relaxation") or l.startswith("relaxation (")]
+        out += [f"Command: `{cmd}`", ""] + [f"- {l}" for l in keep] + [""]
     return out
 
 

@@ -18,6 +18,8 @@
 #   layouts/         `bench --layouts`: storage images against storage buffers (issue 15)
 #   chainmail-block/, chainmail-global/  `bench` at the second grid, 64² viewport, with each
 #                    ChainMail schedule: dispatches, local iterations, ms (issue 15)
+#   relax-block/     the same with `--relax-schedule block` (relaxation in blocks: two
+#                    dispatches a frame; chainmail-block/ is its red-black baseline)
 #   demo/            `demo` under validation; its log must end with "validation messages: 0"
 #   <step>.log       each step's stdout and stderr
 #
@@ -125,7 +127,7 @@ expected_files() {
   for f in bricks.json bricks.csv bricks.md; do echo "bricks/$f"; done; echo bricks.log
   for f in skipping.json skipping.md; do echo "skipping/$f"; done; echo skipping.log
   for f in layouts.json layouts.md; do echo "layouts/$f"; done; echo layouts.log
-  for t in chainmail-block chainmail-global; do echo "$t/bench.json"; echo "$t.log"; done
+  for t in chainmail-block chainmail-global relax-block; do echo "$t/bench.json"; echo "$t.log"; done
   for f in tradeoff.json tradeoff.csv tradeoff.md tradeoff.png reference.png; do echo "tradeoff/$f"; done; echo tradeoff.log
   for f in before.png after.png side_by_side.png; do echo "demo/$f"; done; echo demo.log
 }
@@ -265,6 +267,8 @@ for sched in block global; do
   step "chainmail-$sched" "$T_PROFILE" "$bin" bench --grid "${GRIDS[1]}" --size 64 --schedule "$sched" \
     "${PROFILE_EXTRA[@]}" --out "$out/chainmail-$sched"
 done
+step relax-block "$T_PROFILE" "$bin" bench --grid "${GRIDS[1]}" --size 64 --relax-schedule block \
+  "${PROFILE_EXTRA[@]}" --out "$out/relax-block"
 
 # The tables, then the check that every expected file is there.
 if command -v python3 >/dev/null; then
