@@ -174,26 +174,24 @@ def md_section(root, st, step, title, json_name, md_name):
     return out
 
 
+def log_excerpt(root, st, step, prefixes):
+    """A step's command and the lines of its log that start with one of `prefixes`."""
+    log = read_text(os.path.join(root, f"{step}.log"))
+    if log is None:
+        return [step_note(st, step), ""]
+    cmd = st.get(step, ("", "", "", "(unknown)"))[3]
+    keep = [l for l in log.splitlines() if l.startswith(prefixes)]
+    return [f"Command: `{cmd}`", ""] + [f"- {l}" for l in keep] + [""]
+
+
 def chainmail_section(root, st):
     out = ["## ChainMail: block schedule against the global rule (`bench --schedule`)", ""]
     for sched in ("block", "global"):
-        log = read_text(os.path.join(root, f"chainmail-{sched}.log"))
-        if log is None:
-            out += [step_note(st, f"chainmail-{sched}"), ""]
-            continue
-        cmd = st.get(f"chainmail-{sched}", ("", "", "", "(unknown)"))[3]
-        keep = [l for l in log.splitlines() if l.startswith("| 2 ChainMail") or l.startswith("ChainMail (")
-                or l.startswith("the paper's global rule") or l.startswith("CPU references")]
-        out += [f"Command: `{cmd}`", ""] + [f"- {l}" for l in keep] + [""]
+        out += log_excerpt(root, st, f"chainmail-{sched}",
+                           ("| 2 ChainMail", "ChainMail (", "the paper's global rule", "CPU references"))
     out += ["## Relaxation: red-black passes against blocks (`bench --relax-schedule`)", ""]
     for step in ("chainmail-block", "relax-block"):
-        log = read_text(os.path.join(root, f"{step}.log"))
-        if log is None:
-            out += [step_note(st, step), ""]
-            continue
-        cmd = st.get(step, ("", "", "", "(unknown)"))[3]
-        keep = [l for l in log.splitlines() if l.startswith("| 3 relaxation") or l.startswith("relaxation (")]
-        out += [f"Command: `{cmd}`", ""] + [f"- {l}" for l in keep] + [""]
+        out += log_excerpt(root, st, step, ("| 3 relaxation", "relaxation ("))
     return out
 
 
