@@ -16,12 +16,19 @@
 //
 // Waking as in chainmail.comp: in the first local iteration of its colour a neighbour that
 // moved in the previous pass (or is pinned) wakes an element; in a later one a neighbour of the
-// block that moved in the iteration before (the mover sets its bit) or a pinned one. An element
+// block that moved in the iteration before (the mover lists it) or a pinned one. An element
 // that moved carries this pass's number. Moves of at most eps * h are dropped.
 //
-// Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), a
-// 16-material table, 512 wake bits and counters: 16,316 bytes, under the 16 KiB every Vulkan
-// device has.
+// Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), the
+// 256-material table (4,096), 512 wake bits and 512 pin bits (128), three iteration lists of
+// 256 (3,072) and counters (76): 23,372 bytes (CHAINMAIL_BLOCK_SHARED_BYTES in
+// stages/chainmail.rs, checked against the device's limit; Vulkan promises only 16 KiB,
+// lavapipe and the GPUs of this decade have 32 KiB or more).
+//
+// Workgroup: `wg` invocations per block, any number (the pipeline gives [wg, 1, 1]; the grid
+// kernels' shape does not apply): 64 on GPUs, one subgroup on a CPU device, where a workgroup's
+// subgroups run one after another, switching at every barrier (vk/options.rs,
+// block_workgroup_for).
 #include "common.glsl"
 #include "chainmail_rule.glsl"
 #include "pass_state.glsl"
@@ -65,7 +72,6 @@ const int B = 8;             // block side (CHAINMAIL_BLOCK)
 const int S = B + 2;         // with the halo
 const uint NS = uint(S * S * S);
 const uint NB = uint(B * B * B);
-const uint PER = NB / 64u;   // block elements per invocation (64 invocations: check_workgroup)
 
 // The facts word of a shared element.
 const uint MAT_MASK = 0xffffu;        // material index
@@ -73,28 +79,34 @@ const uint EXISTS = 1u << 16;         // inside the grid (corners and edges of t
 const uint PINNED = 1u << 17;
 const uint HELD = 1u << 18;           // pinned or fixed: never moves
 const uint WOKE_PASS = 1u << 19;      // moved in the previous pass
-const uint PIN_ADJ = 1u << 25;        // block elements: a neighbour is pinned (awake in every iteration)
+const uint FIXED = 1u << 20;          // of a fixed material (with PINNED: the held bits as read)
 const uint MOVED_BEFORE = 1u << 21;   // moved in this deformation: its start texel is saved
 const uint MOVED_NOW = 1u << 22;      // moved in this pass
 const uint REPAIR = 1u << 23;         // awake in the first local iteration (repair, in the region)
 
-shared float sx[NS];
-shared float sy[NS];
-shared float sz[NS];
-shared uint sinfo[NS];
+// An element: xyz = its displacement's float bits, w = its facts word. One 16-byte word, so that
+// a neighbour is one shared load (on lavapipe each is a loop over the subgroup's lanes).
+shared uvec4 sd[NS];
 shared uint g_eval[3];
 shared uint g_mov[3];
-shared uint s_awake[NB / 32u];  // bit i: block element i is woken for its colour's next iteration
+shared uint s_awake[NB / 32u];   // bit i: block element i is on a list of an iteration to come
+shared uint s_pin_adj[NB / 32u]; // bit i: a neighbour of block element i is pinned (awake in every iteration)
+// The elements each local iteration rules on, as lists: iteration t reads list t % 3 (its
+// length in s_count[t % 4]); movers of iteration t append the neighbours they wake to list
+// t + 1, an element beside a pin appends itself to list t + 2. Three lists and four counts,
+// so that no list or count is written in the iteration that reads it or the one before.
+shared uint s_list[3][NB / 2u];
+shared uint s_count[4];
 shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
 shared uint g_processed;
 shared uint g_faces;  // bit f: an element on face f (-x, +x, -y, +y, -z, +z) moved in this pass
-// The material table's (amin, amax, shear) when it has at most CACHED_MATERIALS entries.
-const uint CACHED_MATERIALS = 16u;
-shared float m_amin[CACHED_MATERIALS];
-shared float m_amax[CACHED_MATERIALS];
-shared float m_shear[CACHED_MATERIALS];
+// The material table's (amin, amax, shear), all of it (stages/tissue.rs MAX_TABLE: 256
+// materials fit the one-byte index): one shared load per lookup, and no second path for large
+// tables (on lavapipe a branch costs its code whether taken or not).
+const uint MAX_MATERIALS = 256u;
+shared vec4 m_coeff[MAX_MATERIALS];
 
 int sidx(ivec3 l) { return (l.x + 1) + S * ((l.y + 1) + S * (l.z + 1)); }
 
@@ -110,14 +122,7 @@ void schedule_block(ivec3 c, ivec3 nblocks, uint block_count, uint q) {
     }
 }
 
-bool cached_table() { return uint(tissue.grid.w) <= CACHED_MATERIALS; }
-
-vec3 coeff_of(uint info) {
-    uint k = info & MAT_MASK;
-    if (cached_table()) return vec3(m_amin[k], m_amax[k], m_shear[k]);
-    MaterialEntry m = materials[k];
-    return vec3(m.amin, m.amax, m.shear);
-}
+vec3 coeff_of(uint info) { return m_coeff[info & (MAX_MATERIALS - 1u)].xyz; }
 
 void main() {
     uint lid = gl_LocalInvocationIndex;
@@ -172,10 +177,11 @@ void main() {
         g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
-    if (lid < NB / 32u) s_awake[lid] = 0u;
-    if (lid < CACHED_MATERIALS && cached_table() && lid < uint(tissue.grid.w)) {
-        MaterialEntry m = materials[lid];
-        m_amin[lid] = m.amin; m_amax[lid] = m.amax; m_shear[lid] = m.shear;
+    for (uint q = lid; q < NB / 32u; q += wg) { s_awake[q] = 0u; s_pin_adj[q] = 0u; }
+    for (uint q = lid; q < 4u; q += wg) s_count[q] = 0u;
+    for (uint q = lid; q < min(uint(tissue.grid.w), MAX_MATERIALS); q += wg) {
+        MaterialEntry m = materials[q];
+        m_coeff[q] = vec4(m.amin, m.amax, m.shear, 0.0);
     }
     // Load the block and its face halo.
     for (uint i = lid; i < NS; i += wg) {
@@ -191,53 +197,49 @@ void main() {
             info = EXISTS | (material_of(e) & MAT_MASK);
             if ((f & PINNED_BIT) != 0u) info |= PINNED;
             if ((f & HELD_BITS) != 0u) info |= HELD;
+            if ((f & FIXED_BIT) != 0u) info |= FIXED;
             if (np != 0u && np + 1u == pass) info |= WOKE_PASS;
             if (np != 0u && np >= s.first_pass) info |= MOVED_BEFORE;
             if (repair && all(greaterThanEqual(e, rmin)) && all(lessThan(e, rmax))) info |= REPAIR;
             d = t.xyz;
         }
-        sx[i] = d.x; sy[i] = d.y; sz[i] = d.z;
-        sinfo[i] = info;
+        sd[i] = uvec4(floatBitsToUint(d), info);
     }
     barrier();
 
     // Who is awake in the first local iteration of its colour (a neighbour moved in the
-    // previous pass or is pinned, or a repair): bits of `s_awake`; who beside a pin (awake in
-    // every one): PIN_ADJ in the element's facts. Read from the neighbours once. Later local
-    // iterations are woken by the elements that move, which set their neighbours' bits.
-    uint first_bits[PER];
-    [[unroll]] for (uint k = 0u; k < PER; k++) {
-        uint i = lid + k * wg;
+    // previous pass or is pinned, or a repair): on the list of that iteration; who beside a pin
+    // (awake in every one): a bit of `s_pin_adj`. Later local iterations are woken by the
+    // elements that move, which put their neighbours on the next iteration's list.
+    for (uint i = lid; i < NB; i += wg) {
         ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
         int si = sidx(l);
-        uint info = sinfo[si];
-        first_bits[k] = 0u;
+        uint info = sd[si].w;
         if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
         bool awake = (info & REPAIR) != 0u;
         bool pin_adj = false;
         [[unroll]] for (int n = 0; n < 6; n++) {
-            uint ni = sinfo[si + NSTEP[n]];
+            uint ni = sd[si + NSTEP[n]].w;
             bool exists = (ni & EXISTS) != 0u;
             awake = awake || (exists && (ni & (PINNED | WOKE_PASS)) != 0u);
             pin_adj = pin_adj || (exists && (ni & PINNED) != 0u);
         }
-        first_bits[k] = (awake ? 1u : 0u) | (pin_adj ? PIN_ADJ : 0u);
-    }
-    barrier();
-    [[unroll]] for (uint k = 0u; k < PER; k++) {
-        if (first_bits[k] == 0u) continue;
-        uint i = lid + k * wg;
-        ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
-        if ((first_bits[k] & PIN_ADJ) != 0u) sinfo[sidx(l)] |= PIN_ADJ;
-        if ((first_bits[k] & 1u) != 0u) atomicOr(s_awake[i >> 5], 1u << (i & 31u));
+        uint bit = 1u << (i & 31u);
+        if (pin_adj) atomicOr(s_pin_adj[i >> 5], bit);
+        if (awake) {
+            uint colour = uint(l.x + l.y + l.z) & 1u;
+            s_list[colour][atomicAdd(s_count[colour], 1u)] = i;
+            atomicOr(s_awake[i >> 5], bit);
+        }
     }
     barrier();
 
     // Local iterations, red-black: iteration t rules on the elements of colour t & 1 (the
     // parity of x + y + z), whose six neighbours are all of the other colour, so each updates
-    // in place with one barrier per iteration. Invocation `lid` takes the colour's elements
-    // lid, lid + 64, lid + 128 and lid + 192 of its 256: four consecutive invocations take the
-    // four elements of one row's colour, so a subgroup holds one colour only.
+    // in place with one barrier per iteration. The iteration takes only the elements on its
+    // list, `wg` at a time: on a SIMD CPU (lavapipe) a branch costs its code whether a lane takes
+    // it or not, and a loop stops when no lane of the subgroup goes on, so the work of an
+    // iteration follows its awake elements, not the block's 256 of the colour.
     uint t = 0u;        // iterations run (both colours' first run even when empty)
     uint it = 0u;       // iterations that ruled on an element (reported)
     uint moved_sum = 0u;
@@ -246,30 +248,35 @@ void main() {
         uint colour = t & 1u;
         uint ev = 0u, mvc = 0u;
         float mm = 0.0;
-        [[unroll]] for (uint k = 0u; k < PER / 2u; k++) {
-            uint j = lid + k * wg;
-            int y = int(j >> 2) & 7, z = int(j >> 5);
-            ivec3 l = ivec3(2 * int(j & 3u) + ((y + z + int(colour)) & 1), y, z);
-            uint i = uint(l.x + B * (l.y + B * l.z));
+        uint n_list = s_count[t % 4u];
+        uint ls = t % 3u;
+        if (lid == 0u) s_count[(t + 3u) % 4u] = 0u;  // list t + 3's count: last read in t - 1
+        for (uint q = lid; q < n_list; q += wg) {
+            uint i = s_list[ls][q];
+            ivec3 l = ivec3(int(i) & 7, (int(i) >> 3) & 7, int(i) >> 6);
             int si = sidx(l);
-            uint info = sinfo[si];
-            if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
-            // Take this element's wake bit (neighbours of the other colour set bits only of
-            // this colour's elements, in the other colour's iterations).
-            bool woken = (atomicAnd(s_awake[i >> 5], ~(1u << (i & 31u))) & (1u << (i & 31u))) != 0u;
-            if (!woken && (info & PIN_ADJ) == 0u) continue;
-            vec3 d = vec3(sx[si], sy[si], sz[si]);
+            uvec4 me = sd[si];
+            uint info = me.w;
+            uint bit = 1u << (i & 31u);
+            if ((s_pin_adj[i >> 5] & bit) != 0u) {
+                // Beside a pin: awake in every iteration of its colour (its bit stays set).
+                s_list[(t + 2u) % 3u][atomicAdd(s_count[(t + 2u) % 4u], 1u)] = i;
+            } else {
+                atomicAnd(s_awake[i >> 5], ~bit);
+            }
+            vec3 d = uintBitsToFloat(me.xyz);
             ev++;
             vec3 ce = coeff_of(info);
             vec3 lo, hi;
             rule_open(lo, hi);
             [[unroll]] for (int n = 0; n < 6; n++) {
                 int ns = si + NSTEP[n];
-                uint ni = sinfo[ns];
+                uvec4 nv = sd[ns];
+                uint ni = nv.w;
                 if ((ni & EXISTS) == 0u) continue;
                 int axis = n >> 1;
                 int dir = ((n & 1) == 0) ? -1 : 1;
-                rule_narrow(lo, hi, ce, coeff_of(ni), vec3(sx[ns], sy[ns], sz[ns]), axis, dir, pc.h[axis]);
+                rule_narrow(lo, hi, ce, coeff_of(ni), uintBitsToFloat(nv.xyz), axis, dir, pc.h[axis]);
             }
             ivec3 e = base + l;
             // The start is read only where a conflict needs it (rule_choose ignores d0 else).
@@ -292,14 +299,17 @@ void main() {
             mm = max(mm, mh);
             mvc++;
             // In place: no element of this colour reads it in this iteration.
-            sx[si] = v.x; sy[si] = v.y; sz[si] = v.z;
-            sinfo[si] = info | MOVED_NOW | MOVED_BEFORE;
+            sd[si] = uvec4(floatBitsToUint(v), info | MOVED_NOW | MOVED_BEFORE);
             // Wake its neighbours in the block (the other colour) for the next iteration.
             [[unroll]] for (int n = 0; n < 6; n++) {
                 ivec3 m = l + (((n & 1) == 0) ? -AXIS_STEP[n >> 1] : AXIS_STEP[n >> 1]);
                 if (all(greaterThanEqual(m, ivec3(0))) && all(lessThan(m, ivec3(B)))) {
                     uint mi = uint(m.x + B * (m.y + B * m.z));
-                    atomicOr(s_awake[mi >> 5], 1u << (mi & 31u));
+                    uint mf = sd[sidx(m)].w;
+                    if ((mf & EXISTS) == 0u || (mf & HELD) != 0u) continue;
+                    uint mbit = 1u << (mi & 31u);
+                    if ((atomicOr(s_awake[mi >> 5], mbit) & mbit) == 0u)
+                        s_list[(t + 1u) % 3u][atomicAdd(s_count[(t + 1u) % 4u], 1u)] = mi;
                 }
             }
         }
@@ -326,33 +336,35 @@ void main() {
         if ((moved == 0u && t >= 2u) || t >= cap) break;
     }
 
-    // Write the block back; moved elements carry this pass's number.
+    // Write the block back; moved elements carry this pass's number. The box and the faces of
+    // the moves gather in registers, then go to shared memory once per invocation.
     uint processed = 0u;
-    for (uint k = 0u; k < PER; k++) {
-        uint i = lid + k * wg;
+    uvec3 box_lo = uvec3(0xffffffffu), box_hi = uvec3(0u);
+    uint faces = 0u;
+    for (uint i = lid; i < NB; i += wg) {
         ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
         int si = sidx(l);
-        uint info = sinfo[si];
+        uvec4 me = sd[si];
+        uint info = me.w;
         if ((info & EXISTS) == 0u) continue;
         ivec3 e = base + l;
         processed++;
-        if ((info & MOVED_NOW) != 0u) {
-            GRID_STORE_IN(dst, sl, e, vec4(sx[si], sy[si], sz[si], uintBitsToFloat(pass & PASS_MASK)));
-            uvec3 eu = uvec3(e);
-            atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
-            atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
-            uint faces = 0u;
-            for (int a = 0; a < 3; a++) {
-                if (l[a] == 0) faces |= 1u << (2 * a);
-                if (l[a] == B - 1) faces |= 1u << (2 * a + 1);
+        bool now = (info & MOVED_NOW) != 0u;
+        if (now || (info & WOKE_PASS) != 0u) {
+            // Moved now, or in the previous pass only: then `dst` still holds its texel from
+            // before that, so it gets the texel as read (its displacement, its held bits and
+            // the previous pass's number). A held element never moves: its bits as read.
+            uint held = ((info & PINNED) != 0u ? PINNED_BIT : 0u) | ((info & FIXED) != 0u ? FIXED_BIT : 0u);
+            uint np = (now ? pass : pass - 1u) & PASS_MASK;
+            GRID_STORE_IN(dst, sl, e, vec4(uintBitsToFloat(me.xyz), uintBitsToFloat(held | np)));
+        }
+        if (now) {
+            box_lo = min(box_lo, uvec3(e));
+            box_hi = max(box_hi, uvec3(e));
+            [[unroll]] for (int a = 0; a < 3; a++) {
+                faces |= (l[a] == 0 ? 1u : 0u) << (2 * a);
+                faces |= (l[a] == B - 1 ? 1u : 0u) << (2 * a + 1);
             }
-            if (faces != 0u) atomicOr(g_faces, faces);
-        } else if ((info & WOKE_PASS) != 0u) {
-            // Moved in the previous pass only: `dst` still holds its texel from before that, so
-            // copy it over (the texel as read: its displacement and the previous pass's number).
-            vec4 t = (info & HELD) != 0u ? GRID_LOAD_IN(src, sl, e)
-                                         : vec4(sx[si], sy[si], sz[si], uintBitsToFloat((pass - 1u) & PASS_MASK));
-            GRID_STORE_IN(dst, sl, e, t);
         }
         // Otherwise it moved neither now nor in the previous pass: both images hold the same
         // texel already (the block ran in every pass after its elements' last moves).
@@ -360,6 +372,11 @@ void main() {
         if ((info & (MOVED_NOW | PINNED)) != 0u) request_across_faces(e, bdims);
 #endif
     }
+    if (box_hi.x >= box_lo.x) {
+        atomicMin(g_min[0], box_lo.x); atomicMin(g_min[1], box_lo.y); atomicMin(g_min[2], box_lo.z);
+        atomicMax(g_max[0], box_hi.x); atomicMax(g_max[1], box_hi.y); atomicMax(g_max[2], box_hi.z);
+    }
+    if (faces != 0u) atomicOr(g_faces, faces);
     if (processed > 0u) atomicAdd(g_processed, processed);
     barrier();
     if (lid == 0u) {

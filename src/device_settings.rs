@@ -21,6 +21,8 @@ pub struct DeviceSettings {
     /// How the renderer interpolates an inverse grid of that precision.
     pub inverse_filter: InverseFilter,
     pub workgroup: [u32; 3],
+    /// Invocations per 8³ block of the block ChainMail kernel.
+    pub block_workgroup: u32,
     pub brick: u32,
     pub memory_budget_mib: f64,
     /// The Vulkan path commands are recorded for.
@@ -31,10 +33,10 @@ pub struct DeviceSettings {
 
 impl DeviceSettings {
     pub fn for_context(ctx: &Context) -> Self {
-        Self::choose(ctx.info(), ctx.restricted(), ctx.workgroup())
+        Self::choose(ctx.info(), ctx.restricted(), ctx.workgroup(), ctx.block_workgroup())
     }
 
-    pub fn choose(info: &DeviceInfo, restricted: bool, workgroup: [u32; 3]) -> Self {
+    pub fn choose(info: &DeviceInfo, restricted: bool, workgroup: [u32; 3], block_workgroup: u32) -> Self {
         let mib = info.device_local_bytes as f64 / 1048576.0;
         let small = info.device_type == DeviceType::IntegratedGpu
             || (mib > 0.0 && mib < 4096.0 && info.device_type != DeviceType::Cpu);
@@ -78,6 +80,18 @@ impl DeviceSettings {
                 format!("subgroup size {}", info.subgroup_size)
             }
         ));
+        reasons.push(format!(
+            "block ChainMail {block_workgroup} invocations per 8³ block: {}",
+            if block_workgroup != crate::vk::block_workgroup_for(info, restricted) {
+                "set by --block-workgroup".to_string()
+            } else if restricted {
+                "restricted mode's unusual count".to_string()
+            } else if info.device_type == DeviceType::Cpu {
+                format!("one subgroup ({}) on a CPU device: its subgroups run one after another", info.subgroup_size)
+            } else {
+                "a GPU".to_string()
+            }
+        ));
         let brick = if !restricted && class == "discrete" { 16 } else { 8 };
         reasons.push(format!(
             "{brick}³ bricks: {}",
@@ -101,7 +115,17 @@ impl DeviceSettings {
                     format!("the device (Vulkan {}) lacks synchronization2 or dynamic rendering", info.api_version),
             }
         ));
-        Self { class, inverse_precision, inverse_filter, workgroup, brick, memory_budget_mib, api_path, reasons }
+        Self {
+            class,
+            inverse_precision,
+            inverse_filter,
+            workgroup,
+            block_workgroup,
+            brick,
+            memory_budget_mib,
+            api_path,
+            reasons,
+        }
     }
 
     /// Fills what the scene leaves open: precision, brick side, memory budget.

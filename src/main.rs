@@ -39,6 +39,10 @@ struct Cli {
     /// default: chosen from the device).
     #[arg(long, global = true)]
     workgroup: Option<String>,
+    /// Invocations per 8³ block of the block ChainMail kernel, 1 to 512 (default: 64 on a GPU,
+    /// one subgroup on a CPU device such as lavapipe).
+    #[arg(long, global = true, value_name = "N")]
+    block_workgroup: Option<u32>,
     /// Longest wait for one GPU submission, in seconds (default 120). A timeout ends the run
     /// with an error: the device may still be busy, so nothing more is submitted.
     #[arg(long, global = true, value_name = "SECONDS")]
@@ -330,6 +334,7 @@ fn options(cli: &Cli) -> ContextOptions {
         device: cli.device.clone(),
         restricted: cli.restricted || vk::restricted_from_env(),
         workgroup: cli.workgroup.as_deref().and_then(|w| parse_workgroup(w).ok()),
+        block_workgroup: cli.block_workgroup,
         fence_timeout: cli
             .fence_timeout
             .and_then(|s| parse_fence_timeout(s).ok())
@@ -403,7 +408,8 @@ fn main() -> ExitCode {
         .as_deref()
         .map(parse_workgroup)
         .transpose()
-        .and_then(|_| cli.fence_timeout.map(parse_fence_timeout).transpose());
+        .and_then(|_| cli.fence_timeout.map(parse_fence_timeout).transpose())
+        .and_then(|_| Ok(cli.block_workgroup.map(vk::check_block_workgroup).transpose()?));
     let result = if let Err(e) = checked { Err(e) } else { dispatch(&cli) };
     match result {
         Ok(()) => ExitCode::SUCCESS,

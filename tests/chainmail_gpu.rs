@@ -291,3 +291,112 @@ fn the_block_schedule_matches_its_twin_and_the_closed_form_dense_and_bricked() {
         common::assert_clean(&ctx);
     }
 }
+
+/// A context like `common::gpu()` with the block kernel's workgroup set.
+fn gpu_with_block_workgroup(n: u32) -> vkdeform::vk::Context {
+    common::one_gpu_test_at_a_time();
+    let opts = vkdeform::vk::ContextOptions {
+        validation: true,
+        device: std::env::var("VKDEFORM_DEVICE").ok(),
+        block_workgroup: Some(n),
+        ..Default::default()
+    };
+    vkdeform::vk::Context::new(&opts).expect("a Vulkan device with the validation layer (see common::gpu)")
+}
+
+/// The chain worked by hand in tests/reference_cpu.rs
+/// (`a_pushed_chain_settles_in_the_hand_worked_block_passes`), on the GPU, with block workgroups
+/// of 1, 8 (one lavapipe subgroup), 64 (a GPU's) and 200 invocations (not a power of two, more
+/// than a colour's awake elements): the same displacements, moves, local iterations and rule
+/// applications as worked by hand. Every value is a short binary fraction and the rule adds,
+/// subtracts and halves, which Vulkan rounds exactly: equal on any device.
+#[test]
+fn the_hand_worked_chain_deforms_in_blocks_for_any_block_workgroup() {
+    let dims = [16, 1, 1];
+    let model = ModelBox { extent: Vec3::new(1.0, 0.0625, 0.0625) };
+    let geometry = GridGeometry::new(UVec3::from_array(dims), model).unwrap();
+    let h = geometry.spacing().x;
+    let coeff = common::uniform(dims, Coefficients { amin: 0.5, amax: 1.5, shear: 0.3 });
+    // (push in h, local cap, moves per pass, local iterations per pass, rule applications)
+    type Case = (f32, u32, &'static [u32], &'static [u32], u64);
+    let cases: [Case; 3] = [
+        (3.0, 64, &[5, 0], &[6, 2], 17),
+        (6.0, 64, &[7, 4, 0], &[8, 7, 3], 15 + 7 + 8 + 2 + 5),
+        (6.0, 4, &[3, 4, 4, 0], &[], 0),
+    ];
+    for n in [1, 8, 64, 200] {
+        let ctx = gpu_with_block_workgroup(n);
+        assert_eq!(ctx.block_workgroup(), n);
+        for &(push, cap, moved, local, evaluated) in &cases {
+            let label = format!("block workgroup {n}, push {push} h, cap {cap}");
+            // A grab at x = 0.01 pins element 0 only (the nearest eight collapse on this chain).
+            let mut scene =
+                common::scene(dims, vec![common::grab([0.01, 0.03, 0.03], [push * h, 0.0, 0.0], false)], 100);
+            scene.pipeline.relax_steps = 0;
+            scene.pipeline.relax_idle_max_passes = 0;
+            scene.pipeline.chainmail_local_cap = cap;
+            let mut engine = Engine::with_coefficients(ctx.clone(), scene, model, coeff.clone(), false).unwrap();
+            let f = &engine.run_scene().unwrap()[0];
+            assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
+            let got = engine.read_forward().unwrap();
+            let u: Vec<f32> = (0..16).map(|i| got.displacement(i).x / h).collect();
+            let expected: Vec<f32> = (0..16).map(|k| (push - 0.5 * k as f32).max(0.0)).collect();
+            assert_eq!(u, expected, "{label}");
+            assert_eq!(f.chainmail.moved_per_pass, moved, "{label}");
+            if !local.is_empty() {
+                assert_eq!(f.chainmail.local_iterations_per_pass, local, "{label}");
+                assert_eq!(f.chainmail.evaluated_total, evaluated, "{label}");
+            }
+        }
+        common::assert_clean(&ctx);
+    }
+}
+
+/// The block schedule on a 3D grab over random materials (64 of them, all in the kernel's
+/// shared table), dense and bricked: every block workgroup gives the twin's result and counts.
+/// Seen on lavapipe: 0 h and equal counts for each.
+#[test]
+fn the_block_schedule_does_not_depend_on_its_workgroup() {
+    use vkdeform::scene::Storage;
+    let dims = [28, 26, 30];
+    let geometry = GridGeometry::new(UVec3::from_array(dims), ModelBox::unit()).unwrap();
+    let at = [0.4, 0.55, 0.5];
+    let mv = Vec3::new(-5.0, 4.0, 3.0) * geometry.spacing();
+    let coeff = common::random_coefficients(dims, 7);
+    let mut twin = DisplacementField::at_rest(geometry);
+    twin.grab(&geometry.nearest_eight(Vec3::from_array(at)), mv, false);
+    let rt = reference::parallel_chainmail(&mut twin, &coeff.coeff, &reference::ChainMailSettings::default(), &mut 1);
+    assert!(rt.converged);
+    let local_total: u64 = rt.local_iterations_per_pass.iter().map(|&n| n as u64).sum();
+    for n in [1, 8, 64, 200] {
+        let ctx = gpu_with_block_workgroup(n);
+        for (storage, brick) in [(Storage::Dense, None), (Storage::Bricked, Some(8))] {
+            let label = format!("block workgroup {n}, {storage:?}");
+            let mut scene = common::scene(dims, vec![common::grab(at, mv.to_array(), false)], 1000);
+            scene.pipeline.relax_steps = 0;
+            scene.pipeline.relax_idle_max_passes = 0;
+            scene.grid.storage = storage;
+            scene.grid.brick = brick;
+            let mut engine =
+                Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff.clone(), false).unwrap();
+            let f = &engine.run_scene().unwrap()[0];
+            assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
+            let gpu = engine.read_forward().unwrap();
+            assert!(
+                max_diff_h(&gpu, &twin) <= common::TWIN_TOL_H,
+                "{label}: GPU vs twin {} h",
+                max_diff_h(&gpu, &twin)
+            );
+            common::assert_passes_close(f.chainmail.passes, rt.passes, &label);
+            common::assert_moves_close(f.chainmail.moved_total, rt.moved_total, &label);
+            let gpu_local: u64 = f.chainmail.local_iterations_per_pass.iter().map(|&n| n as u64).sum();
+            common::assert_moves_close(gpu_local, local_total, &format!("{label}: local iterations"));
+            common::assert_moves_close(
+                f.chainmail.evaluated_total,
+                rt.evaluated_total,
+                &format!("{label}: rule applications"),
+            );
+        }
+        common::assert_clean(&ctx);
+    }
+}

@@ -684,6 +684,8 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
     for line in ["settings chosen", "inverse grid f", "workgroup ", "bricks: ", "memory budget ", "Vulkan 1.3 ("] {
         assert!(stdout.contains(line), "info lacks `{line}`:\n{stdout}");
     }
+    // Lavapipe is a CPU device: one subgroup (8 lanes) per ChainMail block.
+    assert!(stdout.contains("block ChainMail 8 invocations per 8³ block: one subgroup (8)"), "{stdout}");
     let o = vkdeform(&["--restricted", "info"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}");
@@ -691,6 +693,7 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
         "settings chosen (restricted (forced)",
         "inverse grid f16",
         "workgroup 2x4x8",
+        "block ChainMail 16 invocations per 8³ block: restricted",
         "8³ bricks",
         "memory budget 64 MiB",
         "Vulkan 1.1, no optional features",
@@ -703,6 +706,14 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
         assert_eq!(o.status.code(), Some(2), "--workgroup {bad}");
         assert!(String::from_utf8_lossy(&o.stderr).contains("--workgroup"));
     }
+    for bad in ["0", "513"] {
+        let o = vkdeform(&["--block-workgroup", bad, "info"]);
+        assert_eq!(o.status.code(), Some(2), "--block-workgroup {bad}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--block-workgroup"));
+    }
+    let o = vkdeform(&["--block-workgroup", "32", "info"]);
+    assert!(String::from_utf8_lossy(&o.stdout)
+        .contains("block ChainMail 32 invocations per 8³ block: set by --block-workgroup"));
 }
 
 /// A submission that outruns the fence timeout ends the run with a clear error and exit code 1:

@@ -122,7 +122,8 @@ pub(crate) fn info(cli: &Cli, json: bool, scene: Option<&PathBuf>) -> anyhow::Re
             seen.sparse_residency_image_3d = false;
         }
         let w = o.workgroup.unwrap_or_else(|| vk::workgroup_for(&seen, o.restricted));
-        print!("{}", vkdeform::device_settings::DeviceSettings::choose(&seen, o.restricted, w).describe());
+        let bw = o.block_workgroup.unwrap_or_else(|| vk::block_workgroup_for(&seen, o.restricted));
+        print!("{}", vkdeform::device_settings::DeviceSettings::choose(&seen, o.restricted, w, bw).describe());
     }
     Ok(())
 }

@@ -163,6 +163,9 @@ impl Engine {
             // equilibrium against the schedule's).
             let global_input = (m.time_global_rule && cm_settings.schedule != ChainMailSchedule::Global)
                 .then(|| (m.field.clone(), m.pass_counter));
+            // Benchmarks time the reference three times (on copies of its input) and take the
+            // median, as for the global rule below.
+            let timing_input = m.time_global_rule.then(|| (m.field.clone(), m.pass_counter));
             let t0 = std::time::Instant::now();
             let r = reference::parallel_chainmail_over(
                 &mut m.field,
@@ -171,7 +174,19 @@ impl Engine {
                 &mut m.pass_counter,
                 initial,
             );
-            cpu_cm = Some((r.passes, t0.elapsed().as_secs_f64() * 1e3));
+            let mut ms = t0.elapsed().as_secs_f64() * 1e3;
+            if let Some((input, counter)) = timing_input {
+                let mut times = vec![ms];
+                for _ in 0..2 {
+                    let (mut field, mut counter) = (input.clone(), counter);
+                    let t1 = std::time::Instant::now();
+                    reference::parallel_chainmail_over(&mut field, &m.coeff.coeff, &cm_settings, &mut counter, initial);
+                    times.push(t1.elapsed().as_secs_f64() * 1e3);
+                }
+                times.sort_by(f64::total_cmp);
+                ms = times[1];
+            }
+            cpu_cm = Some((r.passes, ms));
             m.global_rule = global_input.map(|(input, counter)| {
                 // The median of three runs: one run's time on a shared machine varies by 2x.
                 let settings = ChainMailSettings { schedule: ChainMailSchedule::Global, ..cm_settings };

@@ -19,6 +19,10 @@ use crate::reference::{ChainMailSchedule, ChainMailSettings};
 use crate::shaders;
 use crate::vk::{Bound, Buffer, ComputePipeline, Context, DescriptorSet, Named};
 
+/// Shared memory of `chainmail_block.comp` in bytes (its header adds it up). A device with
+/// less (Vulkan promises 16 KiB) runs the global schedule only.
+pub const CHAINMAIL_BLOCK_SHARED_BYTES: u32 = 23_372;
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct PassPush {
@@ -30,9 +34,9 @@ pub struct ChainMailStage {
     pass: ComputePipeline,
     /// sets[i] reads image i and writes image 1 - i.
     sets: [DescriptorSet; 2],
-    /// The block schedule's pass and sets.
-    block: ComputePipeline,
-    block_sets: [DescriptorSet; 2],
+    /// The block schedule's pass and sets; none where the device has too little shared memory.
+    block: Option<ComputePipeline>,
+    block_sets: Option<[DescriptorSet; 2]>,
     /// The block schedule's lists of blocks for the next pass (`BlockSchedule` in
     /// `chainmail_block.comp`): three words per 8³ block.
     marks: Buffer,
@@ -50,10 +54,21 @@ impl ChainMailStage {
         let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "chainmail pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
-        let (code, spec) =
+        let (code, mut spec) =
             grid_kernel(ctx, pool, &shaders::CHAINMAIL_BLOCK_COMP, &shaders::CHAINMAIL_BLOCK_BRICKED_COMP);
-        let block =
-            ComputePipeline::new(ctx, "chainmail block pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
+        // The block kernel's own workgroup: [n, 1, 1] invocations per block.
+        spec[..3].copy_from_slice(&[ctx.block_workgroup(), 1, 1]);
+        let block = if ctx.info().max_compute_shared_memory_size >= CHAINMAIL_BLOCK_SHARED_BYTES {
+            Some(ComputePipeline::new(
+                ctx,
+                "chainmail block pass",
+                code,
+                std::mem::size_of::<PassPush>() as u32,
+                &spec,
+            )?)
+        } else {
+            None
+        };
         let passes = PassLoop::new(ctx, "stage 2: chainmail", log_capacity, grid)?;
         let nb = (grid.geometry.dims + CHAINMAIL_BLOCK - 1) / CHAINMAIL_BLOCK;
         let marks = Buffer::storage(ctx, "chainmail block schedule", 3 * 4 * nb.as_u64vec3().element_product())?;
@@ -62,14 +77,18 @@ impl ChainMailStage {
             Ok(())
         })?;
         let sets = Self::sets(ctx, &pass, &passes, grid, tissue, None)?;
-        let block_sets = Self::sets(ctx, &block, &passes, grid, tissue, Some(&marks))?;
+        let block_sets = block.as_ref().map(|b| Self::sets(ctx, b, &passes, grid, tissue, Some(&marks))).transpose()?;
         Ok(Self { pass, sets, block, block_sets, marks, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
     pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
         self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, tissue, None)?;
-        self.block_sets = Self::sets(ctx, &self.block, &self.passes, grid, tissue, Some(&self.marks))?;
+        self.block_sets = self
+            .block
+            .as_ref()
+            .map(|b| Self::sets(ctx, b, &self.passes, grid, tissue, Some(&self.marks)))
+            .transpose()?;
         Ok(())
     }
 
@@ -115,7 +134,21 @@ impl ChainMailStage {
         };
         let push =
             PassPush { dims: [dims.x as i32, dims.y as i32, dims.z as i32, w], h: [h.x, h.y, h.z, settings.epsilon] };
-        let (pipeline, sets) = if block { (&self.block, &self.block_sets) } else { (&self.pass, &self.sets) };
+        let (pipeline, sets) = match (&self.block, &self.block_sets, block) {
+            (Some(b), Some(s), true) => (b, s),
+            (_, _, true) => {
+                return Err(crate::error::Error::input(
+                    "chainmail schedule",
+                    format!(
+                        "the block schedule needs {CHAINMAIL_BLOCK_SHARED_BYTES} bytes of compute shared memory, {} has {}: \
+                         use the global schedule (a scene's pipeline.chainmail_schedule = \"global\", bench --schedule global)",
+                        ctx.info().name,
+                        ctx.info().max_compute_shared_memory_size
+                    ),
+                ))
+            }
+            (_, _, false) => (&self.pass, &self.sets),
+        };
         let side = if block { CHAINMAIL_BLOCK } else { 0 };
         self.passes.run(ctx, grid, initial, settings.max_passes, batch, 1, side, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);

@@ -35,6 +35,7 @@ pub(crate) struct Shared {
     pub fence_timeout: Duration,
     pub restricted: bool,
     pub workgroup: [u32; 3],
+    pub block_workgroup: u32,
     /// The feature level commands are recorded for.
     pub api: ApiPath,
     /// Set when a submission timed out while the device may still run it: from then on no
@@ -240,6 +241,11 @@ impl Context {
             cleanup(&instance, &mut messenger);
             return Err(e);
         }
+        let block_workgroup = options.block_workgroup.unwrap_or_else(|| block_workgroup_for(&info, options.restricted));
+        if let Err(e) = check_block_workgroup(block_workgroup) {
+            cleanup(&instance, &mut messenger);
+            return Err(e);
+        }
         let family = info.queue_family.expect("checked by missing()");
         let priorities = [1.0f32];
         let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
@@ -315,6 +321,7 @@ impl Context {
             fence_timeout: options.fence_timeout,
             restricted: options.restricted,
             workgroup,
+            block_workgroup,
             api,
             abandoned: Mutex::new(None),
             lost: Default::default(),
@@ -355,6 +362,11 @@ impl Context {
     /// Workgroup shape of the grid kernels.
     pub fn workgroup(&self) -> [u32; 3] {
         self.shared.workgroup
+    }
+
+    /// Invocations per 8³ block of the block kernels (`chainmail_block.comp`).
+    pub fn block_workgroup(&self) -> u32 {
+        self.shared.block_workgroup
     }
 
     /// Validation messages (warnings and errors) seen so far.

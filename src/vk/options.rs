@@ -23,6 +23,9 @@ pub struct ContextOptions {
     pub restricted: bool,
     /// Workgroup shape of the grid kernels (default: chosen from the device).
     pub workgroup: Option<[u32; 3]>,
+    /// Invocations per block of the block kernels (`chainmail_block.comp`; default: chosen
+    /// from the device, [`block_workgroup_for`]).
+    pub block_workgroup: Option<u32>,
     /// Injected faults (tests; `VKDEFORM_INJECT`, see `vk::fault`).
     pub inject: super::fault::FaultPlan,
 }
@@ -35,6 +38,7 @@ impl Default for ContextOptions {
             fence_timeout: Duration::from_secs(120),
             restricted: restricted_from_env(),
             workgroup: None,
+            block_workgroup: None,
             // A bad VKDEFORM_INJECT is refused by Context::new (it parses the variable again).
             inject: super::fault::FaultPlan::from_env().unwrap_or_default(),
         }
@@ -73,6 +77,33 @@ pub fn workgroup_for(info: &DeviceInfo, restricted: bool) -> [u32; 3] {
         [8, 4, 2]
     } else {
         [4, 4, 4]
+    }
+}
+
+/// The block kernels' invocations per 8³ block in restricted mode: neither default.
+pub const RESTRICTED_BLOCK_WORKGROUP: u32 = 16;
+
+/// Checks the block kernels' workgroup: 1 to 512 invocations (a block has 512 elements).
+pub fn check_block_workgroup(n: u32) -> Result<()> {
+    if (1..=512).contains(&n) {
+        Ok(())
+    } else {
+        Err(Error::input("--block-workgroup", format!("{n} must be 1 to 512 invocations (a block has 512 elements)")))
+    }
+}
+
+/// Invocations per block of the block kernels for a device. A GPU: 64, two or more subgroups
+/// per block. A CPU device (lavapipe): one subgroup. There a workgroup's subgroups run one
+/// after another as coroutines, switching at every barrier, and a loop runs its body at least
+/// once per subgroup even when no lane has work, so fewer subgroups per block cost less: on
+/// lavapipe the demo drag's ChainMail takes 2.0x less time with 8 than with 64 (docs/PERFORMANCE.md).
+pub fn block_workgroup_for(info: &DeviceInfo, restricted: bool) -> u32 {
+    if restricted {
+        RESTRICTED_BLOCK_WORKGROUP
+    } else if info.device_type == super::DeviceType::Cpu {
+        info.subgroup_size.clamp(1, 64)
+    } else {
+        64
     }
 }
 
