@@ -96,7 +96,8 @@ pub fn check_block_workgroup(n: u32) -> Result<()> {
 /// per block. A CPU device (lavapipe): one subgroup. There a workgroup's subgroups run one
 /// after another as coroutines, switching at every barrier, and a loop runs its body at least
 /// once per subgroup even when no lane has work, so fewer subgroups per block cost less: on
-/// lavapipe the demo drag's ChainMail takes 2.0x less time with 8 than with 64 (docs/PERFORMANCE.md).
+/// lavapipe the 64³ bench drag's ChainMail takes 1.3-1.5x less time with 8 than with 64
+/// (docs/PERFORMANCE.md, "ChainMail blocks on a SIMD CPU").
 pub fn block_workgroup_for(info: &DeviceInfo, restricted: bool) -> u32 {
     if restricted {
         RESTRICTED_BLOCK_WORKGROUP
