@@ -87,14 +87,21 @@ const uint REPAIR = 1u << 23;         // awake in the first local iteration (rep
 // An element: xyz = its displacement's float bits, w = its facts word. One 16-byte word, so that
 // a neighbour is one shared load (on lavapipe each is a loop over the subgroup's lanes).
 shared uvec4 sd[NS];
+// The material table's (amin, amax, shear), all of it (stages/tissue.rs MAX_TABLE: 256
+// materials fit the one-byte index): one shared load per lookup, and no second path for large
+// tables (on lavapipe a branch costs its code whether taken or not).
+const uint MAX_MATERIALS = 256u;
+shared vec4 m_coeff[MAX_MATERIALS];  // 16-byte words first: no padding before the words after
 shared uint g_eval[3];
 shared uint g_mov[3];
 shared uint s_awake[NB / 32u];   // bit i: block element i is on a list of an iteration to come
 shared uint s_pin_adj[NB / 32u]; // bit i: a neighbour of block element i is pinned (awake in every iteration)
 // The elements each local iteration rules on, as lists: iteration t reads list t % 3 (its
 // length in s_count[t % 4]); movers of iteration t append the neighbours they wake to list
-// t + 1, an element beside a pin appends itself to list t + 2. Three lists and four counts,
-// so that no list or count is written in the iteration that reads it or the one before.
+// t + 1, an element beside a pin appends itself to list t + 2. So list u is written in
+// iterations u - 2 and u - 1 and read in u; with three lists and four counts a list is written
+// again only after the barrier that ends its reading, and a count is reset (in iteration u + 1,
+// as u + 4's) only after every invocation read it.
 shared uint s_list[3][NB / 2u];
 shared uint s_count[4];
 shared uint g_max_move;
@@ -102,11 +109,6 @@ shared uint g_min[3];
 shared uint g_max[3];
 shared uint g_processed;
 shared uint g_faces;  // bit f: an element on face f (-x, +x, -y, +y, -z, +z) moved in this pass
-// The material table's (amin, amax, shear), all of it (stages/tissue.rs MAX_TABLE: 256
-// materials fit the one-byte index): one shared load per lookup, and no second path for large
-// tables (on lavapipe a branch costs its code whether taken or not).
-const uint MAX_MATERIALS = 256u;
-shared vec4 m_coeff[MAX_MATERIALS];
 
 int sidx(ivec3 l) { return (l.x + 1) + S * ((l.y + 1) + S * (l.z + 1)); }
 
@@ -245,7 +247,6 @@ void main() {
     uint moved_sum = 0u;
     uint evaluated_sum = 0u;
     while (true) {
-        uint colour = t & 1u;
         uint ev = 0u, mvc = 0u;
         float mm = 0.0;
         uint n_list = s_count[t % 4u];

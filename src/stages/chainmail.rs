@@ -137,15 +137,15 @@ impl ChainMailStage {
         let (pipeline, sets) = match (&self.block, &self.block_sets, block) {
             (Some(b), Some(s), true) => (b, s),
             (_, _, true) => {
-                return Err(crate::error::Error::input(
-                    "chainmail schedule",
-                    format!(
-                        "the block schedule needs {CHAINMAIL_BLOCK_SHARED_BYTES} bytes of compute shared memory, {} has {}: \
-                         use the global schedule (a scene's pipeline.chainmail_schedule = \"global\", bench --schedule global)",
-                        ctx.info().name,
+                return Err(crate::error::Error::Unsupported {
+                    device: ctx.info().name.clone(),
+                    what: format!(
+                        "the {CHAINMAIL_BLOCK_SHARED_BYTES} bytes of compute shared memory the block ChainMail schedule needs \
+                         (it has {}); use the global schedule (a scene's pipeline.chainmail_schedule = \"global\", \
+                         bench --schedule global)",
                         ctx.info().max_compute_shared_memory_size
                     ),
-                ))
+                })
             }
             (_, _, false) => (&self.pass, &self.sets),
         };

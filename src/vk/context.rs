@@ -242,7 +242,7 @@ impl Context {
             return Err(e);
         }
         let block_workgroup = options.block_workgroup.unwrap_or_else(|| block_workgroup_for(&info, options.restricted));
-        if let Err(e) = check_block_workgroup(block_workgroup) {
+        if let Err(e) = check_block_workgroup_on(block_workgroup, &info) {
             cleanup(&instance, &mut messenger);
             return Err(e);
         }

@@ -92,6 +92,20 @@ pub fn check_block_workgroup(n: u32) -> Result<()> {
     }
 }
 
+/// Checks the block kernels' workgroup against a device's limits (Vulkan promises 128).
+pub fn check_block_workgroup_on(n: u32, info: &DeviceInfo) -> Result<()> {
+    check_block_workgroup(n)?;
+    let most = info.max_compute_work_group_invocations.min(info.max_compute_work_group_size[0]);
+    if n <= most {
+        Ok(())
+    } else {
+        Err(Error::input(
+            "--block-workgroup",
+            format!("{n} invocations: the device `{}` allows at most {most}", info.name),
+        ))
+    }
+}
+
 /// Invocations per block of the block kernels for a device. A GPU: 64, two or more subgroups
 /// per block. A CPU device (lavapipe): one subgroup. There a workgroup's subgroups run one
 /// after another as coroutines, switching at every barrier, and a loop runs its body at least
