@@ -84,12 +84,8 @@ impl DeviceSettings {
             "block ChainMail {block_workgroup} invocations per 8³ block: {}",
             if block_workgroup != crate::vk::block_workgroup_for(info, restricted) {
                 "set by --block-workgroup".to_string()
-            } else if restricted {
-                "restricted mode's unusual count".to_string()
-            } else if info.device_type == DeviceType::Cpu {
-                format!("one subgroup ({}) on a CPU device: its subgroups run one after another", info.subgroup_size)
             } else {
-                "a GPU".to_string()
+                "every device (on lavapipe one subgroup per block is faster but can pass its loop cap)".to_string()
             }
         ));
         let brick = if !restricted && class == "discrete" { 16 } else { 8 };

@@ -684,8 +684,7 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
     for line in ["settings chosen", "inverse grid f", "workgroup ", "bricks: ", "memory budget ", "Vulkan 1.3 ("] {
         assert!(stdout.contains(line), "info lacks `{line}`:\n{stdout}");
     }
-    // Lavapipe is a CPU device: one subgroup (8 lanes) per ChainMail block.
-    assert!(stdout.contains("block ChainMail 8 invocations per 8³ block: one subgroup (8)"), "{stdout}");
+    assert!(stdout.contains("block ChainMail 64 invocations per 8³ block: every device"), "{stdout}");
     let o = vkdeform(&["--restricted", "info"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}");
@@ -693,7 +692,7 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
         "settings chosen (restricted (forced)",
         "inverse grid f16",
         "workgroup 2x4x8",
-        "block ChainMail 16 invocations per 8³ block: restricted",
+        "block ChainMail 64 invocations per 8³ block",
         "8³ bricks",
         "memory budget 64 MiB",
         "Vulkan 1.1, no optional features",

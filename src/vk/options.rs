@@ -80,8 +80,9 @@ pub fn workgroup_for(info: &DeviceInfo, restricted: bool) -> [u32; 3] {
     }
 }
 
-/// The block kernels' invocations per 8³ block in restricted mode: neither default.
-pub const RESTRICTED_BLOCK_WORKGROUP: u32 = 16;
+/// The block kernels' invocations per 8³ block in restricted mode (the default: see
+/// [`block_workgroup_for`]).
+pub const RESTRICTED_BLOCK_WORKGROUP: u32 = 64;
 
 /// Checks the block kernels' workgroup: 1 to 512 invocations (a block has 512 elements).
 pub fn check_block_workgroup(n: u32) -> Result<()> {
@@ -106,17 +107,17 @@ pub fn check_block_workgroup_on(n: u32, info: &DeviceInfo) -> Result<()> {
     }
 }
 
-/// Invocations per block of the block kernels for a device. A GPU: 64, two or more subgroups
-/// per block. A CPU device (lavapipe): one subgroup. There a workgroup's subgroups run one
-/// after another as coroutines, switching at every barrier, and a loop runs its body at least
-/// once per subgroup even when no lane has work, so fewer subgroups per block cost less: on
-/// lavapipe the 64³ bench drag's ChainMail takes 1.3-1.5x less time with 8 than with 64
-/// (docs/PERFORMANCE.md, "ChainMail blocks on a SIMD CPU").
-pub fn block_workgroup_for(info: &DeviceInfo, restricted: bool) -> u32 {
+/// Invocations per block of the block kernels for a device: 64 on every device. On lavapipe
+/// one subgroup per block (8) is 1.3-1.5x faster for the 64³ bench drag, but gallivm caps the
+/// loop iterations of one subgroup's run of a shader at 65535 (LP_MAX_TGSI_LOOP_ITERATIONS)
+/// and then leaves every loop early without a word: a bricked grid that classifies its halo
+/// from a CT (tens to hundreds of voxel reads per element) passes that cap with one subgroup
+/// doing a block's work, and the deformation silently does nothing
+/// (tests/skipping_gpu.rs failed so with 8 and 1; docs/PERFORMANCE.md, "ChainMail blocks on a
+/// SIMD CPU"). `--block-workgroup` still sets it, for measurement.
+pub fn block_workgroup_for(_info: &DeviceInfo, restricted: bool) -> u32 {
     if restricted {
         RESTRICTED_BLOCK_WORKGROUP
-    } else if info.device_type == super::DeviceType::Cpu {
-        info.subgroup_size.clamp(1, 64)
     } else {
         64
     }
