@@ -26,9 +26,8 @@
 // lavapipe and the GPUs of this decade have 32 KiB or more).
 //
 // Workgroup: `wg` invocations per block, any number (the pipeline gives [wg, 1, 1]; the grid
-// kernels' shape does not apply): 64 on GPUs, one subgroup on a CPU device, where a workgroup's
-// subgroups run one after another, switching at every barrier (vk/options.rs,
-// block_workgroup_for).
+// kernels' shape does not apply): 64 by default (vk/options.rs, block_workgroup_for, says why
+// not one subgroup on lavapipe).
 #include "common.glsl"
 #include "chainmail_rule.glsl"
 #include "pass_state.glsl"
