@@ -276,17 +276,8 @@ fn the_block_schedule_matches_its_twin_and_the_closed_form_dense_and_bricked() {
         assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
         let gpu = engine.read_forward().unwrap();
         // Seen on lavapipe: equal counts and 0 h. Portable bounds: tests/common.
-        assert!(max_diff_h(&gpu, &twin) <= common::TWIN_TOL_H, "{label}: GPU vs twin {} h", max_diff_h(&gpu, &twin));
+        assert_like_the_twin(&gpu, &f.chainmail, &twin, &rt, &label);
         assert!(diff_to(&gpu, &expected) < 1e-3, "{label}: GPU vs closed form {} h", diff_to(&gpu, &expected));
-        common::assert_passes_close(f.chainmail.passes, rt.passes, &label);
-        common::assert_moves_close(f.chainmail.moved_total, rt.moved_total, &label);
-        let gpu_local: u64 = f.chainmail.local_iterations_per_pass.iter().map(|&n| n as u64).sum();
-        common::assert_moves_close(gpu_local, local_total, &format!("{label}: local iterations"));
-        common::assert_moves_close(
-            f.chainmail.evaluated_total,
-            rt.evaluated_total,
-            &format!("{label}: rule applications"),
-        );
         assert!(local_total > rt.passes as u64 * 8, "the blocks iterated: {local_total} local iterations");
         common::assert_clean(&ctx);
     }
@@ -367,7 +358,6 @@ fn the_block_schedule_does_not_depend_on_its_workgroup() {
     twin.grab(&geometry.nearest_eight(Vec3::from_array(at)), mv, false);
     let rt = reference::parallel_chainmail(&mut twin, &coeff.coeff, &reference::ChainMailSettings::default(), &mut 1);
     assert!(rt.converged);
-    let local_total: u64 = rt.local_iterations_per_pass.iter().map(|&n| n as u64).sum();
     for n in [1, 8, 64, 200] {
         let ctx = gpu_with_block_workgroup(n);
         for (storage, brick) in [(Storage::Dense, None), (Storage::Bricked, Some(8))] {
@@ -382,21 +372,25 @@ fn the_block_schedule_does_not_depend_on_its_workgroup() {
             let f = &engine.run_scene().unwrap()[0];
             assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
             let gpu = engine.read_forward().unwrap();
-            assert!(
-                max_diff_h(&gpu, &twin) <= common::TWIN_TOL_H,
-                "{label}: GPU vs twin {} h",
-                max_diff_h(&gpu, &twin)
-            );
-            common::assert_passes_close(f.chainmail.passes, rt.passes, &label);
-            common::assert_moves_close(f.chainmail.moved_total, rt.moved_total, &label);
-            let gpu_local: u64 = f.chainmail.local_iterations_per_pass.iter().map(|&n| n as u64).sum();
-            common::assert_moves_close(gpu_local, local_total, &format!("{label}: local iterations"));
-            common::assert_moves_close(
-                f.chainmail.evaluated_total,
-                rt.evaluated_total,
-                &format!("{label}: rule applications"),
-            );
+            assert_like_the_twin(&gpu, &f.chainmail, &twin, &rt, &label);
         }
         common::assert_clean(&ctx);
     }
+}
+
+/// A GPU block-schedule run against the CPU twin's: the grid within `TWIN_TOL_H`, passes,
+/// moves, local iterations and rule applications within the count bounds of tests/common.
+fn assert_like_the_twin(
+    gpu: &DisplacementField,
+    g: &reference::PassReport,
+    twin: &DisplacementField,
+    rt: &reference::PassReport,
+    label: &str,
+) {
+    assert!(max_diff_h(gpu, twin) <= common::TWIN_TOL_H, "{label}: GPU vs twin {} h", max_diff_h(gpu, twin));
+    common::assert_passes_close(g.passes, rt.passes, label);
+    common::assert_moves_close(g.moved_total, rt.moved_total, label);
+    let total = |r: &reference::PassReport| r.local_iterations_per_pass.iter().map(|&n| n as u64).sum::<u64>();
+    common::assert_moves_close(total(g), total(rt), &format!("{label}: local iterations"));
+    common::assert_moves_close(g.evaluated_total, rt.evaluated_total, &format!("{label}: rule applications"));
 }
