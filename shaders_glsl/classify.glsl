@@ -14,23 +14,42 @@ ivec2 cell_range(int i, int n, int v) {
     return ivec2(min(lo, v - 1), min(hi, v));
 }
 
-// The material of element g of a grid of dims `grid` over a volume of dims `vol`, whose texel t
-// means the intensity t * map.x + map.y; `count` materials. `matched` says whether a range held
-// the mean.
-uint classify_element(ivec3 g, ivec3 grid, ivec3 vol, vec2 map, int count, out bool matched) {
-    ivec2 rx = cell_range(g.x, grid.x, vol.x);
-    ivec2 ry = cell_range(g.y, grid.y, vol.y);
-    ivec2 rz = cell_range(g.z, grid.z, vol.z);
+// Box sum of rows [row0, row0 + rows) of the cell (rx, ry, rz), a row being one y and z of the
+// cell (row r: y = ry.x + r % ny, z = rz.x + r / ny), its voxels summed along x. tissue.comp
+// sums a large cell a few rows per dispatch, so that no shader run exceeds a loop-iteration
+// budget (lavapipe ends the loops of a subgroup's run, silently, after 65 535 iterations in all;
+// `stages::tissue::SumPlan`).
+float box_sum_rows(ivec2 rx, ivec2 ry, ivec2 rz, vec2 map, int row0, int rows) {
+    int ny = ry.y - ry.x;
+    int end = min(row0 + rows, ny * (rz.y - rz.x));
     precise float sum = 0.0;
-    for (int z = rz.x; z < rz.y; z++)
-        for (int y = ry.x; y < ry.y; y++)
-            for (int x = rx.x; x < rx.y; x++)
-                sum += texelFetch(CLASSIFY_VOLUME, ivec3(x, y, z), 0).r * map.x + map.y;
-    precise float n = float((rx.y - rx.x) * (ry.y - ry.x) * (rz.y - rz.x));
-    precise float mean = sum / n;
+    for (int r = row0; r < end; r++) {
+        int y = ry.x + r % ny, z = rz.x + r / ny;
+        for (int x = rx.x; x < rx.y; x++)
+            sum += texelFetch(CLASSIFY_VOLUME, ivec3(x, y, z), 0).r * map.x + map.y;
+    }
+    return sum;
+}
+
+// The material of a cell of mean `mean` among `count` materials: the first whose range holds
+// it, else the last; `matched` says whether a range held it.
+uint material_of_mean(float mean, int count, out bool matched) {
     matched = false;
     for (int k = 0; k < count; k++) {
         if (mean >= materials[k].lo && mean <= materials[k].hi) { matched = true; return uint(k); }
     }
     return uint(count - 1);
+}
+
+// The material of element g of a grid of dims `grid` over a volume of dims `vol`, whose texel t
+// means the intensity t * map.x + map.y; `count` materials. `matched` says whether a range held
+// the mean. The whole cell in one loop: bricked grids classify this way only cells of at most
+// `stages::tissue::LAZY_MAX_CELL_VOXELS` voxels (larger cells are classified up front).
+uint classify_element(ivec3 g, ivec3 grid, ivec3 vol, vec2 map, int count, out bool matched) {
+    ivec2 rx = cell_range(g.x, grid.x, vol.x);
+    ivec2 ry = cell_range(g.y, grid.y, vol.y);
+    ivec2 rz = cell_range(g.z, grid.z, vol.z);
+    precise float sum = box_sum_rows(rx, ry, rz, map, 0, (ry.y - ry.x) * (rz.y - rz.x));
+    precise float n = float((rx.y - rx.x) * (ry.y - ry.x) * (rz.y - rz.x));
+    return material_of_mean(sum / n, count, matched);
 }

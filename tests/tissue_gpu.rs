@@ -185,3 +185,78 @@ fn a_bricked_grid_classifies_each_brick_as_it_becomes_resident_like_the_dense_gr
     assert_eq!(whole.material, want.material, "the whole bricked grid on demand against the dense grid");
     common::assert_clean(&ctx);
 }
+
+/// Closed form, independent of the CPU box filter: every cell of `grid` covers `c`³ voxels
+/// (the volume is `grid * c`), whose last quarter along z is 44 HU and the rest -16 HU, so each
+/// cell's mean is exactly (-16 * 3 + 44) / 4 = -1 HU. The only material that holds -1 HU is
+/// "target", [-1.5, -0.5]; "other" catches the rest. A box sum cut short before the end of its
+/// cell (lavapipe's gallivm ends every loop of a subgroup's shader run, silently, after 65 535
+/// iterations in all) leaves out some of the 44 HU voxels and misses the range: a quarter of a
+/// cell's 44 HU voxels lower the mean by 11 HU. Bound: the volume is stored as R16_UNORM (texel
+/// k/65535, read back as k/65535 * 65535 - 16 within 1e-5 HU of the integer), and f32 sums of at
+/// most 64³ such values of magnitude at most 44 stay below 2^24 in magnitude (3.2e6 at most), so
+/// each addition rounds by at most 0.125 and the mean by at most 0.125 + 1e-5 HU, well inside
+/// the range's half-width of 0.5 HU.
+fn two_layer_cells(grid: UVec3, c: u32) -> (vkdeform::volume::Volume, Vec<Material>) {
+    let dims = grid * c;
+    let mut data = Vec::with_capacity((dims.x * dims.y * dims.z) as usize);
+    for z in 0..dims.z {
+        let v = if z % c >= c * 3 / 4 { 44.0 } else { -16.0 };
+        data.extend(std::iter::repeat_n(v, (dims.x * dims.y) as usize));
+    }
+    let volume = vkdeform::volume::Volume::new(dims, DVec3::ONE, data, "two-layer cells").unwrap();
+    let mats = vec![
+        Material { name: "target".into(), range: Some([-1.5, -0.5]), amin: 0.8, amax: 1.25, shear: 0.15, fixed: false },
+        Material {
+            name: "other".into(),
+            range: Some([1000.0, 1001.0]),
+            amin: 0.2,
+            amax: 3.0,
+            shear: 1.0,
+            fixed: false,
+        },
+    ];
+    (volume, mats)
+}
+
+/// Cells of 64³ = 262 144 voxels: four times lavapipe's loop cap for one element alone, and
+/// `tissue.comp` classifies four elements per invocation. Dense grids (classified whole at
+/// setup) and bricked grids (each brick as it becomes resident, brick_init.comp, and the whole
+/// grid on demand) must give every element the material of the closed form, with no element
+/// unmatched. The CPU box filter agrees (a second check, not the oracle).
+#[test]
+fn cells_of_many_voxels_are_summed_whole() {
+    let ctx = common::gpu();
+    let grid = UVec3::new(4, 2, 2);
+    let (volume, mats) = two_layer_cells(grid, 64);
+    let n = (grid.x * grid.y * grid.z) as usize;
+    let means = box_filter(&volume.data, volume.dims, grid);
+    assert!(means.iter().all(|&m| (m + 1.0).abs() <= 1e-4), "the CPU box filter: {means:?}");
+    // Summed in several dispatches of at most SUM_ITERATIONS loop iterations each.
+    let plan = vkdeform::stages::tissue::SumPlan::new(grid, volume.dims);
+    assert_eq!((plan.cell_voxels(), plan.rows_per_dispatch, plan.dispatches), (262_144, 63, 66));
+    let scene = |storage| {
+        let mut s = common::scene(grid.to_array(), vec![], 10);
+        s.materials = mats.clone();
+        s.grid.storage = storage;
+        s.grid.brick = Some(8);
+        s
+    };
+    let dense = Engine::with_volume(ctx.clone(), scene(Storage::Dense), volume.clone(), false).unwrap();
+    let got = dense.read_tissue().unwrap();
+    assert_eq!(got.material, vec![0u32; n], "dense: every element is \"target\" (mean -1 HU)");
+    assert_eq!(dense.tissue.unmatched, Some(0), "dense: no element unmatched");
+    let bricked = Engine::with_volume(ctx.clone(), scene(Storage::Bricked), volume.clone(), false).unwrap();
+    assert!(!bricked.tissue.lazy, "cells over LAZY_MAX_CELL_VOXELS: the bricked grid is classified at setup");
+    assert_eq!(bricked.tissue.index.texel_count(), n as u64, "an index over the whole grid");
+    let all: Vec<UVec3> = (0..n as u32).map(|i| UVec3::new(i % 4, (i / 4) % 2, i / 8)).collect();
+    bricked.forward.make_resident_around(&ctx, &all).unwrap();
+    let resident = bricked.read_resident_materials().unwrap().unwrap();
+    assert_eq!(resident.len(), n, "every element resident");
+    for (e, m) in resident {
+        assert_eq!(m, 0, "bricked: element {e} as its brick became resident");
+    }
+    let whole = bricked.read_tissue().unwrap();
+    assert_eq!(whole.material, vec![0u32; n], "bricked: the whole grid on demand");
+    common::assert_clean(&ctx);
+}

@@ -5,7 +5,16 @@
 //! Dense grids are classified at setup. Bricked grids are classified lazily: nothing at setup,
 //! a brick's elements when it becomes resident (`brick_init.comp`, into the forward pool's
 //! material atlas), and an element of a brick that is not resident where a kernel reads it
-//! (`tissue.glsl`), so that setup does not grow with the grid's element count.
+//! (`tissue.glsl`), so that setup does not grow with the grid's element count, as long as a
+//! cell is small ([`LAZY_MAX_CELL_VOXELS`]). A bricked grid of larger cells (a coarse grid over
+//! a large volume) is classified whole at setup, as a dense grid is, and its kernels read the
+//! index: one byte per element, which for such a grid is at most 1/512 of the volume's own
+//! bytes, instead of summing hundreds of voxels per element in every kernel that reads one.
+//!
+//! Each shader run's loops are bounded ([`SumPlan`]): lavapipe (Mesa's gallivm) counts the loop
+//! iterations of one subgroup's run of a shader and, past 65 535, ends every loop at once without
+//! a word, so one long box sum would be cut short silently. `tissue.comp` sums a large cell a few
+//! rows per dispatch; the lazy path only ever sums cells of at most [`LAZY_MAX_CELL_VOXELS`].
 
 use bytemuck::{Pod, Zeroable};
 
@@ -53,6 +62,68 @@ struct Push {
     map: [f32; 4],
     /// x = first z of the slab, y = packed words per row, z = slab depth.
     slab: [i32; 4],
+    /// x = the first row of each cell this dispatch sums, y = how many rows, z = 1 on the slab's
+    /// first dispatch, w = 1 on its last (which classifies).
+    rows: [i32; 4],
+}
+
+/// Loop iterations one invocation of `tissue.comp` runs per dispatch at most for its box sums
+/// (four elements, their rows' voxels and the rows), a quarter of lavapipe's cap of 65 535 per
+/// subgroup run: the material search (at most 4 x 256 iterations) and the row that one
+/// dispatch always takes (at most 4 x 4097 iterations for a cell 4096 voxels wide) stay under
+/// the cap too.
+pub const SUM_ITERATIONS: u64 = 16_384;
+
+/// A bricked grid classifies lazily (in the kernels, one whole cell per loop) only cells of at
+/// most this many voxels: `brick_init.comp` classifies up to 64 elements per invocation (16³
+/// bricks), 64 x (256 voxels + 64 rows + 256 materials) = 36 864 loop iterations, under
+/// lavapipe's cap; a kernel reading a non-resident neighbour sums at most 256 voxels for it.
+pub const LAZY_MAX_CELL_VOXELS: u64 = 256;
+
+/// The largest extent, in voxels, of any cell of an `n`-element axis over `v` voxels.
+fn max_cell_extent(n: u32, v: u32) -> u32 {
+    (0..n)
+        .map(|i| {
+            let (lo, hi) = crate::reference::tissue::cell_range(i, n, v);
+            hi - lo
+        })
+        .max()
+        .unwrap_or(1)
+}
+
+/// How `tissue.comp` sums the cells: `rows_per_dispatch` rows (one y and z of a cell, its voxels
+/// along x) of every cell per dispatch, `dispatches` dispatches per slab, so that one invocation
+/// runs at most [`SUM_ITERATIONS`] box-sum iterations (or one row, if a row alone is more).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SumPlan {
+    /// The largest cell's extent along each axis, in voxels.
+    pub max_cell: glam::UVec3,
+    pub rows_per_dispatch: u32,
+    pub dispatches: u32,
+}
+
+impl SumPlan {
+    pub fn new(grid: glam::UVec3, vol: glam::UVec3) -> Self {
+        let max_cell = glam::UVec3::new(
+            max_cell_extent(grid.x, vol.x),
+            max_cell_extent(grid.y, vol.y),
+            max_cell_extent(grid.z, vol.z),
+        );
+        let per_row = 4 * (u64::from(max_cell.x) + 1);
+        let rows_per_dispatch = (SUM_ITERATIONS / per_row).clamp(1, u64::from(u32::MAX)) as u32;
+        let rows = max_cell.y * max_cell.z;
+        Self { max_cell, rows_per_dispatch, dispatches: rows.div_ceil(rows_per_dispatch) }
+    }
+
+    /// The most voxels any cell covers.
+    pub fn cell_voxels(&self) -> u64 {
+        u64::from(self.max_cell.x) * u64::from(self.max_cell.y) * u64::from(self.max_cell.z)
+    }
+
+    /// The box-sum loop iterations one invocation runs in one dispatch, at most.
+    pub fn iterations_per_dispatch(&self) -> u64 {
+        4 * u64::from(self.rows_per_dispatch) * (u64::from(self.max_cell.x) + 1)
+    }
 }
 
 /// The volume as a sampled 3D image: R16_UNORM when every intensity is an integer and they span
@@ -197,6 +268,16 @@ pub fn compute(
     forward: &ForwardGrid,
     materials: &[Material],
 ) -> Result<TissueImage> {
+    let plan = SumPlan::new(forward.geometry.dims, vol_dims);
+    if forward.is_bricked() && plan.cell_voxels() > LAZY_MAX_CELL_VOXELS {
+        // Classified whole now; the kernels read the index (tissue.glsl's given-index source).
+        let slab_bytes = u64::from(ctx.info().max_storage_buffer_range);
+        let mut whole = compute_in_slabs(ctx, volume, vol_dims, forward, materials, slab_bytes)?;
+        let h = header(forward.geometry.dims, materials.len(), vol_dims, SOURCE_INDEX, [volume.scale, volume.offset]);
+        whole.table =
+            ctx.upload_buffer("material table", &table_bytes(h, materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
+        return Ok(whole);
+    }
     if forward.is_bricked() {
         check_table(materials)?;
         let h = header(forward.geometry.dims, materials.len(), vol_dims, SOURCE_VOLUME, [volume.scale, volume.offset]);
@@ -254,14 +335,21 @@ pub fn compute_in_slabs(
         ctx.upload_buffer("material table", &table_bytes(h, materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
     let stats = Buffer::storage(ctx, "tissue stats", 16)?;
     let index = index_image(ctx, geometry.dims)?;
-    let (words, slab) = slab_plan(geometry.dims, slab_bytes);
-    let packed_bytes = u64::from(words) * 4 * u64::from(geometry.dims.y) * u64::from(slab);
-    let packed = Buffer::storage(ctx, "tissue packed index", packed_bytes)?;
+    let plan = SumPlan::new(geometry.dims, vol_dims);
+    // Summed over several dispatches, a slab's partial sums (four bytes per element) must fit one
+    // storage-buffer binding too.
+    let (words, slab) =
+        slab_plan(geometry.dims, if plan.dispatches > 1 { (slab_bytes / 4).max(1) } else { slab_bytes });
+    let slab_elements = u64::from(words) * 4 * u64::from(geometry.dims.y) * u64::from(slab);
+    let packed = Buffer::storage(ctx, "tissue packed index", slab_elements)?;
+    let partial =
+        Buffer::storage(ctx, "tissue partial sums", if plan.dispatches > 1 { slab_elements * 4 } else { 16 })?;
     let mut bound = vec![
         ("volume", Bound::SampledImage(&volume.image, &volume.sampler)),
         ("MaterialOut", Bound::StorageBuffer(&packed)),
         ("Materials", Bound::StorageBuffer(&table)),
         ("stats", Bound::StorageBuffer(&stats)),
+        ("Partial", Bound::StorageBuffer(&partial)),
     ];
     if !forward.is_bricked() {
         bound.extend([
@@ -270,11 +358,13 @@ pub fn compute_in_slabs(
         ]);
     }
     let set = DescriptorSet::new(ctx, &pipeline, "tissue coefficients set", &bound)?;
-    let push_for = |z0: u32, depth: u32| Push {
+    let rows = plan.rows_per_dispatch;
+    let push_for = |z0: u32, depth: u32, d: u32| Push {
         grid: [geometry.dims.x as i32, geometry.dims.y as i32, geometry.dims.z as i32, materials.len() as i32],
         vol: [vol_dims.x as i32, vol_dims.y as i32, vol_dims.z as i32, 0],
         map: [volume.scale, volume.offset, 0.0, 0.0],
         slab: [z0 as i32, words as i32, depth as i32, 0],
+        rows: [(d * rows) as i32, rows as i32, i32::from(d == 0), i32::from(d + 1 == plan.dispatches)],
     };
     ctx.submit("tissue coefficients", |rec| {
         rec.fill_buffer(&stats, 0);
@@ -282,8 +372,10 @@ pub fn compute_in_slabs(
         let mut z0 = 0;
         while z0 < geometry.dims.z {
             let depth = slab.min(geometry.dims.z - z0);
-            rec.push(&pipeline, &push_for(z0, depth));
-            rec.dispatch(groups_for(glam::UVec3::new(words, geometry.dims.y, depth), ctx.workgroup()));
+            for d in 0..plan.dispatches {
+                rec.push(&pipeline, &push_for(z0, depth, d));
+                rec.dispatch(groups_for(glam::UVec3::new(words, geometry.dims.y, depth), ctx.workgroup()));
+            }
             rec.copy_buffer_to_image_slab(&packed, &index, z0, depth, words * 4);
             z0 += depth;
         }
@@ -398,5 +490,40 @@ impl TissueImage {
     /// GPU bytes: the index image and the table.
     pub fn bytes(&self) -> u64 {
         self.index.byte_size() + self.table.size()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::UVec3;
+
+    /// The plan covers every row of the largest cell and keeps each dispatch within the budget
+    /// (or one row, when a row alone is over it); cells of a few voxels take one dispatch.
+    #[test]
+    fn sum_plans_bound_each_dispatch() {
+        for (grid, vol) in [
+            (UVec3::new(4, 2, 2), UVec3::new(256, 128, 128)),
+            (UVec3::new(64, 64, 64), UVec3::new(256, 256, 108)),
+            (UVec3::new(3, 5, 7), UVec3::new(2048, 1000, 999)),
+            (UVec3::new(1, 1, 1), UVec3::new(4096, 64, 64)),
+            (UVec3::new(100, 100, 100), UVec3::new(10, 20, 30)),
+        ] {
+            let p = SumPlan::new(grid, vol);
+            let row = 4 * (u64::from(p.max_cell.x) + 1);
+            assert!(p.iterations_per_dispatch() <= SUM_ITERATIONS.max(row), "{grid} over {vol}: {p:?}");
+            assert!(u64::from(p.rows_per_dispatch) * u64::from(p.dispatches) >= u64::from(p.max_cell.y * p.max_cell.z));
+            assert!(
+                u64::from(p.rows_per_dispatch) * u64::from(p.dispatches - 1) < u64::from(p.max_cell.y * p.max_cell.z)
+            );
+        }
+        // The Cranium CT (256 x 256 x 108) under a 64³ grid: cells of at most 4 x 4 x 3 voxels, one
+        // dispatch, classified lazily when bricked.
+        let demo = SumPlan::new(UVec3::splat(64), UVec3::new(256, 256, 108));
+        assert_eq!((demo.max_cell, demo.dispatches), (UVec3::new(4, 4, 3), 1));
+        assert!(demo.cell_voxels() <= LAZY_MAX_CELL_VOXELS);
+        // One cell of 4096 x 64 x 64 voxels: a row (16 388 iterations) per dispatch.
+        let wide = SumPlan::new(UVec3::ONE, UVec3::new(4096, 64, 64));
+        assert_eq!((wide.rows_per_dispatch, wide.dispatches, wide.iterations_per_dispatch()), (1, 4096, 16_388));
     }
 }
