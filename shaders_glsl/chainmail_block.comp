@@ -399,4 +399,5 @@ void main() {
             atomicMax(s.bbox_max_x, g_max[0]); atomicMax(s.bbox_max_y, g_max[1]); atomicMax(s.bbox_max_z, g_max[2]);
         }
     }
+    LOOP_CAP_CANARY();
 }

@@ -36,7 +36,18 @@ struct PassState {
     uint evaluated_total;         // ... over the run, low word (evaluated_total_hi holds the carries)
     uint evaluated_total_hi;
     uint block_list[2];           // block schedule: blocks listed for the passes of each parity (atomic)
+    uint loop_cap;                // 1 once a pass kernel found its loops cut short (LOOP_CAP_CANARY)
 };
+
+// Lavapipe (Mesa's gallivm) counts the loop iterations of one subgroup's run of a shader and,
+// past 65 535, ends every loop after its next iteration, silently. A loop of two iterations
+// (a count the compiler cannot know) at the end of a pass kernel then runs once: the kernel's
+// loops may have been cut short, and the pass loop stops with an error (stages::passes). On a
+// driver without such a cap it always runs twice.
+#define LOOP_CAP_CANARY() { \
+    uint two_ = 2u + uint(s.first_pass == 0xffffffffu), ran_ = 0u; \
+    for (uint i_ = 0u; i_ < two_; i_++) ran_++; \
+    if (ran_ < two_) atomicOr(s.loop_cap, 1u); }
 
 // Folds a thread's move (units of h, non-negative) into the workgroup's shared maximum.
 #define MOVE_BITS(m) floatBitsToUint(max(m, 0.0))

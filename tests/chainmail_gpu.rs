@@ -394,3 +394,46 @@ fn assert_like_the_twin(
     common::assert_moves_close(total(g), total(rt), &format!("{label}: local iterations"));
     common::assert_moves_close(g.evaluated_total, rt.evaluated_total, &format!("{label}: rule applications"));
 }
+
+/// Lavapipe's loop cap, made visible: one invocation per block (a block workgroup of 1) loads a
+/// whole 8³ block and its face halo alone, and a lazily classified bricked grid whose cells are
+/// 6³ = 216 voxels sums 216 voxels for every halo element in a brick that is not resident: far
+/// past the 65 535 loop iterations gallivm allows one subgroup's run of a shader, after which
+/// it ends every loop silently. The pass kernel's canary (`LOOP_CAP_CANARY`, pass_state.glsl)
+/// sees it and the frame fails with an error naming the cap, instead of returning a
+/// deformation that stopped early. With 64 invocations per block (the default) the same grab
+/// runs and moves elements. On a driver without the cap (any GPU) both run.
+#[test]
+fn a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result() {
+    use vkdeform::scene::Storage;
+    let grid = [24, 24, 24];
+    let volume =
+        vkdeform::volume::phantom::generate("head", UVec3::splat(144), glam::DVec3::ONE).expect("the head phantom");
+    let run = |n: u32| {
+        let ctx = gpu_with_block_workgroup(n);
+        let lavapipe = ctx.info().name.contains("llvmpipe");
+        let mut scene = common::scene(grid, vec![common::grab([0.5, 0.5, 0.5], [0.08, 0.0, 0.0], false)], 200);
+        scene.grid.storage = Storage::Bricked;
+        scene.grid.brick = Some(8);
+        scene.pipeline.relax_steps = 0;
+        scene.pipeline.relax_idle_max_passes = 0;
+        let mut engine = Engine::with_volume(ctx.clone(), scene, volume.clone(), false).unwrap();
+        assert!(engine.tissue.lazy, "cells of 216 voxels are classified lazily");
+        let result = engine.run_scene();
+        drop(engine);
+        common::assert_clean(&ctx);
+        (lavapipe, result)
+    };
+    let (lavapipe, one) = run(1);
+    if lavapipe {
+        let e = one.err().expect("one invocation per block passes lavapipe's loop cap: the frame must fail");
+        let msg = e.to_string();
+        assert!(msg.contains("loop cap") && msg.contains("--block-workgroup"), "the error names the cap: {msg}");
+    } else {
+        let frames = one.expect("no loop cap on this driver");
+        assert!(frames[0].chainmail.moved_total > 0);
+    }
+    let (_, wide) = run(64);
+    let frames = wide.expect("64 invocations per block stay under the cap");
+    assert!(frames[0].chainmail.moved_total > 0, "the grab moved elements");
+}

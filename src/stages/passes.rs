@@ -47,13 +47,16 @@ pub struct PassState {
     pub evaluated_total: u32,
     pub evaluated_total_hi: u32,
     pub block_list: [u32; 2],
+    /// Non-zero once a pass kernel found its loops cut short by the driver's loop cap
+    /// (`LOOP_CAP_CANARY` in pass_state.glsl).
+    pub loop_cap: u32,
 }
 
 pub const STATE_WORDS: usize = std::mem::size_of::<PassState>() / 4;
 const STATE_BYTES: u64 = std::mem::size_of::<PassState>() as u64;
 /// One pass-log entry: moved, largest move bits, processed, local iterations.
 const LOG_ENTRY_BYTES: u64 = 16;
-const _: () = assert!(STATE_WORDS == 36);
+const _: () = assert!(STATE_WORDS == 37);
 
 /// Or'ed into a pass loop's `block` side: every pass runs one workgroup per block that meets
 /// the region (relaxation in blocks), not the blocks the previous pass listed (ChainMail's
@@ -300,6 +303,18 @@ impl PassLoop {
             out.gpu_ms += TimestampPool::ms_between(&t, 0, 1, period);
             let words: Vec<u32> = self.readback.read()?;
             state = *bytemuck::from_bytes::<PassState>(bytemuck::cast_slice(&words[..STATE_WORDS]));
+            if state.loop_cap != 0 {
+                return Err(Error::Unsupported {
+                    device: ctx.info().name.clone(),
+                    what: format!(
+                        "{}: a pass kernel's loops were cut short by the driver's loop cap (lavapipe ends every \
+                         loop of a subgroup's shader run after 65 535 iterations), so its result is wrong; the \
+                         run stops here. The block kernels need more invocations per block for this grid \
+                         (--block-workgroup 64, the default) or the global schedule (--schedule global)",
+                        self.name
+                    ),
+                });
+            }
             if state.converged != 0 || state.passes_run >= max_passes || recorded >= max_passes {
                 let logged = state.passes_run.min(self.log_capacity) as usize;
                 let log = &words[STATE_WORDS..STATE_WORDS + 4 * logged];

@@ -522,6 +522,8 @@ mod tests {
         let demo = SumPlan::new(UVec3::splat(64), UVec3::new(256, 256, 108));
         assert_eq!((demo.max_cell, demo.dispatches), (UVec3::new(4, 4, 3), 1));
         assert!(demo.cell_voxels() <= LAZY_MAX_CELL_VOXELS);
+        // A 24³ grid over it: cells of up to 12 x 12 x 5 voxels, over the lazy bound (docs/ARCHITECTURE.md).
+        assert_eq!(SumPlan::new(UVec3::splat(24), UVec3::new(256, 256, 108)).cell_voxels(), 720);
         // One cell of 4096 x 64 x 64 voxels: a row (16 388 iterations) per dispatch.
         let wide = SumPlan::new(UVec3::ONE, UVec3::new(4096, 64, 64));
         assert_eq!((wide.rows_per_dispatch, wide.dispatches, wide.iterations_per_dispatch()), (1, 4096, 16_388));

@@ -112,9 +112,10 @@ pub fn check_block_workgroup_on(n: u32, info: &DeviceInfo) -> Result<()> {
 /// loop iterations of one subgroup's run of a shader at 65535 (LP_MAX_TGSI_LOOP_ITERATIONS)
 /// and then leaves every loop early without a word: a bricked grid that classifies its halo
 /// from a CT (tens to hundreds of voxel reads per element) passes that cap with one subgroup
-/// doing a block's work, and the deformation silently does nothing
+/// doing a block's work, and the deformation silently did nothing
 /// (tests/skipping_gpu.rs failed so with 8 and 1; docs/PERFORMANCE.md, "ChainMail blocks on a
-/// SIMD CPU"). `--block-workgroup` still sets it, for measurement.
+/// SIMD CPU"). `--block-workgroup` still sets it, for measurement; since 2026-12-21 a pass cut
+/// short by the cap is an error (`LOOP_CAP_CANARY`), not a result.
 pub fn block_workgroup_for(_info: &DeviceInfo, restricted: bool) -> u32 {
     if restricted {
         RESTRICTED_BLOCK_WORKGROUP
