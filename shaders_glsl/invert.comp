@@ -140,9 +140,6 @@ bool newton_step(mat3 g, vec3 f, out vec3 x) {
 // Warm starts read last frame's u; a slot made resident this frame holds no state of its brick
 // (it may be a released brick's slot), so it starts from u = 0 (bricked: `warm_slot`).
 bool warm_slot = true;
-#ifdef BRICKED
-shared uint g_fresh_slot;
-#endif
 
 // Inverts element j, stored at texel t of the inverse image (or atlas).
 void process(ivec3 j, ivec3 t) {
@@ -214,18 +211,13 @@ void main() {
     uint brick = inv_words[20u + inv_words[15] + gl_WorkGroupID.x];
     ivec3 bc = ivec3(int(brick % uint(ibd.x)), int((brick / uint(ibd.x)) % uint(ibd.y)), int(brick / uint(ibd.x * ibd.y)));
     uint sl = imageLoad(inverse_page, bc).r;
-    // Warm start: is this slot on the fresh list (header word 7: its length, word 16: its
-    // offset) of this frame's allocation? One invocation looks, the workgroup shares the answer.
-    if (lid == 0u) {
-        g_fresh_slot = 0u;
-        if (pc.params.y != 0.0) {
-            for (uint i = 0u; i < inv_words[7]; i++) {
-                if (inv_words[20u + inv_words[16] + i] == sl) g_fresh_slot = 1u;
-            }
-        }
-    }
-    barrier();
-    warm_slot = g_fresh_slot == 0u;
+    // Warm start: not for a slot made resident by this frame's allocation step (its texels are
+    // a released brick's, or nothing). The step appends the bricks it makes resident to the end
+    // of the resident list (brick_alloc.comp), and nothing reorders the list before this pass,
+    // so those are the last `fresh` entries (header word 2: the list's length, word 7: fresh).
+    // (It was a search of the fresh list by one invocation of every workgroup: fresh x resident
+    // iterations in all, and past lavapipe's loop cap for 65 535 fresh bricks.)
+    warm_slot = gl_WorkGroupID.x + inv_words[7] < inv_words[2];
     // The workgroup's sides as scalars: a vector of them is a specialization-constant composite,
     // which the specialization folding in the validation layer's SPIRV-Tools (1.3.239) emits
     // before a constant it refers to (invalid SPIR-V, VUID-...-06719, docs/TESTING.md).

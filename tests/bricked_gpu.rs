@@ -721,3 +721,47 @@ fn a_link_into_a_brick_that_is_not_resident_is_judged_by_the_far_sides_material(
     assert!((v.max_violation_h - 0.09).abs() < 1e-4 && (ind.max_violation_h - 0.09).abs() < 1e-4, "{v:?}");
     common::assert_clean(&ctx);
 }
+
+/// Warm-started inversion never starts from what a slot held before its brick: a bricked grid
+/// with warm starts and one Newton iteration per frame (so that the result shows where each
+/// element started) grabs at one place, is reset (every brick released; the slots keep their
+/// texels), and grabs at another, whose inverse bricks are handed the same slots. The slots
+/// made resident in a frame start cold (u = 0: `warm_slot` in invert.comp, the last `fresh`
+/// entries of the resident list), as the dense grid's elements start from its cleared image, so
+/// both grids agree after every frame. Mutation seen to fail: every slot warm
+/// (`warm_slot = true`), which starts the second place from the first place's inverse.
+#[test]
+fn a_reused_inverse_slot_starts_cold_not_from_its_last_brick() {
+    let ctx = common::gpu();
+    let h = 1.0 / 24.0;
+    let engine = |storage: Storage| {
+        let mut scene = common::scene([24, 24, 24], vec![], 200);
+        scene.grid.storage = storage;
+        scene.grid.brick = Some(8);
+        scene.grid.precision = Some(vkdeform::scene::Precision::F32);
+        scene.pipeline.relax_steps = 0;
+        scene.pipeline.relax_idle_max_passes = 0;
+        scene.pipeline.invert_warm_start = true;
+        scene.pipeline.invert_iterations = 1;
+        Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform([24, 24, 24], soft()), false)
+            .unwrap()
+    };
+    let (mut d, mut b) = (engine(Storage::Dense), engine(Storage::Bricked));
+    let places = [([0.3f32, 0.3, 0.3], [0.0, 0.0, 2.0 * h]), ([0.7, 0.7, 0.7], [2.0 * h, 0.0, 0.0])];
+    for (k, &(at, mv)) in places.iter().enumerate() {
+        if k > 0 {
+            d.reset().unwrap();
+            b.reset().unwrap();
+        }
+        for e in [&mut d, &mut b] {
+            let f = e.interact(&common::grab(at, mv, false)).unwrap();
+            assert_eq!(f.status, FrameStatus::Equilibrium, "place {k}");
+        }
+        let (di, bi) = (d.read_inverse().unwrap(), b.read_inverse().unwrap());
+        let moved = (0..di.texels.len()).map(|i| di.displacement(i).length()).fold(0.0f32, f32::max);
+        assert!(moved > 0.5 * h, "place {k}: the grab deformed the inverse grid ({moved})");
+        let diff = max_diff_h(&di, &bi);
+        assert!(diff <= 1e-4, "place {k}: bricked inverse {diff} h from the dense one");
+    }
+    common::assert_clean(&ctx);
+}
