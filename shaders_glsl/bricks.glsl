@@ -27,6 +27,9 @@ struct BrickState {
     uint off_slot_brick;
     uint off_request_flag;
     uint off_request_list;
+    uint first_fresh;   // inverse pool: index in the resident list of the first brick made
+                        // resident in this frame (inverse_release.comp, after the frame's first
+                        // release step); the bricks from there on start their inversion cold
 };
 // data: free stack [capacity], resident list [capacity] (brick indices), fresh list [capacity]
 // (slots), slot -> brick [capacity], request flags [brick_count] (0 free to ask, 1 asked since

@@ -27,3 +27,8 @@ uint slot_of(ivec3 e) { return imageLoad(page_table, e / BRICK).r; }
 
 // The atlas texel of element e in slot s.
 ivec3 texel_in(uint s, ivec3 e) { return slot_origin(s) + (e - (e / BRICK) * BRICK); }
+
+// Words of the BrickState header ahead of `data` (bricks.glsl), for kernels that read another
+// pool's bookkeeping as raw words; word 2 is `resident`, 15 `off_resident`, 20 `first_fresh`.
+#define BRICK_STATE_WORDS 21u
+#define BRICK_FIRST_FRESH_WORD 20u

@@ -36,7 +36,7 @@ void main() {
         uint nf = fwd_words[2];
         for (uint i = lid; i < nf; i += 64u) {
             ivec3 b0, b1;
-            inverse_bricks_reached(fwd_words[20u + fwd_words[15] + i], b0, b1);
+            inverse_bricks_reached(fwd_words[BRICK_STATE_WORDS + fwd_words[15] + i], b0, b1);
             if (all(greaterThanEqual(ic, b0)) && all(lessThanEqual(ic, b1))) atomicOr(g_keep, 1u);
         }
         barrier();
@@ -47,4 +47,6 @@ void main() {
         return;
     }
     compact_released(ibd);
+    // Mode 2: the frame's first release step; what the allocations after it append starts here.
+    if (pc.inv_dims.w == 2 && lid == 0u) bs.first_fresh = bs.resident;
 }

@@ -25,7 +25,7 @@ layout(push_constant) uniform Push {
 
 void main() {
     ivec3 ibd = brick_dims(pc.inv_dims.xyz);
-    uint b = fwd_words[20u + fwd_words[15] + gl_WorkGroupID.x];
+    uint b = fwd_words[BRICK_STATE_WORDS + fwd_words[15] + gl_WorkGroupID.x];
     ivec3 b0, b1;
     inverse_bricks_reached(b, b0, b1);
     ivec3 n = b1 - b0 + 1;

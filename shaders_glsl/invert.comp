@@ -208,16 +208,17 @@ void main() {
     barrier();
 #ifdef BRICKED
     ivec3 ibd = (pc.inv_dims.xyz + BRICK - 1) / BRICK;
-    uint brick = inv_words[20u + inv_words[15] + gl_WorkGroupID.x];
+    uint brick = inv_words[BRICK_STATE_WORDS + inv_words[15] + gl_WorkGroupID.x];
     ivec3 bc = ivec3(int(brick % uint(ibd.x)), int((brick / uint(ibd.x)) % uint(ibd.y)), int(brick / uint(ibd.x * ibd.y)));
     uint sl = imageLoad(inverse_page, bc).r;
-    // Warm start: not for a slot made resident by this frame's allocation step (its texels are
-    // a released brick's, or nothing). The step appends the bricks it makes resident to the end
-    // of the resident list (brick_alloc.comp), and nothing reorders the list before this pass,
-    // so those are the last `fresh` entries (header word 2: the list's length, word 7: fresh).
-    // (It was a search of the fresh list by one invocation of every workgroup: fresh x resident
-    // iterations in all, and past lavapipe's loop cap for 65 535 fresh bricks.)
-    warm_slot = gl_WorkGroupID.x + inv_words[7] < inv_words[2];
+    // Warm start: not for a slot made resident in this frame (its texels are a released brick's,
+    // or nothing). The allocation steps append the bricks they make resident to the end of the
+    // resident list (brick_alloc.comp), and nothing reorders it after the frame's first release
+    // step, which noted where they begin (`first_fresh`): so those are the entries from there
+    // on, also when the pool grew and a second step allocated more. (It was a search of the last
+    // step's fresh list by one invocation of every workgroup: fresh x resident iterations, past
+    // lavapipe's loop cap for 65 535 fresh bricks, and blind to a first step before a growth.)
+    warm_slot = gl_WorkGroupID.x < inv_words[BRICK_FIRST_FRESH_WORD];
     // The workgroup's sides as scalars: a vector of them is a specialization-constant composite,
     // which the specialization folding in the validation layer's SPIRV-Tools (1.3.239) emits
     // before a constant it refers to (invalid SPIR-V, VUID-...-06719, docs/TESTING.md).

@@ -725,43 +725,66 @@ fn a_link_into_a_brick_that_is_not_resident_is_judged_by_the_far_sides_material(
 /// Warm-started inversion never starts from what a slot held before its brick: a bricked grid
 /// with warm starts and one Newton iteration per frame (so that the result shows where each
 /// element started) grabs at one place, is reset (every brick released; the slots keep their
-/// texels), and grabs at another, whose inverse bricks are handed the same slots. The slots
-/// made resident in a frame start cold (u = 0: `warm_slot` in invert.comp, the last `fresh`
-/// entries of the resident list), as the dense grid's elements start from its cleared image, so
-/// both grids agree after every frame. Mutation seen to fail: every slot warm
-/// (`warm_slot = true`), which starts the second place from the first place's inverse.
+/// texels), and grabs at another, whose inverse bricks are handed the same slots. The bricks
+/// made resident in a frame start cold (u = 0: `warm_slot` in invert.comp, the resident list
+/// from `first_fresh` on), as the dense grid's elements start from its cleared image, so both
+/// grids agree after every frame. In the second case the inverse pool starts at 8 slots and the
+/// second place needs more than the first left, so the pool grows within that frame and a
+/// second allocation step follows the first: the bricks of both start cold. Mutation seen to
+/// fail: every slot warm (`invert-stale-warm-start`, 0.0147 h off at the first case's second
+/// place). Not seen: only the last allocation step's bricks cold (what invert.comp did before
+/// 2026-12-21) passes the growth case, where the first step's reused slots fall where one
+/// Newton step from any start lands on the answer (an affine piece of the map); that part is
+/// argued (invert.comp), not caught.
 #[test]
 fn a_reused_inverse_slot_starts_cold_not_from_its_last_brick() {
     let ctx = common::gpu();
-    let h = 1.0 / 24.0;
-    let engine = |storage: Storage| {
-        let mut scene = common::scene([24, 24, 24], vec![], 200);
-        scene.grid.storage = storage;
-        scene.grid.brick = Some(8);
-        scene.grid.precision = Some(vkdeform::scene::Precision::F32);
-        scene.pipeline.relax_steps = 0;
-        scene.pipeline.relax_idle_max_passes = 0;
-        scene.pipeline.invert_warm_start = true;
-        scene.pipeline.invert_iterations = 1;
-        Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), common::uniform([24, 24, 24], soft()), false)
-            .unwrap()
-    };
-    let (mut d, mut b) = (engine(Storage::Dense), engine(Storage::Bricked));
-    let places = [([0.3f32, 0.3, 0.3], [0.0, 0.0, 2.0 * h]), ([0.7, 0.7, 0.7], [2.0 * h, 0.0, 0.0])];
-    for (k, &(at, mv)) in places.iter().enumerate() {
-        if k > 0 {
-            d.reset().unwrap();
-            b.reset().unwrap();
+    // (grid side, inverse pool chunk, the two places and moves in h)
+    type Case = (u32, Option<u32>, [([f32; 3], [f32; 3]); 2]);
+    let cases: [Case; 2] = [
+        (24, None, [([0.3, 0.3, 0.3], [0.0, 0.0, 2.0]), ([0.7, 0.7, 0.7], [2.0, 0.0, 0.0])]),
+        (48, Some(8), [([0.5, 0.5, 0.5], [1.0, 0.0, 0.0]), ([0.5, 0.5, 0.5], [4.0, 0.0, 0.0])]),
+    ];
+    for (side, chunk, places) in cases {
+        let h = 1.0 / side as f32;
+        let engine = |storage: Storage| {
+            let mut scene = common::scene([side; 3], vec![], 400);
+            scene.grid.storage = storage;
+            scene.grid.brick = Some(8);
+            scene.grid.pool_chunk = chunk;
+            scene.grid.precision = Some(vkdeform::scene::Precision::F32);
+            scene.pipeline.relax_steps = 0;
+            scene.pipeline.relax_idle_max_passes = 0;
+            scene.pipeline.invert_warm_start = true;
+            scene.pipeline.invert_iterations = 1;
+            let coeff = common::uniform([side; 3], soft());
+            Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff, false).unwrap()
+        };
+        let (mut d, mut b) = (engine(Storage::Dense), engine(Storage::Bricked));
+        let mut growths = Vec::new();
+        for (k, &(at, mv)) in places.iter().enumerate() {
+            let label = format!("{side}³, chunk {chunk:?}, place {k}");
+            if k > 0 {
+                d.reset().unwrap();
+                b.reset().unwrap();
+            }
+            let mv = [mv[0] * h, mv[1] * h, mv[2] * h];
+            for e in [&mut d, &mut b] {
+                let f = e.interact(&common::grab(at, mv, false)).unwrap();
+                assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
+                assert_eq!(f.inverse_bricks_refused, 0, "{label}");
+                growths.push(f.pool_growths[1]);
+            }
+            let (di, bi) = (d.read_inverse().unwrap(), b.read_inverse().unwrap());
+            let moved = (0..di.texels.len()).map(|i| di.displacement(i).length()).fold(0.0f32, f32::max);
+            assert!(moved > 0.5 * h, "{label}: the grab deformed the inverse grid ({moved})");
+            let diff = max_diff_h(&di, &bi);
+            assert!(diff <= 1e-4, "{label}: bricked inverse {diff} h from the dense one");
         }
-        for e in [&mut d, &mut b] {
-            let f = e.interact(&common::grab(at, mv, false)).unwrap();
-            assert_eq!(f.status, FrameStatus::Equilibrium, "place {k}");
+        if chunk.is_some() {
+            // growths: [dense A, bricked A, dense B, bricked B]
+            assert!(growths[3] > 0, "{side}³: the inverse pool grew in the second place's frame: {growths:?}");
         }
-        let (di, bi) = (d.read_inverse().unwrap(), b.read_inverse().unwrap());
-        let moved = (0..di.texels.len()).map(|i| di.displacement(i).length()).fold(0.0f32, f32::max);
-        assert!(moved > 0.5 * h, "place {k}: the grab deformed the inverse grid ({moved})");
-        let diff = max_diff_h(&di, &bi);
-        assert!(diff <= 1e-4, "place {k}: bricked inverse {diff} h from the dense one");
     }
     common::assert_clean(&ctx);
 }

@@ -318,13 +318,13 @@ impl Engine {
         }
         let violation = self.check.run(&self.ctx, &self.forward, VIOLATION_TOL_H)?;
         let mut inverse_refused_before = self.inverse.refused(&self.ctx)?;
-        self.inverse.update_residency(&self.ctx, &self.forward)?;
+        self.inverse.update_residency(&self.ctx, &self.forward, true)?;
         let mut inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;
         while inverse_bricks_refused > 0 && self.grow_inverse()? {
             // The residency step again over the grown pool (it releases, then requests).
             pool_growths[1] += 1;
             inverse_refused_before = self.inverse.refused(&self.ctx)?;
-            self.inverse.update_residency(&self.ctx, &self.forward)?;
+            self.inverse.update_residency(&self.ctx, &self.forward, false)?;
             inverse_bricks_refused = self.inverse.refused(&self.ctx)? - inverse_refused_before;
         }
         let invert_settings = InvertSettings { half: self.inverse.is_half(), ..p.invert() };

@@ -41,6 +41,8 @@ pub struct BrickState {
     pub off_slot_brick: u32,
     pub off_request_flag: u32,
     pub off_request_list: u32,
+    /// Inverse pool: where in the resident list this frame's allocations begin.
+    pub first_fresh: u32,
 }
 
 pub const STATE_WORDS: u32 = (std::mem::size_of::<BrickState>() / 4) as u32;

@@ -138,7 +138,10 @@ impl InverseGrid {
     /// more are released (u = 0 there, as for a brick that is not resident), then those the
     /// forward grid's resident bricks can map to are made resident (after the constraint check
     /// measured the largest displacement). Refusals are counted once per brick per frame.
-    pub fn update_residency(&self, ctx: &Context, forward: &ForwardGrid) -> Result<()> {
+    /// `first_of_frame`: this frame's first residency step (again after a growth: false), which
+    /// notes where the frame's allocations begin in the resident list (`first_fresh`: those
+    /// bricks start a warm-started inversion cold).
+    pub fn update_residency(&self, ctx: &Context, forward: &ForwardGrid, first_of_frame: bool) -> Result<()> {
         let (Storage::Bricked(b), Some(fpool)) = (&self.storage, forward.pool()) else {
             return Ok(());
         };
@@ -159,7 +162,7 @@ impl InverseGrid {
             rec.bind_compute(release, set);
             rec.push(release, &push(0));
             rec.dispatch_indirect(&pool.bricks, RESIDENT_ARGS);
-            rec.push(release, &push(1));
+            rec.push(release, &push(if first_of_frame { 2 } else { 1 }));
             rec.dispatch([1, 1, 1]);
             // Request around every resident forward brick, then allocate.
             rec.bind_compute(request, set);
