@@ -14,15 +14,17 @@ ivec2 cell_range(int i, int n, int v) {
     return ivec2(min(lo, v - 1), min(hi, v));
 }
 
-// Box sum of rows [row0, row0 + rows) of the cell (rx, ry, rz), a row being one y and z of the
-// cell (row r: y = ry.x + r % ny, z = rz.x + r / ny), its voxels summed along x. tissue.comp
-// sums a large cell a few rows per dispatch, so that no shader run exceeds a loop-iteration
-// budget (lavapipe ends the loops of a subgroup's run, silently, after 65 535 iterations in all;
+// `sum0` plus the box sum of rows [row0, row0 + rows) of the cell (rx, ry, rz), a row being one
+// y and z of the cell (row r: y = ry.x + r % ny, z = rz.x + r / ny), its voxels added along x,
+// one at a time, to the running sum: so a cell summed a few rows per dispatch (tissue.comp,
+// which passes the sum so far as `sum0`) is added in the same order as in one loop and as the
+// CPU reference. The split keeps each shader run under a loop-iteration budget (lavapipe ends
+// the loops of a subgroup's run, silently, after 65 535 iterations in all;
 // `stages::tissue::SumPlan`).
-float box_sum_rows(ivec2 rx, ivec2 ry, ivec2 rz, vec2 map, int row0, int rows) {
+float box_sum_rows(float sum0, ivec2 rx, ivec2 ry, ivec2 rz, vec2 map, int row0, int rows) {
     int ny = ry.y - ry.x;
     int end = min(row0 + rows, ny * (rz.y - rz.x));
-    precise float sum = 0.0;
+    precise float sum = sum0;
     for (int r = row0; r < end; r++) {
         int y = ry.x + r % ny, z = rz.x + r / ny;
         for (int x = rx.x; x < rx.y; x++)
@@ -49,7 +51,7 @@ uint classify_element(ivec3 g, ivec3 grid, ivec3 vol, vec2 map, int count, out b
     ivec2 rx = cell_range(g.x, grid.x, vol.x);
     ivec2 ry = cell_range(g.y, grid.y, vol.y);
     ivec2 rz = cell_range(g.z, grid.z, vol.z);
-    precise float sum = box_sum_rows(rx, ry, rz, map, 0, (ry.y - ry.x) * (rz.y - rz.x));
+    precise float sum = box_sum_rows(0.0, rx, ry, rz, map, 0, (ry.y - ry.x) * (rz.y - rz.x));
     precise float n = float((rx.y - rx.x) * (ry.y - ry.x) * (rz.y - rz.x));
     return material_of_mean(sum / n, count, matched);
 }

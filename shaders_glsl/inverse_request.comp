@@ -10,7 +10,7 @@
 
 layout(local_size_x = 64) in;
 
-// The forward pool's bookkeeping (BrickState header of 20 words, then data).
+// The forward pool's bookkeeping (BrickState header of BRICK_STATE_WORDS = 21 words, then data).
 layout(set = 0, binding = 2, std430) readonly buffer ForwardBricks { uint fwd_words[]; };
 // The constraint check's result: word 4 = float bits of the largest displacement component.
 layout(set = 0, binding = 3, std430) readonly buffer Check { uint check_words[]; };

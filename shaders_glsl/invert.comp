@@ -60,7 +60,7 @@ vec4 fetch_forward(ivec3 e) {
     return s_ == NOT_RESIDENT ? vec4(0.0) : imageLoad(grid_image, texel_in(s_, e));
 }
 #define GRID_FETCH(e) fetch_forward(e)
-// The inverse pool: its page table, bookkeeping (BrickState header of 20 words, then data) and
+// The inverse pool: its page table, bookkeeping (BrickState header of BRICK_STATE_WORDS = 21 words, then data) and
 // atlas layout (same brick size as the forward pool).
 layout(constant_id = 6) const int INV_ATLAS_X = 16;
 layout(constant_id = 7) const int INV_ATLAS_Y = 16;

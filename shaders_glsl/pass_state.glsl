@@ -43,7 +43,9 @@ struct PassState {
 // past 65 535, ends every loop after its next iteration, silently. A loop of two iterations
 // (a count the compiler cannot know) at the end of a pass kernel then runs once: the kernel's
 // loops may have been cut short, and the pass loop stops with an error (stages::passes). On a
-// driver without such a cap it always runs twice.
+// driver without such a cap it always runs twice. Its count (2, or 3 in a run that began at
+// pass 2^32 - 1) is read from the control block so that no compiler unrolls the loop; should one
+// ever do so, `chainmail_gpu a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result` fails.
 #define LOOP_CAP_CANARY() { \
     uint two_ = 2u + uint(s.first_pass == 0xffffffffu), ran_ = 0u; \
     for (uint i_ = 0u; i_ < two_; i_++) ran_++; \

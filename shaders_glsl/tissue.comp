@@ -54,8 +54,7 @@ uint classify(ivec3 g, uint p) {
     ivec2 rx = cell_range(g.x, pc.grid.x, pc.vol.x);
     ivec2 ry = cell_range(g.y, pc.grid.y, pc.vol.y);
     ivec2 rz = cell_range(g.z, pc.grid.z, pc.vol.z);
-    precise float sum = box_sum_rows(rx, ry, rz, pc.map.xy, pc.rows.x, pc.rows.y);
-    if (pc.rows.z == 0) sum = partial[p] + sum;
+    precise float sum = box_sum_rows(pc.rows.z != 0 ? 0.0 : partial[p], rx, ry, rz, pc.map.xy, pc.rows.x, pc.rows.y);
     if (pc.rows.w == 0) {
         partial[p] = sum;
         return 0u;

@@ -46,6 +46,12 @@ pub struct BrickState {
 }
 
 pub const STATE_WORDS: u32 = (std::mem::size_of::<BrickState>() / 4) as u32;
+// Kernels that read another pool's header as raw words use these (bricks_page.glsl:
+// BRICK_STATE_WORDS = 21, BRICK_FIRST_FRESH_WORD = 20; `resident` word 2, `off_resident` 15).
+const _: () = assert!(STATE_WORDS == 21);
+const _: () = assert!(std::mem::offset_of!(BrickState, first_fresh) == 20 * 4);
+const _: () = assert!(std::mem::offset_of!(BrickState, resident) == 2 * 4);
+const _: () = assert!(std::mem::offset_of!(BrickState, off_resident) == 15 * 4);
 /// Byte offsets of the indirect arguments in the bookkeeping buffer.
 pub const RESIDENT_ARGS: u64 = 8;
 pub const FRESH_ARGS: u64 = 28;

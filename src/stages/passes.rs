@@ -304,13 +304,19 @@ impl PassLoop {
             let words: Vec<u32> = self.readback.read()?;
             state = *bytemuck::from_bytes::<PassState>(bytemuck::cast_slice(&words[..STATE_WORDS]));
             if state.loop_cap != 0 {
+                let advice = if side > 0 {
+                    "give the block kernel more invocations per block (--block-workgroup 64, the default) \
+                     or run the scene's global schedule (pipeline.chainmail_schedule, pipeline.relax_schedule)"
+                } else {
+                    "a global pass loops only over an element's neighbours and at most 256 voxels of a \
+                     cell, so this is a defect: please report it with the scene"
+                };
                 return Err(Error::Unsupported {
                     device: ctx.info().name.clone(),
                     what: format!(
                         "{}: a pass kernel's loops were cut short by the driver's loop cap (lavapipe ends every \
                          loop of a subgroup's shader run after 65 535 iterations), so its result is wrong; the \
-                         run stops here. The block kernels need more invocations per block for this grid \
-                         (--block-workgroup 64, the default) or the global schedule (--schedule global)",
+                         run stops here: {advice}",
                         self.name
                     ),
                 });

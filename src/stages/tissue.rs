@@ -8,8 +8,9 @@
 //! (`tissue.glsl`), so that setup does not grow with the grid's element count, as long as a
 //! cell is small ([`LAZY_MAX_CELL_VOXELS`]). A bricked grid of larger cells (a coarse grid over
 //! a large volume) is classified whole at setup, as a dense grid is, and its kernels read the
-//! index: one byte per element, which for such a grid is at most 1/512 of the volume's own
-//! bytes, instead of summing hundreds of voxels per element in every kernel that reads one.
+//! index: one byte per element, small beside the volume (its cells hold a few hundred voxels of
+//! two or four bytes each), instead of summing hundreds of voxels per element in every kernel
+//! that reads one.
 //!
 //! Each shader run's loops are bounded ([`SumPlan`]): lavapipe (Mesa's gallivm) counts the loop
 //! iterations of one subgroup's run of a shader and, past 65 535, ends every loop at once without
@@ -76,8 +77,8 @@ pub const SUM_ITERATIONS: u64 = 16_384;
 
 /// A bricked grid classifies lazily (in the kernels, one whole cell per loop) only cells of at
 /// most this many voxels: `brick_init.comp` classifies up to 64 elements per invocation (16³
-/// bricks), 64 x (256 voxels + 64 rows + 256 materials) = 36 864 loop iterations, under
-/// lavapipe's cap; a kernel reading a non-resident neighbour sums at most 256 voxels for it.
+/// bricks), at most 64 x (256 voxels + 256 rows + 256 materials + 1) = 49 216 loop iterations,
+/// under lavapipe's cap; a kernel reading a non-resident neighbour sums at most 256 voxels for it.
 pub const LAZY_MAX_CELL_VOXELS: u64 = 256;
 
 /// The largest extent, in voxels, of any cell of an `n`-element axis over `v` voxels.
