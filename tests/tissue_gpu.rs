@@ -63,6 +63,23 @@ fn assert_classified_alike(gpu: &TissueCoefficients, cpu: &TissueCoefficients, m
     mismatched
 }
 
+/// A dense and a bricked engine (8³ bricks) over `volume` with materials `mats`.
+fn dense_and_bricked(
+    ctx: &vkdeform::vk::Context,
+    grid: UVec3,
+    mats: &[Material],
+    volume: &vkdeform::volume::Volume,
+) -> (Engine, Engine) {
+    let engine = |storage| {
+        let mut s = common::scene(grid.to_array(), vec![], 10);
+        s.materials = mats.to_vec();
+        s.grid.storage = storage;
+        s.grid.brick = Some(8);
+        Engine::with_volume(ctx.clone(), s, volume.clone(), false).unwrap()
+    };
+    (engine(Storage::Dense), engine(Storage::Bricked))
+}
+
 fn case(vol: [u32; 3], grid: [u32; 3]) {
     let ctx = common::gpu();
     let volume = phantom::generate("head", UVec3::from_array(vol), DVec3::new(1.0, 1.2, 0.9)).unwrap();
@@ -133,15 +150,7 @@ fn a_bricked_grid_classifies_each_brick_as_it_becomes_resident_like_the_dense_gr
     let volume = phantom::generate("head", UVec3::new(33, 20, 40), DVec3::new(1.0, 1.2, 0.9)).unwrap();
     let mut mats = materials();
     mats[2].fixed = true;
-    let scene = |storage| {
-        let mut s = common::scene(grid.to_array(), vec![], 10);
-        s.materials = mats.clone();
-        s.grid.storage = storage;
-        s.grid.brick = Some(8);
-        s
-    };
-    let dense = Engine::with_volume(ctx.clone(), scene(Storage::Dense), volume.clone(), false).unwrap();
-    let bricked = Engine::with_volume(ctx.clone(), scene(Storage::Bricked), volume.clone(), false).unwrap();
+    let (dense, bricked) = dense_and_bricked(&ctx, grid, &mats, &volume);
     assert!(bricked.tissue.lazy && bricked.tissue.unmatched.is_none(), "nothing classified at setup");
     assert_eq!(bricked.tissue.index.texel_count(), 1, "no material index over the whole grid");
     assert_eq!(bricked.read_resident_materials().unwrap().unwrap().len(), 0);
@@ -235,18 +244,10 @@ fn cells_of_many_voxels_are_summed_whole() {
     // Summed in several dispatches of at most SUM_ITERATIONS loop iterations each.
     let plan = vkdeform::stages::tissue::SumPlan::new(grid, volume.dims);
     assert_eq!((plan.cell_voxels(), plan.rows_per_dispatch, plan.dispatches), (262_144, 63, 66));
-    let scene = |storage| {
-        let mut s = common::scene(grid.to_array(), vec![], 10);
-        s.materials = mats.clone();
-        s.grid.storage = storage;
-        s.grid.brick = Some(8);
-        s
-    };
-    let dense = Engine::with_volume(ctx.clone(), scene(Storage::Dense), volume.clone(), false).unwrap();
+    let (dense, bricked) = dense_and_bricked(&ctx, grid, &mats, &volume);
     let got = dense.read_tissue().unwrap();
     assert_eq!(got.material, vec![0u32; n], "dense: every element is \"target\" (mean -1 HU)");
     assert_eq!(dense.tissue.unmatched, Some(0), "dense: no element unmatched");
-    let bricked = Engine::with_volume(ctx.clone(), scene(Storage::Bricked), volume.clone(), false).unwrap();
     assert!(!bricked.tissue.lazy, "cells over LAZY_MAX_CELL_VOXELS: the bricked grid is classified at setup");
     assert_eq!(bricked.tissue.index.texel_count(), n as u64, "an index over the whole grid");
     let all: Vec<UVec3> = (0..n as u32).map(|i| UVec3::new(i % 4, (i / 4) % 2, i / 8)).collect();

@@ -273,11 +273,7 @@ pub fn compute(
     if forward.is_bricked() && plan.cell_voxels() > LAZY_MAX_CELL_VOXELS {
         // Classified whole now; the kernels read the index (tissue.glsl's given-index source).
         let slab_bytes = u64::from(ctx.info().max_storage_buffer_range);
-        let mut whole = compute_in_slabs(ctx, volume, vol_dims, forward, materials, slab_bytes)?;
-        let h = header(forward.geometry.dims, materials.len(), vol_dims, SOURCE_INDEX, [volume.scale, volume.offset]);
-        whole.table =
-            ctx.upload_buffer("material table", &table_bytes(h, materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
-        return Ok(whole);
+        return classify_whole(ctx, volume, vol_dims, forward, materials, slab_bytes, SOURCE_INDEX);
     }
     if forward.is_bricked() {
         check_table(materials)?;
@@ -322,6 +318,20 @@ pub fn compute_in_slabs(
     materials: &[Material],
     slab_bytes: u64,
 ) -> Result<TissueImage> {
+    classify_whole(ctx, volume, vol_dims, forward, materials, slab_bytes, SOURCE_VOLUME)
+}
+
+/// [`compute_in_slabs`], with the table's header naming `source` for the bricked kernels
+/// (`SOURCE_INDEX`: they read the index this writes).
+fn classify_whole(
+    ctx: &Context,
+    volume: &VolumeImage,
+    vol_dims: glam::UVec3,
+    forward: &ForwardGrid,
+    materials: &[Material],
+    slab_bytes: u64,
+    source: i32,
+) -> Result<TissueImage> {
     let geometry = &forward.geometry;
     check_table(materials)?;
     let pipeline = ComputePipeline::new(
@@ -331,7 +341,7 @@ pub fn compute_in_slabs(
         std::mem::size_of::<Push>() as u32,
         &ctx.workgroup(),
     )?;
-    let h = header(geometry.dims, materials.len(), vol_dims, SOURCE_VOLUME, [volume.scale, volume.offset]);
+    let h = header(geometry.dims, materials.len(), vol_dims, source, [volume.scale, volume.offset]);
     let table =
         ctx.upload_buffer("material table", &table_bytes(h, materials), vk::BufferUsageFlags::STORAGE_BUFFER)?;
     let stats = Buffer::storage(ctx, "tissue stats", 16)?;
