@@ -1,6 +1,6 @@
 #version 460
 #extension GL_EXT_control_flow_attributes : require
-// variants: BRICKED
+// variants: BRICKED BRICKED+RED_BLACK
 // One pass of relaxation in blocks (stage 3; CPU twin: src/reference/relax_block.rs). One
 // workgroup per 8³ block that meets the active region (dense) or per 8³ block of a resident
 // brick there (BRICKED; a 16³ brick has eight). The blocks are coloured like a checkerboard,
@@ -18,6 +18,12 @@
 // same reason no workgroup reads an element that another one writes, so a block writes the
 // elements that moved to both images (`src` too): the images agree after every pass, and the
 // blocks that do not run need not copy anything.
+//
+// RED_BLACK (a variant, the red-black schedule on bricked grids): the pass of relax.comp in
+// tiles. Every block that meets the region runs (no block colours), one sweep of the element
+// colour (x + y + z) & 1 == pass & 1, over the elements of the region only; its neighbours have
+// the other colour and do not move in this pass, so the result is relax.comp's, element for
+// element, and so are the counts (the region's elements processed, those that moved).
 //
 // Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), a
 // 16-material table and counters: 16,248 bytes, under the 16 KiB every Vulkan device has.
@@ -77,6 +83,14 @@ shared float m_amin[CACHED_MATERIALS];
 shared float m_amax[CACHED_MATERIALS];
 shared float m_shear[CACHED_MATERIALS];
 
+#ifdef RED_BLACK
+const bool red_black = true;
+#else
+const bool red_black = false;
+#endif
+
+bool in_region(ivec3 e, ivec3 rmin, ivec3 rmax) { return all(greaterThanEqual(e, rmin)) && all(lessThan(e, rmax)); }
+
 int sidx(ivec3 l) { return (l.x + 1) + S * ((l.y + 1) + S * (l.z + 1)); }
 
 const int NSTEP[6] = int[6](-1, 1, -S, S, -S * S, S * S);
@@ -92,6 +106,48 @@ vec3 coeff_of(uint info) {
 
 uint facts(ivec3 e, vec4 t) {
     return EXISTS | (material_of(e) & MAT_MASK) | ((floatBitsToUint(t.w) & HELD_BITS) != 0u ? HELD : 0u);
+}
+
+// One sweep: relaxes the block's elements of `colour` (RED_BLACK: those in the region) in
+// place; `ev` rule applications, `mvc` moves, `mm` the largest move (units of h).
+void sweep(uint colour, uint lid, uint wg, ivec3 base, ivec3 rmin, ivec3 rmax, int mode, bool constrained,
+           inout uint ev, inout uint mvc, inout float mm) {
+    [[unroll]] for (uint k = 0u; k < PER / 2u; k++) {
+        uint j = lid + k * wg;
+        int y = int(j >> 2) & 7, z = int(j >> 5);
+        ivec3 l = ivec3(2 * int(j & 3u) + ((y + z + int(colour)) & 1), y, z);
+        int si = sidx(l);
+        uint info = sinfo[si];
+        if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
+        if (red_black && !in_region(base + l, rmin, rmax)) continue;
+        ev++;
+        vec3 d = vec3(sx[si], sy[si], sz[si]);
+        vec3 dn6[6];
+        vec3 cn6[6];
+        uint have = 0u;
+        int n = 0;
+        [[unroll]] for (int q = 0; q < 6; q++) {
+            int ns = si + NSTEP[q];
+            uint ni = sinfo[ns];
+            dn6[q] = vec3(0.0);
+            cn6[q] = vec3(0.0);
+            if ((ni & EXISTS) == 0u) continue;
+            dn6[q] = vec3(sx[ns], sy[ns], sz[ns]);
+            if (constrained) cn6[q] = coeff_of(ni);
+            have |= 1u << q;
+            n++;
+        }
+        if (n == 0) continue;
+        vec3 ce = constrained ? coeff_of(info) : vec3(0.0);
+        vec3 nd = relax_rule(d, ce, dn6, cn6, have, n, mode, pc.h.xyz, pc.band.x, true);
+        float mh = relax_move_h(d, nd, pc.h.xyz, pc.h.w);
+        if (mh < 0.0) continue;
+        // In place: no element of this colour reads it in this sweep.
+        sx[si] = nd.x; sy[si] = nd.y; sz[si] = nd.z;
+        sinfo[si] = info | MOVED;
+        mvc++;
+        mm = max(mm, mh);
+    }
 }
 
 void main() {
@@ -118,7 +174,7 @@ void main() {
     // Uniform over the workgroup, so returning before the barriers is allowed.
     if (any(greaterThanEqual(base, min(rmax, dims))) || any(lessThanEqual(base + B, rmin))) return;
     ivec3 bc = base / B;
-    if (uint((bc.x + bc.y + bc.z) & 1) != (pass_in_run & 1u)) return;
+    if (!red_black && uint((bc.x + bc.y + bc.z) & 1) != (pass_in_run & 1u)) return;
 
     int mode = pc.dims.w & 3;
     bool constrained = (mode & RELAX_CONSTRAINED) != 0;
@@ -179,45 +235,25 @@ void main() {
     // Invocation `lid` takes the colour's elements lid, lid + 64, lid + 128 and lid + 192 of
     // its 256 (four consecutive invocations take one row's four).
     uint t = 0u, quiet = 0u, it = 0u, moved_sum = 0u, evaluated_sum = 0u;
+#ifdef RED_BLACK
+    {
+        // One sweep of the pass's colour; the barrier makes its moves visible to the write-back.
+        uint ev = 0u, mvc = 0u;
+        float mm = 0.0;
+        sweep(pass_in_run & 1u, lid, wg, base, rmin, rmax, mode, constrained, ev, mvc, mm);
+        if (mvc > 0u) {
+            atomicAdd(g_mov[0], mvc);
+            atomicMax(g_max_move, MOVE_BITS(mm));
+        }
+        barrier();
+        moved_sum = g_mov[0];
+    }
+#else
     while (true) {
         uint colour = t & 1u;
         uint ev = 0u, mvc = 0u;
         float mm = 0.0;
-        [[unroll]] for (uint k = 0u; k < PER / 2u; k++) {
-            uint j = lid + k * wg;
-            int y = int(j >> 2) & 7, z = int(j >> 5);
-            ivec3 l = ivec3(2 * int(j & 3u) + ((y + z + int(colour)) & 1), y, z);
-            int si = sidx(l);
-            uint info = sinfo[si];
-            if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
-            ev++;
-            vec3 d = vec3(sx[si], sy[si], sz[si]);
-            vec3 dn6[6];
-            vec3 cn6[6];
-            uint have = 0u;
-            int n = 0;
-            [[unroll]] for (int q = 0; q < 6; q++) {
-                int ns = si + NSTEP[q];
-                uint ni = sinfo[ns];
-                dn6[q] = vec3(0.0);
-                cn6[q] = vec3(0.0);
-                if ((ni & EXISTS) == 0u) continue;
-                dn6[q] = vec3(sx[ns], sy[ns], sz[ns]);
-                if (constrained) cn6[q] = coeff_of(ni);
-                have |= 1u << q;
-                n++;
-            }
-            if (n == 0) continue;
-            vec3 ce = constrained ? coeff_of(info) : vec3(0.0);
-            vec3 nd = relax_rule(d, ce, dn6, cn6, have, n, mode, pc.h.xyz, pc.band.x, true);
-            float mh = relax_move_h(d, nd, pc.h.xyz, pc.h.w);
-            if (mh < 0.0) continue;
-            // In place: no element of this colour reads it in this sweep.
-            sx[si] = nd.x; sy[si] = nd.y; sz[si] = nd.z;
-            sinfo[si] = info | MOVED;
-            mvc++;
-            mm = max(mm, mh);
-        }
+        sweep(colour, lid, wg, base, rmin, rmax, mode, constrained, ev, mvc, mm);
         // Counters in three slots: this sweep's, the next one's (cleared here), and the
         // previous one's, which an invocation may still be reading.
         uint slot = t % 3u;
@@ -239,6 +275,7 @@ void main() {
         quiet = moved == 0u ? quiet + 1u : 0u;
         if (quiet >= 2u || t >= cap) break;
     }
+#endif
 
     // Write the elements that moved to both images (the others agree in both already).
     uint processed = 0u;
@@ -248,6 +285,7 @@ void main() {
         int si = sidx(l);
         uint info = sinfo[si];
         if ((info & EXISTS) == 0u) continue;
+        if (red_black && !in_region(base + l, rmin, rmax)) continue;
         processed++;
         if ((info & MOVED) == 0u) continue;
         ivec3 e = base + l;

@@ -20,7 +20,7 @@ use vkdeform::engine::Engine;
 use vkdeform::grid::field::{FIXED_BIT, PINNED_BIT};
 use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, Material, ModelBox};
 use vkdeform::reference::relax::RelaxRule;
-use vkdeform::scene::{Scene, TransferFunctionSpec};
+use vkdeform::scene::{Scene, Storage, TransferFunctionSpec};
 use vkdeform::stages::render::PREINT_TABLE;
 use vkdeform::volume::Volume;
 
@@ -34,7 +34,8 @@ use vkdeform::volume::Volume;
 const RELAX_TOL: f32 = 1e-6;
 
 /// Runs `passes` relaxation passes over `field` with the GPU and the CPU mirror and checks
-/// both against `expected` (displacements in units of h, one per element).
+/// both against `expected` (displacements in units of h, one per element), on a dense grid
+/// (relax.comp) and on a bricked one of 8³ bricks (relax_block.comp's red-black tiles).
 fn check_relaxation(
     label: &str,
     field: &DisplacementField,
@@ -45,30 +46,38 @@ fn check_relaxation(
 ) {
     let ctx = common::gpu();
     let (dims, extent) = (field.geometry.dims.to_array(), field.geometry.model_box.extent);
-    let mut scene = common::scene(dims, vec![], 10);
-    scene.pipeline.relax_rule = rule;
-    scene.pipeline.relax_constrained = constrained;
-    // Gibson's band of 1/8 h: dyadic, so the hand arithmetic stays exact.
-    scene.pipeline.relax_band = 0.125;
-    scene.pipeline.relax_idle_max_passes = passes;
-    let mut tissue = common::uniform(dims, coeff);
-    tissue.fixed = (0..field.texels.len()).map(|i| field.flags(i) & FIXED_BIT != 0).collect();
-    let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox { extent }, tissue, true).unwrap();
-    engine.set_forward(field).unwrap();
-    let f = engine.relax_and_invert(passes).unwrap();
-    assert_eq!(f.relax.passes, passes, "{label}: passes run");
-    let h = field.geometry.spacing().x;
-    let gpu = engine.read_forward().unwrap();
-    for (who, got) in [("GPU", &gpu), ("CPU", engine.cpu_field().unwrap())] {
-        for (i, want) in expected.iter().enumerate() {
-            let (d, e) = (got.displacement(i), *want * h);
-            assert!(
-                (d - e).abs().max_element() <= RELAX_TOL,
-                "{label} {who}: element {} is {} h, expected {} h",
-                field.geometry.coord(i),
-                d / h,
-                *want
-            );
+    for storage in [Storage::Dense, Storage::Bricked] {
+        let label = format!("{label}, {storage:?}");
+        let mut scene = common::scene(dims, vec![], 10);
+        scene.pipeline.relax_rule = rule;
+        scene.pipeline.relax_constrained = constrained;
+        // Gibson's band of 1/8 h: dyadic, so the hand arithmetic stays exact.
+        scene.pipeline.relax_band = 0.125;
+        scene.pipeline.relax_idle_max_passes = passes;
+        scene.grid.storage = storage;
+        if storage == Storage::Bricked {
+            scene.grid.brick = Some(8);
+        }
+        let mut tissue = common::uniform(dims, coeff);
+        tissue.fixed = (0..field.texels.len()).map(|i| field.flags(i) & FIXED_BIT != 0).collect();
+        let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox { extent }, tissue, true).unwrap();
+        assert_eq!(engine.forward.is_bricked(), storage == Storage::Bricked, "{label}");
+        engine.set_forward(field).unwrap();
+        let f = engine.relax_and_invert(passes).unwrap();
+        assert_eq!(f.relax.passes, passes, "{label}: passes run");
+        let h = field.geometry.spacing().x;
+        let gpu = engine.read_forward().unwrap();
+        for (who, got) in [("GPU", &gpu), ("CPU", engine.cpu_field().unwrap())] {
+            for (i, want) in expected.iter().enumerate() {
+                let (d, e) = (got.displacement(i), *want * h);
+                assert!(
+                    (d - e).abs().max_element() <= RELAX_TOL,
+                    "{label} {who}: element {} is {} h, expected {} h",
+                    field.geometry.coord(i),
+                    d / h,
+                    *want
+                );
+            }
         }
     }
     common::assert_clean(&ctx);
@@ -111,16 +120,40 @@ fn check_relaxation(
 /// Measured on lavapipe: GPU and CPU within RELAX_TOL of every literal.
 #[test]
 fn a_relaxed_chain_matches_the_hand_worked_passes() {
-    let dims = [8, 1, 1];
-    let geometry =
-        GridGeometry::new(UVec3::from_array(dims), ModelBox { extent: Vec3::new(1.0, 0.125, 0.125) }).unwrap();
+    relaxed_chain(0);
+}
+
+/// The same chain shifted 4 elements along x behind a fixed run (elements 0 to 4 fixed at
+/// element 0's displacement, element 4 being the chain's first), so that it crosses the face
+/// between two 8³ bricks (and two of relax_block.comp's tiles) at x = 8: elements 0 to 3 are
+/// held and only the fixed element 4 reads them, so the chain's values are the ones above, and
+/// x + 4 keeps each element's colour.
+///
+/// Mutation seen to fail: relax_block.comp, the tile's face halo not loaded (`i < 6u * ...` ->
+/// `i < 0u * ...`): "chain at x + 4, Median, constrained=false, Bricked GPU: ...".
+#[test]
+fn a_relaxed_chain_across_a_brick_face_matches_the_hand_worked_passes() {
+    relaxed_chain(4);
+}
+
+/// The chain above, starting at x = `at` behind `at` fixed elements.
+fn relaxed_chain(at: usize) {
+    let dims = [8 + at as u32, 1, 1];
     let h = 0.125;
+    let geometry =
+        GridGeometry::new(UVec3::from_array(dims), ModelBox { extent: Vec3::new(h * dims[0] as f32, 0.125, 0.125) })
+            .unwrap();
     let mut field = DisplacementField::at_rest(geometry);
-    field.set_displacement(0, Vec3::new(0.0, -0.25, 0.0) * h);
-    field.set_flags(0, FIXED_BIT);
-    field.set_displacement(7, Vec3::new(1.0, 0.25, 0.0) * h);
-    field.set_flags(7, PINNED_BIT);
-    let chain = |x: [f32; 8], y: [f32; 8]| -> Vec<Vec3> { (0..8).map(|i| Vec3::new(x[i], y[i], 0.0)).collect() };
+    for i in 0..=at {
+        field.set_displacement(i, Vec3::new(0.0, -0.25, 0.0) * h);
+        field.set_flags(i, FIXED_BIT);
+    }
+    field.set_displacement(at + 7, Vec3::new(1.0, 0.25, 0.0) * h);
+    field.set_flags(at + 7, PINNED_BIT);
+    let chain = |x: [f32; 8], y: [f32; 8]| -> Vec<Vec3> {
+        let held = std::iter::repeat(Vec3::new(0.0, -0.25, 0.0)).take(at);
+        held.chain((0..8).map(|i| Vec3::new(x[i], y[i], 0.0))).collect()
+    };
     let median = [0.0, 0.0, 0.0, 0.0625, 0.125, 0.375, 0.625, 1.0];
     let median_y = [-0.25, -0.15625, -0.0625, -0.015625, 0.03125, 0.09375, 0.15625, 0.25];
     let only_pin = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
@@ -133,7 +166,7 @@ fn a_relaxed_chain_matches_the_hand_worked_passes() {
         (RelaxRule::Gibson, false, chain(gibson, gibson_y)),
         (RelaxRule::Gibson, true, chain(only_pin, gibson_y)),
     ] {
-        let label = format!("chain, {rule:?}, constrained={constrained}");
+        let label = format!("chain at x + {at}, {rule:?}, constrained={constrained}");
         check_relaxation(&label, &field, links, (rule, constrained), 4, &expected);
     }
 }

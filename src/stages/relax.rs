@@ -3,7 +3,10 @@
 //! checkerboard each (red-black, the default) or every element (Jacobi), with the same
 //! GPU-side counters as ChainMail (moved elements, largest move). The block schedule
 //! (`relax_block.comp`) relaxes one colour of a checkerboard over 8³ blocks per pass, each
-//! block sweeping red-black in shared memory.
+//! block sweeping red-black in shared memory. On a bricked grid the red-black passes run in
+//! `relax_block.comp` too, as one sweep of the pass's element colour in every 8³ tile of the
+//! region: the same pass as `relax.comp`'s, with each neighbour brick's page-table entry read
+//! once per tile.
 //!
 //! CPU reference: `reference::relax` and `reference::relax_block`.
 
@@ -32,6 +35,9 @@ pub struct RelaxStage {
     /// The block schedule's pass and sets.
     block: ComputePipeline,
     block_sets: [DescriptorSet; 2],
+    /// Bricked grids: their red-black passes in 8³ tiles (`relax_block.comp`, variant
+    /// RED_BLACK), and its sets.
+    tiles: Option<(ComputePipeline, [DescriptorSet; 2])>,
     passes: PassLoop,
 }
 
@@ -51,13 +57,27 @@ impl RelaxStage {
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
         let sets = passes.sets(ctx, &pass, grid, "relax", tissue)?;
         let block_sets = passes.sets(ctx, &block, grid, "relax blocks", tissue)?;
-        Ok(Self { pass, sets, block, block_sets, passes })
+        let tiles = match pool {
+            Some(p) => {
+                let spec = p.layout.spec(ctx.workgroup());
+                let code = &shaders::RELAX_BLOCK_BRICKED_RED_BLACK_COMP;
+                let tiles =
+                    ComputePipeline::new(ctx, "relax tile pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
+                let sets = passes.sets(ctx, &tiles, grid, "relax tiles", tissue)?;
+                Some((tiles, sets))
+            }
+            None => None,
+        };
+        Ok(Self { pass, sets, block, block_sets, tiles, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
     pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
         self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", tissue)?;
         self.block_sets = self.passes.sets(ctx, &self.block, grid, "relax blocks", tissue)?;
+        if let Some((tiles, sets)) = &mut self.tiles {
+            *sets = self.passes.sets(ctx, tiles, grid, "relax tiles", tissue)?;
+        }
         Ok(())
     }
 
@@ -77,9 +97,17 @@ impl RelaxStage {
             RelaxRule::Median => 0,
             RelaxRule::Gibson => 1,
         } | if settings.constrained { 2 } else { 0 };
-        // relax.comp: w = mode | 4 if red-black. relax_block.comp: w = mode | sweeps << 2.
+        // relax.comp: w = mode | 4 if red-black. relax_block.comp: w = mode | sweeps << 2 (its
+        // RED_BLACK variant, the tiles, sweeps once).
         let (w, pipeline, sets, side) = match settings.schedule {
-            RelaxSchedule::RedBlack => (mode | 4, &self.pass, &self.sets, 0),
+            // Bricked: the pass in 8³ tiles (relax_block.comp, one sweep of the pass's colour
+            // over every tile of the region), which finds each neighbour's brick once per tile
+            // instead of once per element and neighbour; dense: relax.comp, faster on lavapipe
+            // (docs/PERFORMANCE.md, "Relaxation in tiles"). The same passes and results.
+            RelaxSchedule::RedBlack => match &self.tiles {
+                Some((tiles, tile_sets)) => (mode, tiles, tile_sets, RELAX_BLOCK | EVERY_PASS_BLOCKS),
+                None => (mode | 4, &self.pass, &self.sets, 0),
+            },
             RelaxSchedule::Jacobi => (mode, &self.pass, &self.sets, 0),
             RelaxSchedule::Block => {
                 ((sweeps(settings) << 2) as i32 | mode, &self.block, &self.block_sets, RELAX_BLOCK | EVERY_PASS_BLOCKS)
@@ -91,9 +119,17 @@ impl RelaxStage {
             band: [settings.band, 0.0, 0.0, 0.0],
         };
         let quiet = settings.schedule.quiet_to_converge();
-        self.passes.run(ctx, grid, initial, max_passes, batch, quiet, side, |rec, src| {
+        let mut out = self.passes.run(ctx, grid, initial, max_passes, batch, quiet, side, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
-        })
+        })?;
+        if settings.schedule != RelaxSchedule::Block {
+            // The tiles' local counts (one sweep each) are not the block schedule's: the report
+            // of a red-black run is the same, dense or bricked.
+            out.report.local_iterations_per_pass.clear();
+            out.report.evaluated_total = 0;
+            out.local_iterations_total = 0;
+        }
+        Ok(out)
     }
 }
