@@ -129,8 +129,11 @@ fn a_relaxed_chain_matches_the_hand_worked_passes() {
 /// held and only the fixed element 4 reads them, so the chain's values are the ones above, and
 /// x + 4 keeps each element's colour.
 ///
-/// Mutation seen to fail: relax_block.comp, the tile's face halo not loaded (`i < 6u * ...` ->
-/// `i < 0u * ...`): "chain at x + 4, Median, constrained=false, Bricked GPU: ...".
+/// Mutation seen to fail (`bash scripts/mutants.sh relax-tiles-halo-not-loaded`): the tiles'
+/// face halo not loaded: "chain at x + 4, Median, constrained=false, Bricked GPU: element
+/// [7, 0, 0] is [0, -0.0625, 0] h, expected [0.0625, -0.015625, 0] h". The tiles relaxing the
+/// even elements in every pass (`relax-tiles-sweep-colour`) fail the chain at x + 0 (its
+/// bricked run settles before its 4 passes: "passes run").
 #[test]
 fn a_relaxed_chain_across_a_brick_face_matches_the_hand_worked_passes() {
     relaxed_chain(4);
