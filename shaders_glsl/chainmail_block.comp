@@ -26,8 +26,10 @@
 // lavapipe and the GPUs of this decade have 32 KiB or more).
 //
 // Workgroup: `wg` invocations per block, any number (the pipeline gives [wg, 1, 1]; the grid
-// kernels' shape does not apply): 64 by default (vk/options.rs, block_workgroup_for, says why
-// not one subgroup on lavapipe).
+// kernels' shape does not apply): 64 on a GPU, 16 on a CPU device (vk/options.rs,
+// block_workgroup_for, says why not one subgroup on lavapipe), more for a scene whose loops
+// would pass lavapipe's loop cap (stages/chainmail.rs, block_loop_iterations, counts this
+// kernel's loops: keep it true when a loop is added here).
 #include "common.glsl"
 #include "chainmail_rule.glsl"
 #include "pass_state.glsl"

@@ -84,8 +84,14 @@ impl DeviceSettings {
             "block ChainMail {block_workgroup} invocations per 8³ block: {}",
             if block_workgroup != crate::vk::block_workgroup_for(info, restricted) {
                 "set by --block-workgroup".to_string()
+            } else if restricted {
+                "restricted mode".to_string()
+            } else if info.device_type == DeviceType::Cpu {
+                "a CPU device: two of lavapipe's subgroups per block, faster than 64 and, unlike one, \
+                 under its loop cap in the worst case (more where a scene's loops need them)"
+                    .to_string()
             } else {
-                "every device (on lavapipe one subgroup per block is faster but can pass its loop cap)".to_string()
+                "a GPU".to_string()
             }
         ));
         let brick = if !restricted && class == "discrete" { 16 } else { 8 };

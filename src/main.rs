@@ -39,7 +39,8 @@ struct Cli {
     /// default: chosen from the device).
     #[arg(long, global = true)]
     workgroup: Option<String>,
-    /// Invocations per 8³ block of the block ChainMail kernel, 1 to 512 (default 64).
+    /// Invocations per 8³ block of the block ChainMail kernel, 1 to 512 (default 16 on a CPU
+    /// device, 64 on a GPU; kept as given for every scene).
     #[arg(long, global = true, value_name = "N")]
     block_workgroup: Option<u32>,
     /// Longest wait for one GPU submission, in seconds (default 120). A timeout ends the run

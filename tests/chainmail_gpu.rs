@@ -297,7 +297,7 @@ fn gpu_with_block_workgroup(n: u32) -> vkdeform::vk::Context {
 
 /// The chain worked by hand in tests/reference_cpu.rs
 /// (`a_pushed_chain_settles_in_the_hand_worked_block_passes`), on the GPU, with block workgroups
-/// of 1, 8 (one lavapipe subgroup), 64 (a GPU's) and 200 invocations (not a power of two, more
+/// of 1, 8 (one lavapipe subgroup), 16 (lavapipe's default), 64 (a GPU's) and 200 invocations (not a power of two, more
 /// than a colour's awake elements): the same displacements, moves, local iterations and rule
 /// applications as worked by hand. Every value is a short binary fraction and the rule adds,
 /// subtracts and halves, which Vulkan rounds exactly: equal on any device.
@@ -315,7 +315,7 @@ fn the_hand_worked_chain_deforms_in_blocks_for_any_block_workgroup() {
         (6.0, 64, &[7, 4, 0], &[8, 7, 3], 15 + 7 + 8 + 2 + 5),
         (6.0, 4, &[3, 4, 4, 0], &[], 0),
     ];
-    for n in [1, 8, 64, 200] {
+    for n in [1, 8, 16, 64, 200] {
         let ctx = gpu_with_block_workgroup(n);
         assert_eq!(ctx.block_workgroup(), n);
         for &(push, cap, moved, local, evaluated) in &cases {
@@ -327,6 +327,7 @@ fn the_hand_worked_chain_deforms_in_blocks_for_any_block_workgroup() {
             scene.pipeline.relax_idle_max_passes = 0;
             scene.pipeline.chainmail_local_cap = cap;
             let mut engine = Engine::with_coefficients(ctx.clone(), scene, model, coeff.clone(), false).unwrap();
+            assert_eq!(engine.chainmail_block_workgroup(), n, "{label}: set by the caller, kept as given");
             let f = &engine.run_scene().unwrap()[0];
             assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
             let got = engine.read_forward().unwrap();
@@ -401,8 +402,10 @@ fn assert_like_the_twin(
 /// past the 65 535 loop iterations gallivm allows one subgroup's run of a shader, after which
 /// it ends every loop silently. The pass kernel's canary (`LOOP_CAP_CANARY`, pass_state.glsl)
 /// sees it and the frame fails with an error naming the cap, instead of returning a
-/// deformation that stopped early. With 64 invocations per block (the default) the same grab
-/// runs and moves elements. On a driver without the cap (any GPU) both run.
+/// deformation that stopped early. With 64 invocations per block (a GPU's default) the same grab
+/// runs and moves elements, and so it does with the device's default (16 on lavapipe: the
+/// bound of `stages::chainmail::block_loop_iterations` fits). On a driver without the cap (any
+/// GPU) all run.
 #[test]
 fn a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result() {
     use vkdeform::scene::Storage;
@@ -436,4 +439,106 @@ fn a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result() {
     let (_, wide) = run(64);
     let frames = wide.expect("64 invocations per block stay under the cap");
     assert!(frames[0].chainmail.moved_total > 0, "the grab moved elements");
+    // The device's default (16 on lavapipe, whose bound for this scene is 1 000 / 16 = 63
+    // trips of 256 iterations and the rest: under the cap) runs the same grab to the same
+    // moves as 64.
+    let ctx = common::gpu();
+    let mut scene = common::scene(grid, vec![common::grab([0.5, 0.5, 0.5], [0.08, 0.0, 0.0], false)], 200);
+    scene.grid.storage = Storage::Bricked;
+    scene.grid.brick = Some(8);
+    scene.pipeline.relax_steps = 0;
+    scene.pipeline.relax_idle_max_passes = 0;
+    let mut engine = Engine::with_volume(ctx.clone(), scene, volume, false).unwrap();
+    let w = engine.chainmail_block_workgroup();
+    let load = vkdeform::stages::chainmail::BlockLoad {
+        local_cap: 64,
+        materials: engine.tissue.materials.len() as u32,
+        lazy_cell: Some(UVec3::splat(6)),
+    };
+    assert_eq!(
+        vkdeform::stages::chainmail::fit_block_workgroup(ctx.block_workgroup(), false, 512, &load),
+        w,
+        "the stage fits the workgroup to this scene's bound"
+    );
+    if ctx.info().device_type == vkdeform::vk::DeviceType::Cpu && !ctx.restricted() {
+        assert_eq!(w, vkdeform::vk::CPU_BLOCK_WORKGROUP, "a CPU device's default fits this scene");
+    }
+    let default = engine.run_scene().expect("the default workgroup stays under the cap");
+    assert_eq!(default[0].chainmail.moved_total, frames[0].chainmail.moved_total, "the same moves as with 64");
+    assert_eq!(default[0].chainmail.passes, frames[0].chainmail.passes);
+    drop(engine);
+    common::assert_clean(&ctx);
+}
+
+/// The bound of `stages::chainmail::block_loop_iterations` against lavapipe's loop cap, in its
+/// worst case: a lazily classified bricked grid whose cells are 1 x 16 x 16 voxels (256 voxels
+/// in 256 rows, the most rows a cell the lazy path allows can have) and 64 materials (a scene's
+/// most) of which only the last matches (every classification searches the whole table),
+/// grabbed inside the one brick that is resident at first, so that the first pass's halo lies
+/// in bricks that are not: 576 loop iterations per halo element. The bound puts 8 invocations
+/// per block at 74 576 (past the cap of 65 535) and 16 at 37 613. On lavapipe the pass with 8 must fail naming the
+/// cap; with the device's default (16 there) it must run, with the moves and passes of 64. On
+/// a driver without the cap all three run alike.
+#[test]
+fn the_default_block_workgroup_holds_the_worst_lazy_halo_under_the_loop_cap() {
+    use vkdeform::scene::Storage;
+    use vkdeform::stages::chainmail::{block_loop_iterations, BlockLoad, LOOP_CAP_ITERATIONS};
+    let grid = [24u32, 24, 24];
+    let mut materials: Vec<vkdeform::grid::Material> = (0..vkdeform::grid::MAX_MATERIALS - 1)
+        .map(|k| vkdeform::grid::Material {
+            name: format!("never {k}"),
+            range: Some([1e6 + k as f32, 1e6 + k as f32 + 0.5]),
+            amin: 0.8,
+            amax: 1.2,
+            shear: 0.2,
+            fixed: false,
+        })
+        .collect();
+    materials.push(vkdeform::grid::Material {
+        name: "all".into(),
+        range: None,
+        amin: 0.8,
+        amax: 1.2,
+        shear: 0.2,
+        fixed: false,
+    });
+    let load = BlockLoad { local_cap: 64, materials: 64, lazy_cell: Some(UVec3::new(1, 16, 16)) };
+    assert!(block_loop_iterations(8, &load) > LOOP_CAP_ITERATIONS);
+    let run = |ctx: vkdeform::vk::Context| {
+        let mut scene = common::scene(grid, vec![common::grab([0.03125, 0.5, 0.5], [0.0, 0.08, 0.0], false)], 200);
+        scene.volume.size = Some([24, 384, 384]);
+        scene.materials = materials.clone();
+        scene.grid.storage = Storage::Bricked;
+        scene.grid.brick = Some(8);
+        let volume = scene.load_volume().unwrap();
+        assert_eq!(volume.dims, UVec3::new(24, 384, 384));
+        let mut engine = Engine::with_volume(ctx.clone(), scene, volume, false).unwrap();
+        assert!(engine.tissue.lazy, "cells of 256 voxels are classified lazily");
+        let w = engine.chainmail_block_workgroup();
+        let result = engine.run_scene();
+        drop(engine);
+        common::assert_clean(&ctx);
+        (w, result)
+    };
+    let ctx = gpu_with_block_workgroup(8);
+    let lavapipe = ctx.info().name.contains("llvmpipe");
+    let (w, eight) = run(ctx);
+    assert_eq!(w, 8, "set by the caller: kept");
+    if lavapipe {
+        let msg = eight
+            .err()
+            .expect("8 invocations per block pass lavapipe's loop cap here: the frame must fail")
+            .to_string();
+        assert!(msg.contains("loop cap"), "the error names the cap: {msg}");
+    } else {
+        assert!(eight.expect("no loop cap on this driver")[0].chainmail.moved_total > 0);
+    }
+    let (_, wide) = run(gpu_with_block_workgroup(64));
+    let wide = wide.expect("64 invocations per block stay under the cap");
+    assert!(wide[0].chainmail.moved_total > 0, "the grab moved elements");
+    let (w, default) = run(common::gpu());
+    assert!(block_loop_iterations(w, &load) <= vkdeform::stages::chainmail::BLOCK_LOOP_BUDGET, "{w}");
+    let default = default.expect("the device's default stays under the cap");
+    assert_eq!(default[0].chainmail.moved_total, wide[0].chainmail.moved_total, "the same moves as with 64");
+    assert_eq!(default[0].chainmail.passes, wide[0].chainmail.passes);
 }

@@ -684,7 +684,12 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
     for line in ["settings chosen", "inverse grid f", "workgroup ", "bricks: ", "memory budget ", "Vulkan 1.3 ("] {
         assert!(stdout.contains(line), "info lacks `{line}`:\n{stdout}");
     }
-    assert!(stdout.contains("block ChainMail 64 invocations per 8³ block: every device"), "{stdout}");
+    // 16 on a CPU device (lavapipe), 64 on a GPU.
+    assert!(
+        stdout.contains("block ChainMail 16 invocations per 8³ block: a CPU device")
+            || stdout.contains("block ChainMail 64 invocations per 8³ block: a GPU"),
+        "{stdout}"
+    );
     let o = vkdeform(&["--restricted", "info"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}");
@@ -692,7 +697,7 @@ fn info_reports_the_settings_chosen_and_restricted_mode_forces_them() {
         "settings chosen (restricted (forced)",
         "inverse grid f16",
         "workgroup 2x4x8",
-        "block ChainMail 64 invocations per 8³ block",
+        "block ChainMail 64 invocations per 8³ block: restricted mode",
         "8³ bricks",
         "memory budget 64 MiB",
         "Vulkan 1.1, no optional features",

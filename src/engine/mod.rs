@@ -220,7 +220,12 @@ impl Engine {
         let timer = TimestampPool::new(&ctx, "manipulation timestamps", 2)?;
         let grab = GrabStage::new(&ctx, &forward)?;
         let tissue_bound = tissue.bound(&forward, &volume_image);
-        let chainmail = ChainMailStage::new(&ctx, &forward, &tissue_bound, p.max_passes)?;
+        let load = crate::stages::chainmail::BlockLoad {
+            local_cap: p.chainmail_local_cap,
+            materials: tissue.materials.len() as u32,
+            lazy_cell: tissue.lazy.then(|| crate::stages::tissue::SumPlan::new(geometry.dims, volume_dims).max_cell),
+        };
+        let chainmail = ChainMailStage::new(&ctx, &forward, &tissue_bound, p.max_passes, &load)?;
         let relax_cap = p.relax_passes_per_frame().max(p.relax_idle_max_passes);
         let relax = RelaxStage::new(&ctx, &forward, &tissue_bound, relax_cap)?;
         let check = ConstraintCheck::new(&ctx, &forward, &tissue_bound)?;
@@ -313,6 +318,12 @@ impl Engine {
 
     /// Every element's coefficients. A bricked grid, classified brick by brick as its bricks
     /// become resident, is classified whole for this (on demand, `tissue.comp`).
+    /// Invocations per 8³ block of the block ChainMail pass: the context's, or more where this
+    /// scene's loops need them under lavapipe's loop cap (`stages::chainmail::fit_block_workgroup`).
+    pub fn chainmail_block_workgroup(&self) -> u32 {
+        self.chainmail.block_workgroup()
+    }
+
     pub fn read_tissue(&self) -> Result<TissueCoefficients> {
         self.tissue.read(&self.ctx, &self.volume_image, &self.forward)
     }

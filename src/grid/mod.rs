@@ -11,7 +11,7 @@ pub mod field;
 pub mod forward;
 pub mod inverse;
 
-pub use coefficients::{Coefficients, Material, TissueCoefficients};
+pub use coefficients::{Coefficients, Material, TissueCoefficients, MAX_MATERIALS};
 pub use field::DisplacementField;
 pub use forward::ForwardGrid;
 pub use inverse::InverseGrid;

@@ -23,6 +23,79 @@ use crate::vk::{Bound, Buffer, ComputePipeline, Context, DescriptorSet, Named};
 /// less (Vulkan promises 16 KiB) runs the global schedule only.
 pub const CHAINMAIL_BLOCK_SHARED_BYTES: u32 = 23_372;
 
+/// Lavapipe's cap on the loop iterations of one subgroup's run of a shader (gallivm's
+/// `LP_MAX_TGSI_LOOP_ITERATIONS`): past it every loop of the run ends early, silently.
+pub const LOOP_CAP_ITERATIONS: u64 = 65_535;
+
+/// What [`block_loop_iterations`] may take for a scene: seven eighths of the cap, a margin for
+/// the loops a driver's compiler might keep that the bound counts as unrolled.
+pub const BLOCK_LOOP_BUDGET: u64 = LOOP_CAP_ITERATIONS * 7 / 8;
+
+/// What the loops of a block pass depend on besides its workgroup.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlockLoad {
+    /// The local iteration cap (`pipeline.chainmail_local_cap`).
+    pub local_cap: u32,
+    /// Materials in the table (at most 256).
+    pub materials: u32,
+    /// A lazily classified bricked grid (`TissueImage::lazy`): the largest cell's extent in
+    /// voxels, which a halo element of a brick that is not resident sums where it is read;
+    /// `None` where materials come from an index (dense grids, bricked ones classified whole).
+    pub lazy_cell: Option<glam::UVec3>,
+}
+
+/// An upper bound on the loop iterations one subgroup's run of `chainmail_block.comp` takes
+/// with `wg` invocations per block. A loop `for (q = lid; q < n; q += wg)` takes `ceil(n / wg)`
+/// trips in the subgroup holding invocation 0, and a trip costs the most any of its lanes
+/// does: the material table (`materials` entries), the wake and pin bits (16 words), the list
+/// counts (4); the block and its face halo (10³ = 1 000 slots), each trip with a lazy cell's
+/// classification (`classify.glsl`: one iteration per row of the cell, one per voxel, at most
+/// one per material in the search); the wake setup (512 elements); at most `local_cap` local
+/// iterations, each over a list of at most 256 elements; the write-back (512, each with the
+/// three axes of `request_across_faces`); the next pass's schedule (6 faces) and the canary
+/// (2). Loops of a constant trip count (the six neighbours, the three components of the rule)
+/// are unrolled by the compiler and not counted.
+///
+/// Worked (the unit tests check it), the worst case of a lazily classified grid: 16
+/// invocations, local cap 64, 64 materials (a scene's most, `grid::MAX_MATERIALS`), cells of
+/// 1 x 16 x 16 voxels (256 rows of one voxel, the most rows a cell of the lazy path's 256 voxels
+/// has): 4 + 1 + 1 + 63 x (1 + 256 + 256 + 64) + 32 + 64 x (1 + 16) + 32 x 4 + 8 = 37 613, under
+/// [`BLOCK_LOOP_BUDGET`]; with 8 invocations 125 trips over the block and halo alone are
+/// 72 125, past the cap (74 576 in all).
+pub fn block_loop_iterations(wg: u32, load: &BlockLoad) -> u64 {
+    let wg = u64::from(wg.max(1));
+    let trips = |n: u64| n.div_ceil(wg);
+    let materials = u64::from(load.materials.min(256));
+    let classify = load.lazy_cell.map_or(0, |c| {
+        let rows = u64::from(c.y) * u64::from(c.z);
+        rows + rows * u64::from(c.x) + materials
+    });
+    let local_cap = u64::from(load.local_cap.max(2));
+    trips(materials)
+        + trips(16)
+        + trips(4)
+        + trips(1000) * (1 + classify)
+        + trips(512)
+        + local_cap * (1 + trips(256))
+        + trips(512) * (1 + 3)
+        + 6
+        + 2
+}
+
+/// The block kernel's invocations per block for a scene: `preferred` (the context's) when the
+/// caller set it (`set`: `--block-workgroup`, kept as asked), else doubled, up to `most`, until
+/// [`block_loop_iterations`] fits [`BLOCK_LOOP_BUDGET`]; `most` when nothing smaller fits.
+pub fn fit_block_workgroup(preferred: u32, set: bool, most: u32, load: &BlockLoad) -> u32 {
+    let mut wg = preferred.max(1);
+    if set {
+        return wg;
+    }
+    while wg < most && block_loop_iterations(wg, load) > BLOCK_LOOP_BUDGET {
+        wg = (wg * 2).min(most);
+    }
+    wg
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct PassPush {
@@ -37,6 +110,8 @@ pub struct ChainMailStage {
     /// The block schedule's pass and sets; none where the device has too little shared memory.
     block: Option<ComputePipeline>,
     block_sets: Option<[DescriptorSet; 2]>,
+    /// Invocations per block of the block pass ([`fit_block_workgroup`]).
+    block_workgroup: u32,
     /// The block schedule's lists of blocks for the next pass (`BlockSchedule` in
     /// `chainmail_block.comp`): three words per 8³ block.
     marks: Buffer,
@@ -50,14 +125,24 @@ impl ChainMailStage {
         self.passes.set_total_bias(bias);
     }
 
-    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>], log_capacity: u32) -> Result<Self> {
+    pub fn new(
+        ctx: &Context,
+        grid: &ForwardGrid,
+        tissue: &[Named<'_>],
+        log_capacity: u32,
+        load: &BlockLoad,
+    ) -> Result<Self> {
         let pool = grid.pool();
         let (code, spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
         let pass = ComputePipeline::new(ctx, "chainmail pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
         let (code, mut spec) =
             grid_kernel(ctx, pool, &shaders::CHAINMAIL_BLOCK_COMP, &shaders::CHAINMAIL_BLOCK_BRICKED_COMP);
-        // The block kernel's own workgroup: [n, 1, 1] invocations per block.
-        spec[..3].copy_from_slice(&[ctx.block_workgroup(), 1, 1]);
+        // The block kernel's own workgroup: [n, 1, 1] invocations per block, as many as the
+        // device prefers unless the scene's loops need more under lavapipe's loop cap.
+        let info = ctx.info();
+        let most = info.max_compute_work_group_invocations.min(info.max_compute_work_group_size[0]).min(512);
+        let block_workgroup = fit_block_workgroup(ctx.block_workgroup(), ctx.block_workgroup_set(), most, load);
+        spec[..3].copy_from_slice(&[block_workgroup, 1, 1]);
         let block = if ctx.info().max_compute_shared_memory_size >= CHAINMAIL_BLOCK_SHARED_BYTES {
             Some(ComputePipeline::new(
                 ctx,
@@ -78,7 +163,7 @@ impl ChainMailStage {
         })?;
         let sets = Self::sets(ctx, &pass, &passes, grid, tissue, None)?;
         let block_sets = block.as_ref().map(|b| Self::sets(ctx, b, &passes, grid, tissue, Some(&marks))).transpose()?;
-        Ok(Self { pass, sets, block, block_sets, marks, passes })
+        Ok(Self { pass, sets, block, block_sets, block_workgroup, marks, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
@@ -106,6 +191,12 @@ impl ChainMailStage {
             extra.push(("BlockSchedule", Bound::StorageBuffer(m)));
         }
         passes.sets(ctx, pass, grid, "chainmail", &extra)
+    }
+
+    /// Invocations per 8³ block of the block pass (the context's, or more where the scene's
+    /// loops need them: [`fit_block_workgroup`]).
+    pub fn block_workgroup(&self) -> u32 {
+        self.block_workgroup
     }
 
     /// The global pass number the next pass will carry (shared with the CPU reference).
@@ -154,5 +245,64 @@ impl ChainMailStage {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);
         })
+    }
+}
+
+#[cfg(test)]
+mod loop_bound_tests {
+    use super::*;
+    use glam::UVec3;
+
+    /// A lazily classified grid's worst case: 64 materials (a scene's most), 256-voxel cells of
+    /// 256 rows.
+    const WORST: BlockLoad = BlockLoad { local_cap: 64, materials: 64, lazy_cell: Some(UVec3::new(1, 16, 16)) };
+
+    #[test]
+    fn the_bound_adds_up_as_worked_by_hand() {
+        // Dense (no lazy cells), 3 materials, 64 invocations: 1 + 1 + 1 + 16 + 8 + 64 x 5 + 8 x 4 + 8.
+        let dense = BlockLoad { local_cap: 64, materials: 3, lazy_cell: None };
+        assert_eq!(block_loop_iterations(64, &dense), 1 + 1 + 1 + 16 + 8 + 320 + 32 + 8);
+        // The doc's worked case.
+        assert_eq!(crate::grid::MAX_MATERIALS, 64);
+        assert_eq!(block_loop_iterations(16, &WORST), 37_613);
+        assert_eq!(block_loop_iterations(8, &WORST), 8 + 2 + 1 + 72_125 + 64 + 64 * 33 + 64 * 4 + 8);
+        // A 256-entry table (given coefficients, never lazy) is counted whole.
+        let table = BlockLoad { local_cap: 64, materials: 256, lazy_cell: None };
+        assert_eq!(block_loop_iterations(16, &table), 16 + 1 + 1 + 63 + 32 + 64 * 17 + 32 * 4 + 8);
+        // A 6³-voxel cell (216 voxels, 36 rows), 3 materials, one invocation per block: the
+        // case tests/chainmail_gpu.rs sees cut short by the cap on lavapipe.
+        let cells = BlockLoad { local_cap: 64, materials: 3, lazy_cell: Some(UVec3::splat(6)) };
+        assert_eq!(block_loop_iterations(1, &cells), 3 + 16 + 4 + 1000 * 256 + 512 + 64 * 257 + 512 * 4 + 8);
+        assert!(block_loop_iterations(1, &cells) > LOOP_CAP_ITERATIONS);
+    }
+
+    #[test]
+    fn sixteen_invocations_fit_the_cap_in_the_worst_case_and_eight_do_not() {
+        assert!(block_loop_iterations(16, &WORST) <= BLOCK_LOOP_BUDGET);
+        assert!(block_loop_iterations(8, &WORST) > LOOP_CAP_ITERATIONS);
+        // The most rows any 256-voxel cell has is the worst: a 16 x 16 x 1 cell (16 rows) costs less.
+        let flat = BlockLoad { lazy_cell: Some(UVec3::new(16, 16, 1)), ..WORST };
+        assert!(block_loop_iterations(16, &flat) < block_loop_iterations(16, &WORST));
+    }
+
+    #[test]
+    fn the_workgroup_widens_only_as_far_as_the_scene_needs() {
+        // The CPU default keeps 16 for every lazy cell and table at the default local cap.
+        assert_eq!(fit_block_workgroup(16, false, 512, &WORST), 16);
+        // Eight per block would pass the cap there: widened to 16.
+        assert_eq!(fit_block_workgroup(8, false, 512, &WORST), 16);
+        // ...but not when the caller asked for 8 (`--block-workgroup 8`): kept, the canary guards it.
+        assert_eq!(fit_block_workgroup(8, true, 512, &WORST), 8);
+        // A local cap of 4096 (the most a scene may set): 4096 x 17 iterations at 16 do not fit,
+        // 4096 x 9 at 32 do (55 420).
+        let long = BlockLoad { local_cap: 4096, ..WORST };
+        assert!(block_loop_iterations(16, &long) > BLOCK_LOOP_BUDGET);
+        let w = fit_block_workgroup(16, false, 512, &long);
+        assert_eq!((w, block_loop_iterations(32, &long)), (32, 55_420));
+        assert!(block_loop_iterations(w, &long) <= BLOCK_LOOP_BUDGET);
+        // A device that allows fewer stops at its limit.
+        assert_eq!(fit_block_workgroup(16, false, 16, &long), 16);
+        // 64 (every GPU's default) fits every scene the scene checks allow.
+        assert!(block_loop_iterations(64, &long) <= BLOCK_LOOP_BUDGET);
     }
 }

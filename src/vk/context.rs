@@ -36,6 +36,8 @@ pub(crate) struct Shared {
     pub restricted: bool,
     pub workgroup: [u32; 3],
     pub block_workgroup: u32,
+    /// Whether `block_workgroup` was set by the caller (`--block-workgroup`) rather than chosen.
+    pub block_workgroup_set: bool,
     /// The feature level commands are recorded for.
     pub api: ApiPath,
     /// Set when a submission timed out while the device may still run it: from then on no
@@ -322,6 +324,7 @@ impl Context {
             restricted: options.restricted,
             workgroup,
             block_workgroup,
+            block_workgroup_set: options.block_workgroup.is_some(),
             api,
             abandoned: Mutex::new(None),
             lost: Default::default(),
@@ -367,6 +370,12 @@ impl Context {
     /// Invocations per 8³ block of the block kernels (`chainmail_block.comp`).
     pub fn block_workgroup(&self) -> u32 {
         self.shared.block_workgroup
+    }
+
+    /// Whether [`Self::block_workgroup`] was set by the caller (`--block-workgroup`): then the
+    /// ChainMail stage keeps it for every scene instead of widening it to fit the loop cap.
+    pub fn block_workgroup_set(&self) -> bool {
+        self.shared.block_workgroup_set
     }
 
     /// Validation messages (warnings and errors) seen so far.

@@ -40,7 +40,7 @@ pub use command::Recorder;
 pub use context::{
     block_workgroup_for, check_block_workgroup, check_block_workgroup_on, check_workgroup, list_devices,
     restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context, ContextOptions, DeviceInfo, DeviceType,
-    RESTRICTED_BLOCK_WORKGROUP, RESTRICTED_WORKGROUP,
+    CPU_BLOCK_WORKGROUP, RESTRICTED_BLOCK_WORKGROUP, RESTRICTED_WORKGROUP,
 };
 pub use graphics::{Blend, GraphicsPipeline};
 pub use image::{Dim, Image, Sampler};

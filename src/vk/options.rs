@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use crate::error::{Error, Result};
 
-use super::DeviceInfo;
+use super::{DeviceInfo, DeviceType};
 
 /// How to open a device.
 #[derive(Clone, Debug)]
@@ -107,18 +107,27 @@ pub fn check_block_workgroup_on(n: u32, info: &DeviceInfo) -> Result<()> {
     }
 }
 
-/// Invocations per block of the block kernels for a device: 64 on every device. On lavapipe
-/// one subgroup per block (8) is 1.3-1.5x faster for the 64³ bench drag, but gallivm caps the
-/// loop iterations of one subgroup's run of a shader at 65535 (LP_MAX_TGSI_LOOP_ITERATIONS)
-/// and then leaves every loop early without a word: a bricked grid that classifies its halo
-/// from a CT (tens to hundreds of voxel reads per element) passes that cap with one subgroup
-/// doing a block's work, and the deformation silently did nothing
-/// (tests/skipping_gpu.rs failed so with 8 and 1; docs/PERFORMANCE.md, "ChainMail blocks on a
-/// SIMD CPU"). `--block-workgroup` still sets it, for measurement; since 2026-12-21 a pass cut
-/// short by the cap is an error (`LOOP_CAP_CANARY`), not a result.
-pub fn block_workgroup_for(_info: &DeviceInfo, restricted: bool) -> u32 {
+/// Invocations per 8³ block of the block ChainMail kernel on a CPU device (lavapipe): two of
+/// its 8-lane subgroups.
+pub const CPU_BLOCK_WORKGROUP: u32 = 16;
+
+/// Invocations per block of the block kernels for a device: [`CPU_BLOCK_WORKGROUP`] (16) on a
+/// CPU device, 64 on every other and in restricted mode. On lavapipe fewer invocations per
+/// block are faster (a workgroup's subgroups run one after another, switching at every
+/// barrier): 16 and 8 were 12-15 % faster than 64 for the 64³ bench drag (docs/PERFORMANCE.md,
+/// "Invocations per block on lavapipe"). But gallivm caps the loop iterations of one
+/// subgroup's run of a shader at 65 535 (LP_MAX_TGSI_LOOP_ITERATIONS) and then leaves every
+/// loop early, and a subgroup's trips over a block's 1 000 elements and halo shrink as the
+/// workgroup grows: with 16 the kernel's worst case stays under the cap
+/// (`stages::chainmail::block_loop_iterations`), with 8 it does not (a lazily classified
+/// halo of 256-voxel cells). The ChainMail stage takes more invocations for a scene whose
+/// bound the default would pass (a large local cap); `--block-workgroup` sets it outright,
+/// for measurement, and a pass cut short by the cap is an error (`LOOP_CAP_CANARY`).
+pub fn block_workgroup_for(info: &DeviceInfo, restricted: bool) -> u32 {
     if restricted {
         RESTRICTED_BLOCK_WORKGROUP
+    } else if info.device_type == DeviceType::Cpu {
+        CPU_BLOCK_WORKGROUP
     } else {
         64
     }

@@ -142,6 +142,8 @@ pub struct CpuComparison {
 pub struct ChainMailDispatches {
     pub schedule: crate::reference::ChainMailSchedule,
     pub local_cap: u32,
+    /// Invocations per 8³ block of the block pass (`Engine::chainmail_block_workgroup`).
+    pub block_workgroup: u32,
     pub dispatches: u32,
     pub local_iterations: u64,
     /// Rule applications (awake elements ruled on), block schedule only.
@@ -316,6 +318,7 @@ impl ProfileBench {
         let chainmail = ChainMailDispatches {
             schedule: self.schedule,
             local_cap: engine.scene.pipeline.chainmail_local_cap,
+            block_workgroup: engine.chainmail_block_workgroup(),
             dispatches: f0.chainmail.passes,
             local_iterations: f0.chainmail.local_iterations_per_pass.iter().map(|&n| n as u64).sum(),
             evaluated: f0.chainmail.evaluated_total,

@@ -123,10 +123,11 @@ pub fn table(r: &ProfileReport) -> String {
     );
     let d = &r.chainmail;
     s += &format!(
-        "ChainMail ({:?} schedule, local cap {}): {} dispatches, {} local iterations, {} rule applications, \
+        "ChainMail ({:?} schedule, local cap {}, {} invocations per block): {} dispatches, {} local iterations, {} rule applications, \
          {} elements read and written, {:.2} MB read / {:.2} MB written (modelled)\n",
         d.schedule,
         d.local_cap,
+        d.block_workgroup,
         d.dispatches,
         d.local_iterations,
         d.evaluated,
