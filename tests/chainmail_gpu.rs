@@ -537,8 +537,8 @@ fn the_default_block_workgroup_holds_the_worst_lazy_halo_under_the_loop_cap() {
     let wide = wide.expect("64 invocations per block stay under the cap");
     assert!(wide[0].chainmail.moved_total > 0, "the grab moved elements");
     let (w, default) = run(common::gpu());
-    assert!(block_loop_iterations(w, &load) <= vkdeform::stages::chainmail::BLOCK_LOOP_BUDGET, "{w}");
     let default = default.expect("the device's default stays under the cap");
+    assert!(block_loop_iterations(w, &load) <= vkdeform::stages::chainmail::BLOCK_LOOP_BUDGET, "{w}");
     assert_eq!(default[0].chainmail.moved_total, wide[0].chainmail.moved_total, "the same moves as with 64");
     assert_eq!(default[0].chainmail.passes, wide[0].chainmail.passes);
 }
