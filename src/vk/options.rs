@@ -114,7 +114,7 @@ pub const CPU_BLOCK_WORKGROUP: u32 = 16;
 /// Invocations per block of the block kernels for a device: [`CPU_BLOCK_WORKGROUP`] (16) on a
 /// CPU device, 64 on every other and in restricted mode. On lavapipe fewer invocations per
 /// block are faster (a workgroup's subgroups run one after another, switching at every
-/// barrier): 16 and 8 were 12-15 % faster than 64 for the 64³ bench drag (docs/PERFORMANCE.md,
+/// barrier): 16 and 8 were 11-14 % faster than 64 for the 64³ bench drag (docs/PERFORMANCE.md,
 /// "Invocations per block on lavapipe"). But gallivm caps the loop iterations of one
 /// subgroup's run of a shader at 65 535 (LP_MAX_TGSI_LOOP_ITERATIONS) and then leaves every
 /// loop early, and a subgroup's trips over a block's 1 000 elements and halo shrink as the
