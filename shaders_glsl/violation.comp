@@ -6,7 +6,12 @@
 // differences), and the largest displacement component (model units; it dilates the inverse
 // grid's residency). Each link is checked once, from its lower element (+x, +y, +z neighbours).
 // BRICKED: one workgroup per resident brick; a link to a lower neighbour in a brick that is not
-// resident (hence not checked there) is checked from this side.
+// resident (hence not checked there) is checked from this side. The links that cross into a
+// brick that is not resident (the other end at rest, classified from the source where it is
+// read) are checked in a loop of their own over the brick's six faces, after the brick's
+// elements: on lavapipe a branch costs its code whether a lane takes it or not, and the
+// classification's loops inside the loop over the elements made the check 4x slower
+// (docs/PERFORMANCE.md, "The bricked constraint check").
 #include "common.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -67,14 +72,20 @@ float jacobian_det(ivec3 e) {
     return det;
 }
 
-// The link from lower element `lo_e` to its +axis neighbour.
-void check_link(ivec3 lo_e, vec4 tl, vec4 tu, int axis) {
+// (amin, amax, shear) of material m.
+vec3 coeff_of_material(uint m) {
+    MaterialEntry t = materials[m];
+    return vec3(t.amin, t.amax, t.shear);
+}
+
+// The link from a lower element of coefficients `cl` at `tl` to its +axis neighbour (`cu`, `tu`).
+void check_link(vec3 cl, vec3 cu, vec4 tl, vec4 tu, int axis) {
     // A non-finite end breaks the link, said explicitly: GLSL's max() is undefined on NaN.
     if (any(isnan(tl.xyz)) || any(isinf(tl.xyz)) || any(isnan(tu.xyz)) || any(isinf(tu.xyz))) {
         atomicAdd(g_count, 1u);
         return;
     }
-    vec3 link = link_coefficients(coeff_at(lo_e), coeff_at(lo_e + AXIS_STEP[axis]));
+    vec3 link = link_coefficients(cl, cu);
     float worst = 0.0;
     for (int c = 0; c < 3; c++) {
         vec2 b = allowed_offset(link, axis, 1, c, pc.h[axis]);
@@ -88,22 +99,63 @@ void check_link(ivec3 lo_e, vec4 tl, vec4 tu, int axis) {
     }
 }
 
-void process(ivec3 e, vec4 te) {
+// Element e (texel `te`; BRICKED: of the brick in slot `sl`) and its links to +x, +y, +z.
+// BRICKED: only links whose other end is resident (materials from the atlas); those across a
+// face into a brick that is not resident are check_faces' below.
+void process(ivec3 e, vec4 te, uint sl) {
     if (any(isnan(te.xyz)) || any(isinf(te.xyz))) {
         atomicAdd(g_nan, 1u);
         return;
     }
     atomicMax(g_disp, floatBitsToUint(max(max(abs(te.x), abs(te.y)), abs(te.z))));
     if (!(jacobian_det(e) > 0.0)) atomicAdd(g_folded, 1u);
+#ifdef BRICKED
+    vec3 ce = coeff_of_material(imageLoad(material_atlas, texel_in(sl, e)).r);
+#else
+    vec3 ce = coeff_at(e);
+#endif
     for (int axis = 0; axis < 3; axis++) {
         ivec3 n = e + AXIS_STEP[axis];
-        if (n[axis] < pc.dims[axis]) check_link(e, te, load(n), axis);
+        if (n[axis] >= pc.dims[axis]) continue;
 #ifdef BRICKED
-        ivec3 m = e - AXIS_STEP[axis];
-        if (m[axis] >= 0 && slot_of(m) == NOT_RESIDENT) check_link(m, vec4(0.0), te, axis);
+        uint sn = slot_of(n);
+        if (sn == NOT_RESIDENT) continue;
+        vec3 cn = coeff_of_material(imageLoad(material_atlas, texel_in(sn, n)).r);
+        check_link(ce, cn, te, imageLoad(grid, texel_in(sn, n)), axis);
+#else
+        check_link(ce, coeff_at(n), te, load(n), axis);
 #endif
     }
 }
+
+#ifdef BRICKED
+// The links from the faces of the brick at `base` (slot `sl`) to elements of bricks that are not
+// resident (at rest, classified from the source): face f = 2 axis + (1 for the upper face),
+// BRICK² elements each, `wg` at a time. An element that is not finite has its links counted by
+// process() already (as there, none of them is checked).
+void check_faces(ivec3 base, uint sl, uint lid, uint wg) {
+    const uint FACE = uint(BRICK * BRICK);
+    for (uint i = lid; i < 6u * FACE; i += wg) {
+        int axis = int(i / FACE) >> 1;
+        bool upper = ((i / FACE) & 1u) != 0u;
+        uint k = i % FACE;
+        ivec3 l = ivec3(0);
+        l[axis] = upper ? BRICK - 1 : 0;
+        l[(axis + 1) % 3] = int(k) % BRICK;
+        l[(axis + 2) % 3] = int(k) / BRICK;
+        ivec3 e = base + l;
+        ivec3 o = upper ? e + AXIS_STEP[axis] : e - AXIS_STEP[axis];
+        if (any(greaterThanEqual(e, pc.dims.xyz)) || o[axis] < 0 || o[axis] >= pc.dims[axis]) continue;
+        if (slot_of(o) != NOT_RESIDENT) continue;
+        vec4 te = GRID_LOAD_IN(grid, sl, e);
+        if (any(isnan(te.xyz)) || any(isinf(te.xyz))) continue;
+        vec3 ce = coeff_of_material(imageLoad(material_atlas, texel_in(sl, e)).r);
+        vec3 co = coeff_of_material(source_material(o));
+        if (upper) check_link(ce, co, te, vec4(0.0), axis);
+        else check_link(co, ce, vec4(0.0), te, axis);
+    }
+}
+#endif
 
 void main() {
     if (gl_LocalInvocationIndex == 0) { g_max = 0u; g_count = 0u; g_nan = 0u; g_folded = 0u; g_disp = 0u; }
@@ -122,11 +174,12 @@ void main() {
             for (int x = 0; x < BRICK; x += ls_x) {
                 ivec3 e = base + ivec3(x, y, z) + ivec3(gl_LocalInvocationID);
                 if (any(greaterThanEqual(e, pc.dims.xyz))) continue;
-                process(e, GRID_LOAD_IN(grid, sl, e));
+                process(e, GRID_LOAD_IN(grid, sl, e), sl);
             }
+    check_faces(base, sl, gl_LocalInvocationIndex, uint(ls_x * ls_y * ls_z));
 #else
     ivec3 e = ivec3(gl_GlobalInvocationID);
-    if (all(lessThan(e, pc.dims.xyz))) process(e, imageLoad(grid, e));
+    if (all(lessThan(e, pc.dims.xyz))) process(e, imageLoad(grid, e), 0u);
 #endif
     barrier();
     if (gl_LocalInvocationIndex == 0) {

@@ -687,9 +687,10 @@ fn pools_grow_in_steps_as_the_deformation_needs_and_match_the_dense_grid() {
 /// 0.9 h (violated by 0.08 h); the face moves as one, so its links within the face keep their
 /// shape, but the 8 + 8 on its y = 7 and z = 7 edges link to rest elements in bricks that are
 /// not resident, sheared by 0.1 h (violated by 0.09 h): 144 links, 80 of them into bricks that
-/// are not resident. The check reads the far side's material there (`material_of` in
-/// tissue.glsl, classified where read): it must find all 144, as the independent link check
-/// does.
+/// are not resident. The check reads the far side's material there (`source_material` in
+/// tissue.glsl, in violation.comp's loop over the brick's faces): it must find all 144, as the
+/// independent link check does. The same mirrored: the lower face of brick (1, 0, 0) pushed
+/// back, only that brick resident.
 ///
 /// Mutation seen to fail (`bash scripts/mutants.sh lazy-tissue-fallback-material-0`): an
 /// element of a brick that is not resident takes material 0 (soft), and the 80 are missed.
@@ -701,24 +702,35 @@ fn a_link_into_a_brick_that_is_not_resident_is_judged_by_the_far_sides_material(
     let stiff = Coefficients { amin: 0.98, amax: 1.02, shear: 0.01 };
     let mut coeff = common::uniform(dims, stiff);
     coeff.coeff[0] = Coefficients { amin: 0.2, amax: 3.0, shear: 1.0 };
-    let scene = bricked(common::scene(dims, vec![], 100), 8);
-    let mut e = Engine::with_coefficients(ctx.clone(), scene, unit, coeff.clone(), false).unwrap();
-    let g = e.geometry;
-    let h = g.spacing().x;
-    let mut field = DisplacementField::at_rest(g);
-    for z in 0..8 {
-        for y in 0..8 {
-            field.texels[g.index(UVec3::new(7, y, z))][0] = 0.1 * h;
+    // (the pushed face's x, its push in h): the upper face of brick (0, 0, 0), whose links into
+    // brick (1, 0, 0) are checked from this side's upper face; and, mirrored, the lower face of
+    // brick (1, 0, 0) pushed back, whose 64 links to x = 7 in brick (0, 0, 0), not resident,
+    // are checked from the lower face (its 8 + 8 edge links at y = 7 and z = 7 from upper faces
+    // as before).
+    for (x, push) in [(7u32, 0.1f32), (8, -0.1)] {
+        let scene = bricked(common::scene(dims, vec![], 100), 8);
+        let mut e = Engine::with_coefficients(ctx.clone(), scene, unit, coeff.clone(), false).unwrap();
+        let g = e.geometry;
+        let h = g.spacing().x;
+        let mut field = DisplacementField::at_rest(g);
+        for z in 0..8 {
+            for y in 0..8 {
+                field.texels[g.index(UVec3::new(x, y, z))][0] = push * h;
+            }
         }
+        e.set_forward(&field).unwrap();
+        assert_eq!(e.memory().unwrap().forward.bricks_resident, 1, "face x = {x}: only its brick");
+        let f = e.relax_and_invert(0).unwrap();
+        let v = &f.violation;
+        let ind = common::links::check(dims, unit.extent.to_array(), &field.texels, &coeff.texels(), 1e-4);
+        assert_eq!(ind.over_tolerance, 144, "face x = {x}, the independent check: {ind:?}");
+        assert_eq!(v.violated_links, 144, "face x = {x}, the GPU check: {v:?}");
+        assert!(
+            (v.max_violation_h - 0.09).abs() < 1e-4 && (ind.max_violation_h - 0.09).abs() < 1e-4,
+            "face x = {x}: {v:?}"
+        );
+        drop(e);
     }
-    e.set_forward(&field).unwrap();
-    assert_eq!(e.memory().unwrap().forward.bricks_resident, 1, "only brick (0, 0, 0)");
-    let f = e.relax_and_invert(0).unwrap();
-    let v = &f.violation;
-    let ind = common::links::check(dims, unit.extent.to_array(), &field.texels, &coeff.texels(), 1e-4);
-    assert_eq!(ind.over_tolerance, 144, "the independent check: {ind:?}");
-    assert_eq!(v.violated_links, 144, "the GPU check: {v:?}");
-    assert!((v.max_violation_h - 0.09).abs() < 1e-4 && (ind.max_violation_h - 0.09).abs() < 1e-4, "{v:?}");
     common::assert_clean(&ctx);
 }
 
