@@ -412,8 +412,8 @@ fn a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result() {
     let grid = [24, 24, 24];
     let volume =
         vkdeform::volume::phantom::generate("head", UVec3::splat(144), glam::DVec3::ONE).expect("the head phantom");
-    let run = |n: u32| {
-        let ctx = gpu_with_block_workgroup(n);
+    // (lavapipe, the stage's invocations per block, the table's materials, the frames)
+    let run = |ctx: vkdeform::vk::Context| {
         let lavapipe = ctx.info().name.contains("llvmpipe");
         let mut scene = common::scene(grid, vec![common::grab([0.5, 0.5, 0.5], [0.08, 0.0, 0.0], false)], 200);
         scene.grid.storage = Storage::Bricked;
@@ -422,12 +422,13 @@ fn a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result() {
         scene.pipeline.relax_idle_max_passes = 0;
         let mut engine = Engine::with_volume(ctx.clone(), scene, volume.clone(), false).unwrap();
         assert!(engine.tissue.lazy, "cells of 216 voxels are classified lazily");
+        let (w, materials) = (engine.chainmail_block_workgroup(), engine.tissue.materials.len() as u32);
         let result = engine.run_scene();
         drop(engine);
         common::assert_clean(&ctx);
-        (lavapipe, result)
+        (lavapipe, w, materials, result)
     };
-    let (lavapipe, one) = run(1);
+    let (lavapipe, _, _, one) = run(gpu_with_block_workgroup(1));
     if lavapipe {
         let e = one.err().expect("one invocation per block passes lavapipe's loop cap: the frame must fail");
         let msg = e.to_string();
@@ -436,38 +437,28 @@ fn a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result() {
         let frames = one.expect("no loop cap on this driver");
         assert!(frames[0].chainmail.moved_total > 0);
     }
-    let (_, wide) = run(64);
+    let (_, _, _, wide) = run(gpu_with_block_workgroup(64));
     let frames = wide.expect("64 invocations per block stay under the cap");
     assert!(frames[0].chainmail.moved_total > 0, "the grab moved elements");
     // The device's default (16 on lavapipe, whose bound for this scene is 1 000 / 16 = 63
     // trips of 256 iterations and the rest: under the cap) runs the same grab to the same
     // moves as 64.
     let ctx = common::gpu();
-    let mut scene = common::scene(grid, vec![common::grab([0.5, 0.5, 0.5], [0.08, 0.0, 0.0], false)], 200);
-    scene.grid.storage = Storage::Bricked;
-    scene.grid.brick = Some(8);
-    scene.pipeline.relax_steps = 0;
-    scene.pipeline.relax_idle_max_passes = 0;
-    let mut engine = Engine::with_volume(ctx.clone(), scene, volume, false).unwrap();
-    let w = engine.chainmail_block_workgroup();
-    let load = vkdeform::stages::chainmail::BlockLoad {
-        local_cap: 64,
-        materials: engine.tissue.materials.len() as u32,
-        lazy_cell: Some(UVec3::splat(6)),
-    };
+    let (preferred, cpu_default) =
+        (ctx.block_workgroup(), ctx.info().device_type == vkdeform::vk::DeviceType::Cpu && !ctx.restricted());
+    let (_, w, materials, default) = run(ctx);
+    let load = vkdeform::stages::chainmail::BlockLoad { local_cap: 64, materials, lazy_cell: Some(UVec3::splat(6)) };
     assert_eq!(
-        vkdeform::stages::chainmail::fit_block_workgroup(ctx.block_workgroup(), false, 512, &load),
+        vkdeform::stages::chainmail::fit_block_workgroup(preferred, false, 512, &load),
         w,
         "the stage fits the workgroup to this scene's bound"
     );
-    if ctx.info().device_type == vkdeform::vk::DeviceType::Cpu && !ctx.restricted() {
+    if cpu_default {
         assert_eq!(w, vkdeform::vk::CPU_BLOCK_WORKGROUP, "a CPU device's default fits this scene");
     }
-    let default = engine.run_scene().expect("the default workgroup stays under the cap");
+    let default = default.expect("the default workgroup stays under the cap");
     assert_eq!(default[0].chainmail.moved_total, frames[0].chainmail.moved_total, "the same moves as with 64");
     assert_eq!(default[0].chainmail.passes, frames[0].chainmail.passes);
-    drop(engine);
-    common::assert_clean(&ctx);
 }
 
 /// The bound of `stages::chainmail::block_loop_iterations` against lavapipe's loop cap, in its

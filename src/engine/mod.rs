@@ -316,14 +316,14 @@ impl Engine {
         self.inverse.read(&self.ctx)
     }
 
-    /// Every element's coefficients. A bricked grid, classified brick by brick as its bricks
-    /// become resident, is classified whole for this (on demand, `tissue.comp`).
     /// Invocations per 8³ block of the block ChainMail pass: the context's, or more where this
     /// scene's loops need them under lavapipe's loop cap (`stages::chainmail::fit_block_workgroup`).
     pub fn chainmail_block_workgroup(&self) -> u32 {
         self.chainmail.block_workgroup()
     }
 
+    /// Every element's coefficients. A bricked grid, classified brick by brick as its bricks
+    /// become resident, is classified whole for this (on demand, `tissue.comp`).
     pub fn read_tissue(&self) -> Result<TissueCoefficients> {
         self.tissue.read(&self.ctx, &self.volume_image, &self.forward)
     }

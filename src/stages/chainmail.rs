@@ -139,8 +139,7 @@ impl ChainMailStage {
             grid_kernel(ctx, pool, &shaders::CHAINMAIL_BLOCK_COMP, &shaders::CHAINMAIL_BLOCK_BRICKED_COMP);
         // The block kernel's own workgroup: [n, 1, 1] invocations per block, as many as the
         // device prefers unless the scene's loops need more under lavapipe's loop cap.
-        let info = ctx.info();
-        let most = info.max_compute_work_group_invocations.min(info.max_compute_work_group_size[0]).min(512);
+        let most = crate::vk::max_block_workgroup(ctx.info());
         let block_workgroup = fit_block_workgroup(ctx.block_workgroup(), ctx.block_workgroup_set(), most, load);
         spec[..3].copy_from_slice(&[block_workgroup, 1, 1]);
         let block = if ctx.info().max_compute_shared_memory_size >= CHAINMAIL_BLOCK_SHARED_BYTES {

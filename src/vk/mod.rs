@@ -39,8 +39,8 @@ pub use buffer::{Buffer, MemoryLocation};
 pub use command::Recorder;
 pub use context::{
     block_workgroup_for, check_block_workgroup, check_block_workgroup_on, check_workgroup, list_devices,
-    restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context, ContextOptions, DeviceInfo, DeviceType,
-    CPU_BLOCK_WORKGROUP, RESTRICTED_BLOCK_WORKGROUP, RESTRICTED_WORKGROUP,
+    max_block_workgroup, restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context, ContextOptions,
+    DeviceInfo, DeviceType, CPU_BLOCK_WORKGROUP, RESTRICTED_BLOCK_WORKGROUP, RESTRICTED_WORKGROUP,
 };
 pub use graphics::{Blend, GraphicsPipeline};
 pub use image::{Dim, Image, Sampler};

@@ -93,10 +93,16 @@ pub fn check_block_workgroup(n: u32) -> Result<()> {
     }
 }
 
+/// The most invocations per block a device allows the block kernels (a [n, 1, 1] workgroup;
+/// Vulkan promises 128), at most 512 (a block's elements).
+pub fn max_block_workgroup(info: &DeviceInfo) -> u32 {
+    info.max_compute_work_group_invocations.min(info.max_compute_work_group_size[0]).min(512)
+}
+
 /// Checks the block kernels' workgroup against a device's limits (Vulkan promises 128).
 pub fn check_block_workgroup_on(n: u32, info: &DeviceInfo) -> Result<()> {
     check_block_workgroup(n)?;
-    let most = info.max_compute_work_group_invocations.min(info.max_compute_work_group_size[0]);
+    let most = max_block_workgroup(info);
     if n <= most {
         Ok(())
     } else {
