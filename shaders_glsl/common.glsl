@@ -26,3 +26,25 @@ vec3 link_coefficients(vec3 a, vec3 b) {
 }
 
 const ivec3 AXIS_STEP[3] = ivec3[3](ivec3(1, 0, 0), ivec3(0, 1, 0), ivec3(0, 0, 1));
+
+// Narrows the box [lo, hi] of displacements an element of coefficients `ce` may take by the
+// link to its neighbour along `axis` on side `dir` (-1 or 1), at displacement `dn` with
+// coefficients `cn` (h: the rest spacing along `axis`): the interval allowed_offset gives for
+// each component, here each axis at once with the same float operations. `present` false (no
+// such neighbour): unchanged, by a select rather than a branch, so that a caller can run all six
+// neighbours as straight-line code (the ChainMail and relaxation rules; on lavapipe a branch
+// costs its code whether a lane takes it or not).
+void narrow_box(inout vec3 lo, inout vec3 hi, vec3 ce, vec3 cn, vec3 dn, bool present, int axis, int dir, float h) {
+    vec3 link = link_coefficients(ce, cn);
+    precise float s = link.z * h;
+    precise float stretch = (link.y - 1.0) * h;
+    precise float squeeze = (1.0 - link.x) * h;
+    vec3 bl = vec3(-s), bh = vec3(s);
+    bl[axis] = dir > 0 ? -stretch : -squeeze;
+    bh[axis] = dir > 0 ? squeeze : stretch;
+    precise vec3 l = dn + bl;
+    precise vec3 u = dn + bh;
+    bvec3 p = bvec3(present);
+    lo = mix(lo, max(lo, l), p);
+    hi = mix(hi, min(hi, u), p);
+}

@@ -74,13 +74,16 @@ float process(ivec3 e, uint sl) {
             int axis = k >> 1;
             int dir = ((k & 1) == 0) ? -1 : 1;
             ivec3 q = e + dir * AXIS_STEP[axis];
-            dn6[k] = vec3(0.0);
-            cn6[k] = vec3(0.0);
-            if (any(lessThan(q, ivec3(0))) || any(greaterThanEqual(q, pc.dims.xyz))) continue;
-            dn6[k] = load_src(q).xyz;
-            if (constrained) cn6[k] = coeff_at(q);
-            have |= 1u << k;
-            n++;
+            // A neighbour outside the grid is read at the nearest element and masked (a select,
+            // not a branch: see relax_rule).
+            bool inside = all(greaterThanEqual(q, ivec3(0))) && all(lessThan(q, pc.dims.xyz));
+            ivec3 qc = clamp(q, ivec3(0), pc.dims.xyz - 1);
+            vec3 dq = load_src(qc).xyz;
+            vec3 cq = coeff_at(qc);
+            dn6[k] = inside ? dq : vec3(0.0);
+            cn6[k] = inside ? cq : vec3(0.0);
+            have |= inside ? 1u << k : 0u;
+            n += inside ? 1 : 0;
         }
         if (n > 0) {
             vec3 nd = relax_rule(d, ce, dn6, cn6, have, n, pc.dims.w & 3, pc.h.xyz, pc.band.x, red_black);

@@ -126,16 +126,18 @@ void sweep(uint colour, uint lid, uint wg, ivec3 base, ivec3 rmin, ivec3 rmax, i
         vec3 cn6[6];
         uint have = 0u;
         int n = 0;
+        // A neighbour outside the grid (zero in shared memory) is masked by selects, not
+        // skipped by a branch (see relax_rule).
         [[unroll]] for (int q = 0; q < 6; q++) {
             int ns = si + NSTEP[q];
             uint ni = sinfo[ns];
-            dn6[q] = vec3(0.0);
-            cn6[q] = vec3(0.0);
-            if ((ni & EXISTS) == 0u) continue;
-            dn6[q] = vec3(sx[ns], sy[ns], sz[ns]);
-            if (constrained) cn6[q] = coeff_of(ni);
-            have |= 1u << q;
-            n++;
+            bool present = (ni & EXISTS) != 0u;
+            vec3 dq = vec3(sx[ns], sy[ns], sz[ns]);
+            vec3 cq = coeff_of(ni);
+            dn6[q] = present ? dq : vec3(0.0);
+            cn6[q] = present ? cq : vec3(0.0);
+            have |= present ? 1u << q : 0u;
+            n += present ? 1 : 0;
         }
         if (n == 0) continue;
         vec3 ce = constrained ? coeff_of(info) : vec3(0.0);

@@ -13,36 +13,57 @@ float middle_two(float a, float b) {
     return m;
 }
 
-float median_of(float v[6], int n) {
-    // Insertion sort of the first n values; n is 1..6.
-    for (int i = 1; i < n; i++) {
-        float x = v[i];
-        int j = i - 1;
-        while (j >= 0 && v[j] > x) { v[j + 1] = v[j]; j--; }
-        v[j + 1] = x;
-    }
-    if ((n & 1) == 1) return v[n >> 1];
-    return middle_two(v[(n >> 1) - 1], v[n >> 1]);
-}
-
 void sort2(inout vec3 a, inout vec3 b) {
     vec3 lo = min(a, b);
     b = max(a, b);
     a = lo;
 }
 
-// The per-axis median of six values (an element with all six neighbours: every element but
-// those on the grid's faces). A sorting network (12 compare-exchanges, no branch, each axis at
-// once), where the insertion sort of median_of branches per value: the same middle two values,
-// so the same result (up to the sign of a zero: min and max may return either of -0 and +0,
-// where the CPU's sort keeps both; the two compare equal).
-vec3 median6(vec3 v[6]) {
+// v[i] for i in 0..3 by selects, not by a dynamic index (which would put the array in memory).
+vec3 pick4(vec3 v[6], int i) {
+    return i == 0 ? v[0] : i == 1 ? v[1] : i == 2 ? v[2] : v[3];
+}
+
+// The per-axis median of the n (1..6) values of v that exist (bit k of `have`): the middle
+// one for an odd count, the mean of the middle two for an even one. Missing values are taken as
+// +inf, so that a sorting network over all six (12 compare-exchanges, each axis at once, no
+// branch) puts the n existing values first, in order; the middle ones are then v[(n - 1) / 2]
+// and v[n / 2]. The CPU reference sorts the existing values alone: the same order, so the same
+// result (up to the sign of a zero: min and max may return either of -0 and +0, where the CPU's
+// sort keeps both; the two compare equal).
+vec3 median_present(vec3 dn6[6], uint have, int n) {
+    vec3 v[6];
+    vec3 inf = vec3(uintBitsToFloat(0x7f800000u));
+    v[0] = mix(inf, dn6[0], bvec3((have & 1u) != 0u));
+    v[1] = mix(inf, dn6[1], bvec3((have & 2u) != 0u));
+    v[2] = mix(inf, dn6[2], bvec3((have & 4u) != 0u));
+    v[3] = mix(inf, dn6[3], bvec3((have & 8u) != 0u));
+    v[4] = mix(inf, dn6[4], bvec3((have & 16u) != 0u));
+    v[5] = mix(inf, dn6[5], bvec3((have & 32u) != 0u));
     sort2(v[0], v[5]); sort2(v[1], v[3]); sort2(v[2], v[4]);
     sort2(v[1], v[2]); sort2(v[3], v[4]);
     sort2(v[0], v[3]); sort2(v[2], v[5]);
     sort2(v[0], v[1]); sort2(v[2], v[3]); sort2(v[4], v[5]);
     sort2(v[1], v[2]); sort2(v[3], v[4]);
-    return vec3(middle_two(v[2].x, v[3].x), middle_two(v[2].y, v[3].y), middle_two(v[2].z, v[3].z));
+    vec3 a = pick4(v, (n - 1) >> 1);
+    if ((n & 1) == 1) return a;
+    vec3 b = pick4(v, n >> 1);
+    return vec3(middle_two(a.x, b.x), middle_two(a.y, b.y), middle_two(a.z, b.z));
+}
+
+// Gibson's rule: adds to `sum` this neighbour's violation of the equilibrium box (band_co as
+// link coefficients), each axis at once, as allowed_offset does per component.
+void fold_gibson(inout vec3 sum, vec3 d, vec3 dn, vec3 band_co, bool present, int axis, int dir, float h) {
+    precise float s = band_co.z * h;
+    precise float stretch = (band_co.y - 1.0) * h;
+    precise float squeeze = (1.0 - band_co.x) * h;
+    vec3 bl = vec3(-s), bh = vec3(s);
+    bl[axis] = dir > 0 ? -stretch : -squeeze;
+    bh[axis] = dir > 0 ? squeeze : stretch;
+    precise vec3 off = d - dn;
+    precise vec3 fix = min(max(off, bl), bh) - off;
+    precise vec3 added = sum + fix;
+    sum = mix(sum, added, bvec3(present));
 }
 
 // The relaxed displacement of an element at `d` with coefficients `ce`, from its neighbours:
@@ -50,62 +71,47 @@ vec3 median6(vec3 v[6]) {
 // least 1), at displacement dn6[k] with coefficients cn6[k] (read only when constrained).
 // `keep_on_empty`: a component whose box is empty stays (red-black and block schedules, whose
 // neighbours stay while it moves); else it takes the bound of larger magnitude (Jacobi).
+// Written without loops or branches over the neighbours: a missing one is masked by selects,
+// and each of the six is a call with constant arguments, which the compiler folds. (A loop over
+// them, even one marked [[unroll]], was left rolled by the SPIR-V optimiser, so the arrays were
+// indexed at run time; on lavapipe that and the branches cost most of the pass:
+// docs/PERFORMANCE.md, "The relaxation rule without branches".)
 vec3 relax_rule(vec3 d, vec3 ce, vec3 dn6[6], vec3 cn6[6], uint have, int n, int mode, vec3 h, float band,
                 bool keep_on_empty) {
     vec3 nd = d;
-    precise vec3 sum = vec3(0.0);
-    vec3 band_co = vec3(1.0 - band, 1.0 + band, band);
     bool gibson = (mode & RELAX_GIBSON) != 0;
     bool constrained = (mode & RELAX_CONSTRAINED) != 0;
     vec3 lo = vec3(-uintBitsToFloat(0x7f800000u));
     vec3 hi = vec3(uintBitsToFloat(0x7f800000u));
-    [[unroll]] for (int k = 0; k < 6; k++) {
-        if ((have & (1u << k)) == 0u) continue;
-        int axis = k >> 1;
-        int dir = ((k & 1) == 0) ? -1 : 1;
-        vec3 dn = dn6[k];
-        if (constrained) {
-            vec3 link = link_coefficients(ce, cn6[k]);
-            [[unroll]] for (int c = 0; c < 3; c++) {
-                vec2 b = allowed_offset(link, axis, dir, c, h[axis]);
-                precise float l = dn[c] + b.x;
-                precise float u = dn[c] + b.y;
-                lo[c] = max(lo[c], l);
-                hi[c] = min(hi[c], u);
-            }
-        }
-        if (gibson) {
-            [[unroll]] for (int c = 0; c < 3; c++) {
-                vec2 b = allowed_offset(band_co, axis, dir, c, h[axis]);
-                precise float off = d[c] - dn[c];
-                precise float fix = min(max(off, b.x), b.y) - off;
-                sum[c] += fix;
-            }
-        }
+    if (constrained) {
+        narrow_box(lo, hi, ce, cn6[0], dn6[0], (have & 1u) != 0u, 0, -1, h.x);
+        narrow_box(lo, hi, ce, cn6[1], dn6[1], (have & 2u) != 0u, 0, 1, h.x);
+        narrow_box(lo, hi, ce, cn6[2], dn6[2], (have & 4u) != 0u, 1, -1, h.y);
+        narrow_box(lo, hi, ce, cn6[3], dn6[3], (have & 8u) != 0u, 1, 1, h.y);
+        narrow_box(lo, hi, ce, cn6[4], dn6[4], (have & 16u) != 0u, 2, -1, h.z);
+        narrow_box(lo, hi, ce, cn6[5], dn6[5], (have & 32u) != 0u, 2, 1, h.z);
     }
     if (gibson) {
+        vec3 band_co = vec3(1.0 - band, 1.0 + band, band);
+        precise vec3 sum = vec3(0.0);
+        fold_gibson(sum, d, dn6[0], band_co, (have & 1u) != 0u, 0, -1, h.x);
+        fold_gibson(sum, d, dn6[1], band_co, (have & 2u) != 0u, 0, 1, h.x);
+        fold_gibson(sum, d, dn6[2], band_co, (have & 4u) != 0u, 1, -1, h.y);
+        fold_gibson(sum, d, dn6[3], band_co, (have & 8u) != 0u, 1, 1, h.y);
+        fold_gibson(sum, d, dn6[4], band_co, (have & 16u) != 0u, 2, -1, h.z);
+        fold_gibson(sum, d, dn6[5], band_co, (have & 32u) != 0u, 2, 1, h.z);
         precise vec3 mean = sum / float(n);
         precise vec3 r = d + mean;
         nd = r;
-    } else if (n == 6) {
-        nd = median6(dn6);
     } else {
-        // On a face: the existing neighbours in order, as the CPU reference lists them.
-        float vx[6]; float vy[6]; float vz[6];
-        int m = 0;
-        for (int k = 0; k < 6; k++) {
-            if ((have & (1u << k)) == 0u) continue;
-            vx[m] = dn6[k].x; vy[m] = dn6[k].y; vz[m] = dn6[k].z;
-            m++;
-        }
-        nd = vec3(median_of(vx, n), median_of(vy, n), median_of(vz, n));
+        nd = median_present(dn6, have, n);
     }
     if (constrained) {
-        [[unroll]] for (int c = 0; c < 3; c++) {
-            if (lo[c] <= hi[c]) nd[c] = min(max(nd[c], lo[c]), hi[c]);
-            else if (keep_on_empty) nd[c] = d[c];
-            else nd[c] = abs(lo[c]) >= abs(hi[c]) ? lo[c] : hi[c];  // Jacobi: as before
-        }
+        bvec3 box = lessThanEqual(lo, hi);
+        vec3 jacobi = mix(hi, lo, greaterThanEqual(abs(lo), abs(hi)));  // Jacobi: as before
+        vec3 empty = keep_on_empty ? d : jacobi;
+        vec3 clamped = min(max(nd, lo), hi);
+        nd = mix(empty, clamped, box);
     }
     return nd;
 }
