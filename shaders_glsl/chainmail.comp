@@ -80,7 +80,7 @@ float process(ivec3 e, uint sl, uint pass) {
                 int dir = ((k & 1) == 0) ? -1 : 1;
                 ivec3 n = e + dir * AXIS_STEP[axis];
                 if (any(lessThan(n, ivec3(0))) || any(greaterThanEqual(n, pc.dims.xyz))) continue;
-                rule_narrow(lo, hi, ce, coeff_at(n), n_tex[k].xyz, axis, dir, pc.h[axis]);
+                narrow_box(lo, hi, ce, coeff_at(n), n_tex[k].xyz, true, axis, dir, pc.h[axis]);
             }
             vec3 d = old.xyz;
             uint own = flags & PASS_MASK;

@@ -127,6 +127,15 @@ void schedule_block(ivec3 c, ivec3 nblocks, uint block_count, uint q) {
 
 vec3 coeff_of(uint info) { return m_coeff[info & (MAX_MATERIALS - 1u)].xyz; }
 
+// Narrows [lo, hi] by neighbour n (0..5: -x, +x, -y, +y, -z, +z) of the shared element si;
+// one outside the grid (EXISTS clear) leaves it unchanged. Called with constant n.
+void narrow_by(inout vec3 lo, inout vec3 hi, vec3 ce, int si, int n) {
+    uvec4 nv = sd[si + NSTEP[n]];
+    int axis = n >> 1;
+    narrow_box(lo, hi, ce, coeff_of(nv.w), uintBitsToFloat(nv.xyz), (nv.w & EXISTS) != 0u, axis,
+               (n & 1) == 0 ? -1 : 1, pc.h[axis]);
+}
+
 void main() {
     uint lid = gl_LocalInvocationIndex;
     uint wg = gl_WorkGroupSize.x * gl_WorkGroupSize.y * gl_WorkGroupSize.z;
@@ -271,15 +280,13 @@ void main() {
             vec3 ce = coeff_of(info);
             vec3 lo, hi;
             rule_open(lo, hi);
-            [[unroll]] for (int n = 0; n < 6; n++) {
-                int ns = si + NSTEP[n];
-                uvec4 nv = sd[ns];
-                uint ni = nv.w;
-                if ((ni & EXISTS) == 0u) continue;
-                int axis = n >> 1;
-                int dir = ((n & 1) == 0) ? -1 : 1;
-                rule_narrow(lo, hi, ce, coeff_of(ni), uintBitsToFloat(nv.xyz), axis, dir, pc.h[axis]);
-            }
+            // The six neighbours as straight-line code (a neighbour outside the grid is masked).
+            narrow_by(lo, hi, ce, si, 0);
+            narrow_by(lo, hi, ce, si, 1);
+            narrow_by(lo, hi, ce, si, 2);
+            narrow_by(lo, hi, ce, si, 3);
+            narrow_by(lo, hi, ce, si, 4);
+            narrow_by(lo, hi, ce, si, 5);
             ivec3 e = base + l;
             // The start is read only where a conflict needs it (rule_choose ignores d0 else).
             vec3 d0 = d;

@@ -4,27 +4,13 @@
 // the same float operations in the same order. Needs common.glsl (link_coefficients,
 // allowed_offset).
 //
-// Use: rule_open(lo, hi); rule_narrow(...) for each neighbour in the grid; then
+// Use: rule_open(lo, hi); narrow_box(...) (common.glsl) for each neighbour; then
 // rule_choose(d, d0, lo, hi) and rule_move_h(d, v, h).
 
 // The box of all displacements: nothing constrains an element yet.
 void rule_open(out vec3 lo, out vec3 hi) {
     lo = vec3(-uintBitsToFloat(0x7f800000u));
     hi = vec3(uintBitsToFloat(0x7f800000u));
-}
-
-// Narrows [lo, hi] to what the neighbour along `axis` in direction `dir` (-1 or 1) at
-// displacement `dn` allows, for an element of coefficients `ce` (amin, amax, shear) and a
-// neighbour of `cn`; `h` is the rest spacing along `axis`.
-void rule_narrow(inout vec3 lo, inout vec3 hi, vec3 ce, vec3 cn, vec3 dn, int axis, int dir, float h) {
-    vec3 link = link_coefficients(ce, cn);
-    for (int c = 0; c < 3; c++) {
-        vec2 bo = allowed_offset(link, axis, dir, c, h);
-        precise float lc = dn[c] + bo.x;
-        precise float uc = dn[c] + bo.y;
-        lo[c] = max(lo[c], lc);
-        hi[c] = min(hi[c], uc);
-    }
 }
 
 // The box is empty on some axis: the conflict choice below measures from the start `d0`.
@@ -35,17 +21,12 @@ bool rule_conflict(vec3 lo, vec3 hi) {
 // The new displacement of an element at `d` that stood at `d0` when this deformation began:
 // clamped into the box; on an empty axis the bound farther from `d0`.
 vec3 rule_choose(vec3 d, vec3 d0, vec3 lo, vec3 hi) {
-    vec3 v;
-    for (int c = 0; c < 3; c++) {
-        if (lo[c] <= hi[c]) {
-            v[c] = min(max(d[c], lo[c]), hi[c]);
-        } else {
-            precise float dl = abs(lo[c] - d0[c]);
-            precise float dh = abs(hi[c] - d0[c]);
-            v[c] = dl >= dh ? lo[c] : hi[c];
-        }
-    }
-    return v;
+    // Both choices on every axis, then a select (no branch per component).
+    vec3 clamped = min(max(d, lo), hi);
+    precise vec3 dl = abs(lo - d0);
+    precise vec3 dh = abs(hi - d0);
+    vec3 farther = mix(hi, lo, greaterThanEqual(dl, dh));
+    return mix(farther, clamped, lessThanEqual(lo, hi));
 }
 
 // The move from `d` to `v` in units of the spacing `h.xyz` (the largest axis), or -1 when it is
