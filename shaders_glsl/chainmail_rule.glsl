@@ -1,8 +1,7 @@
 // The parallel ChainMail rule for one element (stage 2), written once for both schedules:
 // chainmail.comp (the paper's global passes, neighbours read from the source image) and
 // chainmail_block.comp (local iterations in shared memory). CPU twin: reference::parallel::rule,
-// the same float operations in the same order. Needs common.glsl (link_coefficients,
-// allowed_offset).
+// the same float operations in the same order. Needs common.glsl (narrow_box).
 //
 // Use: rule_open(lo, hi); narrow_box(...) (common.glsl) for each neighbour; then
 // rule_choose(d, d0, lo, hi) and rule_move_h(d, v, h).

@@ -7,16 +7,18 @@
 #define PASS_MASK 0x3fffffffu    // global pass number of its last ChainMail move (0 = never)
 
 // The ChainMail link rule. For the link from element e to its neighbour n = e + dir * axis,
-// returns the interval that component c of d_e - d_n must lie in. `co` = (amin, amax, shear)
-// already averaged over the two elements; h = rest spacing along `axis`.
-vec2 allowed_offset(vec3 co, int axis, int dir, int c, float h) {
-    if (c == axis) {
-        precise float stretch = (co.y - 1.0) * h;
-        precise float squeeze = (1.0 - co.x) * h;
-        return dir > 0 ? vec2(-stretch, squeeze) : vec2(-squeeze, stretch);
-    }
+// the interval [bl, bh] that d_e - d_n must lie in, each component at once (on `axis`: stretch
+// (amax - 1) h to squeeze (1 - amin) h; across it: shear h either way). `co` = (amin, amax,
+// shear) already averaged over the two elements; h = rest spacing along `axis`. The Rust
+// mirror is `Coefficients::allowed_offset`, one component at a time.
+void link_interval(vec3 co, int axis, int dir, float h, out vec3 bl, out vec3 bh) {
     precise float s = co.z * h;
-    return vec2(-s, s);
+    precise float stretch = (co.y - 1.0) * h;
+    precise float squeeze = (1.0 - co.x) * h;
+    bl = vec3(-s);
+    bh = vec3(s);
+    bl[axis] = dir > 0 ? -stretch : -squeeze;
+    bh[axis] = dir > 0 ? squeeze : stretch;
 }
 
 vec3 link_coefficients(vec3 a, vec3 b) {
@@ -29,19 +31,13 @@ const ivec3 AXIS_STEP[3] = ivec3[3](ivec3(1, 0, 0), ivec3(0, 1, 0), ivec3(0, 0, 
 
 // Narrows the box [lo, hi] of displacements an element of coefficients `ce` may take by the
 // link to its neighbour along `axis` on side `dir` (-1 or 1), at displacement `dn` with
-// coefficients `cn` (h: the rest spacing along `axis`): the interval allowed_offset gives for
-// each component, here each axis at once with the same float operations. `present` false (no
+// coefficients `cn` (h: the rest spacing along `axis`): the interval link_interval gives. `present` false (no
 // such neighbour): unchanged, by a select rather than a branch, so that a caller can run all six
 // neighbours as straight-line code (the ChainMail and relaxation rules; on lavapipe a branch
 // costs its code whether a lane takes it or not).
 void narrow_box(inout vec3 lo, inout vec3 hi, vec3 ce, vec3 cn, vec3 dn, bool present, int axis, int dir, float h) {
-    vec3 link = link_coefficients(ce, cn);
-    precise float s = link.z * h;
-    precise float stretch = (link.y - 1.0) * h;
-    precise float squeeze = (1.0 - link.x) * h;
-    vec3 bl = vec3(-s), bh = vec3(s);
-    bl[axis] = dir > 0 ? -stretch : -squeeze;
-    bh[axis] = dir > 0 ? squeeze : stretch;
+    vec3 bl, bh;
+    link_interval(link_coefficients(ce, cn), axis, dir, h, bl, bh);
     precise vec3 l = dn + bl;
     precise vec3 u = dn + bh;
     bvec3 p = bvec3(present);

@@ -1,7 +1,7 @@
 // The relaxation rule, written once for relax.comp (one element per invocation, neighbours
 // from the image) and relax_block.comp (8³ blocks in shared memory). CPU twin:
 // reference::relax::relaxed_texel, the same float operations in the same order. Needs
-// common.glsl (link_coefficients, allowed_offset).
+// common.glsl (link_coefficients, link_interval, narrow_box).
 
 // Bits of `mode`: the rule (bit 0: 0 median, 1 Gibson), constrained (bit 1).
 const int RELAX_GIBSON = 1;
@@ -52,14 +52,10 @@ vec3 median_present(vec3 dn6[6], uint have, int n) {
 }
 
 // Gibson's rule: adds to `sum` this neighbour's violation of the equilibrium box (band_co as
-// link coefficients), each axis at once, as allowed_offset does per component.
+// link coefficients), each axis at once.
 void fold_gibson(inout vec3 sum, vec3 d, vec3 dn, vec3 band_co, bool present, int axis, int dir, float h) {
-    precise float s = band_co.z * h;
-    precise float stretch = (band_co.y - 1.0) * h;
-    precise float squeeze = (1.0 - band_co.x) * h;
-    vec3 bl = vec3(-s), bh = vec3(s);
-    bl[axis] = dir > 0 ? -stretch : -squeeze;
-    bh[axis] = dir > 0 ? squeeze : stretch;
+    vec3 bl, bh;
+    link_interval(band_co, axis, dir, h, bl, bh);
     precise vec3 off = d - dn;
     precise vec3 fix = min(max(off, bl), bh) - off;
     precise vec3 added = sum + fix;

@@ -85,13 +85,13 @@ void check_link(vec3 cl, vec3 cu, vec4 tl, vec4 tu, int axis) {
         atomicAdd(g_count, 1u);
         return;
     }
-    vec3 link = link_coefficients(cl, cu);
-    float worst = 0.0;
-    for (int c = 0; c < 3; c++) {
-        vec2 b = allowed_offset(link, axis, 1, c, pc.h[axis]);
-        precise float off = tl[c] - tu[c];
-        worst = max(worst, max(b.x - off, off - b.y));
-    }
+    vec3 bl, bh;
+    link_interval(link_coefficients(cl, cu), axis, 1, pc.h[axis], bl, bh);
+    precise vec3 off = tl.xyz - tu.xyz;
+    precise vec3 below = bl - off;
+    precise vec3 above = off - bh;
+    vec3 w = max(below, above);
+    float worst = max(0.0, max(w.x, max(w.y, w.z)));
     precise float v = worst / pc.h[axis];
     if (!(isnan(v) || isinf(v))) {
         atomicMax(g_max, floatBitsToUint(max(v, 0.0)));
