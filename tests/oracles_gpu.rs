@@ -109,7 +109,7 @@ fn check_relaxation(
 /// and 5 see offsets inside the band (nothing pulls). Constrained: x as for the median (empty
 /// box), y inside its boxes.
 ///
-/// Mutation seen to fail: relax.comp `median_of`, mean of the middle two `* 0.5` -> `* 0.25`:
+/// Mutation seen to fail: relax_rule.glsl `middle_two`, mean of the middle two `* 0.5` -> `* 0.25`:
 /// "chain, Median, constrained=false GPU: element [1, 0, 0] is [0, -0.06640625, 0] h, expected
 /// [0, -0.15625, 0] h"; Gibson `sum / float(n)` -> `sum / float(n + 1)`: "chain, Gibson,
 /// constrained=false GPU: element [1, 0, 0] is [0, -0.06944445, 0] h, expected [0, -0.09375, 0]
