@@ -68,10 +68,11 @@ void fold_gibson(inout vec3 sum, vec3 d, vec3 dn, vec3 band_co, bool present, in
 // `keep_on_empty`: a component whose box is empty stays (red-black and block schedules, whose
 // neighbours stay while it moves); else it takes the bound of larger magnitude (Jacobi).
 // Written without loops or branches over the neighbours: a missing one is masked by selects,
-// and each of the six is a call with constant arguments, which the compiler folds. (A loop over
-// them, even one marked [[unroll]], was left rolled by the SPIR-V optimiser, so the arrays were
-// indexed at run time; on lavapipe that and the branches cost most of the pass:
-// docs/PERFORMANCE.md, "The relaxation rule without branches".)
+// and each of the six is a call with constant arguments, which the compiler folds. On lavapipe
+// the branches per neighbour cost about a quarter of the pass (a branch costs its code whether a
+// lane takes it or not; docs/PERFORMANCE.md, "The relaxation rule without branches"), and a
+// loop over the six, even marked [[unroll]], was seen left rolled by the SPIR-V optimiser, its
+// arrays then indexed at run time.
 vec3 relax_rule(vec3 d, vec3 ce, vec3 dn6[6], vec3 cn6[6], uint have, int n, int mode, vec3 h, float band,
                 bool keep_on_empty) {
     vec3 nd = d;
