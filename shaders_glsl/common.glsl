@@ -35,7 +35,8 @@ const ivec3 AXIS_STEP[3] = ivec3[3](ivec3(1, 0, 0), ivec3(0, 1, 0), ivec3(0, 0, 
 // such neighbour): unchanged, by a select rather than a branch, so that a caller can run all six
 // neighbours as straight-line code (the ChainMail and relaxation rules; on lavapipe a branch
 // costs its code whether a lane takes it or not).
-void narrow_box(inout vec3 lo, inout vec3 hi, vec3 ce, vec3 cn, vec3 dn, bool present, int axis, int dir, float h) {
+void narrow_box(inout vec3 lo, inout vec3 hi, vec3 ce, vec3 cn, vec3 dn, bool present, int axis, int dir,
+                float h) {
     vec3 bl, bh;
     link_interval(link_coefficients(ce, cn), axis, dir, h, bl, bh);
     precise vec3 l = dn + bl;

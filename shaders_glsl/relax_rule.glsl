@@ -64,7 +64,7 @@ void fold_gibson(inout vec3 sum, vec3 d, vec3 dn, vec3 band_co, bool present, in
 
 // The relaxed displacement of an element at `d` with coefficients `ce`, from its neighbours:
 // neighbour k (-x, +x, -y, +y, -z, +z) exists when bit k of `have` is set (n of them, at
-// least 1), at displacement dn6[k] with coefficients cn6[k] (read only when constrained).
+// least 1), at displacement dn6[k] with coefficients cn6[k] (used only when constrained).
 // `keep_on_empty`: a component whose box is empty stays (red-black and block schedules, whose
 // neighbours stay while it moves); else it takes the bound of larger magnitude (Jacobi).
 // Written without loops or branches over the neighbours: a missing one is masked by selects,

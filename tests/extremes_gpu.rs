@@ -48,7 +48,7 @@ fn assert_sane(f: &FrameReport) {
 }
 
 /// Reads both grids back: finite; the links as an independent check (tests/common/links.rs,
-/// not the GPU's violation.comp, which shares the rule's `allowed_offset`) sees them: none
+/// not the GPU's violation.comp, which shares the rule's `link_interval`) sees them: none
 /// broken where the frame claims equilibrium, some where it claims violations, and as many as
 /// the GPU counted; and the inverse's not-converged count is the number of stored residuals
 /// above the tolerance.
