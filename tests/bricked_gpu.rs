@@ -742,9 +742,13 @@ fn a_link_into_a_brick_that_is_not_resident_is_judged_by_the_far_sides_material(
 /// from `first_fresh` on), as the dense grid's elements start from its cleared image, so both
 /// grids agree after every frame. In the second case the inverse pool starts at 8 slots and the
 /// second place needs more than the first left, so the pool grows within that frame and a
-/// second allocation step follows the first: the bricks of both start cold. Mutation seen to
-/// fail: every slot warm (`invert-stale-warm-start`, 0.0147 h off at the first case's second
-/// place). Not seen: only the last allocation step's bricks cold (what invert.comp did before
+/// second allocation step follows the first: the bricks of both start cold. The first case
+/// grabs the same place with the same move twice, so that whichever slot a brick is handed
+/// (the GPU's allocation order decides) holds another brick's inverse, or its own after one
+/// iteration, and a warm start from it lands away from the dense grid's cold start.
+/// Mutation seen to fail: every slot warm (`invert-stale-warm-start`: the first case's second
+/// place 12.5 h off, in 20 of 20 runs with a busy loop beside them; the second case, which
+/// grabs elsewhere the second time, caught it in 7 of 10 such runs: 0.0147 h off). Not seen: only the last allocation step's bricks cold (what invert.comp did before
 /// 2026-12-21) passes the growth case, where the first step's reused slots fall where one
 /// Newton step from any start lands on the answer (an affine piece of the map); that part is
 /// argued (invert.comp), not caught.
@@ -753,7 +757,8 @@ fn a_reused_inverse_slot_starts_cold_not_from_its_last_brick() {
     let ctx = common::gpu();
     // (grid side, inverse pool chunk, the two places and moves in h)
     type Case = (u32, Option<u32>, [([f32; 3], [f32; 3]); 2]);
-    let cases: [Case; 2] = [
+    let cases: [Case; 3] = [
+        (24, None, [([0.32, 0.32, 0.32], [2.0, 1.0, 0.5]), ([0.32, 0.32, 0.32], [2.0, 1.0, 0.5])]),
         (24, None, [([0.3, 0.3, 0.3], [0.0, 0.0, 2.0]), ([0.7, 0.7, 0.7], [2.0, 0.0, 0.0])]),
         (48, Some(8), [([0.5, 0.5, 0.5], [1.0, 0.0, 0.0]), ([0.5, 0.5, 0.5], [4.0, 0.0, 0.0])]),
     ];
@@ -786,6 +791,12 @@ fn a_reused_inverse_slot_starts_cold_not_from_its_last_brick() {
                 assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
                 assert_eq!(f.inverse_bricks_refused, 0, "{label}");
                 growths.push(f.pool_growths[1]);
+            }
+            if k == 0 {
+                // Every slot of the inverse pool holds a brick, so the second place's bricks are
+                // all handed slots that held one.
+                let m = b.memory().unwrap().inverse;
+                assert_eq!(m.bricks_resident, m.bricks_capacity, "{label}: every inverse slot in use");
             }
             let (di, bi) = (d.read_inverse().unwrap(), b.read_inverse().unwrap());
             let moved = (0..di.texels.len()).map(|i| di.displacement(i).length()).fold(0.0f32, f32::max);
