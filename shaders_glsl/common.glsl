@@ -31,10 +31,10 @@ const ivec3 AXIS_STEP[3] = ivec3[3](ivec3(1, 0, 0), ivec3(0, 1, 0), ivec3(0, 0, 
 
 // Narrows the box [lo, hi] of displacements an element of coefficients `ce` may take by the
 // link to its neighbour along `axis` on side `dir` (-1 or 1), at displacement `dn` with
-// coefficients `cn` (h: the rest spacing along `axis`): the interval link_interval gives. `present` false (no
-// such neighbour): unchanged, by a select rather than a branch, so that a caller can run all six
-// neighbours as straight-line code (the ChainMail and relaxation rules; on lavapipe a branch
-// costs its code whether a lane takes it or not).
+// coefficients `cn` (h: the rest spacing along `axis`), by the interval link_interval gives.
+// `present` false (no such neighbour): unchanged, by a select rather than a branch, so that a
+// caller can run all six neighbours as straight-line code (the ChainMail and relaxation rules;
+// on lavapipe a branch costs its code whether a lane takes it or not).
 void narrow_box(inout vec3 lo, inout vec3 hi, vec3 ce, vec3 cn, vec3 dn, bool present, int axis, int dir,
                 float h) {
     vec3 bl, bh;
