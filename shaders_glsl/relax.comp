@@ -1,8 +1,8 @@
 #version 460
 #extension GL_EXT_control_flow_attributes : require
-// variants: BRICKED
-// Stage 3, relaxation: one pass over the active region, reading `src` and writing `dst`
-// (ping-pong like ChainMail). Pinned and fixed elements stay. Every other element moves to
+// variants: BRICKED RED_BLACK
+// Stage 3, relaxation: one pass over the active region. Pinned and fixed elements stay. Every
+// other element moves to
 //   median rule (0): the per-axis median of the positions its neighbours imply (a neighbour
 //                    implies its own displacement), the mean of the middle two for an even count;
 //   Gibson's rule (1): its displacement plus the mean of its neighbours' violations of the
@@ -10,21 +10,35 @@
 // When constrained (the default), the result is then clamped into the box the ChainMail links to
 // all six neighbours allow, so relaxation smooths within the tissue's limits instead of undoing
 // them. A component whose box is empty (links already violated on entry) stays where it is.
-// Schedule (red-black, the default): a pass relaxes only the elements of one colour, colour
-// (x + y + z) & 1 == (pass - first_pass) & 1, and copies the others. The six neighbours of an
-// element all have the other colour, so none of them moves in the same pass and the clamp holds
-// against the positions they keep: a pass cannot break a link that held when it began. Two
-// consecutive passes that move nothing (one of each colour) are a fixed point of the rule.
-// The Jacobi schedule (every element every pass, each clamped against its neighbours' old
-// positions while they move too) is kept for measurement; it can break links.
 // Corrections of at most eps * h are dropped (the texel is kept bit for bit). Flags are kept.
+//
+// Jacobi (this file without RED_BLACK; dense or BRICKED): every element of the region, each
+// clamped against its neighbours' old positions while they move too (it can break links; kept
+// for measurement), reading `src` and writing every element to `dst` (ping-pong, as ChainMail).
+//
+// RED_BLACK (the default schedule on dense grids; bricked grids run it in tiles,
+// relax_block.comp): a pass relaxes only the elements of one colour, colour (x + y + z) & 1 ==
+// (pass - first_pass) & 1. The six neighbours of an element all have the other colour, so none of
+// them moves in the same pass and the clamp holds against the positions they keep: a pass cannot
+// break a link that held when it began. Two consecutive passes that move nothing (one of each
+// colour) are a fixed point of the rule. Invocation (i, y, z) of the region takes the row's pair
+// of elements 2i and 2i + 1 (from the region's start): it relaxes the one of the pass's colour,
+// so every lane of a subgroup runs the rule (one element per invocation would leave half of them
+// idle on a checkerboard). No invocation reads an element another one writes, so an element that
+// moved is written to both images in place and the others are not written at all: the images
+// agree after every pass, as in relax_block.comp.
 // The rule itself is relax_rule.glsl (shared with relax_block.comp). CPU reference: reference::relax.
 #include "common.glsl"
 #include "pass_state.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
+#ifdef RED_BLACK
+// Read, and written where an element moved (see above); both images agree on entry to a pass.
+layout(set = 0, binding = 0, rgba32f) uniform image3D src;
+#else
 layout(set = 0, binding = 0, rgba32f) uniform readonly image3D src;
+#endif
 layout(set = 0, binding = 1, rgba32f) uniform writeonly image3D dst;
 layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
 #ifdef BRICKED
@@ -42,7 +56,7 @@ layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
 GRID_LOADER(load_src, src)
 
 layout(push_constant) uniform Push {
-    ivec4 dims;   // xyz = grid dims, w = rule (0 median, 1 gibson) | 2 if constrained | 4 if red-black
+    ivec4 dims;   // xyz = grid dims, w = rule (0 median, 1 gibson) | 2 if constrained
     vec4 h;       // xyz = rest spacing, w = eps (relative to h)
     vec4 band;    // x = Gibson equilibrium band (units of h)
 } pc;
@@ -53,16 +67,20 @@ shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
 
+#ifdef RED_BLACK
+const bool red_black = true;
+#else
+const bool red_black = false;
+#endif
+
 // Relaxes element e (stored in slot `sl` when bricked); returns its move in units of h, or a
-// negative number when it stays.
+// negative number when it stays. RED_BLACK: e has the pass's colour.
 float process(ivec3 e, uint sl) {
     float move_h = -1.0;
     vec4 old = GRID_LOAD_IN(src, sl, e);
     uint flags = floatBitsToUint(old.w);
     vec4 outv = old;
-    bool red_black = (pc.dims.w & 4) != 0;
-    bool my_turn = !red_black || uint((e.x + e.y + e.z) & 1) == ((s.pass - s.first_pass) & 1u);
-    if ((flags & HELD_BITS) == 0u && my_turn) {
+    if ((flags & HELD_BITS) == 0u) {
         vec3 d = old.xyz;
         vec3 dn6[6];     // by neighbour k (static indices: registers), `have` bit k: it exists
         vec3 cn6[6];
@@ -91,7 +109,14 @@ float process(ivec3 e, uint sl) {
             if (move_h >= 0.0) outv = vec4(nd, old.w);
         }
     }
+#ifdef RED_BLACK
+    if (move_h >= 0.0) {
+        imageStore(src, e, outv);
+        imageStore(dst, e, outv);
+    }
+#else
     GRID_STORE_IN(dst, sl, e, outv);
+#endif
 #ifdef BRICKED
     if (move_h >= 0.0) request_across_faces(e, brick_dims(pc.dims.xyz));
 #endif
@@ -139,6 +164,22 @@ void main() {
                 if (m >= 0.0) count(e, m);
             }
     if (processed > 0u) atomicAdd(g_processed, processed);
+#elif defined(RED_BLACK)
+    uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
+    uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);
+    uvec3 g = gl_GlobalInvocationID;
+    uvec3 pair = uvec3(rmin.x + 2u * g.x, rmin.yz + g.yz);
+    if (all(lessThan(pair, rmax))) {
+        // The pair's element of the pass's colour, and how many of the two are in the region.
+        uint colour = (s.pass - s.first_pass) & 1u;
+        uint x = pair.x + ((pair.x + pair.y + pair.z + colour) & 1u);
+        atomicAdd(g_processed, pair.x + 1u < rmax.x ? 2u : 1u);
+        if (x < rmax.x) {
+            ivec3 e = ivec3(x, pair.yz);
+            float m = process(e, 0u);
+            if (m >= 0.0) count(e, m);
+        }
+    }
 #else
     uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
     uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);

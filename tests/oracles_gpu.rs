@@ -35,7 +35,9 @@ const RELAX_TOL: f32 = 1e-6;
 
 /// Runs `passes` relaxation passes over `field` with the GPU and the CPU mirror and checks
 /// both against `expected` (displacements in units of h, one per element), on a dense grid
-/// (relax.comp) and on a bricked one of 8³ bricks (relax_block.comp's red-black tiles).
+/// (relax.comp) and on a bricked one of 8³ bricks (relax_block.comp's red-black tiles), and
+/// that every pass processed the whole grid (mutant `relax-pairs-last-pair`: the dense pass
+/// counting two elements for a row's last pair of one, in the 3-wide bent block).
 fn check_relaxation(
     label: &str,
     field: &DisplacementField,
@@ -65,6 +67,9 @@ fn check_relaxation(
         engine.set_forward(field).unwrap();
         let f = engine.relax_and_invert(passes).unwrap();
         assert_eq!(f.relax.passes, passes, "{label}: passes run");
+        // Every pass covers the whole grid (set_forward marks it deformed): the elements
+        // processed, both colours of a red-black pass, are the grid's, pass for pass.
+        assert_eq!(f.relax_processed, passes as u64 * field.texels.len() as u64, "{label}: elements processed");
         let h = field.geometry.spacing().x;
         let gpu = engine.read_forward().unwrap();
         for (who, got) in [("GPU", &gpu), ("CPU", engine.cpu_field().unwrap())] {

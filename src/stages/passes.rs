@@ -63,6 +63,11 @@ const _: () = assert!(STATE_WORDS == 37);
 /// block schedule). `EVERY_PASS_BLOCKS` in `pass_step.comp`.
 pub const EVERY_PASS_BLOCKS: u32 = 1 << 16;
 
+/// Or'ed into a per-element pass loop's `block` (0): each invocation covers two consecutive
+/// elements along x (the dense red-black relaxation pass relaxes the one of its colour), so the
+/// pass runs half the workgroups along x.
+pub const TWO_ALONG_X: u32 = 1 << 17;
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct StepPush {
@@ -205,7 +210,8 @@ impl PassLoop {
     /// relaxation: one pass of each colour). `block` > 0: the pass runs one workgroup per
     /// `block`³ block that meets the region (ChainMail's block schedule: after the first pass
     /// the blocks the previous pass listed; with [`EVERY_PASS_BLOCKS`] or'ed in, the region's
-    /// blocks in every pass), else one invocation per element of the region.
+    /// blocks in every pass), else one invocation per element of the region, or per two along
+    /// x with [`TWO_ALONG_X`].
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
@@ -226,6 +232,13 @@ impl PassLoop {
         }
         let dims = grid.geometry.dims;
         let side = block & 0xffff;
+        let two_along_x = block & TWO_ALONG_X != 0;
+        let block = block & !TWO_ALONG_X;
+        // The workgroup's extent in elements: twice as wide when an invocation takes two.
+        let local = {
+            let w = ctx.workgroup();
+            [if two_along_x { 2 * w[0] } else { w[0] }, w[1], w[2]]
+        };
         let init = PassState {
             pass: self.next_pass,
             first_pass: self.next_pass,
@@ -235,7 +248,7 @@ impl PassLoop {
             } else if side > 0 {
                 ((initial.max + side - 1) / side - initial.min / side).to_array()
             } else {
-                super::groups_for(initial.extent(), ctx.workgroup())
+                super::groups_for(initial.extent(), local)
             },
             bbox_min: [u32::MAX; 3],
             region_min: initial.min.to_array(),
@@ -248,10 +261,7 @@ impl PassLoop {
         };
         let step_push = StepPush {
             dims: [dims.x, dims.y, dims.z, quiet_to_converge.max(1)],
-            local_size: {
-                let w = ctx.workgroup();
-                [w[0], w[1], w[2], block]
-            },
+            local_size: [local[0], local[1], local[2], block],
         };
         let period = ctx.info().timestamp_period_ns;
         let batch = batch.max(1);

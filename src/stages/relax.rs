@@ -1,7 +1,10 @@
 //! Stage 3, relaxation on the GPU (`relax.comp`), driven by the shared pass loop: passes over
 //! the active region (growing by one element per pass where elements moved), one colour of the
 //! checkerboard each (red-black, the default) or every element (Jacobi), with the same
-//! GPU-side counters as ChainMail (moved elements, largest move). The block schedule
+//! GPU-side counters as ChainMail (moved elements, largest move). On a dense grid the red-black
+//! passes run `relax.comp`'s RED_BLACK variant: an invocation per pair of elements along x, which
+//! relaxes the pair's element of the pass's colour and writes it to both images where it moved
+//! (the images agree after every pass). The block schedule
 //! (`relax_block.comp`) relaxes one colour of a checkerboard over 8³ blocks per pass, each
 //! block sweeping red-black in shared memory. On a bricked grid the red-black passes run in
 //! `relax_block.comp` too, as one sweep of the pass's element colour in every 8³ tile of the
@@ -13,7 +16,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::grid_kernel;
-use super::passes::{GpuPassReport, PassLoop, EVERY_PASS_BLOCKS};
+use super::passes::{GpuPassReport, PassLoop, EVERY_PASS_BLOCKS, TWO_ALONG_X};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
@@ -30,8 +33,11 @@ struct Push {
 }
 
 pub struct RelaxStage {
+    /// Jacobi passes (`relax.comp`, dense or bricked).
     pass: ComputePipeline,
     sets: [DescriptorSet; 2],
+    /// Dense grids: their red-black passes (`relax.comp`, variant RED_BLACK), and its sets.
+    red_black: Option<(ComputePipeline, [DescriptorSet; 2])>,
     /// The block schedule's pass and sets.
     block: ComputePipeline,
     block_sets: [DescriptorSet; 2],
@@ -57,6 +63,17 @@ impl RelaxStage {
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
         let sets = passes.sets(ctx, &pass, grid, "relax", tissue)?;
         let block_sets = passes.sets(ctx, &block, grid, "relax blocks", tissue)?;
+        let red_black = match pool {
+            None => {
+                let code = &shaders::RELAX_RED_BLACK_COMP;
+                let spec = ctx.workgroup().to_vec();
+                let p =
+                    ComputePipeline::new(ctx, "relax red-black pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
+                let sets = passes.sets(ctx, &p, grid, "relax red-black", tissue)?;
+                Some((p, sets))
+            }
+            Some(_) => None,
+        };
         let tiles = match pool {
             Some(p) => {
                 let spec = p.layout.spec(ctx.workgroup());
@@ -68,13 +85,16 @@ impl RelaxStage {
             }
             None => None,
         };
-        Ok(Self { pass, sets, block, block_sets, tiles, passes })
+        Ok(Self { pass, sets, red_black, block, block_sets, tiles, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
     pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
         self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", tissue)?;
         self.block_sets = self.passes.sets(ctx, &self.block, grid, "relax blocks", tissue)?;
+        if let Some((p, sets)) = &mut self.red_black {
+            *sets = self.passes.sets(ctx, p, grid, "relax red-black", tissue)?;
+        }
         if let Some((tiles, sets)) = &mut self.tiles {
             *sets = self.passes.sets(ctx, tiles, grid, "relax tiles", tissue)?;
         }
@@ -97,16 +117,18 @@ impl RelaxStage {
             RelaxRule::Median => 0,
             RelaxRule::Gibson => 1,
         } | if settings.constrained { 2 } else { 0 };
-        // relax.comp: w = mode | 4 if red-black. relax_block.comp: w = mode | sweeps << 2 (its
-        // RED_BLACK variant, the tiles, sweeps once).
+        // relax.comp: w = mode. relax_block.comp: w = mode | sweeps << 2 (its RED_BLACK variant,
+        // the tiles, sweeps once).
         let (w, pipeline, sets, side) = match settings.schedule {
             // Bricked: the pass in 8³ tiles (relax_block.comp, one sweep of the pass's colour
             // over every tile of the region), which finds each neighbour's brick once per tile
-            // instead of once per element and neighbour; dense: relax.comp, faster on lavapipe
-            // (docs/PERFORMANCE.md, "Relaxation in tiles"). The same passes and results.
-            RelaxSchedule::RedBlack => match &self.tiles {
-                Some((tiles, tile_sets)) => (mode, tiles, tile_sets, RELAX_BLOCK | EVERY_PASS_BLOCKS),
-                None => (mode | 4, &self.pass, &self.sets, 0),
+            // instead of once per element and neighbour; dense: relax.comp's RED_BLACK variant,
+            // faster on lavapipe (docs/PERFORMANCE.md, "Relaxation in tiles"), an invocation per
+            // pair of elements along x. The same passes and results.
+            RelaxSchedule::RedBlack => match (&self.tiles, &self.red_black) {
+                (Some((tiles, tile_sets)), _) => (mode, tiles, tile_sets, RELAX_BLOCK | EVERY_PASS_BLOCKS),
+                (None, Some((p, sets))) => (mode, p, sets, TWO_ALONG_X),
+                (None, None) => unreachable!("a relaxation stage has tiles (bricked) or a red-black pass (dense)"),
             },
             RelaxSchedule::Jacobi => (mode, &self.pass, &self.sets, 0),
             RelaxSchedule::Block => {

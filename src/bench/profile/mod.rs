@@ -7,8 +7,9 @@
 //! kernel's, measured on the same device in the same run.
 //!
 //! The byte model counts the texels each kernel reads and writes per element it processes, not
-//! what the caches make of them: ChainMail and relaxation read the element and its six
-//! neighbours (7 x 16 B) and seven one-byte material indices, and write 16 B; the check reads
+//! what the caches make of them: ChainMail and Jacobi relaxation read the element and its six
+//! neighbours (7 x 16 B) and seven one-byte material indices, and write 16 B (the block
+//! schedules and red-black relaxation: `chainmail_bytes`, `relax_bytes`); the check reads
 //! ten texels (the links and the central differences, 160 B); the inversion reads 16 B (the warm
 //! start) per element, 8 x 16 B (a trilinear forward lookup) per iteration and writes 16 B; a
 //! slice fragment reads the inverse grid (8 x 16 B), two volume samples (2 x 8 x 2 B), a table
@@ -309,7 +310,9 @@ impl ProfileBench {
             "dense" => engine.geometry.len() as u64,
             _ => m.forward.bricks_resident as u64 * (m.forward.brick as u64).pow(3),
         };
-        let stages = stage_profiles(&frames, &render, checked, self, engine.scene.pipeline.relax_schedule, &copy);
+        let bricked = m.forward.storage != "dense";
+        let stages =
+            stage_profiles(&frames, &render, checked, self, engine.scene.pipeline.relax_schedule, bricked, &copy);
         cpu.chainmail_gpu_ms = stages[1].median_ms;
         cpu.chainmail_gpu_over_cpu = cpu.chainmail_gpu_ms / cpu.chainmail_cpu_ms.max(1e-9);
         cpu.chainmail_gpu_over_global_cpu = cpu.global_cpu_ms.map(|g| cpu.chainmail_gpu_ms / g.max(1e-9));
@@ -327,7 +330,8 @@ impl ProfileBench {
             bytes_written,
         };
         let relax_schedule = engine.scene.pipeline.relax_schedule;
-        let (bytes_read, bytes_written) = relax_bytes(relax_schedule, f0.relax_processed);
+        let (bytes_read, bytes_written) =
+            relax_bytes(relax_schedule, bricked, f0.relax_processed, f0.relax.moved_total);
         let relax = RelaxDispatches {
             schedule: relax_schedule,
             local_sweeps: engine.scene.pipeline.relax().local_sweeps,
@@ -416,15 +420,28 @@ pub fn chainmail_bytes(schedule: crate::reference::ChainMailSchedule, processed:
     }
 }
 
-/// Relaxation's modelled traffic per processed element. Red-black and Jacobi: as the global
-/// ChainMail pass (its texel, six neighbours and seven material indices read, its texel
-/// written). Blocks (processed = the elements of the blocks that ran): per block 512 elements
-/// and a 384-element halo read once (texel and material index, 17 bytes each), and at most
-/// every element written to both images (only those that moved are).
-pub fn relax_bytes(schedule: crate::reference::relax::RelaxSchedule, processed: u64) -> (u64, u64) {
+/// Relaxation's modelled traffic, from the elements the passes processed (the region's, of both
+/// colours, for the red-black passes; the blocks' for the block schedule) and the moves.
+/// Jacobi: as the global ChainMail pass (its texel, six neighbours and seven material indices
+/// read, its texel written). Red-black, dense (`relax.comp` RED_BLACK): the pass's colour, half
+/// the processed elements, reads the same; the other colour is neither read nor written, and an
+/// element that moved is written to both images. Red-black, bricked (the tiles) and blocks: per
+/// 8³ block 512 elements and a 384-element halo read once (texel and material index, 17 bytes
+/// each; for the tiles a lower bound, which counts the region's elements only), and the
+/// elements that moved written to both images (for blocks an upper bound: an element that moved
+/// in several sweeps is written once).
+pub fn relax_bytes(
+    schedule: crate::reference::relax::RelaxSchedule,
+    bricked: bool,
+    processed: u64,
+    moved: u64,
+) -> (u64, u64) {
+    use crate::reference::relax::RelaxSchedule;
+    let written_twice = moved.min(processed) * 2 * PASS_WRITE_BYTES;
     match schedule {
-        crate::reference::relax::RelaxSchedule::Block => (processed * 896 * 17 / 512, processed * 2 * PASS_WRITE_BYTES),
-        _ => (processed * PASS_READ_BYTES, processed * PASS_WRITE_BYTES),
+        RelaxSchedule::Jacobi => (processed * PASS_READ_BYTES, processed * PASS_WRITE_BYTES),
+        RelaxSchedule::RedBlack if !bricked => (processed / 2 * PASS_READ_BYTES, written_twice),
+        RelaxSchedule::RedBlack | RelaxSchedule::Block => (processed * 896 * 17 / 512, written_twice),
     }
 }
 
@@ -465,6 +482,7 @@ fn stage_profiles(
     checked: u64,
     b: &ProfileBench,
     relax_schedule: crate::reference::relax::RelaxSchedule,
+    bricked: bool,
     copy: &CopyBandwidth,
 ) -> Vec<StageProfile> {
     let f = &frames[0];
@@ -500,8 +518,8 @@ fn stage_profiles(
             col(&|x| x.relax_gpu_ms),
             f.relax.passes as u64,
             f.relax_processed,
-            relax_bytes(relax_schedule, f.relax_processed).0,
-            relax_bytes(relax_schedule, f.relax_processed).1,
+            relax_bytes(relax_schedule, bricked, f.relax_processed, f.relax.moved_total).0,
+            relax_bytes(relax_schedule, bricked, f.relax_processed, f.relax.moved_total).1,
             copy,
         ),
         stage(
