@@ -87,7 +87,10 @@ float process(ivec3 e, uint sl) {
         uint have = 0u;
         int n = 0;
         bool constrained = (pc.dims.w & RELAX_CONSTRAINED) != 0;
-        vec3 ce = constrained ? coeff_at(e) : vec3(0.0);
+        uint me = material_of(e);
+        vec3 ce = constrained ? coeff_of_material(me) : vec3(0.0);
+        uint mq[6];
+        bool mixed = false;   // a neighbour of another material
         [[unroll]] for (int k = 0; k < 6; k++) {
             int axis = k >> 1;
             int dir = ((k & 1) == 0) ? -1 : 1;
@@ -97,11 +100,17 @@ float process(ivec3 e, uint sl) {
             bool inside = all(greaterThanEqual(q, ivec3(0))) && all(lessThan(q, pc.dims.xyz));
             ivec3 qc = clamp(q, ivec3(0), pc.dims.xyz - 1);
             vec3 dq = load_src(qc).xyz;
-            vec3 cq = coeff_at(qc);
+            mq[k] = material_of(qc);
+            mixed = mixed || (inside && mq[k] != me);
             dn6[k] = inside ? dq : vec3(0.0);
-            cn6[k] = inside ? cq : vec3(0.0);
+            // A neighbour of the element's material has its coefficients (the link's mean of
+            // two equal values is exact); the table is read only where one differs.
+            cn6[k] = ce;
             have |= inside ? 1u << k : 0u;
             n += inside ? 1 : 0;
+        }
+        if (constrained && mixed) {
+            [[unroll]] for (int k = 0; k < 6; k++) cn6[k] = mq[k] == me ? ce : coeff_of_material(mq[k]);
         }
         if (n > 0) {
             vec3 nd = relax_rule(d, ce, dn6, cn6, have, n, pc.dims.w & 3, pc.h.xyz, pc.band.x, red_black);

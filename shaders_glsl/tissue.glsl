@@ -50,10 +50,13 @@ uint material_of(ivec3 e) {
 uint material_of(ivec3 e) { return texelFetch(material_index, e, 0).r; }
 #endif
 
-#ifndef MATERIAL_ATLAS_WRITER
-// (amin, amax, shear) of element e.
-vec3 coeff_at(ivec3 e) {
-    MaterialEntry m = materials[material_of(e)];
+// (amin, amax, shear) of material k.
+vec3 coeff_of_material(uint k) {
+    MaterialEntry m = materials[k];
     return vec3(m.amin, m.amax, m.shear);
 }
+
+#ifndef MATERIAL_ATLAS_WRITER
+// (amin, amax, shear) of element e.
+vec3 coeff_at(ivec3 e) { return coeff_of_material(material_of(e)); }
 #endif

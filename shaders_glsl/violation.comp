@@ -72,12 +72,6 @@ float jacobian_det(ivec3 e) {
     return det;
 }
 
-// (amin, amax, shear) of material m.
-vec3 coeff_of_material(uint m) {
-    MaterialEntry t = materials[m];
-    return vec3(t.amin, t.amax, t.shear);
-}
-
 // The link from a lower element of coefficients `cl` at `tl` to its +axis neighbour (`cu`, `tu`).
 void check_link(vec3 cl, vec3 cu, vec4 tl, vec4 tu, int axis) {
     // A non-finite end breaks the link, said explicitly: GLSL's max() is undefined on NaN.

@@ -18,7 +18,7 @@ mod common;
 use glam::{DMat3, DVec3, UVec3, Vec3};
 use vkdeform::engine::Engine;
 use vkdeform::grid::field::{FIXED_BIT, PINNED_BIT};
-use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, Material, ModelBox};
+use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, Material, ModelBox, TissueCoefficients};
 use vkdeform::reference::relax::RelaxRule;
 use vkdeform::scene::{Scene, Storage, TransferFunctionSpec};
 use vkdeform::stages::render::PREINT_TABLE;
@@ -41,7 +41,7 @@ const RELAX_TOL: f32 = 1e-6;
 fn check_relaxation(
     label: &str,
     field: &DisplacementField,
-    coeff: Coefficients,
+    tissue: &TissueCoefficients,
     (rule, constrained): (RelaxRule, bool),
     passes: u32,
     expected: &[Vec3],
@@ -60,7 +60,7 @@ fn check_relaxation(
         if storage == Storage::Bricked {
             scene.grid.brick = Some(8);
         }
-        let mut tissue = common::uniform(dims, coeff);
+        let mut tissue = tissue.clone();
         tissue.fixed = (0..field.texels.len()).map(|i| field.flags(i) & FIXED_BIT != 0).collect();
         let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox { extent }, tissue, true).unwrap();
         assert_eq!(engine.forward.is_bricked(), storage == Storage::Bricked, "{label}");
@@ -175,8 +175,39 @@ fn relaxed_chain(at: usize) {
         (RelaxRule::Gibson, true, chain(only_pin, gibson_y)),
     ] {
         let label = format!("chain at x + {at}, {rule:?}, constrained={constrained}");
-        check_relaxation(&label, &field, links, (rule, constrained), 4, &expected);
+        check_relaxation(&label, &field, &common::uniform(dims, links), (rule, constrained), 4, &expected);
     }
+}
+
+/// Two materials in a chain of 4 along x, h = 1/8: elements 0 and 1 of material A (shear 1/4),
+/// 2 and 3 of B (shear 3/4), amin 3/4 and amax 5/4 for both. A link's coefficients are the
+/// mean of its ends' (link 1-2: shear 1/2). Element 0 is fixed at rest, element 3 pinned at
+/// y = 5/4 h, the others at rest; only y moves (x and z stay 0: their medians and boxes hold 0).
+/// Median, constrained, red-black (pass 0 and 2 the even elements, 1 and 3 the odd), y in h:
+///   pass 0: q2 median (0 + 5/4)/2 = 5/8, box [0 - 1/2, 0 + 1/2] (link 1-2) and
+///           [5/4 - 3/4, 5/4 + 3/4] (link 2-3) = [1/2, 1/2] -> 1/2
+///   pass 1: q1 median (0 + 1/2)/2 = 1/4, box [-1/4, 1/4] and [0, 1] -> 1/4
+///   pass 2: q2 median (1/4 + 5/4)/2 = 3/4, box [-1/4, 3/4] and [1/2, 2] -> 3/4
+///   pass 3: q1 median (0 + 3/4)/2 = 3/8, box [-1/4, 1/4] and [1/4, 5/4] -> 1/4 (stays)
+/// Every pass reads a neighbour of the other material, so an element that took its own
+/// coefficients for the link 1-2 (shear 3/4 from element 2, 1/4 from element 1) would differ in
+/// pass 0 already: q2 = 5/8 (mutant `relax-mixed-links-own-coefficients`).
+#[test]
+fn a_relaxed_chain_of_two_materials_matches_the_hand_worked_passes() {
+    let dims = [4, 1, 1];
+    let h = 0.125;
+    let geometry = GridGeometry::new(UVec3::from_array(dims), ModelBox { extent: Vec3::new(0.5, h, h) }).unwrap();
+    let mut field = DisplacementField::at_rest(geometry);
+    field.set_flags(0, FIXED_BIT);
+    field.set_displacement(3, Vec3::new(0.0, 1.25, 0.0) * h);
+    field.set_flags(3, PINNED_BIT);
+    let a = Coefficients { amin: 0.75, amax: 1.25, shear: 0.25 };
+    let b = Coefficients { shear: 0.75, ..a };
+    let mut tissue = common::uniform(dims, a);
+    tissue.coeff[2] = b;
+    tissue.coeff[3] = b;
+    let expected: Vec<Vec3> = [0.0, 0.25, 0.75, 1.25].iter().map(|&y| Vec3::new(0.0, y, 0.0)).collect();
+    check_relaxation("chain of two materials", &field, &tissue, (RelaxRule::Median, true), 4, &expected);
 }
 
 /// Expected x displacement (units of h) of each element of a 3x3x3 block from its class:
@@ -242,7 +273,7 @@ fn a_relaxed_bent_block_matches_the_hand_worked_passes() {
         (RelaxRule::Gibson, true, 2, block([17.0 / 24.0, 181.0 / 240.0, 0.75, 97.0 / 240.0, 0.35, 43.0 / 120.0])),
     ] {
         let label = format!("block, {rule:?}, constrained={constrained}");
-        check_relaxation(&label, &field, links, (rule, constrained), passes, &expected);
+        check_relaxation(&label, &field, &common::uniform(dims, links), (rule, constrained), passes, &expected);
     }
 }
 
