@@ -104,8 +104,8 @@ vec3 coeff_of(uint info) {
     return vec3(m.amin, m.amax, m.shear);
 }
 
-uint facts(ivec3 e, vec4 t) {
-    return EXISTS | (material_of(e) & MAT_MASK) | ((floatBitsToUint(t.w) & HELD_BITS) != 0u ? HELD : 0u);
+uint facts(uint material, vec4 t) {
+    return EXISTS | (material & MAT_MASK) | ((floatBitsToUint(t.w) & HELD_BITS) != 0u ? HELD : 0u);
 }
 
 // One sweep: relaxes the block's elements of `colour` (RED_BLACK: those in the region) in
@@ -202,7 +202,7 @@ void main() {
         wbits[k] = 0u;
         if (all(lessThan(e, dims))) {
             vec4 t = GRID_LOAD_IN(src, sl, e);
-            info = facts(e, t);
+            info = facts(material_in(sl, e), t);  // its own brick: the atlas
             d = t.xyz;
             wbits[k] = floatBitsToUint(t.w);
         }
@@ -223,7 +223,7 @@ void main() {
         vec3 d = vec3(0.0);
         if (all(greaterThanEqual(e, ivec3(0))) && all(lessThan(e, dims))) {
             vec4 t = load_src(e);
-            info = facts(e, t);
+            info = facts(material_of(e), t);
             d = t.xyz;
         }
         int si = sidx(l);

@@ -45,9 +45,14 @@ uint material_of(ivec3 e) {
     uint s = slot_of(e);
     return s == NOT_RESIDENT ? source_material(e) : imageLoad(material_atlas, texel_in(s, e)).r;
 }
+// The material of element e of a resident brick whose slot `sl` the caller knows: the atlas
+// alone, without material_of's branch that classifies an element of a brick that is not
+// resident (on lavapipe a branch costs its code whether a lane takes it or not).
+uint material_in(uint sl, ivec3 e) { return imageLoad(material_atlas, texel_in(sl, e)).r; }
 #endif
 #else
 uint material_of(ivec3 e) { return texelFetch(material_index, e, 0).r; }
+uint material_in(uint sl, ivec3 e) { return material_of(e); }
 #endif
 
 // (amin, amax, shear) of material k.
