@@ -748,10 +748,11 @@ fn a_link_into_a_brick_that_is_not_resident_is_judged_by_the_far_sides_material(
 /// iteration, and a warm start from it lands away from the dense grid's cold start.
 /// Mutation seen to fail: every slot warm (`invert-stale-warm-start`: the first case's second
 /// place 12.5 h off, in 20 of 20 runs with a busy loop beside them; the second case, which
-/// grabs elsewhere the second time, caught it in 7 of 10 such runs: 0.0147 h off). Not seen: only the last allocation step's bricks cold (what invert.comp did before
-/// 2026-12-21) passes the growth case, where the first step's reused slots fall where one
-/// Newton step from any start lands on the answer (an affine piece of the map); that part is
-/// argued (invert.comp), not caught.
+/// grabs elsewhere the second time, caught it in 7 of 10 such runs: 0.0147 h off). Not seen:
+/// only the last allocation step's bricks cold (what invert.comp did before 2026-12-21) passes
+/// the growth case, where the first step's reused slots fall where one Newton step from any
+/// start lands on the answer (an affine piece of the map); that part is argued (invert.comp),
+/// not caught.
 #[test]
 fn a_reused_inverse_slot_starts_cold_not_from_its_last_brick() {
     let ctx = common::gpu();

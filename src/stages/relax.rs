@@ -36,15 +36,25 @@ pub struct RelaxStage {
     /// Jacobi passes (`relax.comp`, dense or bricked).
     pass: ComputePipeline,
     sets: [DescriptorSet; 2],
-    /// Dense grids: their red-black passes (`relax.comp`, variant RED_BLACK), and its sets.
-    red_black: Option<(ComputePipeline, [DescriptorSet; 2])>,
+    /// The red-black passes' kernel for the grid's storage.
+    red_black: RedBlackPass,
     /// The block schedule's pass and sets.
     block: ComputePipeline,
     block_sets: [DescriptorSet; 2],
-    /// Bricked grids: their red-black passes in 8³ tiles (`relax_block.comp`, variant
-    /// RED_BLACK), and its sets.
-    tiles: Option<(ComputePipeline, [DescriptorSet; 2])>,
     passes: PassLoop,
+}
+
+/// The red-black passes' kernel, its sets and how the pass loop dispatches it. Dense grids:
+/// `relax.comp`'s RED_BLACK variant, an invocation per pair of elements along x
+/// ([`TWO_ALONG_X`]). Bricked grids: `relax_block.comp`'s RED_BLACK variant, one sweep of the
+/// pass's colour in every 8³ tile of the region, which finds each neighbour's brick once per
+/// tile instead of once per element and neighbour. The same passes and results; each is the
+/// faster of the two on its storage on lavapipe (docs/PERFORMANCE.md, "Relaxation in tiles").
+struct RedBlackPass {
+    pipeline: ComputePipeline,
+    sets: [DescriptorSet; 2],
+    label: &'static str,
+    block: u32,
 }
 
 impl RelaxStage {
@@ -63,41 +73,34 @@ impl RelaxStage {
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
         let sets = passes.sets(ctx, &pass, grid, "relax", tissue)?;
         let block_sets = passes.sets(ctx, &block, grid, "relax blocks", tissue)?;
-        let red_black = match pool {
-            None => {
-                let code = &shaders::RELAX_RED_BLACK_COMP;
-                let spec = ctx.workgroup().to_vec();
-                let p =
-                    ComputePipeline::new(ctx, "relax red-black pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
-                let sets = passes.sets(ctx, &p, grid, "relax red-black", tissue)?;
-                Some((p, sets))
-            }
-            Some(_) => None,
+        let (name, label, code, spec, side) = match pool {
+            None => (
+                "relax red-black pass",
+                "relax red-black",
+                &shaders::RELAX_RED_BLACK_COMP,
+                ctx.workgroup().to_vec(),
+                TWO_ALONG_X,
+            ),
+            Some(p) => (
+                "relax tile pass",
+                "relax tiles",
+                &shaders::RELAX_BLOCK_BRICKED_RED_BLACK_COMP,
+                p.layout.spec(ctx.workgroup()).to_vec(),
+                RELAX_BLOCK | EVERY_PASS_BLOCKS,
+            ),
         };
-        let tiles = match pool {
-            Some(p) => {
-                let spec = p.layout.spec(ctx.workgroup());
-                let code = &shaders::RELAX_BLOCK_BRICKED_RED_BLACK_COMP;
-                let tiles =
-                    ComputePipeline::new(ctx, "relax tile pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
-                let sets = passes.sets(ctx, &tiles, grid, "relax tiles", tissue)?;
-                Some((tiles, sets))
-            }
-            None => None,
-        };
-        Ok(Self { pass, sets, red_black, block, block_sets, tiles, passes })
+        let pipeline = ComputePipeline::new(ctx, name, code, std::mem::size_of::<Push>() as u32, &spec)?;
+        let rb_sets = passes.sets(ctx, &pipeline, grid, label, tissue)?;
+        let red_black = RedBlackPass { pipeline, sets: rb_sets, label, block: side };
+        Ok(Self { pass, sets, red_black, block, block_sets, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
     pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
         self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", tissue)?;
         self.block_sets = self.passes.sets(ctx, &self.block, grid, "relax blocks", tissue)?;
-        if let Some((p, sets)) = &mut self.red_black {
-            *sets = self.passes.sets(ctx, p, grid, "relax red-black", tissue)?;
-        }
-        if let Some((tiles, sets)) = &mut self.tiles {
-            *sets = self.passes.sets(ctx, tiles, grid, "relax tiles", tissue)?;
-        }
+        let rb = &mut self.red_black;
+        rb.sets = self.passes.sets(ctx, &rb.pipeline, grid, rb.label, tissue)?;
         Ok(())
     }
 
@@ -120,16 +123,8 @@ impl RelaxStage {
         // relax.comp: w = mode. relax_block.comp: w = mode | sweeps << 2 (its RED_BLACK variant,
         // the tiles, sweeps once).
         let (w, pipeline, sets, side) = match settings.schedule {
-            // Bricked: the pass in 8³ tiles (relax_block.comp, one sweep of the pass's colour
-            // over every tile of the region), which finds each neighbour's brick once per tile
-            // instead of once per element and neighbour; dense: relax.comp's RED_BLACK variant,
-            // faster on lavapipe (docs/PERFORMANCE.md, "Relaxation in tiles"), an invocation per
-            // pair of elements along x. The same passes and results.
-            RelaxSchedule::RedBlack => match (&self.tiles, &self.red_black) {
-                (Some((tiles, tile_sets)), _) => (mode, tiles, tile_sets, RELAX_BLOCK | EVERY_PASS_BLOCKS),
-                (None, Some((p, sets))) => (mode, p, sets, TWO_ALONG_X),
-                (None, None) => unreachable!("a relaxation stage has tiles (bricked) or a red-black pass (dense)"),
-            },
+            // Tiles (bricked) or pairs (dense): see `RedBlackPass`.
+            RelaxSchedule::RedBlack => (mode, &self.red_black.pipeline, &self.red_black.sets, self.red_black.block),
             RelaxSchedule::Jacobi => (mode, &self.pass, &self.sets, 0),
             RelaxSchedule::Block => {
                 ((sweeps(settings) << 2) as i32 | mode, &self.block, &self.block_sets, RELAX_BLOCK | EVERY_PASS_BLOCKS)

@@ -489,6 +489,7 @@ fn stage_profiles(
     let col = |g: &dyn Fn(&FrameReport) -> f64| frames.iter().map(g).collect::<Vec<f64>>();
     let check_elements = 2 * checked;
     let inv = &f.inverse;
+    let (relax_read, relax_written) = relax_bytes(relax_schedule, bricked, f.relax_processed, f.relax.moved_total);
     let slices = render[0].1 as u64;
     let fragments = if slices > 0 { render[0].2 } else { 0 };
     let frag_read = FRAGMENT_READ_BYTES - 8 * (16 - b.precision.inverse_texel_bytes())
@@ -518,8 +519,8 @@ fn stage_profiles(
             col(&|x| x.relax_gpu_ms),
             f.relax.passes as u64,
             f.relax_processed,
-            relax_bytes(relax_schedule, bricked, f.relax_processed, f.relax.moved_total).0,
-            relax_bytes(relax_schedule, bricked, f.relax_processed, f.relax.moved_total).1,
+            relax_read,
+            relax_written,
             copy,
         ),
         stage(
