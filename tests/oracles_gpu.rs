@@ -18,7 +18,7 @@ mod common;
 use glam::{DMat3, DVec3, UVec3, Vec3};
 use vkdeform::engine::Engine;
 use vkdeform::grid::field::{FIXED_BIT, PINNED_BIT};
-use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, Material, ModelBox, TissueCoefficients};
+use vkdeform::grid::{Coefficients, DisplacementField, GridGeometry, Material, ModelBox, Region, TissueCoefficients};
 use vkdeform::reference::relax::RelaxRule;
 use vkdeform::scene::{Scene, Storage, TransferFunctionSpec};
 use vkdeform::stages::render::PREINT_TABLE;
@@ -37,7 +37,8 @@ const RELAX_TOL: f32 = 1e-6;
 /// both against `expected` (displacements in units of h, one per element), on a dense grid
 /// (relax.comp) and on a bricked one of 8³ bricks (relax_block.comp's red-black tiles), and
 /// that every pass processed the whole grid (mutant `relax-pairs-last-pair`: the dense pass
-/// counting two elements for a row's last pair of one, in the 3-wide bent block).
+/// counting two elements for a row's last pair of one, in the 3-wide bent block), or with
+/// `deformed` the region that relaxation starts from (that region grown by one), pass for pass.
 fn check_relaxation(
     label: &str,
     field: &DisplacementField,
@@ -45,6 +46,18 @@ fn check_relaxation(
     (rule, constrained): (RelaxRule, bool),
     passes: u32,
     expected: &[Vec3],
+) {
+    check_relaxation_over(label, field, tissue, (rule, constrained), passes, expected, None)
+}
+
+fn check_relaxation_over(
+    label: &str,
+    field: &DisplacementField,
+    tissue: &TissueCoefficients,
+    (rule, constrained): (RelaxRule, bool),
+    passes: u32,
+    expected: &[Vec3],
+    deformed: Option<Region>,
 ) {
     let ctx = common::gpu();
     let (dims, extent) = (field.geometry.dims.to_array(), field.geometry.model_box.extent);
@@ -65,11 +78,17 @@ fn check_relaxation(
         let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox { extent }, tissue, true).unwrap();
         assert_eq!(engine.forward.is_bricked(), storage == Storage::Bricked, "{label}");
         engine.set_forward(field).unwrap();
+        // Every pass covers the whole grid (set_forward marks it deformed), or the given
+        // region grown by one: the elements processed, both colours of a red-black pass, are
+        // the region's, pass for pass.
+        let mut region_elements = field.texels.len() as u64;
+        if let Some(r) = deformed {
+            engine.set_deformed_region(r).unwrap();
+            region_elements = r.grown(field.geometry.dims).extent().as_u64vec3().element_product();
+        }
         let f = engine.relax_and_invert(passes).unwrap();
         assert_eq!(f.relax.passes, passes, "{label}: passes run");
-        // Every pass covers the whole grid (set_forward marks it deformed): the elements
-        // processed, both colours of a red-black pass, are the grid's, pass for pass.
-        assert_eq!(f.relax_processed, passes as u64 * field.texels.len() as u64, "{label}: elements processed");
+        assert_eq!(f.relax_processed, passes as u64 * region_elements, "{label}: elements processed");
         let h = field.geometry.spacing().x;
         let gpu = engine.read_forward().unwrap();
         for (who, got) in [("GPU", &gpu), ("CPU", engine.cpu_field().unwrap())] {
@@ -144,8 +163,28 @@ fn a_relaxed_chain_across_a_brick_face_matches_the_hand_worked_passes() {
     relaxed_chain(4);
 }
 
+/// The chain at x + 4 again, with relaxation over the region from x = 3 (a grab's region grown
+/// by one starts wherever the grab was; the other chains' regions start at x = 0): the pairs of
+/// relax.comp then begin at an odd x, (3, 4), (5, 6), ..., and the element of a pass's colour
+/// is the pair's first in one pass and its second in the next. Only elements 3 and up are
+/// processed, 9 a pass; elements 0 to 4 are held, so the values are the chain's above.
+///
+/// Mutation seen to fail (`bash scripts/mutants.sh relax-pairs-colour-relative`): the pairs'
+/// colour taken from x relative to the region's start, so every pass relaxes the other colour:
+/// "chain at x + 4 from x = 3, Median, constrained=false, Dense GPU: element [6, 0, 0] is
+/// [0, -0.09375, 0] h, expected [0, -0.0625, 0] h".
+#[test]
+fn a_relaxed_chain_whose_region_starts_at_an_odd_x_matches_the_hand_worked_passes() {
+    relaxed_chain_over(4, Some(Region { min: UVec3::new(4, 0, 0), max: UVec3::new(12, 1, 1) }));
+}
+
 /// The chain above, starting at x = `at` behind `at` fixed elements.
 fn relaxed_chain(at: usize) {
+    relaxed_chain_over(at, None)
+}
+
+/// [`relaxed_chain`], relaxed from `deformed` (see `check_relaxation_over`) when given.
+fn relaxed_chain_over(at: usize, deformed: Option<Region>) {
     let dims = [8 + at as u32, 1, 1];
     let h = 0.125;
     let geometry =
@@ -174,8 +213,10 @@ fn relaxed_chain(at: usize) {
         (RelaxRule::Gibson, false, chain(gibson, gibson_y)),
         (RelaxRule::Gibson, true, chain(only_pin, gibson_y)),
     ] {
-        let label = format!("chain at x + {at}, {rule:?}, constrained={constrained}");
-        check_relaxation(&label, &field, &common::uniform(dims, links), (rule, constrained), 4, &expected);
+        let from = deformed.map(|r| format!(" from x = {}", r.grown(geometry.dims).min.x)).unwrap_or_default();
+        let label = format!("chain at x + {at}{from}, {rule:?}, constrained={constrained}");
+        let tissue = common::uniform(dims, links);
+        check_relaxation_over(&label, &field, &tissue, (rule, constrained), 4, &expected, deformed);
     }
 }
 

@@ -185,6 +185,22 @@ impl Engine {
         Ok(())
     }
 
+    /// Tests only: after [`Self::set_forward`] (which marks the whole grid deformed), the
+    /// deformed region, as grabs would have left it: the next frame's relaxation starts from it
+    /// grown by one element. So a test can run relaxation over a region that starts where a
+    /// grab's would, for example at an odd x.
+    #[doc(hidden)]
+    pub fn set_deformed_region(&mut self, region: Region) -> Result<()> {
+        if region.is_empty() || region.max.cmpgt(self.geometry.dims).any() {
+            return Err(Error::Check(format!(
+                "deformed region {region:?} is empty or leaves the grid of {}",
+                self.geometry.dims
+            )));
+        }
+        self.deformed = region;
+        Ok(())
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn assemble(
         ctx: Context,
