@@ -27,7 +27,7 @@
 //
 // Workgroup: `wg` invocations per block, any number (the pipeline gives [wg, 1, 1]; the grid
 // kernels' shape does not apply): 64 on a GPU, 16 on a CPU device (vk/options.rs,
-// block_workgroup_for, says why not one subgroup on lavapipe), more for a scene whose loops
+// block_workgroup_for, says why not eight on lavapipe), more for a scene whose loops
 // would pass lavapipe's loop cap (stages/chainmail.rs, block_loop_iterations, counts this
 // kernel's loops: keep it true when a loop is added here).
 #include "common.glsl"
@@ -136,6 +136,20 @@ void narrow_by(inout vec3 lo, inout vec3 hi, vec3 ce, int si, int n) {
                (n & 1) == 0 ? -1 : 1, pc.h[axis]);
 }
 
+// The facts word of element e at texel t, of material `material`, in pass `pass`.
+uint element_info(vec4 t, uint material, ivec3 e, uint pass, bool repair, ivec3 rmin, ivec3 rmax) {
+    uint f = floatBitsToUint(t.w);
+    uint np = f & PASS_MASK;
+    uint info = EXISTS | (material & MAT_MASK);
+    if ((f & PINNED_BIT) != 0u) info |= PINNED;
+    if ((f & HELD_BITS) != 0u) info |= HELD;
+    if ((f & FIXED_BIT) != 0u) info |= FIXED;
+    if (np != 0u && np + 1u == pass) info |= WOKE_PASS;
+    if (np != 0u && np >= s.first_pass) info |= MOVED_BEFORE;
+    if (repair && all(greaterThanEqual(e, rmin)) && all(lessThan(e, rmax))) info |= REPAIR;
+    return info;
+}
+
 void main() {
     uint lid = gl_LocalInvocationIndex;
     uint wg = gl_WorkGroupSize.x * gl_WorkGroupSize.y * gl_WorkGroupSize.z;
@@ -195,27 +209,39 @@ void main() {
         MaterialEntry m = materials[q];
         m_coeff[q] = vec4(m.amin, m.amax, m.shear, 0.0);
     }
-    // Load the block and its face halo.
-    for (uint i = lid; i < NS; i += wg) {
-        ivec3 l = ivec3(int(i) % S, (int(i) / S) % S, int(i) / (S * S)) - 1;
+    // Load the block, then its face halo (the halo's edges and corners are never read). The
+    // block's own elements lie in its brick, whose slot is known: they read its atlas
+    // (material_in) without material_of's classification of an element of a brick that is not
+    // resident, which only the halo needs (on lavapipe a branch costs its code whether a lane
+    // takes it or not, so the split also keeps that code out of the block's loop).
+    for (uint i = lid; i < NB; i += wg) {
+        ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
         ivec3 e = base + l;
-        int outside = int(l.x < 0 || l.x >= B) + int(l.y < 0 || l.y >= B) + int(l.z < 0 || l.z >= B);
         uint info = 0u;
         vec3 d = vec3(0.0);
-        if (outside <= 1 && all(greaterThanEqual(e, ivec3(0))) && all(lessThan(e, dims))) {
-            vec4 t = load_src(e);
-            uint f = floatBitsToUint(t.w);
-            uint np = f & PASS_MASK;
-            info = EXISTS | (material_of(e) & MAT_MASK);
-            if ((f & PINNED_BIT) != 0u) info |= PINNED;
-            if ((f & HELD_BITS) != 0u) info |= HELD;
-            if ((f & FIXED_BIT) != 0u) info |= FIXED;
-            if (np != 0u && np + 1u == pass) info |= WOKE_PASS;
-            if (np != 0u && np >= s.first_pass) info |= MOVED_BEFORE;
-            if (repair && all(greaterThanEqual(e, rmin)) && all(lessThan(e, rmax))) info |= REPAIR;
+        if (all(lessThan(e, dims))) {
+            vec4 t = GRID_LOAD_IN(src, sl, e);
+            info = element_info(t, material_in(sl, e), e, pass, repair, rmin, rmax);
             d = t.xyz;
         }
-        sd[i] = uvec4(floatBitsToUint(d), info);
+        sd[sidx(l)] = uvec4(floatBitsToUint(d), info);
+    }
+    for (uint i = lid; i < 6u * uint(B * B); i += wg) {
+        uint f = i / uint(B * B), u = i % uint(B * B);
+        int axis = int(f >> 1);
+        ivec3 l = ivec3(0);
+        l[axis] = (f & 1u) == 0u ? -1 : B;
+        l[(axis + 1) % 3] = int(u) % B;
+        l[(axis + 2) % 3] = int(u) / B;
+        ivec3 e = base + l;
+        uint info = 0u;
+        vec3 d = vec3(0.0);
+        if (all(greaterThanEqual(e, ivec3(0))) && all(lessThan(e, dims))) {
+            vec4 t = load_src(e);
+            info = element_info(t, material_of(e), e, pass, repair, rmin, rmax);
+            d = t.xyz;
+        }
+        sd[sidx(l)] = uvec4(floatBitsToUint(d), info);
     }
     barrier();
 

@@ -440,7 +440,7 @@ fn a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result() {
     let (_, _, _, wide) = run(gpu_with_block_workgroup(64));
     let frames = wide.expect("64 invocations per block stay under the cap");
     assert!(frames[0].chainmail.moved_total > 0, "the grab moved elements");
-    // The device's default (16 on lavapipe, whose bound for this scene is 1 000 / 16 = 63
+    // The device's default (16 on lavapipe, whose bound for this scene is 384 / 16 = 24 halo
     // trips of 256 iterations and the rest: under the cap) runs the same grab to the same
     // moves as 64.
     let ctx = common::gpu();
@@ -466,10 +466,12 @@ fn a_pass_cut_short_by_the_loop_cap_is_an_error_not_a_result() {
 /// in 256 rows, the most rows a cell the lazy path allows can have) and 64 materials (a scene's
 /// most) of which only the last matches (every classification searches the whole table),
 /// grabbed inside the one brick that is resident at first, so that the first pass's halo lies
-/// in bricks that are not: 576 loop iterations per halo element. The bound puts 8 invocations
-/// per block at 74 576 (past the cap of 65 535) and 16 at 37 613. On lavapipe the pass with 8 must fail naming the
-/// cap; with the device's default (16 there) it must run, with the moves and passes of 64. On
-/// a driver without the cap all three run alike.
+/// in bricks that are not: 576 loop iterations per halo element. The bound puts 2 invocations
+/// per block at 120 626 (past the cap of 65 535), 8 at 30 211 and 16 at 15 142 (since the
+/// block kernel loads its block and its face halo apart, 2026-12-22; one loop over the 1 000
+/// slots of both put 8 at 74 576, past the cap, and 16 at 37 613). On lavapipe the pass with 2
+/// must fail naming the cap; with the device's default (16 there) it must run, with the moves
+/// and passes of 64. On a driver without the cap all three run alike.
 #[test]
 fn the_default_block_workgroup_holds_the_worst_lazy_halo_under_the_loop_cap() {
     use vkdeform::scene::Storage;
@@ -494,7 +496,7 @@ fn the_default_block_workgroup_holds_the_worst_lazy_halo_under_the_loop_cap() {
         fixed: false,
     });
     let load = BlockLoad { local_cap: 64, materials: 64, lazy_cell: Some(UVec3::new(1, 16, 16)) };
-    assert!(block_loop_iterations(8, &load) > LOOP_CAP_ITERATIONS);
+    assert!(block_loop_iterations(2, &load) > LOOP_CAP_ITERATIONS);
     let run = |ctx: vkdeform::vk::Context| {
         let mut scene = common::scene(grid, vec![common::grab([0.03125, 0.5, 0.5], [0.0, 0.08, 0.0], false)], 200);
         scene.volume.size = Some([24, 384, 384]);
@@ -511,18 +513,16 @@ fn the_default_block_workgroup_holds_the_worst_lazy_halo_under_the_loop_cap() {
         common::assert_clean(&ctx);
         (w, result)
     };
-    let ctx = gpu_with_block_workgroup(8);
+    let ctx = gpu_with_block_workgroup(2);
     let lavapipe = ctx.info().name.contains("llvmpipe");
-    let (w, eight) = run(ctx);
-    assert_eq!(w, 8, "set by the caller: kept");
+    let (w, two) = run(ctx);
+    assert_eq!(w, 2, "set by the caller: kept");
     if lavapipe {
-        let msg = eight
-            .err()
-            .expect("8 invocations per block pass lavapipe's loop cap here: the frame must fail")
-            .to_string();
+        let msg =
+            two.err().expect("2 invocations per block pass lavapipe's loop cap here: the frame must fail").to_string();
         assert!(msg.contains("loop cap"), "the error names the cap: {msg}");
     } else {
-        assert!(eight.expect("no loop cap on this driver")[0].chainmail.moved_total > 0);
+        assert!(two.expect("no loop cap on this driver")[0].chainmail.moved_total > 0);
     }
     let (_, wide) = run(gpu_with_block_workgroup(64));
     let wide = wide.expect("64 invocations per block stay under the cap");

@@ -48,9 +48,10 @@ pub struct BlockLoad {
 /// with `wg` invocations per block. A loop `for (q = lid; q < n; q += wg)` takes `ceil(n / wg)`
 /// trips in the subgroup holding invocation 0, and a trip costs the most any of its lanes
 /// does: the material table (`materials` entries), the wake and pin bits (16 words), the list
-/// counts (4); the block and its face halo (10³ = 1 000 slots), each trip with a lazy cell's
-/// classification (`classify.glsl`: one iteration per row of the cell, one per voxel, at most
-/// one per material in the search); the wake setup (512 elements); at most `local_cap` local
+/// counts (4); the block (512 elements, from its own brick's atlas) and its face halo
+/// (6 x 64 = 384 elements), each trip of the halo with a lazy cell's classification
+/// (`classify.glsl`: one iteration per row of the cell, one per voxel, at most one per
+/// material in the search); the wake setup (512 elements); at most `local_cap` local
 /// iterations, each over a list of at most 256 elements; the write-back (512, each with the
 /// three axes of `request_across_faces`); the next pass's schedule (6 faces) and the canary
 /// (2). Loops of a constant trip count (the six neighbours, the three components of the rule)
@@ -59,9 +60,11 @@ pub struct BlockLoad {
 /// Worked (the unit tests check it), the worst case of a lazily classified grid: 16
 /// invocations, local cap 64, 64 materials (a scene's most, `grid::MAX_MATERIALS`), cells of
 /// 1 x 16 x 16 voxels (256 rows of one voxel, the most rows a cell of the lazy path's 256 voxels
-/// has): 4 + 1 + 1 + 63 x (1 + 256 + 256 + 64) + 32 + 64 x (1 + 16) + 32 x 4 + 8 = 37 613, under
-/// [`BLOCK_LOOP_BUDGET`]; with 8 invocations 125 trips over the block and halo alone are
-/// 72 125, past the cap (74 576 in all).
+/// has): 4 + 1 + 1 + 32 + 24 x (1 + 256 + 256 + 64) + 32 + 64 x (1 + 16) + 32 x 4 + 8 = 15 142;
+/// with 8 invocations 30 211, both under [`BLOCK_LOOP_BUDGET`]; with 4, 96 trips over the halo
+/// alone are 55 392 (60 349 in all, over the budget), with 2, 120 626, past the cap. (Until
+/// the block and its halo were loaded apart, 2026-12-22, one loop over all 1 000 slots of the
+/// block, the halo and its edges classified in every trip: 37 613 with 16 and 74 576 with 8.)
 pub fn block_loop_iterations(wg: u32, load: &BlockLoad) -> u64 {
     let wg = u64::from(wg.max(1));
     let trips = |n: u64| n.div_ceil(wg);
@@ -74,7 +77,8 @@ pub fn block_loop_iterations(wg: u32, load: &BlockLoad) -> u64 {
     trips(materials)
         + trips(16)
         + trips(4)
-        + trips(1000) * (1 + classify)
+        + trips(512)
+        + trips(384) * (1 + classify)
         + trips(512)
         + local_cap * (1 + trips(256))
         + trips(512) * (1 + 3)
@@ -258,27 +262,32 @@ mod loop_bound_tests {
 
     #[test]
     fn the_bound_adds_up_as_worked_by_hand() {
-        // Dense (no lazy cells), 3 materials, 64 invocations: 1 + 1 + 1 + 16 + 8 + 64 x 5 + 8 x 4 + 8.
+        // Dense (no lazy cells), 3 materials, 64 invocations: 1 + 1 + 1 + 8 + 6 + 8 + 64 x 5 + 8 x 4 + 8.
         let dense = BlockLoad { local_cap: 64, materials: 3, lazy_cell: None };
-        assert_eq!(block_loop_iterations(64, &dense), 1 + 1 + 1 + 16 + 8 + 320 + 32 + 8);
-        // The doc's worked case.
+        assert_eq!(block_loop_iterations(64, &dense), 1 + 1 + 1 + 8 + 6 + 8 + 320 + 32 + 8);
+        // The doc's worked cases.
         assert_eq!(crate::grid::MAX_MATERIALS, 64);
-        assert_eq!(block_loop_iterations(16, &WORST), 37_613);
-        assert_eq!(block_loop_iterations(8, &WORST), 8 + 2 + 1 + 72_125 + 64 + 64 * 33 + 64 * 4 + 8);
+        assert_eq!(block_loop_iterations(16, &WORST), 15_142);
+        assert_eq!(block_loop_iterations(8, &WORST), 8 + 2 + 1 + 64 + 48 * 577 + 64 + 64 * 33 + 64 * 4 + 8);
+        assert_eq!(block_loop_iterations(8, &WORST), 30_211);
+        assert_eq!(block_loop_iterations(4, &WORST), 60_349);
+        assert_eq!(block_loop_iterations(2, &WORST), 120_626);
         // A 256-entry table (given coefficients, never lazy) is counted whole.
         let table = BlockLoad { local_cap: 64, materials: 256, lazy_cell: None };
-        assert_eq!(block_loop_iterations(16, &table), 16 + 1 + 1 + 63 + 32 + 64 * 17 + 32 * 4 + 8);
+        assert_eq!(block_loop_iterations(16, &table), 16 + 1 + 1 + 32 + 24 + 32 + 64 * 17 + 32 * 4 + 8);
         // A 6³-voxel cell (216 voxels, 36 rows), 3 materials, one invocation per block: the
         // case tests/chainmail_gpu.rs sees cut short by the cap on lavapipe.
         let cells = BlockLoad { local_cap: 64, materials: 3, lazy_cell: Some(UVec3::splat(6)) };
-        assert_eq!(block_loop_iterations(1, &cells), 3 + 16 + 4 + 1000 * 256 + 512 + 64 * 257 + 512 * 4 + 8);
+        assert_eq!(block_loop_iterations(1, &cells), 3 + 16 + 4 + 512 + 384 * 256 + 512 + 64 * 257 + 512 * 4 + 8);
         assert!(block_loop_iterations(1, &cells) > LOOP_CAP_ITERATIONS);
     }
 
     #[test]
-    fn sixteen_invocations_fit_the_cap_in_the_worst_case_and_eight_do_not() {
+    fn eight_invocations_fit_the_cap_in_the_worst_case_and_two_do_not() {
         assert!(block_loop_iterations(16, &WORST) <= BLOCK_LOOP_BUDGET);
-        assert!(block_loop_iterations(8, &WORST) > LOOP_CAP_ITERATIONS);
+        assert!(block_loop_iterations(8, &WORST) <= BLOCK_LOOP_BUDGET);
+        assert!(block_loop_iterations(4, &WORST) > BLOCK_LOOP_BUDGET);
+        assert!(block_loop_iterations(2, &WORST) > LOOP_CAP_ITERATIONS);
         // The most rows any 256-voxel cell has is the worst: a 16 x 16 x 1 cell (16 rows) costs less.
         let flat = BlockLoad { lazy_cell: Some(UVec3::new(16, 16, 1)), ..WORST };
         assert!(block_loop_iterations(16, &flat) < block_loop_iterations(16, &WORST));
@@ -288,16 +297,17 @@ mod loop_bound_tests {
     fn the_workgroup_widens_only_as_far_as_the_scene_needs() {
         // The CPU default keeps 16 for every lazy cell and table at the default local cap.
         assert_eq!(fit_block_workgroup(16, false, 512, &WORST), 16);
-        // Eight per block would pass the cap there: widened to 16.
-        assert_eq!(fit_block_workgroup(8, false, 512, &WORST), 16);
-        // ...but not when the caller asked for 8 (`--block-workgroup 8`): kept, the canary guards it.
-        assert_eq!(fit_block_workgroup(8, true, 512, &WORST), 8);
+        assert_eq!(fit_block_workgroup(8, false, 512, &WORST), 8);
+        // Four per block would pass the budget there: widened to 8.
+        assert_eq!(fit_block_workgroup(4, false, 512, &WORST), 8);
+        // ...but not when the caller asked for 4 (`--block-workgroup 4`): kept, the canary guards it.
+        assert_eq!(fit_block_workgroup(4, true, 512, &WORST), 4);
         // A local cap of 4096 (the most a scene may set): 4096 x 17 iterations at 16 do not fit,
-        // 4096 x 9 at 32 do (55 420).
+        // 4096 x 9 at 32 do (43 896).
         let long = BlockLoad { local_cap: 4096, ..WORST };
         assert!(block_loop_iterations(16, &long) > BLOCK_LOOP_BUDGET);
         let w = fit_block_workgroup(16, false, 512, &long);
-        assert_eq!((w, block_loop_iterations(32, &long)), (32, 55_420));
+        assert_eq!((w, block_loop_iterations(32, &long)), (32, 43_896));
         assert!(block_loop_iterations(w, &long) <= BLOCK_LOOP_BUDGET);
         // A device that allows fewer stops at its limit.
         assert_eq!(fit_block_workgroup(16, false, 16, &long), 16);

@@ -123,10 +123,12 @@ pub const CPU_BLOCK_WORKGROUP: u32 = 16;
 /// barrier): 16 and 8 were 11-14 % faster than 64 for the 64³ bench drag (docs/PERFORMANCE.md,
 /// "Invocations per block on lavapipe"). But gallivm caps the loop iterations of one
 /// subgroup's run of a shader at 65 535 (LP_MAX_TGSI_LOOP_ITERATIONS) and then leaves every
-/// loop early, and a subgroup's trips over a block's 1 000 elements and halo shrink as the
-/// workgroup grows: with 16 the kernel's worst case stays under the cap
-/// (`stages::chainmail::block_loop_iterations`), with 8 it does not (a lazily classified
-/// halo of 256-voxel cells). The ChainMail stage takes more invocations for a scene whose
+/// loop early, and a subgroup's trips over a block's 512 elements and its 384 halo elements
+/// shrink as the workgroup grows: with 16 the kernel's worst case (a lazily classified halo of
+/// 256-voxel cells) stays under the cap (`stages::chainmail::block_loop_iterations`); so it
+/// does with 8 since the block and its halo are loaded apart (2026-12-22), but 8 was not faster
+/// than 16 there (docs/PERFORMANCE.md, "The block ChainMail kernel's block and halo loaded
+/// apart"), and 16 is kept. The ChainMail stage takes more invocations for a scene whose
 /// bound the default would pass (a large local cap); `--block-workgroup` sets it outright,
 /// for measurement, and a pass cut short by the cap is an error (`LOOP_CAP_CANARY`).
 pub fn block_workgroup_for(info: &DeviceInfo, restricted: bool) -> u32 {
