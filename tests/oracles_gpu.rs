@@ -46,17 +46,6 @@ fn check_relaxation(
     (rule, constrained): (RelaxRule, bool),
     passes: u32,
     expected: &[Vec3],
-) {
-    check_relaxation_over(label, field, tissue, (rule, constrained), passes, expected, None)
-}
-
-fn check_relaxation_over(
-    label: &str,
-    field: &DisplacementField,
-    tissue: &TissueCoefficients,
-    (rule, constrained): (RelaxRule, bool),
-    passes: u32,
-    expected: &[Vec3],
     deformed: Option<Region>,
 ) {
     let ctx = common::gpu();
@@ -183,7 +172,7 @@ fn relaxed_chain(at: usize) {
     relaxed_chain_over(at, None)
 }
 
-/// [`relaxed_chain`], relaxed from `deformed` (see `check_relaxation_over`) when given.
+/// [`relaxed_chain`], relaxed from `deformed` (see `check_relaxation`) when given.
 fn relaxed_chain_over(at: usize, deformed: Option<Region>) {
     let dims = [8 + at as u32, 1, 1];
     let h = 0.125;
@@ -216,7 +205,7 @@ fn relaxed_chain_over(at: usize, deformed: Option<Region>) {
         let from = deformed.map(|r| format!(" from x = {}", r.grown(geometry.dims).min.x)).unwrap_or_default();
         let label = format!("chain at x + {at}{from}, {rule:?}, constrained={constrained}");
         let tissue = common::uniform(dims, links);
-        check_relaxation_over(&label, &field, &tissue, (rule, constrained), 4, &expected, deformed);
+        check_relaxation(&label, &field, &tissue, (rule, constrained), 4, &expected, deformed);
     }
 }
 
@@ -248,7 +237,7 @@ fn a_relaxed_chain_of_two_materials_matches_the_hand_worked_passes() {
     tissue.coeff[2] = b;
     tissue.coeff[3] = b;
     let expected: Vec<Vec3> = [0.0, 0.25, 0.75, 1.25].iter().map(|&y| Vec3::new(0.0, y, 0.0)).collect();
-    check_relaxation("chain of two materials", &field, &tissue, (RelaxRule::Median, true), 4, &expected);
+    check_relaxation("chain of two materials", &field, &tissue, (RelaxRule::Median, true), 4, &expected, None);
 }
 
 /// Expected x displacement (units of h) of each element of a 3x3x3 block from its class:
@@ -314,7 +303,8 @@ fn a_relaxed_bent_block_matches_the_hand_worked_passes() {
         (RelaxRule::Gibson, true, 2, block([17.0 / 24.0, 181.0 / 240.0, 0.75, 97.0 / 240.0, 0.35, 43.0 / 120.0])),
     ] {
         let label = format!("block, {rule:?}, constrained={constrained}");
-        check_relaxation(&label, &field, &common::uniform(dims, links), (rule, constrained), passes, &expected);
+        let tissue = common::uniform(dims, links);
+        check_relaxation(&label, &field, &tissue, (rule, constrained), passes, &expected, None);
     }
 }
 
