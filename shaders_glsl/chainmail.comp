@@ -14,9 +14,11 @@
 // left violated by an earlier frame (pins that pulled against each other, since released) are
 // ruled on again; the engine asks for it when the last frame ended with violated links.
 //
-// Dense: one invocation per element of the active region. BRICKED: one workgroup per resident
+// Dense: one invocation per element of the active region, the six neighbours read without a
+// branch and the material table only for a link between two materials. BRICKED: one workgroup per resident
 // brick, neighbours across brick faces through the page table, and a moved (or pinned) element
 // on a brick face requests the brick across it for the next pass.
+#extension GL_EXT_control_flow_attributes : require
 #include "common.glsl"
 #include "chainmail_rule.glsl"
 #include "pass_state.glsl"
@@ -59,6 +61,10 @@ float process(ivec3 e, uint sl, uint pass) {
     vec4 outv = old;
     float move_h = -1.0;
     if ((flags & HELD_BITS) == 0u) {
+#ifdef BRICKED
+        // Bricked: a loop over the neighbours that is not unrolled, since each read goes
+        // through the page table and material_of's lazy classification (six copies of them were
+        // slower on lavapipe: docs/PERFORMANCE.md, "The global ChainMail pass without branches").
         vec4 n_tex[6];
         bool awake = pc.dims.w == 1 && pass == s.first_pass;
         for (int k = 0; k < 6; k++) {
@@ -82,6 +88,51 @@ float process(ivec3 e, uint sl, uint pass) {
                 if (any(lessThan(n, ivec3(0))) || any(greaterThanEqual(n, pc.dims.xyz))) continue;
                 narrow_box(lo, hi, ce, coeff_at(n), n_tex[k].xyz, true, axis, dir, pc.h[axis]);
             }
+#else
+        // Dense: the six neighbours, each read at its nearest element inside the grid and masked
+        // when outside (selects, not branches: on lavapipe a branch costs its code whether a
+        // lane takes it or not; as relax.comp).
+        vec4 n_tex[6];
+        ivec3 nc[6];
+        bool nx[6];
+        bool awake = pc.dims.w == 1 && pass == s.first_pass;
+        [[unroll]] for (int k = 0; k < 6; k++) {
+            ivec3 n = e + (((k & 1) == 0) ? -AXIS_STEP[k >> 1] : AXIS_STEP[k >> 1]);
+            nx[k] = all(greaterThanEqual(n, ivec3(0))) && all(lessThan(n, pc.dims.xyz));
+            nc[k] = clamp(n, ivec3(0), pc.dims.xyz - 1);
+            vec4 t = load_src(nc[k]);
+            n_tex[k] = nx[k] ? t : vec4(0.0, 0.0, 0.0, uintBitsToFloat(0xffffffffu));
+            uint nf = floatBitsToUint(t.w);
+            uint np = nf & PASS_MASK;
+            awake = awake || (nx[k] && (((nf & PINNED_BIT) != 0u) || (np != 0u && np + 1u == pass)));
+        }
+        if (awake) {
+            // A neighbour of the element's material has its coefficients (the link's mean of
+            // two equal values is exact); the table is read only where one differs.
+            uint me = material_of(e);
+            vec3 ce = coeff_of_material(me);
+            uint mq[6];
+            vec3 cn6[6];
+            bool mixed = false;
+            [[unroll]] for (int k = 0; k < 6; k++) {
+                mq[k] = material_of(nc[k]);
+                mixed = mixed || (nx[k] && mq[k] != me);
+                cn6[k] = ce;
+            }
+            if (mixed) {
+                [[unroll]] for (int k = 0; k < 6; k++) cn6[k] = mq[k] == me ? ce : coeff_of_material(mq[k]);
+            }
+            vec3 lo, hi;
+            rule_open(lo, hi);
+            // Six calls with constant arguments (a loop over them was seen left rolled by the
+            // SPIR-V optimiser: relax_rule.glsl); a neighbour outside the grid leaves the box.
+            narrow_box(lo, hi, ce, cn6[0], n_tex[0].xyz, nx[0], 0, -1, pc.h.x);
+            narrow_box(lo, hi, ce, cn6[1], n_tex[1].xyz, nx[1], 0, 1, pc.h.x);
+            narrow_box(lo, hi, ce, cn6[2], n_tex[2].xyz, nx[2], 1, -1, pc.h.y);
+            narrow_box(lo, hi, ce, cn6[3], n_tex[3].xyz, nx[3], 1, 1, pc.h.y);
+            narrow_box(lo, hi, ce, cn6[4], n_tex[4].xyz, nx[4], 2, -1, pc.h.z);
+            narrow_box(lo, hi, ce, cn6[5], n_tex[5].xyz, nx[5], 2, 1, pc.h.z);
+#endif
             vec3 d = old.xyz;
             uint own = flags & PASS_MASK;
             bool moved_before = own != 0u && own >= s.first_pass;

@@ -63,8 +63,13 @@ fn homogeneous_diagonal_grab_matches_the_closed_form() {
     homogeneous_case([18, 16, 20], [0.4, 0.55, 0.6], [2.0, -1.5, 1.0]);
 }
 
+/// A grab into random per-element coefficients (nearly every link joins two materials) against
+/// the largest-displacement-first reference, with both schedules (the block kernel and the
+/// paper's global pass, `chainmail.comp`) on dense and bricked grids. Mutants
+/// `block-own-material-shifted` and `global-mixed-links-own-coefficients` fail it.
 #[test]
 fn random_inhomogeneous_material_matches_largest_displacement_first() {
+    use vkdeform::scene::Storage;
     let ctx = common::gpu();
     let dims = [16, 14, 12];
     let model_box = ModelBox { extent: Vec3::new(1.0, 0.8, 0.6) };
@@ -73,22 +78,29 @@ fn random_inhomogeneous_material_matches_largest_displacement_first() {
     let h = geometry.spacing();
     let at = [0.45, 0.4, 0.3];
     let mv = (Vec3::new(3.0, 2.0, -2.5) * h).to_array();
-    let scene = common::scene(dims, vec![common::grab(at, mv, false)], 1000);
-    let mut engine = Engine::with_coefficients(ctx.clone(), scene, model_box, coeff.clone(), true).unwrap();
-    let f = engine.run_scene().unwrap().remove(0);
-    assert_eq!(f.status, FrameStatus::Equilibrium);
-    let gpu = engine.read_forward().unwrap();
-
     let mut start = DisplacementField::at_rest(geometry);
     start.grab(&geometry.nearest_eight(Vec3::from_array(at)), Vec3::ZERO, false);
     let mut ldf_field = start.clone();
     ldf_field.grab(&geometry.nearest_eight(Vec3::from_array(at)), Vec3::from_array(mv), true);
     ldf::ldf_chainmail(&mut ldf_field, &coeff.coeff, &start, 1e-6);
-    let d = max_diff_h(&gpu, &ldf_field);
-    assert!(d < 1e-5, "GPU vs largest-displacement-first: {d} h");
-    assert!(f.verification.unwrap().forward_max_diff_h < 1e-5);
-    assert!(f.violation.max_violation_h < 1e-4, "{:?}", f.violation);
-    common::assert_clean(&ctx);
+    for schedule in [ChainMailSchedule::Block, ChainMailSchedule::Global] {
+        for storage in [Storage::Dense, Storage::Bricked] {
+            let label = format!("{schedule:?} {storage:?}");
+            let mut scene = common::scene(dims, vec![common::grab(at, mv, false)], 1000);
+            scene.pipeline.chainmail_schedule = schedule;
+            scene.grid.storage = storage;
+            scene.grid.brick = Some(8);
+            let mut engine = Engine::with_coefficients(ctx.clone(), scene, model_box, coeff.clone(), true).unwrap();
+            let f = engine.run_scene().unwrap().remove(0);
+            assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
+            let gpu = engine.read_forward().unwrap();
+            let d = max_diff_h(&gpu, &ldf_field);
+            assert!(d < 1e-5, "{label}: GPU vs largest-displacement-first: {d} h");
+            assert!(f.verification.unwrap().forward_max_diff_h < 1e-5, "{label}");
+            assert!(f.violation.max_violation_h < 1e-4, "{label}: {:?}", f.violation);
+            common::assert_clean(&ctx);
+        }
+    }
 }
 
 #[test]
