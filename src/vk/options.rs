@@ -68,12 +68,15 @@ pub fn check_workgroup(w: [u32; 3]) -> Result<()> {
 }
 
 /// The workgroup shape for a device: x as wide as a subgroup allows (up to 8) so that a
-/// subgroup reads along rows of the grid, then y, then z, 64 invocations in all.
+/// subgroup reads along rows of the grid, then y, then z, 64 invocations in all. Lavapipe's
+/// subgroups have 8 lanes: until 2026-12-22 they got 4x4x4 (8x4x2 needed 16 lanes), where a
+/// subgroup spans two half rows; 8x4x2 ran its relaxation about 1.5x, the checks 1.4x and the
+/// inversion 1.6x faster (docs/PERFORMANCE.md, "The grid kernels' workgroup on lavapipe").
 pub fn workgroup_for(info: &DeviceInfo, restricted: bool) -> [u32; 3] {
     if restricted {
         return RESTRICTED_WORKGROUP;
     }
-    if info.subgroup_size >= 16 {
+    if info.subgroup_size >= 8 {
         [8, 4, 2]
     } else {
         [4, 4, 4]
