@@ -227,12 +227,7 @@ void main() {
         sd[sidx(l)] = uvec4(floatBitsToUint(d), info);
     }
     for (uint i = lid; i < 6u * uint(B * B); i += wg) {
-        uint f = i / uint(B * B), u = i % uint(B * B);
-        int axis = int(f >> 1);
-        ivec3 l = ivec3(0);
-        l[axis] = (f & 1u) == 0u ? -1 : B;
-        l[(axis + 1) % 3] = int(u) % B;
-        l[(axis + 2) % 3] = int(u) / B;
+        ivec3 l = face_halo_element(i, B);
         ivec3 e = base + l;
         uint info = 0u;
         vec3 d = vec3(0.0);

@@ -45,3 +45,17 @@ void narrow_box(inout vec3 lo, inout vec3 hi, vec3 ce, vec3 cn, vec3 dn, bool pr
     lo = mix(lo, max(lo, l), p);
     hi = mix(hi, min(hi, u), p);
 }
+
+// Element i (0 .. 6 b² - 1) of the face halo of a block of side b, in the block's coordinates
+// (-1 .. b): face f = i / b² is on axis f / 2, below the block for an even f and above it for an
+// odd one, and i % b² runs over the face's other two axes. The block kernels (chainmail_block.comp,
+// relax_block.comp) load their halo in this order.
+ivec3 face_halo_element(uint i, int b) {
+    uint f = i / uint(b * b), u = i % uint(b * b);
+    int axis = int(f >> 1);
+    ivec3 l = ivec3(0);
+    l[axis] = (f & 1u) == 0u ? -1 : b;
+    l[(axis + 1) % 3] = int(u) % b;
+    l[(axis + 2) % 3] = int(u) / b;
+    return l;
+}
