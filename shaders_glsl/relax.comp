@@ -27,6 +27,9 @@
 // idle on a checkerboard). No invocation reads an element another one writes, so an element that
 // moved is written to both images in place and the others are not written at all: the images
 // agree after every pass, as in relax_block.comp.
+// Materials: dense grids of at most 16 materials read an element's material and its six
+// neighbours' as one texel (material_neighbours.comp, PACKED_NEIGHBOURS); others read them from
+// the index (or, BRICKED, the atlas), seven reads. The table is read only for mixed links.
 // The rule itself is relax_rule.glsl (shared with relax_block.comp). CPU reference: reference::relax.
 #include "common.glsl"
 #include "pass_state.glsl"
@@ -51,6 +54,13 @@ layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
 #define MATERIAL_INDEX_BINDING 3
 #define MATERIAL_TABLE_BINDING 4
 #include "tissue.glsl"
+#ifndef BRICKED
+// Dense: when the grid has at most 16 materials (PACKED_NEIGHBOURS, set by stages::relax), an
+// element's material and its six neighbours' are one texel (material_neighbours.comp): one read
+// instead of seven from the index. Otherwise a placeholder, not read.
+layout(constant_id = 3) const bool PACKED_NEIGHBOURS = false;
+layout(set = 0, binding = 5, r32ui) uniform readonly uimage3D material_neighbours;
+#endif
 #include "grid_io.glsl"
 #include "relax_rule.glsl"
 GRID_LOADER(load_src, src)
@@ -87,10 +97,23 @@ float process(ivec3 e, uint sl) {
         uint have = 0u;
         int n = 0;
         bool constrained = (pc.dims.w & RELAX_CONSTRAINED) != 0;
-        uint me = material_of(e);
-        vec3 ce = constrained ? coeff_of_material(me) : vec3(0.0);
+        uint me;
         uint mq[6];
         bool mixed = false;   // a neighbour of another material
+#ifndef BRICKED
+        uint code = 0u;
+        if (PACKED_NEIGHBOURS) {
+            code = imageLoad(material_neighbours, e).r;
+            me = code & 15u;
+            // A missing neighbour is coded as the element's own material.
+            mixed = (code >> 4) != me * 0x111111u;
+        } else {
+            me = material_of(e);
+        }
+#else
+        me = material_of(e);
+#endif
+        vec3 ce = constrained ? coeff_of_material(me) : vec3(0.0);
         [[unroll]] for (int k = 0; k < 6; k++) {
             int axis = k >> 1;
             int dir = ((k & 1) == 0) ? -1 : 1;
@@ -100,8 +123,17 @@ float process(ivec3 e, uint sl) {
             bool inside = all(greaterThanEqual(q, ivec3(0))) && all(lessThan(q, pc.dims.xyz));
             ivec3 qc = clamp(q, ivec3(0), pc.dims.xyz - 1);
             vec3 dq = load_src(qc).xyz;
+#ifndef BRICKED
+            if (PACKED_NEIGHBOURS) {
+                mq[k] = (code >> (4 + 4 * k)) & 15u;
+            } else {
+                mq[k] = material_of(qc);
+                mixed = mixed || (inside && mq[k] != me);
+            }
+#else
             mq[k] = material_of(qc);
             mixed = mixed || (inside && mq[k] != me);
+#endif
             dn6[k] = inside ? dq : vec3(0.0);
             // A neighbour of the element's material has its coefficients (the link's mean of
             // two equal values is exact); the table is read only where one differs.

@@ -124,18 +124,26 @@ fn core_grabs_after_relaxation_invert_to_p99_1e_4_h_with_default_iterations() {
     common::assert_clean(&ctx);
 }
 
+/// Dense, both ways relax.comp finds the materials: 12 random materials (each element's and its
+/// neighbours' packed in one texel, `MaterialNeighbours`) and 64 (over the 16 that four bits
+/// hold: the index, as bricked grids).
 #[test]
 fn relaxation_rules_match_the_cpu_with_and_without_constraints() {
     let ctx = common::gpu();
     let dims = [16, 14, 12];
-    for rule in [RelaxRule::Median, RelaxRule::Gibson] {
-        for constrained in [true, false] {
+    for (rule, constrained, count) in [RelaxRule::Median, RelaxRule::Gibson]
+        .into_iter()
+        .flat_map(|r| [true, false].map(|c| (r, c)))
+        .flat_map(|(r, c)| [12, 64].map(|n| (r, c, n)))
+    {
+        {
             let grabs = vec![common::grab([0.5, 0.5, 0.5], [0.12, 0.05, 0.0], false)];
             let mut scene = with_relax(common::scene(dims, grabs, 1000), 7, rule);
             scene.pipeline.relax_constrained = constrained;
             scene.pipeline.relax_idle_max_passes = 300;
-            let coeff = common::random_coefficients(dims, 5);
+            let coeff = common::random_coefficients_of(dims, 5, count);
             let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff, true).unwrap();
+            assert_eq!(engine.material_neighbours.as_ref().map(|n| n.packed), Some(count <= 16), "{count} materials");
             let frames = run_checked(&mut engine);
             assert_eq!(frames.len(), 2, "grab + idle relaxation");
             let idle = &frames[1];

@@ -261,3 +261,60 @@ fn cells_of_many_voxels_are_summed_whole() {
     assert_eq!(whole.material, vec![0u32; n], "bricked: the whole grid on demand");
     common::assert_clean(&ctx);
 }
+
+/// Dense relaxation reads each element's material and its six neighbours' as one packed texel
+/// (`material_neighbours.comp`, `MaterialNeighbours`). The oracle: a 3 x 2 x 1 grid worked by
+/// hand (materials in order of first appearance, A = 0, B = 1, C = 2):
+///
+/// ```text
+///   y = 1:  B A A
+///   y = 0:  A B C      (x = 0, 1, 2)
+/// ```
+///
+/// Element (1, 0, 0) is B (1); its -x neighbour A (0), +x C (2), -y none (its own, 1), +y A (0),
+/// -z and +z none (1, 1): nibbles from bit 0 up 1, 0, 2, 1, 0, 1, 1 = 0x1101201. Element
+/// (0, 0, 0) is A: none, B, none, B, none, none = 0, 0, 1, 0, 1, 0, 0 = 0x0010100. Then a random
+/// grid of 12 materials against the CPU twin (reference::tissue::neighbour_codes), and one of 17
+/// (over the 16 that four bits hold), which keeps a placeholder and reads the index instead.
+#[test]
+fn material_neighbours_pack_each_elements_six_neighbours() {
+    use vkdeform::grid::Coefficients;
+    use vkdeform::grid::ModelBox;
+    use vkdeform::reference::tissue::neighbour_codes;
+    let ctx = common::gpu();
+    let [a, b, c] = [(0.8, 1.25, 0.15), (0.5, 2.0, 0.3), (0.95, 1.05, 0.02)].map(|(amin, amax, shear)| Coefficients {
+        amin,
+        amax,
+        shear,
+    });
+    let coeff = vec![a, b, c, b, a, a];
+    let tissue = TissueCoefficients { coeff, material: vec![0; 6], fixed: vec![false; 6], unmatched: 0 };
+    let engine =
+        Engine::with_coefficients(ctx.clone(), common::scene([3, 2, 1], vec![], 10), ModelBox::unit(), tissue, false)
+            .unwrap();
+    let n = engine.material_neighbours.as_ref().expect("a dense engine packs its materials");
+    assert!(n.packed, "three materials fit four bits");
+    let codes = n.read(&ctx).unwrap().unwrap();
+    assert_eq!(engine.read_tissue().unwrap().material, vec![0, 1, 2, 1, 0, 0], "materials by first appearance");
+    assert_eq!(codes[1], 0x0110_1201, "element (1, 0, 0), worked by hand");
+    assert_eq!(codes[0], 0x0001_0100, "element (0, 0, 0), worked by hand");
+    let material = engine.read_tissue().unwrap().material;
+    assert_eq!(codes, neighbour_codes(&material, UVec3::new(3, 2, 1)), "the CPU twin on the hand-worked grid");
+
+    let dims = [9, 7, 5];
+    for (count, packed) in [(12, true), (17, false)] {
+        let tissue = common::random_coefficients_of(dims, 31 + count as u64, count);
+        let engine =
+            Engine::with_coefficients(ctx.clone(), common::scene(dims, vec![], 10), ModelBox::unit(), tissue, false)
+                .unwrap();
+        let material = engine.read_tissue().unwrap().material;
+        assert_eq!(*material.iter().max().unwrap() as usize, count - 1, "{count} materials, all used");
+        let n = engine.material_neighbours.as_ref().unwrap();
+        assert_eq!(n.packed, packed, "{count} materials");
+        match n.read(&ctx).unwrap() {
+            Some(codes) => assert_eq!(codes, neighbour_codes(&material, UVec3::from_array(dims)), "{count} materials"),
+            None => assert_eq!(n.image.texel_count(), 1, "{count} materials: a one-texel placeholder"),
+        }
+    }
+    common::assert_clean(&ctx);
+}

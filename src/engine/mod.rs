@@ -31,7 +31,7 @@ use crate::stages::invert::InvertStage;
 use crate::stages::manipulate::{self, Grab, GrabStage, Pins};
 use crate::stages::relax::RelaxStage;
 use crate::stages::render::{RenderMode, RenderSettings, Renderer};
-use crate::stages::tissue::{self, TissueImage, VolumeImage};
+use crate::stages::tissue::{self, MaterialNeighbours, TissueImage, VolumeImage};
 use crate::vk::{Context, TimestampPool};
 use crate::volume::transfer::OpticalTf;
 use crate::volume::Volume;
@@ -50,6 +50,8 @@ pub struct Engine {
     /// The preset fitted to the volume (`auto`, `mri-head`), with why it was chosen.
     pub preset: Option<crate::volume::preset::PresetChoice>,
     pub tissue: TissueImage,
+    /// Dense grids: each element's material and its neighbours' in one texel (relaxation's).
+    pub material_neighbours: Option<MaterialNeighbours>,
     pub forward: ForwardGrid,
     pub inverse: InverseGrid,
     pub volume_image: VolumeImage,
@@ -243,7 +245,9 @@ impl Engine {
         };
         let chainmail = ChainMailStage::new(&ctx, &forward, &tissue_bound, p.max_passes, &load)?;
         let relax_cap = p.relax_passes_per_frame().max(p.relax_idle_max_passes);
-        let relax = RelaxStage::new(&ctx, &forward, &tissue_bound, relax_cap)?;
+        let material_neighbours =
+            if forward.is_bricked() { None } else { Some(MaterialNeighbours::new(&ctx, &tissue, geometry.dims)?) };
+        let relax = RelaxStage::new(&ctx, &forward, &tissue_bound, material_neighbours.as_ref(), relax_cap)?;
         let check = ConstraintCheck::new(&ctx, &forward, &tissue_bound)?;
         drop(tissue_bound);
         inverse.attach(&ctx, &forward, check.result())?;
@@ -259,6 +263,7 @@ impl Engine {
             volume_frame: crate::volume::Frame::default(),
             preset: None,
             tissue,
+            material_neighbours,
             forward,
             inverse,
             volume_image,
@@ -426,7 +431,7 @@ impl Engine {
         let tissue = self.tissue.bound(&self.forward, &self.volume_image);
         self.grab.rebind(&self.ctx, &self.forward)?;
         self.chainmail.rebind(&self.ctx, &self.forward, &tissue)?;
-        self.relax.rebind(&self.ctx, &self.forward, &tissue)?;
+        self.relax.rebind(&self.ctx, &self.forward, &tissue, self.material_neighbours.as_ref())?;
         self.check.rebind(&self.ctx, &self.forward, &tissue)?;
         self.invert.rebind(&self.ctx, &self.forward, &self.inverse)?;
         self.growth_ms += t0.elapsed().as_secs_f64() * 1e3;

@@ -62,3 +62,29 @@ mod tests {
         assert_eq!(m, vec![(0.0 + 1.0 + 4.0 + 5.0) / 4.0, (2.0 + 3.0 + 6.0 + 7.0) / 4.0]);
     }
 }
+
+/// The CPU twin of `material_neighbours.comp`: per element (x fastest) its material in bits
+/// 0-3 and neighbour k's (-x, +x, -y, +y, -z, +z) in bits 4 + 4k .. 7 + 4k, its own where the
+/// neighbour would lie outside the grid. Materials must be below 16.
+pub fn neighbour_codes(material: &[u32], dims: UVec3) -> Vec<u32> {
+    let at = |x: u32, y: u32, z: u32| material[(x + dims.x * (y + dims.y * z)) as usize];
+    let mut codes = Vec::with_capacity(material.len());
+    for z in 0..dims.z {
+        for y in 0..dims.y {
+            for x in 0..dims.x {
+                let own = at(x, y, z);
+                let neighbours = [
+                    (x > 0).then(|| at(x - 1, y, z)),
+                    (x + 1 < dims.x).then(|| at(x + 1, y, z)),
+                    (y > 0).then(|| at(x, y - 1, z)),
+                    (y + 1 < dims.y).then(|| at(x, y + 1, z)),
+                    (z > 0).then(|| at(x, y, z - 1)),
+                    (z + 1 < dims.z).then(|| at(x, y, z + 1)),
+                ];
+                let code = neighbours.iter().enumerate().fold(own, |c, (k, m)| c | m.unwrap_or(own) << (4 + 4 * k));
+                codes.push(code);
+            }
+        }
+    }
+    codes
+}

@@ -17,11 +17,12 @@ use bytemuck::{Pod, Zeroable};
 
 use super::grid_kernel;
 use super::passes::{GpuPassReport, PassLoop, EVERY_PASS_BLOCKS, TWO_ALONG_X};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
 use crate::reference::relax_block::{sweeps, RELAX_BLOCK};
 use crate::shaders;
+use crate::stages::tissue::MaterialNeighbours;
 use crate::vk::{ComputePipeline, Context, DescriptorSet, Named};
 
 #[repr(C)]
@@ -44,6 +45,23 @@ pub struct RelaxStage {
     passes: PassLoop,
 }
 
+/// The tissue bindings of `relax.comp`'s dense variants: `tissue` and the packed materials.
+/// `None` for a bricked grid (its variants read the index or the atlas alone).
+fn dense_tissue<'a>(
+    grid: &ForwardGrid,
+    tissue: &[Named<'a>],
+    neighbours: Option<&'a MaterialNeighbours>,
+) -> Result<Option<Vec<Named<'a>>>> {
+    if grid.is_bricked() {
+        return Ok(None);
+    }
+    let n =
+        neighbours.ok_or_else(|| Error::Check("relaxation on a dense grid needs its material neighbours".into()))?;
+    let mut with: Vec<Named<'a>> = tissue.iter().map(|(name, b)| (*name, b.reborrow())).collect();
+    with.push(n.bound());
+    Ok(Some(with))
+}
+
 /// The red-black passes' kernel, its sets and how the pass loop dispatches it. Dense grids:
 /// `relax.comp`'s RED_BLACK variant, an invocation per pair of elements along x
 /// ([`TWO_ALONG_X`]). Bricked grids: `relax_block.comp`'s RED_BLACK variant, one sweep of the
@@ -64,21 +82,33 @@ impl RelaxStage {
         self.passes.set_total_bias(bias);
     }
 
-    pub fn new(ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>], log_capacity: u32) -> Result<Self> {
+    /// `neighbours`: the packed materials `relax.comp`'s dense variants read (required for a
+    /// dense grid, ignored for a bricked one).
+    pub fn new(
+        ctx: &Context,
+        grid: &ForwardGrid,
+        tissue: &[Named<'_>],
+        neighbours: Option<&MaterialNeighbours>,
+        log_capacity: u32,
+    ) -> Result<Self> {
         let pool = grid.pool();
-        let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
+        let dense = dense_tissue(grid, tissue, neighbours)?;
+        let (code, mut spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
+        if pool.is_none() {
+            spec.push(u32::from(neighbours.is_some_and(|n| n.packed)));
+        }
         let pass = ComputePipeline::new(ctx, "relax pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_BLOCK_COMP, &shaders::RELAX_BLOCK_BRICKED_COMP);
         let block = ComputePipeline::new(ctx, "relax block pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
-        let sets = passes.sets(ctx, &pass, grid, "relax", tissue)?;
+        let sets = passes.sets(ctx, &pass, grid, "relax", dense.as_deref().unwrap_or(tissue))?;
         let block_sets = passes.sets(ctx, &block, grid, "relax blocks", tissue)?;
         let (name, label, code, spec, side) = match pool {
             None => (
                 "relax red-black pass",
                 "relax red-black",
                 &shaders::RELAX_RED_BLACK_COMP,
-                ctx.workgroup().to_vec(),
+                [ctx.workgroup().as_slice(), &[u32::from(neighbours.is_some_and(|n| n.packed))]].concat(),
                 TWO_ALONG_X,
             ),
             Some(p) => (
@@ -90,17 +120,25 @@ impl RelaxStage {
             ),
         };
         let pipeline = ComputePipeline::new(ctx, name, code, std::mem::size_of::<Push>() as u32, &spec)?;
-        let rb_sets = passes.sets(ctx, &pipeline, grid, label, tissue)?;
+        let rb_sets = passes.sets(ctx, &pipeline, grid, label, dense.as_deref().unwrap_or(tissue))?;
         let red_black = RedBlackPass { pipeline, sets: rb_sets, label, block: side };
         Ok(Self { pass, sets, red_black, block, block_sets, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
-    pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
-        self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", tissue)?;
+    pub fn rebind(
+        &mut self,
+        ctx: &Context,
+        grid: &ForwardGrid,
+        tissue: &[Named<'_>],
+        neighbours: Option<&MaterialNeighbours>,
+    ) -> Result<()> {
+        let dense = dense_tissue(grid, tissue, neighbours)?;
+        let with = dense.as_deref().unwrap_or(tissue);
+        self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", with)?;
         self.block_sets = self.passes.sets(ctx, &self.block, grid, "relax blocks", tissue)?;
         let rb = &mut self.red_black;
-        rb.sets = self.passes.sets(ctx, &rb.pipeline, grid, rb.label, tissue)?;
+        rb.sets = self.passes.sets(ctx, &rb.pipeline, grid, rb.label, with)?;
         Ok(())
     }
 

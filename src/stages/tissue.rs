@@ -504,6 +504,87 @@ impl TissueImage {
     }
 }
 
+/// At most this many materials fit [`MaterialNeighbours`]' four bits per element.
+pub const PACKED_MATERIALS: usize = 16;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct NeighboursPush {
+    dims: [i32; 4],
+}
+
+/// Dense grids: each element's material and its six face neighbours' in one R32_UINT texel
+/// (`material_neighbours.comp`; bits 0-3 the element's, then four bits per neighbour -x, +x, -y,
+/// +y, -z, +z, the element's own where there is none), so that relaxation (`relax.comp`) reads
+/// one texel where it read seven bytes of the index: on lavapipe those reads were about a third
+/// of a relaxation pass (docs/PERFORMANCE.md, "Relaxation: an element's materials in one
+/// texel"). Four bits per material: a table of more than [`PACKED_MATERIALS`] keeps the index
+/// alone, and this is a one-texel placeholder that no kernel reads. Four bytes per element
+/// (a 256³ grid: 64 MiB) beside the forward grid's 32. CPU reference:
+/// `reference::tissue::neighbour_codes`.
+pub struct MaterialNeighbours {
+    pub image: Image,
+    /// The codes are there (the table has at most [`PACKED_MATERIALS`] materials).
+    pub packed: bool,
+}
+
+impl MaterialNeighbours {
+    pub fn new(ctx: &Context, tissue: &TissueImage, dims: glam::UVec3) -> Result<Self> {
+        let packed = tissue.materials.len() <= PACKED_MATERIALS && !tissue.lazy;
+        let extent = if packed { dims } else { glam::UVec3::ONE };
+        let image = Image::storage_3d(ctx, "material neighbours", extent.to_array(), vk::Format::R32_UINT)?;
+        if !packed {
+            ctx.submit("material neighbours: placeholder", |rec| {
+                rec.clear_image_u32(&image, 0);
+                Ok(())
+            })?;
+            return Ok(Self { image, packed });
+        }
+        let pipeline = ComputePipeline::new(
+            ctx,
+            "material neighbours",
+            &shaders::MATERIAL_NEIGHBOURS_COMP,
+            std::mem::size_of::<NeighboursPush>() as u32,
+            &ctx.workgroup(),
+        )?;
+        let set = DescriptorSet::new(
+            ctx,
+            &pipeline,
+            "material neighbours set",
+            &[
+                ("material_index", Bound::SampledImage(&tissue.index, &tissue.sampler)),
+                ("material_neighbours", Bound::StorageImage(&image)),
+            ],
+        )?;
+        let push = NeighboursPush { dims: [dims.x as i32, dims.y as i32, dims.z as i32, 0] };
+        ctx.submit("material neighbours", |rec| {
+            rec.bind_compute(&pipeline, &set);
+            rec.push(&pipeline, &push);
+            rec.dispatch(groups_for(dims, ctx.workgroup()));
+            Ok(())
+        })?;
+        Ok(Self { image, packed })
+    }
+
+    /// The binding of `relax.comp`'s dense variants.
+    pub fn bound(&self) -> Named<'_> {
+        ("material_neighbours", Bound::StorageImage(&self.image))
+    }
+
+    /// The codes, x fastest (tests); `None` for the placeholder.
+    pub fn read(&self, ctx: &Context) -> Result<Option<Vec<u32>>> {
+        if !self.packed {
+            return Ok(None);
+        }
+        ctx.read_image::<u32>(&self.image).map(Some)
+    }
+
+    /// GPU bytes.
+    pub fn bytes(&self) -> u64 {
+        self.image.byte_size()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -101,8 +101,15 @@ pub fn uniform(dims: [u32; 3], c: Coefficients) -> TissueCoefficients {
 }
 
 /// Random inhomogeneous material from a fixed seed (xorshift): 64 random materials, each element
-/// one of them at random (the GPU stores a one-byte material index per element).
+/// one of them at random (the GPU stores a one-byte material index per element). 64 is over
+/// the 16 that dense relaxation packs per element (`MaterialNeighbours`): these grids take the
+/// index path; [`random_coefficients_of`] with 16 or fewer takes the packed one.
 pub fn random_coefficients(dims: [u32; 3], seed: u64) -> TissueCoefficients {
+    random_coefficients_of(dims, seed, 64)
+}
+
+/// [`random_coefficients`] of `count` random materials.
+pub fn random_coefficients_of(dims: [u32; 3], seed: u64, count: usize) -> TissueCoefficients {
     let mut s = seed.max(1);
     let mut next = move || {
         s ^= s << 13;
@@ -111,10 +118,10 @@ pub fn random_coefficients(dims: [u32; 3], seed: u64) -> TissueCoefficients {
         (s >> 11) as f32 / (1u64 << 53) as f32
     };
     let n = UVec3::from_array(dims).element_product() as usize;
-    let table: Vec<Coefficients> = (0..64)
+    let table: Vec<Coefficients> = (0..count)
         .map(|_| Coefficients { amin: 0.5 + 0.45 * next(), amax: 1.05 + 0.55 * next(), shear: 0.05 + 0.35 * next() })
         .collect();
-    let coeff = (0..n).map(|_| table[((next() * 64.0) as usize).min(63)]).collect();
+    let coeff = (0..n).map(|_| table[((next() * count as f32) as usize).min(count - 1)]).collect();
     TissueCoefficients { coeff, material: vec![0; n], fixed: vec![false; n], unmatched: 0 }
 }
 
