@@ -8,8 +8,9 @@
 //!
 //! The byte model counts the texels each kernel reads and writes per element it processes, not
 //! what the caches make of them: ChainMail and Jacobi relaxation read the element and its six
-//! neighbours (7 x 16 B) and seven one-byte material indices, and write 16 B (the block
-//! schedules and red-black relaxation: `chainmail_bytes`, `relax_bytes`); the check reads
+//! neighbours (7 x 16 B) and seven one-byte material indices (dense relaxation with packed
+//! materials: one 4-byte word), and write 16 B (the block schedules and red-black relaxation:
+//! `chainmail_bytes`, `relax_bytes`); the check reads
 //! ten texels (the links and the central differences, 160 B); the inversion reads 16 B (the warm
 //! start) per element, 8 x 16 B (a trilinear forward lookup) per iteration and writes 16 B; a
 //! slice fragment reads the inverse grid (8 x 16 B), two volume samples (2 x 8 x 2 B), a table
@@ -36,6 +37,8 @@ pub use output::{csv, table};
 
 /// Bytes per processed element, per kernel (see the module documentation).
 pub const PASS_READ_BYTES: u64 = 7 * 16 + 7;
+/// Dense relaxation with packed materials (`MaterialNeighbours`): seven texels and one word.
+pub const PACKED_READ_BYTES: u64 = 7 * 16 + 4;
 pub const PASS_WRITE_BYTES: u64 = 16;
 pub const CHECK_READ_BYTES: u64 = 10 * 16;
 pub const INVERT_LOOKUP_BYTES: u64 = 8 * 16;
@@ -311,8 +314,16 @@ impl ProfileBench {
             _ => m.forward.bricks_resident as u64 * (m.forward.brick as u64).pow(3),
         };
         let bricked = m.forward.storage != "dense";
-        let stages =
-            stage_profiles(&frames, &render, checked, self, engine.scene.pipeline.relax_schedule, bricked, &copy);
+        let stages = stage_profiles(
+            &frames,
+            &render,
+            checked,
+            self,
+            engine.scene.pipeline.relax_schedule,
+            bricked,
+            relax_packed(&engine),
+            &copy,
+        );
         cpu.chainmail_gpu_ms = stages[1].median_ms;
         cpu.chainmail_gpu_over_cpu = cpu.chainmail_gpu_ms / cpu.chainmail_cpu_ms.max(1e-9);
         cpu.chainmail_gpu_over_global_cpu = cpu.global_cpu_ms.map(|g| cpu.chainmail_gpu_ms / g.max(1e-9));
@@ -331,7 +342,7 @@ impl ProfileBench {
         };
         let relax_schedule = engine.scene.pipeline.relax_schedule;
         let (bytes_read, bytes_written) =
-            relax_bytes(relax_schedule, bricked, f0.relax_processed, f0.relax.moved_total);
+            relax_bytes(relax_schedule, bricked, relax_packed(&engine), f0.relax_processed, f0.relax.moved_total);
         let relax = RelaxDispatches {
             schedule: relax_schedule,
             local_sweeps: engine.scene.pipeline.relax().local_sweeps,
@@ -429,18 +440,21 @@ pub fn chainmail_bytes(schedule: crate::reference::ChainMailSchedule, processed:
 /// 8³ block 512 elements and a 384-element halo read once (texel and material index, 17 bytes
 /// each; for the tiles a lower bound, which counts the region's elements only), and the
 /// elements that moved written to both images (for blocks an upper bound: an element that moved
-/// in several sweeps is written once).
+/// in several sweeps is written once). `packed`: a dense grid's materials packed per element
+/// (`MaterialNeighbours`), one word read in place of the seven indices (Jacobi and red-black).
 pub fn relax_bytes(
     schedule: crate::reference::relax::RelaxSchedule,
     bricked: bool,
+    packed: bool,
     processed: u64,
     moved: u64,
 ) -> (u64, u64) {
     use crate::reference::relax::RelaxSchedule;
     let written_twice = moved.min(processed) * 2 * PASS_WRITE_BYTES;
+    let read = if packed && !bricked { PACKED_READ_BYTES } else { PASS_READ_BYTES };
     match schedule {
-        RelaxSchedule::Jacobi => (processed * PASS_READ_BYTES, processed * PASS_WRITE_BYTES),
-        RelaxSchedule::RedBlack if !bricked => (processed / 2 * PASS_READ_BYTES, written_twice),
+        RelaxSchedule::Jacobi => (processed * read, processed * PASS_WRITE_BYTES),
+        RelaxSchedule::RedBlack if !bricked => (processed / 2 * read, written_twice),
         RelaxSchedule::RedBlack | RelaxSchedule::Block => (processed * 896 * 17 / 512, written_twice),
     }
 }
@@ -476,6 +490,11 @@ fn stage(
     }
 }
 
+/// Whether the engine's dense relaxation reads packed materials.
+fn relax_packed(engine: &Engine) -> bool {
+    engine.material_neighbours.as_ref().is_some_and(|n| n.packed)
+}
+
 fn stage_profiles(
     frames: &[FrameReport],
     render: &[(f64, u32, u64)],
@@ -483,13 +502,15 @@ fn stage_profiles(
     b: &ProfileBench,
     relax_schedule: crate::reference::relax::RelaxSchedule,
     bricked: bool,
+    relax_packed: bool,
     copy: &CopyBandwidth,
 ) -> Vec<StageProfile> {
     let f = &frames[0];
     let col = |g: &dyn Fn(&FrameReport) -> f64| frames.iter().map(g).collect::<Vec<f64>>();
     let check_elements = 2 * checked;
     let inv = &f.inverse;
-    let (relax_read, relax_written) = relax_bytes(relax_schedule, bricked, f.relax_processed, f.relax.moved_total);
+    let (relax_read, relax_written) =
+        relax_bytes(relax_schedule, bricked, relax_packed, f.relax_processed, f.relax.moved_total);
     let slices = render[0].1 as u64;
     let fragments = if slices > 0 { render[0].2 } else { 0 };
     let frag_read = FRAGMENT_READ_BYTES - 8 * (16 - b.precision.inverse_texel_bytes())
