@@ -15,9 +15,10 @@
 // ruled on again; the engine asks for it when the last frame ended with violated links.
 //
 // Dense: one invocation per element of the active region, the six neighbours read without a
-// branch and the material table only for a link between two materials. BRICKED: one workgroup per resident
-// brick, neighbours across brick faces through the page table, and a moved (or pinned) element
-// on a brick face requests the brick across it for the next pass.
+// branch, their materials packed in one texel where the table has at most 16 (tissue.glsl,
+// materials_around), and the material table only for a link between two materials. BRICKED:
+// one workgroup per resident brick, neighbours across brick faces through the page table, and a
+// moved (or pinned) element on a brick face requests the brick across it for the next pass.
 #extension GL_EXT_control_flow_attributes : require
 #include "common.glsl"
 #include "chainmail_rule.glsl"
@@ -38,6 +39,9 @@ layout(set = 0, binding = 4, rgba32f) uniform image3D start;
 #endif
 #define MATERIAL_INDEX_BINDING 2
 #define MATERIAL_TABLE_BINDING 5
+#ifndef BRICKED
+#define MATERIAL_NEIGHBOURS_BINDING 6
+#endif
 #include "tissue.glsl"
 #include "grid_io.glsl"
 GRID_LOADER(load_src, src)
@@ -109,16 +113,14 @@ float process(ivec3 e, uint sl, uint pass) {
         if (awake) {
             // A neighbour of the element's material has its coefficients (the link's mean of
             // two equal values is exact); the table is read only where one differs.
-            uint me = material_of(e);
-            vec3 ce = coeff_of_material(me);
+            uint me;
             uint mq[6];
+            uint have = 0u;
+            [[unroll]] for (int k = 0; k < 6; k++) have |= nx[k] ? 1u << k : 0u;
+            bool mixed = materials_around(e, nc, have, me, mq);
+            vec3 ce = coeff_of_material(me);
             vec3 cn6[6];
-            bool mixed = false;
-            [[unroll]] for (int k = 0; k < 6; k++) {
-                mq[k] = material_of(nc[k]);
-                mixed = mixed || (nx[k] && mq[k] != me);
-                cn6[k] = ce;
-            }
+            [[unroll]] for (int k = 0; k < 6; k++) cn6[k] = ce;
             if (mixed) {
                 [[unroll]] for (int k = 0; k < 6; k++) cn6[k] = mq[k] == me ? ce : coeff_of_material(mq[k]);
             }

@@ -28,8 +28,8 @@
 // moved is written to both images in place and the others are not written at all: the images
 // agree after every pass, as in relax_block.comp.
 // Materials: dense grids of at most 16 materials read an element's material and its six
-// neighbours' as one texel (material_neighbours.comp, PACKED_NEIGHBOURS); others read them from
-// the index (or, BRICKED, the atlas), seven reads. The table is read only for mixed links.
+// neighbours' as one texel (tissue.glsl, materials_around); others read them from the index (or,
+// BRICKED, the atlas), seven reads. The table is read only for mixed links.
 // The rule itself is relax_rule.glsl (shared with relax_block.comp). CPU reference: reference::relax.
 #include "common.glsl"
 #include "pass_state.glsl"
@@ -53,14 +53,10 @@ layout(set = 0, binding = 2, std430) coherent buffer State { PassState s; };
 #endif
 #define MATERIAL_INDEX_BINDING 3
 #define MATERIAL_TABLE_BINDING 4
-#include "tissue.glsl"
 #ifndef BRICKED
-// Dense: when the grid has at most 16 materials (PACKED_NEIGHBOURS, set by stages::relax), an
-// element's material and its six neighbours' are one texel (material_neighbours.comp): one read
-// instead of seven from the index. Otherwise a placeholder, not read.
-layout(constant_id = 3) const bool PACKED_NEIGHBOURS = false;
-layout(set = 0, binding = 5, r32ui) uniform readonly uimage3D material_neighbours;
+#define MATERIAL_NEIGHBOURS_BINDING 5
 #endif
+#include "tissue.glsl"
 #include "grid_io.glsl"
 #include "relax_rule.glsl"
 GRID_LOADER(load_src, src)
@@ -97,23 +93,7 @@ float process(ivec3 e, uint sl) {
         uint have = 0u;
         int n = 0;
         bool constrained = (pc.dims.w & RELAX_CONSTRAINED) != 0;
-        uint me;
-        uint mq[6];
-        bool mixed = false;   // a neighbour of another material
-#ifndef BRICKED
-        uint code = 0u;
-        if (PACKED_NEIGHBOURS) {
-            code = imageLoad(material_neighbours, e).r;
-            me = code & 15u;
-            // A missing neighbour is coded as the element's own material.
-            mixed = (code >> 4) != me * 0x111111u;
-        } else {
-            me = material_of(e);
-        }
-#else
-        me = material_of(e);
-#endif
-        vec3 ce = constrained ? coeff_of_material(me) : vec3(0.0);
+        ivec3 qc6[6];
         [[unroll]] for (int k = 0; k < 6; k++) {
             int axis = k >> 1;
             int dir = ((k & 1) == 0) ? -1 : 1;
@@ -121,26 +101,19 @@ float process(ivec3 e, uint sl) {
             // A neighbour outside the grid is read at the nearest element and masked (a select,
             // not a branch: see relax_rule).
             bool inside = all(greaterThanEqual(q, ivec3(0))) && all(lessThan(q, pc.dims.xyz));
-            ivec3 qc = clamp(q, ivec3(0), pc.dims.xyz - 1);
-            vec3 dq = load_src(qc).xyz;
-#ifndef BRICKED
-            if (PACKED_NEIGHBOURS) {
-                mq[k] = (code >> (4 + 4 * k)) & 15u;
-            } else {
-                mq[k] = material_of(qc);
-                mixed = mixed || (inside && mq[k] != me);
-            }
-#else
-            mq[k] = material_of(qc);
-            mixed = mixed || (inside && mq[k] != me);
-#endif
+            qc6[k] = clamp(q, ivec3(0), pc.dims.xyz - 1);
+            vec3 dq = load_src(qc6[k]).xyz;
             dn6[k] = inside ? dq : vec3(0.0);
-            // A neighbour of the element's material has its coefficients (the link's mean of
-            // two equal values is exact); the table is read only where one differs.
-            cn6[k] = ce;
             have |= inside ? 1u << k : 0u;
             n += inside ? 1 : 0;
         }
+        uint me;
+        uint mq[6];
+        bool mixed = materials_around(e, qc6, have, me, mq);   // a neighbour of another material
+        vec3 ce = constrained ? coeff_of_material(me) : vec3(0.0);
+        // A neighbour of the element's material has its coefficients (the link's mean of two
+        // equal values is exact); the table is read only where one differs.
+        [[unroll]] for (int k = 0; k < 6; k++) cn6[k] = ce;
         if (constrained && mixed) {
             [[unroll]] for (int k = 0; k < 6; k++) cn6[k] = mq[k] == me ? ce : coeff_of_material(mq[k]);
         }

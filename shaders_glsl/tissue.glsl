@@ -65,3 +65,48 @@ vec3 coeff_of_material(uint k) {
 // (amin, amax, shear) of element e.
 vec3 coeff_at(ivec3 e) { return coeff_of_material(material_of(e)); }
 #endif
+
+#ifdef MATERIAL_NEIGHBOURS_BINDING
+// Dense grids whose table has at most 16 materials (PACKED_NEIGHBOURS, set by the stage): each
+// element's material and its six neighbours' in one texel (material_neighbours.comp: bits 0-3
+// its own, 4 + 4k .. 7 + 4k neighbour k's, its own where there is none). Otherwise a placeholder,
+// never read. The includer defines MATERIAL_NEIGHBOURS_BINDING and takes constant_id 3.
+layout(constant_id = 3) const bool PACKED_NEIGHBOURS = false;
+layout(set = 0, binding = MATERIAL_NEIGHBOURS_BINDING, r32ui) uniform readonly uimage3D material_neighbours;
+#endif
+
+#ifndef MATERIAL_ATLAS_WRITER
+// The materials of element e (`me`) and of its six neighbours k = -x, +x, -y, +y, -z, +z
+// (`mq`), read at qc[k] (clamped into the grid) where bit k of `have` says neighbour k exists;
+// returns whether an existing neighbour has another material (a mixed link). One texel when
+// the materials are packed, else seven reads of the index (or, BRICKED, the atlas).
+bool materials_around(ivec3 e, ivec3 qc[6], uint have, out uint me, out uint mq[6]) {
+#ifdef MATERIAL_NEIGHBOURS_BINDING
+    if (PACKED_NEIGHBOURS) {
+        uint code = imageLoad(material_neighbours, e).r;
+        me = code & 15u;
+        // Written out, not a loop (the includer may not enable loop attributes, and a loop over
+        // the six was seen left rolled by the optimiser, its arrays then indexed at run time).
+        mq[0] = (code >> 4) & 15u;
+        mq[1] = (code >> 8) & 15u;
+        mq[2] = (code >> 12) & 15u;
+        mq[3] = (code >> 16) & 15u;
+        mq[4] = (code >> 20) & 15u;
+        mq[5] = (code >> 24) & 15u;
+        // A missing neighbour is coded as e's own material.
+        return (code >> 4) != me * 0x111111u;
+    }
+#endif
+    me = material_of(e);
+    mq[0] = material_of(qc[0]);
+    mq[1] = material_of(qc[1]);
+    mq[2] = material_of(qc[2]);
+    mq[3] = material_of(qc[3]);
+    mq[4] = material_of(qc[4]);
+    mq[5] = material_of(qc[5]);
+    // Neighbour k differs and exists (bit k of `have`), per axis for the lower and upper ones.
+    uvec3 lower = uvec3(notEqual(uvec3(mq[0], mq[2], mq[4]), uvec3(me))) & (uvec3(have) >> uvec3(0u, 2u, 4u));
+    uvec3 upper = uvec3(notEqual(uvec3(mq[1], mq[3], mq[5]), uvec3(me))) & (uvec3(have) >> uvec3(1u, 3u, 5u));
+    return any(notEqual((lower | upper) & 1u, uvec3(0u)));
+}
+#endif

@@ -65,15 +65,22 @@ fn homogeneous_diagonal_grab_matches_the_closed_form() {
 
 /// A grab into random per-element coefficients (nearly every link joins two materials) against
 /// the largest-displacement-first reference, with both schedules (the block kernel and the
-/// paper's global pass, `chainmail.comp`) on dense and bricked grids. Mutants
+/// paper's global pass, `chainmail.comp`) on dense and bricked grids, of 64 random materials
+/// and of 16 (the dense global pass then reads them packed, `MaterialNeighbours`). Mutants
 /// `block-own-material-shifted` and `global-mixed-links-own-coefficients` fail it.
 #[test]
 fn random_inhomogeneous_material_matches_largest_displacement_first() {
+    for count in [64, 16] {
+        inhomogeneous_case(count);
+    }
+}
+
+fn inhomogeneous_case(count: usize) {
     use vkdeform::scene::Storage;
     let ctx = common::gpu();
     let dims = [16, 14, 12];
     let model_box = ModelBox { extent: Vec3::new(1.0, 0.8, 0.6) };
-    let coeff = common::random_coefficients(dims, 0x5eed_1234);
+    let coeff = common::random_coefficients_of(dims, 0x5eed_1234, count);
     let geometry = GridGeometry::new(UVec3::from_array(dims), model_box).unwrap();
     let h = geometry.spacing();
     let at = [0.45, 0.4, 0.3];
@@ -85,12 +92,14 @@ fn random_inhomogeneous_material_matches_largest_displacement_first() {
     ldf::ldf_chainmail(&mut ldf_field, &coeff.coeff, &start, 1e-6);
     for schedule in [ChainMailSchedule::Block, ChainMailSchedule::Global] {
         for storage in [Storage::Dense, Storage::Bricked] {
-            let label = format!("{schedule:?} {storage:?}");
+            let label = format!("{schedule:?} {storage:?}, {count} materials");
             let mut scene = common::scene(dims, vec![common::grab(at, mv, false)], 1000);
             scene.pipeline.chainmail_schedule = schedule;
             scene.grid.storage = storage;
             scene.grid.brick = Some(8);
             let mut engine = Engine::with_coefficients(ctx.clone(), scene, model_box, coeff.clone(), true).unwrap();
+            let packed = engine.material_neighbours.as_ref().map(|n| n.packed);
+            assert_eq!(packed, (storage == Storage::Dense).then_some(count <= 16), "{label}");
             let f = engine.run_scene().unwrap().remove(0);
             assert_eq!(f.status, FrameStatus::Equilibrium, "{label}");
             let gpu = engine.read_forward().unwrap();

@@ -124,22 +124,25 @@ fn core_grabs_after_relaxation_invert_to_p99_1e_4_h_with_default_iterations() {
     common::assert_clean(&ctx);
 }
 
-/// Dense, both ways relax.comp finds the materials: 12 random materials (each element's and its
-/// neighbours' packed in one texel, `MaterialNeighbours`) and 64 (over the 16 that four bits
-/// hold: the index, as bricked grids).
+/// Dense, both ways relax.comp finds the materials: 16 random materials (each element's and its
+/// neighbours' packed in one texel, `MaterialNeighbours`; the most that four bits hold) and 64
+/// (the index, as bricked grids); the red-black pairs for every rule, and the Jacobi pass (the
+/// same kernel without RED_BLACK, which may break links) for the median, unconstrained.
 #[test]
 fn relaxation_rules_match_the_cpu_with_and_without_constraints() {
     let ctx = common::gpu();
     let dims = [16, 14, 12];
-    for (rule, constrained, count) in [RelaxRule::Median, RelaxRule::Gibson]
+    let red_black = [RelaxRule::Median, RelaxRule::Gibson]
         .into_iter()
         .flat_map(|r| [true, false].map(|c| (r, c)))
-        .flat_map(|(r, c)| [12, 64].map(|n| (r, c, n)))
-    {
+        .flat_map(|(r, c)| [16, 64].map(|n| (r, c, n, RelaxSchedule::RedBlack)));
+    let jacobi = [16, 64].map(|n| (RelaxRule::Median, false, n, RelaxSchedule::Jacobi));
+    for (rule, constrained, count, schedule) in red_black.chain(jacobi) {
         {
             let grabs = vec![common::grab([0.5, 0.5, 0.5], [0.12, 0.05, 0.0], false)];
             let mut scene = with_relax(common::scene(dims, grabs, 1000), 7, rule);
             scene.pipeline.relax_constrained = constrained;
+            scene.pipeline.relax_schedule = schedule;
             scene.pipeline.relax_idle_max_passes = 300;
             let coeff = common::random_coefficients_of(dims, 5, count);
             let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff, true).unwrap();

@@ -274,8 +274,9 @@ fn cells_of_many_voxels_are_summed_whole() {
 /// Element (1, 0, 0) is B (1); its -x neighbour A (0), +x C (2), -y none (its own, 1), +y A (0),
 /// -z and +z none (1, 1): nibbles from bit 0 up 1, 0, 2, 1, 0, 1, 1 = 0x1101201. Element
 /// (0, 0, 0) is A: none, B, none, B, none, none = 0, 0, 1, 0, 1, 0, 0 = 0x0010100. Then a random
-/// grid of 12 materials against the CPU twin (reference::tissue::neighbour_codes), and one of 17
-/// (over the 16 that four bits hold), which keeps a placeholder and reads the index instead.
+/// grid of 16 materials (the most four bits hold: material 15, nibbles 0xF) against the CPU twin
+/// (reference::tissue::neighbour_codes), and one of 17, which keeps a placeholder and reads the
+/// index instead.
 #[test]
 fn material_neighbours_pack_each_elements_six_neighbours() {
     use vkdeform::grid::Coefficients;
@@ -302,7 +303,7 @@ fn material_neighbours_pack_each_elements_six_neighbours() {
     assert_eq!(codes, neighbour_codes(&material, UVec3::new(3, 2, 1)), "the CPU twin on the hand-worked grid");
 
     let dims = [9, 7, 5];
-    for (count, packed) in [(12, true), (17, false)] {
+    for (count, packed) in [(16, true), (17, false)] {
         let tissue = common::random_coefficients_of(dims, 31 + count as u64, count);
         let engine =
             Engine::with_coefficients(ctx.clone(), common::scene(dims, vec![], 10), ModelBox::unit(), tissue, false)

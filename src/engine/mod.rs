@@ -50,7 +50,8 @@ pub struct Engine {
     /// The preset fitted to the volume (`auto`, `mri-head`), with why it was chosen.
     pub preset: Option<crate::volume::preset::PresetChoice>,
     pub tissue: TissueImage,
-    /// Dense grids: each element's material and its neighbours' in one texel (relaxation's).
+    /// Dense grids: each element's material and its neighbours' in one texel (read by
+    /// relaxation and the global ChainMail pass).
     pub material_neighbours: Option<MaterialNeighbours>,
     pub forward: ForwardGrid,
     pub inverse: InverseGrid,
@@ -243,10 +244,11 @@ impl Engine {
             materials: tissue.materials.len() as u32,
             lazy_cell: tissue.lazy.then(|| crate::stages::tissue::SumPlan::new(geometry.dims, volume_dims).max_cell),
         };
-        let chainmail = ChainMailStage::new(&ctx, &forward, &tissue_bound, p.max_passes, &load)?;
-        let relax_cap = p.relax_passes_per_frame().max(p.relax_idle_max_passes);
         let material_neighbours =
             if forward.is_bricked() { None } else { Some(MaterialNeighbours::new(&ctx, &tissue, geometry.dims)?) };
+        let chainmail =
+            ChainMailStage::new(&ctx, &forward, &tissue_bound, material_neighbours.as_ref(), p.max_passes, &load)?;
+        let relax_cap = p.relax_passes_per_frame().max(p.relax_idle_max_passes);
         let relax = RelaxStage::new(&ctx, &forward, &tissue_bound, material_neighbours.as_ref(), relax_cap)?;
         let check = ConstraintCheck::new(&ctx, &forward, &tissue_bound)?;
         drop(tissue_bound);
@@ -430,7 +432,7 @@ impl Engine {
         }
         let tissue = self.tissue.bound(&self.forward, &self.volume_image);
         self.grab.rebind(&self.ctx, &self.forward)?;
-        self.chainmail.rebind(&self.ctx, &self.forward, &tissue)?;
+        self.chainmail.rebind(&self.ctx, &self.forward, &tissue, self.material_neighbours.as_ref())?;
         self.relax.rebind(&self.ctx, &self.forward, &tissue, self.material_neighbours.as_ref())?;
         self.check.rebind(&self.ctx, &self.forward, &tissue)?;
         self.invert.rebind(&self.ctx, &self.forward, &self.inverse)?;

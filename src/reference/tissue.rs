@@ -42,27 +42,6 @@ pub fn box_filter(volume: &[f32], vol_dims: UVec3, grid_dims: UVec3) -> Vec<f32>
     out
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ranges_tile_when_divisible_and_take_nearest_when_finer() {
-        assert_eq!(cell_range(0, 4, 16), (0, 4));
-        assert_eq!(cell_range(3, 4, 16), (12, 16));
-        assert_eq!(cell_range(5, 8, 4), (2, 3));
-        assert_eq!(cell_range(2, 3, 10), (6, 10));
-    }
-
-    #[test]
-    fn box_filter_averages_blocks() {
-        let dims = UVec3::new(4, 2, 1);
-        let v: Vec<f32> = (0..8).map(|i| i as f32).collect();
-        let m = box_filter(&v, dims, UVec3::new(2, 1, 1));
-        assert_eq!(m, vec![(0.0 + 1.0 + 4.0 + 5.0) / 4.0, (2.0 + 3.0 + 6.0 + 7.0) / 4.0]);
-    }
-}
-
 /// The CPU twin of `material_neighbours.comp`: per element (x fastest) its material in bits
 /// 0-3 and neighbour k's (-x, +x, -y, +y, -z, +z) in bits 4 + 4k .. 7 + 4k, its own where the
 /// neighbour would lie outside the grid. Materials must be below 16.
@@ -87,4 +66,25 @@ pub fn neighbour_codes(material: &[u32], dims: UVec3) -> Vec<u32> {
         }
     }
     codes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranges_tile_when_divisible_and_take_nearest_when_finer() {
+        assert_eq!(cell_range(0, 4, 16), (0, 4));
+        assert_eq!(cell_range(3, 4, 16), (12, 16));
+        assert_eq!(cell_range(5, 8, 4), (2, 3));
+        assert_eq!(cell_range(2, 3, 10), (6, 10));
+    }
+
+    #[test]
+    fn box_filter_averages_blocks() {
+        let dims = UVec3::new(4, 2, 1);
+        let v: Vec<f32> = (0..8).map(|i| i as f32).collect();
+        let m = box_filter(&v, dims, UVec3::new(2, 1, 1));
+        assert_eq!(m, vec![(0.0 + 1.0 + 4.0 + 5.0) / 4.0, (2.0 + 3.0 + 6.0 + 7.0) / 4.0]);
+    }
 }

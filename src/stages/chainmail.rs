@@ -17,6 +17,7 @@ use crate::grid::{ForwardGrid, Region};
 use crate::reference::parallel::CHAINMAIL_BLOCK;
 use crate::reference::{ChainMailSchedule, ChainMailSettings};
 use crate::shaders;
+use crate::stages::tissue::{with_neighbours, MaterialNeighbours};
 use crate::vk::{Bound, Buffer, ComputePipeline, Context, DescriptorSet, Named};
 
 /// Shared memory of `chainmail_block.comp` in bytes (its header adds it up). A device with
@@ -129,15 +130,21 @@ impl ChainMailStage {
         self.passes.set_total_bias(bias);
     }
 
+    /// `neighbours`: the packed materials the dense global pass reads (required for a dense
+    /// grid, ignored for a bricked one).
     pub fn new(
         ctx: &Context,
         grid: &ForwardGrid,
         tissue: &[Named<'_>],
+        neighbours: Option<&MaterialNeighbours>,
         log_capacity: u32,
         load: &BlockLoad,
     ) -> Result<Self> {
         let pool = grid.pool();
-        let (code, spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
+        let (code, mut spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
+        if pool.is_none() {
+            spec.push(MaterialNeighbours::spec(neighbours));
+        }
         let pass = ComputePipeline::new(ctx, "chainmail pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
         let (code, mut spec) =
             grid_kernel(ctx, pool, &shaders::CHAINMAIL_BLOCK_COMP, &shaders::CHAINMAIL_BLOCK_BRICKED_COMP);
@@ -164,14 +171,22 @@ impl ChainMailStage {
             rec.fill_buffer(&marks, 0);
             Ok(())
         })?;
-        let sets = Self::sets(ctx, &pass, &passes, grid, tissue, None)?;
+        let dense = with_neighbours(grid, tissue, neighbours)?;
+        let sets = Self::sets(ctx, &pass, &passes, grid, dense.as_deref().unwrap_or(tissue), None)?;
         let block_sets = block.as_ref().map(|b| Self::sets(ctx, b, &passes, grid, tissue, Some(&marks))).transpose()?;
         Ok(Self { pass, sets, block, block_sets, block_workgroup, marks, passes })
     }
 
     /// Makes the sets again over the grid's current images (after its pool grew).
-    pub fn rebind(&mut self, ctx: &Context, grid: &ForwardGrid, tissue: &[Named<'_>]) -> Result<()> {
-        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, tissue, None)?;
+    pub fn rebind(
+        &mut self,
+        ctx: &Context,
+        grid: &ForwardGrid,
+        tissue: &[Named<'_>],
+        neighbours: Option<&MaterialNeighbours>,
+    ) -> Result<()> {
+        let dense = with_neighbours(grid, tissue, neighbours)?;
+        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, dense.as_deref().unwrap_or(tissue), None)?;
         self.block_sets = self
             .block
             .as_ref()

@@ -17,12 +17,12 @@ use bytemuck::{Pod, Zeroable};
 
 use super::grid_kernel;
 use super::passes::{GpuPassReport, PassLoop, EVERY_PASS_BLOCKS, TWO_ALONG_X};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
 use crate::reference::relax_block::{sweeps, RELAX_BLOCK};
 use crate::shaders;
-use crate::stages::tissue::MaterialNeighbours;
+use crate::stages::tissue::{with_neighbours, MaterialNeighbours};
 use crate::vk::{ComputePipeline, Context, DescriptorSet, Named};
 
 #[repr(C)]
@@ -43,23 +43,6 @@ pub struct RelaxStage {
     block: ComputePipeline,
     block_sets: [DescriptorSet; 2],
     passes: PassLoop,
-}
-
-/// The tissue bindings of `relax.comp`'s dense variants: `tissue` and the packed materials.
-/// `None` for a bricked grid (its variants read the index or the atlas alone).
-fn dense_tissue<'a>(
-    grid: &ForwardGrid,
-    tissue: &[Named<'a>],
-    neighbours: Option<&'a MaterialNeighbours>,
-) -> Result<Option<Vec<Named<'a>>>> {
-    if grid.is_bricked() {
-        return Ok(None);
-    }
-    let n =
-        neighbours.ok_or_else(|| Error::Check("relaxation on a dense grid needs its material neighbours".into()))?;
-    let mut with: Vec<Named<'a>> = tissue.iter().map(|(name, b)| (*name, b.reborrow())).collect();
-    with.push(n.bound());
-    Ok(Some(with))
 }
 
 /// The red-black passes' kernel, its sets and how the pass loop dispatches it. Dense grids:
@@ -92,10 +75,10 @@ impl RelaxStage {
         log_capacity: u32,
     ) -> Result<Self> {
         let pool = grid.pool();
-        let dense = dense_tissue(grid, tissue, neighbours)?;
+        let dense = with_neighbours(grid, tissue, neighbours)?;
         let (code, mut spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
         if pool.is_none() {
-            spec.push(u32::from(neighbours.is_some_and(|n| n.packed)));
+            spec.push(MaterialNeighbours::spec(neighbours));
         }
         let pass = ComputePipeline::new(ctx, "relax pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_BLOCK_COMP, &shaders::RELAX_BLOCK_BRICKED_COMP);
@@ -108,7 +91,7 @@ impl RelaxStage {
                 "relax red-black pass",
                 "relax red-black",
                 &shaders::RELAX_RED_BLACK_COMP,
-                [ctx.workgroup().as_slice(), &[u32::from(neighbours.is_some_and(|n| n.packed))]].concat(),
+                [ctx.workgroup().as_slice(), &[MaterialNeighbours::spec(neighbours)]].concat(),
                 TWO_ALONG_X,
             ),
             Some(p) => (
@@ -133,7 +116,7 @@ impl RelaxStage {
         tissue: &[Named<'_>],
         neighbours: Option<&MaterialNeighbours>,
     ) -> Result<()> {
-        let dense = dense_tissue(grid, tissue, neighbours)?;
+        let dense = with_neighbours(grid, tissue, neighbours)?;
         let with = dense.as_deref().unwrap_or(tissue);
         self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", with)?;
         self.block_sets = self.passes.sets(ctx, &self.block, grid, "relax blocks", tissue)?;

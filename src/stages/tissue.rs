@@ -515,13 +515,14 @@ struct NeighboursPush {
 
 /// Dense grids: each element's material and its six face neighbours' in one R32_UINT texel
 /// (`material_neighbours.comp`; bits 0-3 the element's, then four bits per neighbour -x, +x, -y,
-/// +y, -z, +z, the element's own where there is none), so that relaxation (`relax.comp`) reads
-/// one texel where it read seven bytes of the index: on lavapipe those reads were about a third
-/// of a relaxation pass (docs/PERFORMANCE.md, "Relaxation: an element's materials in one
-/// texel"). Four bits per material: a table of more than [`PACKED_MATERIALS`] keeps the index
-/// alone, and this is a one-texel placeholder that no kernel reads. Four bytes per element
-/// (a 256³ grid: 64 MiB) beside the forward grid's 32. CPU reference:
-/// `reference::tissue::neighbour_codes`.
+/// +y, -z, +z, the element's own where there is none), so that relaxation (`relax.comp`) and the
+/// global ChainMail pass (`chainmail.comp`) read one texel where they read seven bytes of the
+/// index (`tissue.glsl`, `materials_around`): on lavapipe those reads were about a third of a
+/// relaxation pass (docs/PERFORMANCE.md, "Relaxation: an element's materials in one texel").
+/// Four bits per material: a table of more than [`PACKED_MATERIALS`] keeps the index alone, and
+/// this is a one-texel placeholder that no kernel reads. Four bytes per element (a 256³ grid:
+/// 64 MiB) beside the forward grid's 48; like the index, not counted by `Engine::memory` or
+/// the dense size that `Storage::Auto` weighs. CPU reference: `reference::tissue::neighbour_codes`.
 pub struct MaterialNeighbours {
     pub image: Image,
     /// The codes are there (the table has at most [`PACKED_MATERIALS`] materials).
@@ -566,9 +567,14 @@ impl MaterialNeighbours {
         Ok(Self { image, packed })
     }
 
-    /// The binding of `relax.comp`'s dense variants.
+    /// The binding of the kernels that read it (`tissue.glsl`, `materials_around`).
     pub fn bound(&self) -> Named<'_> {
         ("material_neighbours", Bound::StorageImage(&self.image))
+    }
+
+    /// Specialization constant 3 (`PACKED_NEIGHBOURS`) of those kernels.
+    pub fn spec(neighbours: Option<&Self>) -> u32 {
+        u32::from(neighbours.is_some_and(|n| n.packed))
     }
 
     /// The codes, x fastest (tests); `None` for the placeholder.
@@ -583,6 +589,23 @@ impl MaterialNeighbours {
     pub fn bytes(&self) -> u64 {
         self.image.byte_size()
     }
+}
+
+/// The tissue bindings of a dense kernel that reads the packed materials (`relax.comp`,
+/// `chainmail.comp`): `tissue` and `neighbours`. `None` for a bricked grid (its variants read
+/// the index or the atlas alone).
+pub(crate) fn with_neighbours<'a>(
+    grid: &ForwardGrid,
+    tissue: &[Named<'a>],
+    neighbours: Option<&'a MaterialNeighbours>,
+) -> Result<Option<Vec<Named<'a>>>> {
+    if grid.is_bricked() {
+        return Ok(None);
+    }
+    let n = neighbours.ok_or_else(|| Error::Check("a dense grid kernel needs the material neighbours".into()))?;
+    let mut with: Vec<Named<'a>> = tissue.iter().map(|(name, b)| (*name, b.reborrow())).collect();
+    with.push(n.bound());
+    Ok(Some(with))
 }
 
 #[cfg(test)]

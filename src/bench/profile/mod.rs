@@ -8,7 +8,7 @@
 //!
 //! The byte model counts the texels each kernel reads and writes per element it processes, not
 //! what the caches make of them: ChainMail and Jacobi relaxation read the element and its six
-//! neighbours (7 x 16 B) and seven one-byte material indices (dense relaxation with packed
+//! neighbours (7 x 16 B) and seven one-byte material indices (dense grids with packed
 //! materials: one 4-byte word), and write 16 B (the block schedules and red-black relaxation:
 //! `chainmail_bytes`, `relax_bytes`); the check reads
 //! ten texels (the links and the central differences, 160 B); the inversion reads 16 B (the warm
@@ -37,7 +37,8 @@ pub use output::{csv, table};
 
 /// Bytes per processed element, per kernel (see the module documentation).
 pub const PASS_READ_BYTES: u64 = 7 * 16 + 7;
-/// Dense relaxation with packed materials (`MaterialNeighbours`): seven texels and one word.
+/// Dense relaxation and the global ChainMail pass with packed materials (`MaterialNeighbours`):
+/// seven texels and one word.
 pub const PACKED_READ_BYTES: u64 = 7 * 16 + 4;
 pub const PASS_WRITE_BYTES: u64 = 16;
 pub const CHECK_READ_BYTES: u64 = 10 * 16;
@@ -272,7 +273,10 @@ impl ProfileBench {
     pub fn run(&self, ctx: &Context, mut progress: impl FnMut(&str)) -> Result<ProfileReport> {
         self.validate()?;
         progress("bandwidth of the copy kernel");
-        let copy = copy::measure(ctx, self.copy_size, 5)?;
+        // Timed five times now and twice after every timed frame, so that the stages' shares of
+        // its bandwidth compare times of the same minutes (the median over all of them).
+        let mut copy_kernel = copy::CopyKernel::new(ctx, self.copy_size)?;
+        copy_kernel.time(ctx, 5)?;
         progress("building the scene");
         let mut engine = self.engine(ctx)?;
         engine.time_global_rule(true);
@@ -305,7 +309,10 @@ impl ProfileBench {
             rec_render.push((ctx.recording_time() - r1).as_secs_f64() * 1e3);
             render.push((ms, engine.renderer().last_slices, engine.renderer().last_stats.samples / 2));
             frames.push(f);
+            copy_kernel.time(ctx, 2)?;
         }
+        let copy = copy_kernel.bandwidth();
+        drop(copy_kernel);
         let mut cpu = cpu.expect("one warm-up at least");
         // Elements one check visits: the grid, or the resident bricks' elements.
         let m = engine.memory()?;
@@ -321,14 +328,15 @@ impl ProfileBench {
             self,
             engine.scene.pipeline.relax_schedule,
             bricked,
-            relax_packed(&engine),
+            packed_materials(&engine),
             &copy,
         );
         cpu.chainmail_gpu_ms = stages[1].median_ms;
         cpu.chainmail_gpu_over_cpu = cpu.chainmail_gpu_ms / cpu.chainmail_cpu_ms.max(1e-9);
         cpu.chainmail_gpu_over_global_cpu = cpu.global_cpu_ms.map(|g| cpu.chainmail_gpu_ms / g.max(1e-9));
         let f0 = &frames[0];
-        let (bytes_read, bytes_written) = chainmail_bytes(self.schedule, f0.chainmail_processed);
+        let (bytes_read, bytes_written) =
+            chainmail_bytes(self.schedule, packed_materials(&engine), f0.chainmail_processed);
         let chainmail = ChainMailDispatches {
             schedule: self.schedule,
             local_cap: engine.scene.pipeline.chainmail_local_cap,
@@ -342,7 +350,7 @@ impl ProfileBench {
         };
         let relax_schedule = engine.scene.pipeline.relax_schedule;
         let (bytes_read, bytes_written) =
-            relax_bytes(relax_schedule, bricked, relax_packed(&engine), f0.relax_processed, f0.relax.moved_total);
+            relax_bytes(relax_schedule, bricked, packed_materials(&engine), f0.relax_processed, f0.relax.moved_total);
         let relax = RelaxDispatches {
             schedule: relax_schedule,
             local_sweeps: engine.scene.pipeline.relax().local_sweeps,
@@ -420,13 +428,15 @@ fn verify_first(f: &FrameReport) -> Result<CpuComparison> {
 }
 
 /// ChainMail's modelled traffic per processed element. Global schedule: its texel and six
-/// neighbours' (16 bytes each) and seven material indices read, its texel written. Block
+/// neighbours' (16 bytes each) and seven material indices read (`packed`, a dense grid's
+/// materials packed per element: one 4-byte word), its texel written. Block
 /// schedule (8³ blocks; processed = the elements of the blocks that ran): per block 512
 /// elements and a 384-element halo read once (texel and material index, 17 bytes each), and at
 /// most every element written (only those that moved in the pass or the one before are).
-pub fn chainmail_bytes(schedule: crate::reference::ChainMailSchedule, processed: u64) -> (u64, u64) {
+pub fn chainmail_bytes(schedule: crate::reference::ChainMailSchedule, packed: bool, processed: u64) -> (u64, u64) {
+    let read = if packed { PACKED_READ_BYTES } else { PASS_READ_BYTES };
     match schedule {
-        crate::reference::ChainMailSchedule::Global => (processed * PASS_READ_BYTES, processed * PASS_WRITE_BYTES),
+        crate::reference::ChainMailSchedule::Global => (processed * read, processed * PASS_WRITE_BYTES),
         crate::reference::ChainMailSchedule::Block => (processed * 896 * 17 / 512, processed * PASS_WRITE_BYTES),
     }
 }
@@ -490,8 +500,9 @@ fn stage(
     }
 }
 
-/// Whether the engine's dense relaxation reads packed materials.
-fn relax_packed(engine: &Engine) -> bool {
+/// Whether the engine's dense kernels (relaxation, the global ChainMail pass) read packed
+/// materials.
+fn packed_materials(engine: &Engine) -> bool {
     engine.material_neighbours.as_ref().is_some_and(|n| n.packed)
 }
 
@@ -502,7 +513,7 @@ fn stage_profiles(
     b: &ProfileBench,
     relax_schedule: crate::reference::relax::RelaxSchedule,
     bricked: bool,
-    relax_packed: bool,
+    packed_materials: bool,
     copy: &CopyBandwidth,
 ) -> Vec<StageProfile> {
     let f = &frames[0];
@@ -510,7 +521,7 @@ fn stage_profiles(
     let check_elements = 2 * checked;
     let inv = &f.inverse;
     let (relax_read, relax_written) =
-        relax_bytes(relax_schedule, bricked, relax_packed, f.relax_processed, f.relax.moved_total);
+        relax_bytes(relax_schedule, bricked, packed_materials, f.relax_processed, f.relax.moved_total);
     let slices = render[0].1 as u64;
     let fragments = if slices > 0 { render[0].2 } else { 0 };
     let frag_read = FRAGMENT_READ_BYTES - 8 * (16 - b.precision.inverse_texel_bytes())
@@ -522,8 +533,8 @@ fn stage_profiles(
             col(&|x| x.chainmail_gpu_ms),
             f.chainmail.passes as u64,
             f.chainmail_processed,
-            chainmail_bytes(b.schedule, f.chainmail_processed).0,
-            chainmail_bytes(b.schedule, f.chainmail_processed).1,
+            chainmail_bytes(b.schedule, packed_materials, f.chainmail_processed).0,
+            chainmail_bytes(b.schedule, packed_materials, f.chainmail_processed).1,
             copy,
         ),
         stage(
