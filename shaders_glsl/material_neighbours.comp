@@ -1,7 +1,8 @@
 #version 460
 // Dense grids of at most 16 materials: each element's material and its six face neighbours' in
-// one word (stages::tissue::MaterialNeighbours), so that relax.comp reads one texel where it read
-// seven bytes of the material index. Bits 0-3: the element's material; bits 4 + 4k .. 7 + 4k:
+// one word (stages::tissue::MaterialNeighbours), so that relax.comp and the global ChainMail pass
+// (chainmail.comp) read one texel where they read seven bytes of the material index
+// (tissue.glsl, materials_around). Bits 0-3: the element's material; bits 4 + 4k .. 7 + 4k:
 // neighbour k's (k = 0 .. 5: -x, +x, -y, +y, -z, +z), the element's own where there is no such
 // neighbour (outside the grid). Bits 28-31 are zero. Written once at setup (materials are
 // attached to the grid's elements and never move). CPU reference:

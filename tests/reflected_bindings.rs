@@ -54,8 +54,9 @@ fn accesses_match_the_glsl_qualifiers() {
     use BindingAccess::*;
     let access = |bindings: &[Binding]| bindings.iter().map(|b| (b.name, b.access)).collect::<Vec<_>>();
     // chainmail.comp: `readonly image3D src`, `writeonly image3D dst`, the tissue sampler,
-    // `coherent buffer State` (read and written), `image3D start` (neither qualifier) and
-    // tissue.glsl's `readonly buffer MaterialTable`.
+    // `coherent buffer State` (read and written), `image3D start` (neither qualifier),
+    // tissue.glsl's `readonly buffer MaterialTable` and its `readonly uimage3D
+    // material_neighbours` (the packed materials of a dense grid).
     assert_eq!(
         access(shaders::CHAINMAIL_COMP.bindings),
         [
@@ -64,7 +65,8 @@ fn accesses_match_the_glsl_qualifiers() {
             ("material_index", Read),
             ("State", ReadWrite),
             ("start", ReadWrite),
-            ("MaterialTable", Read)
+            ("MaterialTable", Read),
+            ("material_neighbours", Read)
         ]
     );
     // pick.comp: the uniform block and the samplers are read, `readonly buffer Tf` too, and

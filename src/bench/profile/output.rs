@@ -102,7 +102,7 @@ pub fn table(r: &ProfileReport) -> String {
     s += &format!("\nframe (all stages): median {:.2} ms = {:.2} fps\n", med, 1000.0 / med.max(1e-9));
     s += &format!("rendering: {}\n", r.render_stats.describe());
     s += &format!(
-        "copy kernel: {}^3 RGBA32F, {:.2} ms, {:.2} GB/s (median of {} copies between the frames, {:.2}–{:.2} ms)\n",
+        "copy kernel: {}^3 RGBA32F, {:.2} ms, {:.2} GB/s (median of {} copies, five before the frames and two after each, {:.2}–{:.2} ms)\n",
         r.copy.size, r.copy.ms, r.copy.gbps, r.copy.runs, r.copy.min_ms, r.copy.max_ms
     );
     s += &format!(
