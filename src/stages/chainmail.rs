@@ -171,8 +171,8 @@ impl ChainMailStage {
             rec.fill_buffer(&marks, 0);
             Ok(())
         })?;
-        let dense = with_neighbours(grid, tissue, neighbours)?;
-        let sets = Self::sets(ctx, &pass, &passes, grid, dense.as_deref().unwrap_or(tissue), None)?;
+        let with = with_neighbours(grid, tissue, neighbours)?;
+        let sets = Self::sets(ctx, &pass, &passes, grid, &with, None)?;
         let block_sets = block.as_ref().map(|b| Self::sets(ctx, b, &passes, grid, tissue, Some(&marks))).transpose()?;
         Ok(Self { pass, sets, block, block_sets, block_workgroup, marks, passes })
     }
@@ -185,8 +185,8 @@ impl ChainMailStage {
         tissue: &[Named<'_>],
         neighbours: Option<&MaterialNeighbours>,
     ) -> Result<()> {
-        let dense = with_neighbours(grid, tissue, neighbours)?;
-        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, dense.as_deref().unwrap_or(tissue), None)?;
+        let with = with_neighbours(grid, tissue, neighbours)?;
+        self.sets = Self::sets(ctx, &self.pass, &self.passes, grid, &with, None)?;
         self.block_sets = self
             .block
             .as_ref()

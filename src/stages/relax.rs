@@ -75,7 +75,7 @@ impl RelaxStage {
         log_capacity: u32,
     ) -> Result<Self> {
         let pool = grid.pool();
-        let dense = with_neighbours(grid, tissue, neighbours)?;
+        let with = with_neighbours(grid, tissue, neighbours)?;
         let (code, mut spec) = grid_kernel(ctx, pool, &shaders::RELAX_COMP, &shaders::RELAX_BRICKED_COMP);
         if pool.is_none() {
             spec.push(MaterialNeighbours::spec(neighbours));
@@ -84,7 +84,7 @@ impl RelaxStage {
         let (code, spec) = grid_kernel(ctx, pool, &shaders::RELAX_BLOCK_COMP, &shaders::RELAX_BLOCK_BRICKED_COMP);
         let block = ComputePipeline::new(ctx, "relax block pass", code, std::mem::size_of::<Push>() as u32, &spec)?;
         let passes = PassLoop::new(ctx, "stage 3: relaxation", log_capacity, grid)?;
-        let sets = passes.sets(ctx, &pass, grid, "relax", dense.as_deref().unwrap_or(tissue))?;
+        let sets = passes.sets(ctx, &pass, grid, "relax", &with)?;
         let block_sets = passes.sets(ctx, &block, grid, "relax blocks", tissue)?;
         let (name, label, code, spec, side) = match pool {
             None => (
@@ -103,7 +103,7 @@ impl RelaxStage {
             ),
         };
         let pipeline = ComputePipeline::new(ctx, name, code, std::mem::size_of::<Push>() as u32, &spec)?;
-        let rb_sets = passes.sets(ctx, &pipeline, grid, label, dense.as_deref().unwrap_or(tissue))?;
+        let rb_sets = passes.sets(ctx, &pipeline, grid, label, &with)?;
         let red_black = RedBlackPass { pipeline, sets: rb_sets, label, block: side };
         Ok(Self { pass, sets, red_black, block, block_sets, passes })
     }
@@ -116,12 +116,11 @@ impl RelaxStage {
         tissue: &[Named<'_>],
         neighbours: Option<&MaterialNeighbours>,
     ) -> Result<()> {
-        let dense = with_neighbours(grid, tissue, neighbours)?;
-        let with = dense.as_deref().unwrap_or(tissue);
-        self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", with)?;
+        let with = with_neighbours(grid, tissue, neighbours)?;
+        self.sets = self.passes.sets(ctx, &self.pass, grid, "relax", &with)?;
         self.block_sets = self.passes.sets(ctx, &self.block, grid, "relax blocks", tissue)?;
         let rb = &mut self.red_black;
-        rb.sets = self.passes.sets(ctx, &rb.pipeline, grid, rb.label, with)?;
+        rb.sets = self.passes.sets(ctx, &rb.pipeline, grid, rb.label, &with)?;
         Ok(())
     }
 

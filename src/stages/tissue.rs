@@ -591,21 +591,20 @@ impl MaterialNeighbours {
     }
 }
 
-/// The tissue bindings of a dense kernel that reads the packed materials (`relax.comp`,
-/// `chainmail.comp`): `tissue` and `neighbours`. `None` for a bricked grid (its variants read
-/// the index or the atlas alone).
+/// The tissue bindings of a kernel that reads the packed materials on a dense grid
+/// (`relax.comp`, `chainmail.comp`): `tissue` and, when dense, `neighbours` (required then; a
+/// bricked grid's variants read the index or the atlas alone).
 pub(crate) fn with_neighbours<'a>(
     grid: &ForwardGrid,
     tissue: &[Named<'a>],
     neighbours: Option<&'a MaterialNeighbours>,
-) -> Result<Option<Vec<Named<'a>>>> {
-    if grid.is_bricked() {
-        return Ok(None);
-    }
-    let n = neighbours.ok_or_else(|| Error::Check("a dense grid kernel needs the material neighbours".into()))?;
+) -> Result<Vec<Named<'a>>> {
     let mut with: Vec<Named<'a>> = tissue.iter().map(|(name, b)| (*name, b.reborrow())).collect();
-    with.push(n.bound());
-    Ok(Some(with))
+    if !grid.is_bricked() {
+        let n = neighbours.ok_or_else(|| Error::Check("a dense grid kernel needs the material neighbours".into()))?;
+        with.push(n.bound());
+    }
+    Ok(with)
 }
 
 #[cfg(test)]
