@@ -111,25 +111,18 @@ impl CopyKernel {
         let mut t = self.times.clone();
         let ms = median(&mut t);
         let bytes_moved = 2 * 16 * (self.size as u64).pow(3);
-        let (lo, hi) = t.iter().fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
+        // `median` sorted them.
+        let (lo, hi) = (t.first().copied().unwrap_or(0.0), t.last().copied().unwrap_or(0.0));
         CopyBandwidth {
             size: self.size,
             bytes_moved,
             ms,
             gbps: bytes_moved as f64 / (ms * 1e-3) / 1e9,
             runs: t.len() as u32,
-            min_ms: if t.is_empty() { 0.0 } else { lo },
+            min_ms: lo,
             max_ms: hi,
         }
     }
-}
-
-/// Copies an RGBA32F image of `size`³ texels `runs` times (after one warm-up) and returns the
-/// median time and bandwidth (bytes read plus written per second).
-pub fn measure(ctx: &Context, size: u32, runs: u32) -> Result<CopyBandwidth> {
-    let mut k = CopyKernel::new(ctx, size)?;
-    k.time(ctx, runs.max(1))?;
-    Ok(k.bandwidth())
 }
 
 /// Median of a non-empty sample (sorted in place).
