@@ -22,6 +22,11 @@
 #extension GL_EXT_control_flow_attributes : require
 #include "common.glsl"
 #include "chainmail_rule.glsl"
+#ifdef BRICKED
+#define MATERIAL_COEFF_BINDING 10
+#else
+#define MATERIAL_COEFF_BINDING 7
+#endif
 #include "pass_state.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;

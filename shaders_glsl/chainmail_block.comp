@@ -32,6 +32,11 @@
 // kernel's loops: keep it true when a loop is added here).
 #include "common.glsl"
 #include "chainmail_rule.glsl"
+#ifdef BRICKED
+#define MATERIAL_COEFF_BINDING 11
+#else
+#define MATERIAL_COEFF_BINDING 7
+#endif
 #include "pass_state.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -206,8 +211,7 @@ void main() {
     for (uint q = lid; q < NB / 32u; q += wg) { s_awake[q] = 0u; s_pin_adj[q] = 0u; }
     for (uint q = lid; q < 4u; q += wg) s_count[q] = 0u;
     for (uint q = lid; q < min(uint(tissue.grid.w), MAX_MATERIALS); q += wg) {
-        MaterialEntry m = materials[q];
-        m_coeff[q] = vec4(m.amin, m.amax, m.shear, 0.0);
+        m_coeff[q] = vec4(coeff_of_material(q), 0.0);
     }
     // Load the block, then its face halo (the halo's edges and corners are never read). The
     // block's own elements lie in its brick, whose slot is known: they read its atlas

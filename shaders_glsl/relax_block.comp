@@ -28,6 +28,11 @@
 // Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), a
 // 16-material table and counters: 16,248 bytes, under the 16 KiB every Vulkan device has.
 #include "common.glsl"
+#ifdef BRICKED
+#define MATERIAL_COEFF_BINDING 9
+#else
+#define MATERIAL_COEFF_BINDING 5
+#endif
 #include "pass_state.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -100,8 +105,7 @@ bool cached_table() { return uint(tissue.grid.w) <= CACHED_MATERIALS; }
 vec3 coeff_of(uint info) {
     uint k = info & MAT_MASK;
     if (cached_table()) return vec3(m_amin[k], m_amax[k], m_shear[k]);
-    MaterialEntry m = materials[k];
-    return vec3(m.amin, m.amax, m.shear);
+    return coeff_of_material(k);
 }
 
 uint facts(uint material, vec4 t) {
@@ -188,8 +192,8 @@ void main() {
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
     if (lid < CACHED_MATERIALS && cached_table() && lid < uint(tissue.grid.w)) {
-        MaterialEntry m = materials[lid];
-        m_amin[lid] = m.amin; m_amax[lid] = m.amax; m_shear[lid] = m.shear;
+        vec3 c = coeff_of_material(lid);
+        m_amin[lid] = c.x; m_amax[lid] = c.y; m_shear[lid] = c.z;
     }
     // The block's own elements; each invocation keeps the flags of its eight for the write-back.
     uint wbits[PER];

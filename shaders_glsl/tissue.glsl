@@ -23,6 +23,20 @@ layout(set = 0, binding = MATERIAL_TABLE_BINDING, std430) readonly buffer Materi
     TissueHeader tissue;
     MaterialEntry materials[];
 };
+// The same materials' (amin, amax, shear, anchored) as a uniform block (stages::tissue
+// MaterialCoefficients), for the per-element lookups of the grid kernels (coeff_of_material).
+// On lavapipe (Mesa 22.3) a storage-buffer read is a loop over the subgroup's lanes, each with
+// its bounds check, three per lookup; a uniform-block read at a run-time index is a gather
+// (docs/PERFORMANCE.md, "The material coefficients in a uniform block"). Read only at
+// run-time indices: lavapipe compiles a shader again, with the value folded in, for a
+// uniform read at a constant offset that decides a branch or a loop, and the header (material
+// count, source) does, so it stays in the storage block. The includer defines
+// MATERIAL_COEFF_BINDING. stages::tissue::MAX_TABLE entries (256, what the one-byte index
+// holds); those past the table's materials are zero.
+#define MAX_TABLE 256
+layout(set = 0, binding = MATERIAL_COEFF_BINDING, std140) uniform MaterialCoefficients {
+    vec4 material_coeff[MAX_TABLE];
+};
 
 #ifdef BRICKED
 #ifndef MATERIAL_ATLAS_QUALIFIER
@@ -57,8 +71,7 @@ uint material_in(uint sl, ivec3 e) { return material_of(e); }
 
 // (amin, amax, shear) of material k.
 vec3 coeff_of_material(uint k) {
-    MaterialEntry m = materials[k];
-    return vec3(m.amin, m.amax, m.shear);
+    return material_coeff[k].xyz;
 }
 
 #ifndef MATERIAL_ATLAS_WRITER

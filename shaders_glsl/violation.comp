@@ -34,6 +34,11 @@ layout(set = 0, binding = 2, std430) buffer Result {
 #endif
 #define MATERIAL_INDEX_BINDING 1
 #define MATERIAL_TABLE_BINDING 3
+#ifdef BRICKED
+#define MATERIAL_COEFF_BINDING 8
+#else
+#define MATERIAL_COEFF_BINDING 4
+#endif
 #include "tissue.glsl"
 #include "grid_io.glsl"
 GRID_LOADER(load, grid)

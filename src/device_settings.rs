@@ -23,6 +23,8 @@ pub struct DeviceSettings {
     pub workgroup: [u32; 3],
     /// Invocations per 8³ block of the block ChainMail kernel.
     pub block_workgroup: u32,
+    /// Elements along z per invocation of the dense red-black relaxation pass.
+    pub z_run: u32,
     pub brick: u32,
     pub memory_budget_mib: f64,
     /// The Vulkan path commands are recorded for.
@@ -33,10 +35,10 @@ pub struct DeviceSettings {
 
 impl DeviceSettings {
     pub fn for_context(ctx: &Context) -> Self {
-        Self::choose(ctx.info(), ctx.restricted(), ctx.workgroup(), ctx.block_workgroup())
+        Self::choose(ctx.info(), ctx.restricted(), ctx.workgroup(), ctx.block_workgroup(), ctx.z_run())
     }
 
-    pub fn choose(info: &DeviceInfo, restricted: bool, workgroup: [u32; 3], block_workgroup: u32) -> Self {
+    pub fn choose(info: &DeviceInfo, restricted: bool, workgroup: [u32; 3], block_workgroup: u32, z_run: u32) -> Self {
         let mib = info.device_local_bytes as f64 / 1048576.0;
         let small = info.device_type == DeviceType::IntegratedGpu
             || (mib > 0.0 && mib < 4096.0 && info.device_type != DeviceType::Cpu);
@@ -94,6 +96,18 @@ impl DeviceSettings {
                 "a GPU".to_string()
             }
         ));
+        reasons.push(format!(
+            "dense relaxation runs of {z_run} along z per invocation: {}",
+            if z_run != crate::vk::z_run_for(info, restricted) {
+                "set by --z-run"
+            } else if restricted {
+                "restricted mode"
+            } else if info.device_type == DeviceType::Cpu {
+                "a CPU device: a workgroup's counters and control-block reads cost a loop over the lanes, paid once per run"
+            } else {
+                "a GPU: one element per invocation, the most invocations"
+            }
+        ));
         let brick = if !restricted && class == "discrete" { 16 } else { 8 };
         reasons.push(format!(
             "{brick}³ bricks: {}",
@@ -123,6 +137,7 @@ impl DeviceSettings {
             inverse_filter,
             workgroup,
             block_workgroup,
+            z_run,
             brick,
             memory_budget_mib,
             api_path,

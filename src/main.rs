@@ -43,6 +43,10 @@ struct Cli {
     /// device, 64 on a GPU; kept as given for every scene).
     #[arg(long, global = true, value_name = "N")]
     block_workgroup: Option<u32>,
+    /// Elements along z each invocation of the dense red-black relaxation pass relaxes, 1 to
+    /// 64 (default 16 on a CPU device, 1 on a GPU).
+    #[arg(long, global = true, value_name = "N")]
+    z_run: Option<u32>,
     /// Longest wait for one GPU submission, in seconds (default 120). A timeout ends the run
     /// with an error: the device may still be busy, so nothing more is submitted.
     #[arg(long, global = true, value_name = "SECONDS")]
@@ -335,6 +339,7 @@ fn options(cli: &Cli) -> ContextOptions {
         restricted: cli.restricted || vk::restricted_from_env(),
         workgroup: cli.workgroup.as_deref().and_then(|w| parse_workgroup(w).ok()),
         block_workgroup: cli.block_workgroup,
+        z_run: cli.z_run,
         fence_timeout: cli
             .fence_timeout
             .and_then(|s| parse_fence_timeout(s).ok())
@@ -409,7 +414,8 @@ fn main() -> ExitCode {
         .map(parse_workgroup)
         .transpose()
         .and_then(|_| cli.fence_timeout.map(parse_fence_timeout).transpose())
-        .and_then(|_| Ok(cli.block_workgroup.map(vk::check_block_workgroup).transpose()?));
+        .and_then(|_| Ok(cli.block_workgroup.map(vk::check_block_workgroup).transpose()?))
+        .and_then(|_| Ok(cli.z_run.map(vk::check_z_run).transpose()?));
     let result = if let Err(e) = checked { Err(e) } else { dispatch(&cli) };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -55,8 +55,9 @@ fn accesses_match_the_glsl_qualifiers() {
     let access = |bindings: &[Binding]| bindings.iter().map(|b| (b.name, b.access)).collect::<Vec<_>>();
     // chainmail.comp: `readonly image3D src`, `writeonly image3D dst`, the tissue sampler,
     // `coherent buffer State` (read and written), `image3D start` (neither qualifier),
-    // tissue.glsl's `readonly buffer MaterialTable` and its `readonly uimage3D
-    // material_neighbours` (the packed materials of a dense grid).
+    // tissue.glsl's `readonly buffer MaterialTable`, its `readonly uimage3D
+    // material_neighbours` (the packed materials of a dense grid) and its uniform block
+    // MaterialCoefficients (read).
     assert_eq!(
         access(shaders::CHAINMAIL_COMP.bindings),
         [
@@ -66,7 +67,8 @@ fn accesses_match_the_glsl_qualifiers() {
             ("State", ReadWrite),
             ("start", ReadWrite),
             ("MaterialTable", Read),
-            ("material_neighbours", Read)
+            ("material_neighbours", Read),
+            ("MaterialCoefficients", Read)
         ]
     );
     // pick.comp: the uniform block and the samplers are read, `readonly buffer Tf` too, and

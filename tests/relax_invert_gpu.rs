@@ -162,6 +162,68 @@ fn relaxation_rules_match_the_cpu_with_and_without_constraints() {
     common::assert_clean(&ctx);
 }
 
+/// A context like `common::gpu()` with the dense relaxation pass's run along z set.
+fn gpu_with_z_run(n: u32) -> vkdeform::vk::Context {
+    common::one_gpu_test_at_a_time();
+    let opts = vkdeform::vk::ContextOptions {
+        validation: true,
+        device: std::env::var("VKDEFORM_DEVICE").ok(),
+        z_run: Some(n),
+        ..Default::default()
+    };
+    vkdeform::vk::Context::new(&opts).expect("a Vulkan device with the validation layer (see common::gpu)")
+}
+
+/// The dense red-black pass relaxes each invocation's run of elements along z one after another
+/// (`relax.comp`, RUN_Z; `--z-run`): any run length gives the CPU twin's result, the same moves
+/// pass for pass and the same elements processed. Runs of 1, 3 (which does not divide the
+/// region's 13 layers, so the last run is short), 16 (longer than the region) and 64 (the
+/// most), with the median rule, whose adds and halvings round alike on any device, and
+/// Gibson's (its divisions may round a move at the epsilon edge differently: counts within a
+/// bound).
+#[test]
+fn red_black_relaxation_in_runs_along_z_matches_the_cpu_for_any_run() {
+    let dims = [16, 14, 13];
+    for rule in [RelaxRule::Median, RelaxRule::Gibson] {
+        let mut first: Option<(Vec<u32>, u64, u64)> = None;
+        for n in [1, 3, 16, 64] {
+            let ctx = gpu_with_z_run(n);
+            assert_eq!(ctx.z_run(), n);
+            let grabs = vec![
+                common::grab([0.5, 0.5, 0.5], [0.12, 0.05, 0.0], false),
+                common::grab([0.4, 0.6, 0.35], [-0.04, 0.0, 0.09], false),
+            ];
+            let mut scene = with_relax(common::scene(dims, grabs, 1000), 6, rule);
+            scene.pipeline.relax_schedule = RelaxSchedule::RedBlack;
+            scene.pipeline.relax_idle_max_passes = 100;
+            let coeff = common::random_coefficients_of(dims, 11, 16);
+            let mut engine = Engine::with_coefficients(ctx.clone(), scene, ModelBox::unit(), coeff, true).unwrap();
+            let frames = run_checked(&mut engine);
+            assert_eq!(frames.len(), 3, "two grabs + idle relaxation");
+            let moved: Vec<u32> = frames.iter().flat_map(|f| f.relax.moved_per_pass.clone()).collect();
+            let processed: u64 = frames.iter().map(|f| f.relax_processed).sum();
+            let total: u64 = frames.iter().map(|f| f.relax.moved_total).sum();
+            assert!(total > 0 && processed > 0, "z-run {n}: relaxation did something");
+            for f in &frames {
+                assert!(f.violation.max_violation_h < 1e-4, "z-run {n}: {:?}", f.violation);
+            }
+            match &first {
+                None => first = Some((moved, processed, total)),
+                Some((m1, p1, t1)) => {
+                    if rule == RelaxRule::Median {
+                        assert_eq!(&moved, m1, "z-run {n}: moves per pass against runs of 1");
+                        assert_eq!(processed, *p1, "z-run {n}: elements processed against runs of 1");
+                    } else {
+                        let (g, c) = (total as f64, *t1 as f64);
+                        assert!((g - c).abs() <= 0.01 * c + 2.0, "z-run {n}: moves {g} against {c}");
+                    }
+                }
+            }
+            common::assert_clean(&ctx);
+        }
+    }
+}
+
 /// Relaxation in blocks (`relax_block.comp`) against its twin (`reference::relax_block`)
 /// frame by frame, on a grid of 3 x 3 x 3 blocks with random materials, every rule with and
 /// without constraints, then idle relaxation; constrained, no link is violated after it.

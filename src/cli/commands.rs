@@ -123,7 +123,8 @@ pub(crate) fn info(cli: &Cli, json: bool, scene: Option<&PathBuf>) -> anyhow::Re
         }
         let w = o.workgroup.unwrap_or_else(|| vk::workgroup_for(&seen, o.restricted));
         let bw = o.block_workgroup.unwrap_or_else(|| vk::block_workgroup_for(&seen, o.restricted));
-        print!("{}", vkdeform::device_settings::DeviceSettings::choose(&seen, o.restricted, w, bw).describe());
+        let zr = o.z_run.unwrap_or_else(|| vk::z_run_for(&seen, o.restricted));
+        print!("{}", vkdeform::device_settings::DeviceSettings::choose(&seen, o.restricted, w, bw, zr).describe());
     }
     Ok(())
 }

@@ -68,6 +68,13 @@ pub const EVERY_PASS_BLOCKS: u32 = 1 << 16;
 /// pass runs half the workgroups along x.
 pub const TWO_ALONG_X: u32 = 1 << 17;
 
+/// Or'ed into `PassLoop::run`'s `block` with [`TWO_ALONG_X`]: each invocation also takes a run
+/// of `k` elements along z (1 to 255), so the pass runs 1/k of the workgroups along z.
+pub const fn run_along_z(k: u32) -> u32 {
+    (k & 0xff) << 18
+}
+const RUN_ALONG_Z_MASK: u32 = 0xff << 18;
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct StepPush {
@@ -233,11 +240,13 @@ impl PassLoop {
         let dims = grid.geometry.dims;
         let side = block & 0xffff;
         let two_along_x = block & TWO_ALONG_X != 0;
-        let block = block & !TWO_ALONG_X;
-        // The workgroup's extent in elements: twice as wide when an invocation takes two.
+        let run_z = ((block & RUN_ALONG_Z_MASK) >> 18).max(1);
+        let block = block & !(TWO_ALONG_X | RUN_ALONG_Z_MASK);
+        // The workgroup's extent in elements: twice as wide when an invocation takes two, as
+        // deep as its runs along z.
         let local = {
             let w = ctx.workgroup();
-            [if two_along_x { 2 * w[0] } else { w[0] }, w[1], w[2]]
+            [if two_along_x { 2 * w[0] } else { w[0] }, w[1], w[2] * run_z]
         };
         let init = PassState {
             pass: self.next_pass,

@@ -16,7 +16,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::grid_kernel;
-use super::passes::{GpuPassReport, PassLoop, EVERY_PASS_BLOCKS, TWO_ALONG_X};
+use super::passes::{run_along_z, GpuPassReport, PassLoop, EVERY_PASS_BLOCKS, TWO_ALONG_X};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::relax::{RelaxRule, RelaxSchedule, RelaxSettings};
@@ -91,8 +91,8 @@ impl RelaxStage {
                 "relax red-black pass",
                 "relax red-black",
                 &shaders::RELAX_RED_BLACK_COMP,
-                [ctx.workgroup().as_slice(), &[MaterialNeighbours::spec(neighbours)]].concat(),
-                TWO_ALONG_X,
+                [ctx.workgroup().as_slice(), &[MaterialNeighbours::spec(neighbours), ctx.z_run()]].concat(),
+                TWO_ALONG_X | run_along_z(ctx.z_run()),
             ),
             Some(p) => (
                 "relax tile pass",

@@ -189,6 +189,9 @@ pub struct TissueImage {
     /// Nearest sampler for the index (integer formats are never filtered).
     pub sampler: Sampler,
     pub table: Buffer,
+    /// The materials' (amin, amax, shear, fixed) as a uniform buffer of [`MAX_TABLE`] entries
+    /// (`tissue.glsl`, `MaterialCoefficients`), zero past the materials.
+    pub coefficients: Buffer,
     /// The table's materials, in order.
     pub materials: Vec<Material>,
     /// Elements whose mean matched no material (they took the last one); `None` for a lazily
@@ -201,6 +204,19 @@ pub struct TissueImage {
 
 /// At most this many materials fit the one-byte index.
 pub const MAX_TABLE: usize = 256;
+
+/// `tissue.glsl`'s `MaterialCoefficients`: (amin, amax, shear, fixed) of each material, then
+/// zeros up to [`MAX_TABLE`] entries (the block's declared size).
+pub fn coefficient_words(materials: &[Material]) -> Vec<[f32; 4]> {
+    let mut words: Vec<[f32; 4]> =
+        materials.iter().map(|m| [m.amin, m.amax, m.shear, f32::from(u8::from(m.fixed))]).collect();
+    words.resize(MAX_TABLE, [0.0; 4]);
+    words
+}
+
+fn coefficients_buffer(ctx: &Context, materials: &[Material]) -> Result<Buffer> {
+    ctx.upload_buffer("material coefficients", &coefficient_words(materials), vk::BufferUsageFlags::UNIFORM_BUFFER)
+}
 
 /// The table buffer's contents: the header, then one entry per material.
 fn table_bytes(header: TissueHeader, materials: &[Material]) -> Vec<u8> {
@@ -286,6 +302,7 @@ pub fn compute(
             index,
             sampler: index_sampler(ctx)?,
             table,
+            coefficients: coefficients_buffer(ctx, materials)?,
             materials: materials.to_vec(),
             unmatched: None,
             lazy: true,
@@ -394,7 +411,15 @@ fn classify_whole(
     })?;
     let sampler = index_sampler(ctx)?;
     let unmatched = ctx.read_buffer::<u32>(&stats)?[0];
-    Ok(TissueImage { index, sampler, table, materials: materials.to_vec(), unmatched: Some(unmatched), lazy: false })
+    Ok(TissueImage {
+        index,
+        sampler,
+        table,
+        coefficients: coefficients_buffer(ctx, materials)?,
+        materials: materials.to_vec(),
+        unmatched: Some(unmatched),
+        lazy: false,
+    })
 }
 
 impl TissueImage {
@@ -470,6 +495,7 @@ impl TissueImage {
             index: image,
             sampler: index_sampler(ctx)?,
             table,
+            coefficients: coefficients_buffer(ctx, &materials)?,
             materials,
             unmatched: Some(tissue.unmatched as u32),
             lazy: false,
@@ -491,6 +517,7 @@ impl TissueImage {
         let mut bound = vec![
             ("material_index", Bound::SampledImage(&self.index, &self.sampler)),
             ("MaterialTable", Bound::StorageBuffer(&self.table)),
+            ("MaterialCoefficients", Bound::UniformBuffer(&self.coefficients)),
         ];
         if bricked {
             bound.push(("tissue_volume", Bound::SampledImage(&volume.image, &volume.sampler)));
@@ -500,7 +527,7 @@ impl TissueImage {
 
     /// GPU bytes: the index image and the table.
     pub fn bytes(&self) -> u64 {
-        self.index.byte_size() + self.table.size()
+        self.index.byte_size() + self.table.size() + self.coefficients.size()
     }
 }
 
@@ -611,6 +638,20 @@ pub(crate) fn with_neighbours<'a>(
 mod tests {
     use super::*;
     use glam::UVec3;
+
+    /// The uniform block's words, worked by hand: each material's (amin, amax, shear, fixed) in
+    /// table order, then zeros to the block's 256 entries, 4 KiB in all.
+    #[test]
+    fn coefficient_words_hold_each_material_then_zeros() {
+        let soft = Material { name: "soft".into(), range: None, amin: 0.5, amax: 2.0, shear: 0.25, fixed: false };
+        let bone = Material { name: "bone".into(), range: None, amin: 0.9, amax: 1.1, shear: 0.0625, fixed: true };
+        let w = coefficient_words(&[soft, bone]);
+        assert_eq!(w.len(), MAX_TABLE);
+        assert_eq!(w[0], [0.5, 2.0, 0.25, 0.0]);
+        assert_eq!(w[1], [0.9, 1.1, 0.0625, 1.0]);
+        assert!(w[2..].iter().all(|e| *e == [0.0; 4]));
+        assert_eq!(std::mem::size_of_val(w.as_slice()), 4096);
+    }
 
     /// The plan covers every row of the largest cell and keeps each dispatch within the budget
     /// (or one row, when a row alone is over it); cells of a few voxels take one dispatch.

@@ -38,6 +38,8 @@ pub(crate) struct Shared {
     pub block_workgroup: u32,
     /// Whether `block_workgroup` was set by the caller (`--block-workgroup`) rather than chosen.
     pub block_workgroup_set: bool,
+    /// Elements along z per invocation of the dense red-black relaxation pass.
+    pub z_run: u32,
     /// The feature level commands are recorded for.
     pub api: ApiPath,
     /// Set when a submission timed out while the device may still run it: from then on no
@@ -248,6 +250,11 @@ impl Context {
             cleanup(&instance, &mut messenger);
             return Err(e);
         }
+        let z_run = options.z_run.unwrap_or_else(|| z_run_for(&info, options.restricted));
+        if let Err(e) = check_z_run(z_run) {
+            cleanup(&instance, &mut messenger);
+            return Err(e);
+        }
         let family = info.queue_family.expect("checked by missing()");
         let priorities = [1.0f32];
         let queues = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
@@ -325,6 +332,7 @@ impl Context {
             workgroup,
             block_workgroup,
             block_workgroup_set: options.block_workgroup.is_some(),
+            z_run,
             api,
             abandoned: Mutex::new(None),
             lost: Default::default(),
@@ -370,6 +378,12 @@ impl Context {
     /// Invocations per 8³ block of the block kernels (`chainmail_block.comp`).
     pub fn block_workgroup(&self) -> u32 {
         self.shared.block_workgroup
+    }
+
+    /// Elements along z each invocation of the dense red-black relaxation pass relaxes
+    /// ([`z_run_for`], or `--z-run`).
+    pub fn z_run(&self) -> u32 {
+        self.shared.z_run
     }
 
     /// Whether [`Self::block_workgroup`] was set by the caller (`--block-workgroup`): then the

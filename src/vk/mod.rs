@@ -38,9 +38,10 @@ pub use barriers::{Barrier, Use};
 pub use buffer::{Buffer, MemoryLocation};
 pub use command::Recorder;
 pub use context::{
-    block_workgroup_for, check_block_workgroup, check_block_workgroup_on, check_workgroup, list_devices,
-    max_block_workgroup, restricted_from_env, validation_from_env, workgroup_for, ApiPath, Context, ContextOptions,
-    DeviceInfo, DeviceType, CPU_BLOCK_WORKGROUP, RESTRICTED_BLOCK_WORKGROUP, RESTRICTED_WORKGROUP,
+    block_workgroup_for, check_block_workgroup, check_block_workgroup_on, check_workgroup, check_z_run, list_devices,
+    max_block_workgroup, restricted_from_env, validation_from_env, workgroup_for, z_run_for, ApiPath, Context,
+    ContextOptions, DeviceInfo, DeviceType, CPU_BLOCK_WORKGROUP, CPU_Z_RUN, MAX_Z_RUN, RESTRICTED_BLOCK_WORKGROUP,
+    RESTRICTED_WORKGROUP,
 };
 pub use graphics::{Blend, GraphicsPipeline};
 pub use image::{Dim, Image, Sampler};

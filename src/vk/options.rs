@@ -26,6 +26,9 @@ pub struct ContextOptions {
     /// Invocations per block of the block kernels (`chainmail_block.comp`; default: chosen
     /// from the device, [`block_workgroup_for`]).
     pub block_workgroup: Option<u32>,
+    /// Elements along z each invocation of the dense red-black relaxation pass relaxes
+    /// (`relax.comp`, RUN_Z; default: chosen from the device, [`z_run_for`]).
+    pub z_run: Option<u32>,
     /// Injected faults (tests; `VKDEFORM_INJECT`, see `vk::fault`).
     pub inject: super::fault::FaultPlan,
 }
@@ -39,6 +42,7 @@ impl Default for ContextOptions {
             restricted: restricted_from_env(),
             workgroup: None,
             block_workgroup: None,
+            z_run: None,
             // A bad VKDEFORM_INJECT is refused by Context::new (it parses the variable again).
             inject: super::fault::FaultPlan::from_env().unwrap_or_default(),
         }
@@ -141,6 +145,37 @@ pub fn block_workgroup_for(info: &DeviceInfo, restricted: bool) -> u32 {
         CPU_BLOCK_WORKGROUP
     } else {
         64
+    }
+}
+
+/// The dense red-black relaxation pass's run along z on a CPU device (lavapipe).
+pub const CPU_Z_RUN: u32 = 16;
+
+/// The longest run along z `--z-run` takes.
+pub const MAX_Z_RUN: u32 = 64;
+
+/// Elements along z each invocation of the dense red-black relaxation pass relaxes, one after
+/// another: [`CPU_Z_RUN`] (16) on a CPU device, 1 on every other and in restricted mode. On
+/// lavapipe every workgroup counter (its shared variables and atomics) and every read of the
+/// pass's control block costs a loop over the subgroup's lanes, paid per invocation, so longer
+/// runs pay it for more elements: 16 ran the 64³ bench drag's relaxation about twice as fast
+/// as 1 (docs/PERFORMANCE.md, "Relaxation in runs along z"). A GPU wants the invocations
+/// instead (a 128³ pass has 64 x 128 x 128 pairs of elements); `--z-run` sets it for
+/// measurement.
+pub fn z_run_for(info: &DeviceInfo, restricted: bool) -> u32 {
+    if !restricted && info.device_type == DeviceType::Cpu {
+        CPU_Z_RUN
+    } else {
+        1
+    }
+}
+
+/// Checks a run along z: 1 to [`MAX_Z_RUN`] elements.
+pub fn check_z_run(n: u32) -> Result<()> {
+    if (1..=MAX_Z_RUN).contains(&n) {
+        Ok(())
+    } else {
+        Err(Error::input("--z-run", format!("{n} must be 1 to {MAX_Z_RUN} elements")))
     }
 }
 
