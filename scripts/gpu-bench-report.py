@@ -189,8 +189,8 @@ def chainmail_section(root, st):
     for sched in ("block", "global"):
         out += log_excerpt(root, st, f"chainmail-{sched}",
                            ("| 2 ChainMail", "ChainMail (", "the paper's global rule", "CPU references"))
-    out += ["## Relaxation: red-black passes against blocks (`bench --relax-schedule`)", ""]
-    for step in ("chainmail-block", "relax-block"):
+    out += ["## Relaxation: red-black passes against blocks (`bench --relax-schedule`), and runs along z (`--z-run`)", ""]
+    for step in ("chainmail-block", "relax-block", "relax-z-run"):
         out += log_excerpt(root, st, step, ("| 3 relaxation", "relaxation ("))
     return out
 

@@ -20,6 +20,9 @@
 #                    ChainMail schedule: dispatches, local iterations, ms (issue 15)
 #   relax-block/     the same with `--relax-schedule block` (relaxation in blocks: two
 #                    dispatches a frame; chainmail-block/ is its red-black baseline)
+#   relax-z-run/     the same with `--z-run 16`: the dense relaxation (and global ChainMail)
+#                    passes in runs of 16 along z, lavapipe's choice, against the GPU's 1 in
+#                    chainmail-block/
 #   demo/            `demo` under validation; its log must end with "validation messages: 0"
 #   <step>.log       each step's stdout and stderr
 #
@@ -127,7 +130,7 @@ expected_files() {
   for f in bricks.json bricks.csv bricks.md; do echo "bricks/$f"; done; echo bricks.log
   for f in skipping.json skipping.md; do echo "skipping/$f"; done; echo skipping.log
   for f in layouts.json layouts.md; do echo "layouts/$f"; done; echo layouts.log
-  for t in chainmail-block chainmail-global relax-block; do echo "$t/bench.json"; echo "$t.log"; done
+  for t in chainmail-block chainmail-global relax-block relax-z-run; do echo "$t/bench.json"; echo "$t.log"; done
   for f in tradeoff.json tradeoff.csv tradeoff.md tradeoff.png reference.png; do echo "tradeoff/$f"; done; echo tradeoff.log
   for f in before.png after.png side_by_side.png; do echo "demo/$f"; done; echo demo.log
 }
@@ -269,6 +272,8 @@ for sched in block global; do
 done
 step relax-block "$T_PROFILE" "$bin" bench --grid "${GRIDS[1]}" --size 64 --relax-schedule block \
   "${PROFILE_EXTRA[@]}" --out "$out/relax-block"
+step relax-z-run "$T_PROFILE" "$bin" --z-run 16 bench --grid "${GRIDS[1]}" --size 64 \
+  "${PROFILE_EXTRA[@]}" --out "$out/relax-z-run"
 
 # The tables, then the check that every expected file is there.
 if command -v python3 >/dev/null; then

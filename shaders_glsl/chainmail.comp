@@ -14,8 +14,9 @@
 // left violated by an earlier frame (pins that pulled against each other, since released) are
 // ruled on again; the engine asks for it when the last frame ended with violated links.
 //
-// Dense: one invocation per element of the active region, the six neighbours read without a
-// branch, their materials packed in one texel where the table has at most 16 (tissue.glsl,
+// Dense: one invocation per run of RUN_Z elements along z of the active region (`--z-run`,
+// vk::z_run_for: 16 on a CPU device, 1 on a GPU; pass_state.glsl, RunCount), the six
+// neighbours read without a branch, their materials packed in one texel where the table has at most 16 (tissue.glsl,
 // materials_around), and the material table only for a link between two materials. BRICKED:
 // one workgroup per resident brick, neighbours across brick faces through the page table, and a
 // moved (or pinned) element on a brick face requests the brick across it for the next pass.
@@ -169,6 +170,11 @@ float process(ivec3 e, uint sl, uint pass) {
     return move_h;
 }
 
+#ifndef BRICKED
+// The elements along z each invocation takes, one after another (dense only).
+layout(constant_id = 4) const uint RUN_Z = 1u;
+#endif
+
 void count(ivec3 e, float move_h) {
     atomicAdd(g_moved, 1u);
     atomicMax(g_max_move, MOVE_BITS(move_h));
@@ -216,13 +222,19 @@ void main() {
 #else
     uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
     uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);
-    uvec3 eu = rmin + gl_GlobalInvocationID;
-    if (all(lessThan(eu, rmax))) {
-        ivec3 e = ivec3(eu);
-        atomicAdd(g_processed, 1u);
-        float m = process(e, 0u, pass);
-        if (m >= 0.0) count(e, m);
+    uvec3 g = gl_GlobalInvocationID;
+    uvec3 e0 = uvec3(rmin.xy + g.xy, rmin.z + g.z * RUN_Z);
+    RunCount c = run_count();
+    if (e0.x < rmax.x && e0.y < rmax.y) {
+        uint run = min(RUN_Z, rmax.z - min(e0.z, rmax.z));
+        for (uint k = 0u; k < run; k++) {
+            uvec3 eu = uvec3(e0.xy, e0.z + k);
+            c.processed++;
+            float m = process(ivec3(eu), 0u, pass);
+            if (m >= 0.0) run_moved(c, eu, m);
+        }
     }
+    FOLD_RUN(c);
 #endif
     barrier();
     if (gl_LocalInvocationIndex == 0 && g_processed > 0u) atomicAdd(s.processed, g_processed);

@@ -53,3 +53,26 @@ struct PassState {
 
 // Folds a thread's move (units of h, non-negative) into the workgroup's shared maximum.
 #define MOVE_BITS(m) floatBitsToUint(max(m, 0.0))
+
+// A run of elements along z that one invocation of a dense per-element pass takes (relax.comp
+// RED_BLACK, chainmail.comp; RUN_Z, `--z-run`, vk::z_run_for): its moves are counted in
+// registers and folded into the workgroup's shared counters (g_moved, g_max_move, g_min,
+// g_max, which the kernel declares) once per run: on lavapipe each shared atomic is a loop over
+// the subgroup's lanes (docs/PERFORMANCE.md, "Relaxation in runs along z; the coefficients in
+// a uniform block").
+struct RunCount { uint processed; uint moved; float most; uvec3 lo; uvec3 hi; };
+RunCount run_count() { return RunCount(0u, 0u, 0.0, uvec3(0xffffffffu), uvec3(0u)); }
+void run_moved(inout RunCount c, uvec3 e, float move_h) {
+    c.moved++;
+    c.most = max(c.most, move_h);
+    c.lo = min(c.lo, e);
+    c.hi = max(c.hi, e);
+}
+#define FOLD_RUN(c) { \
+    if ((c).processed > 0u) atomicAdd(g_processed, (c).processed); \
+    if ((c).moved > 0u) { \
+        atomicAdd(g_moved, (c).moved); \
+        atomicMax(g_max_move, MOVE_BITS((c).most)); \
+        atomicMin(g_min[0], (c).lo.x); atomicMin(g_min[1], (c).lo.y); atomicMin(g_min[2], (c).lo.z); \
+        atomicMax(g_max[0], (c).hi.x); atomicMax(g_max[1], (c).hi.y); atomicMax(g_max[2], (c).hi.z); \
+    } }

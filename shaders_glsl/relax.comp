@@ -151,18 +151,8 @@ void count(ivec3 e, float move_h) {
 }
 
 #ifdef RED_BLACK
-// The elements along z each invocation relaxes, one after another (a device setting: on
-// lavapipe the workgroup's bookkeeping, its shared counters and their atomics, costs a loop
-// over the subgroup's lanes per variable, paid once per run instead of once per element).
+// The elements along z each invocation relaxes, one after another (pass_state.glsl, RunCount).
 layout(constant_id = 4) const uint RUN_Z = 1u;
-
-// count() for a run: n moved elements, the largest move, their bounding box.
-void count_run(uint n, float most, uvec3 lo, uvec3 hi) {
-    atomicAdd(g_moved, n);
-    atomicMax(g_max_move, MOVE_BITS(most));
-    atomicMin(g_min[0], lo.x); atomicMin(g_min[1], lo.y); atomicMin(g_min[2], lo.z);
-    atomicMax(g_max[0], hi.x); atomicMax(g_max[1], hi.y); atomicMax(g_max[2], hi.z);
-}
 #endif
 
 void main() {
@@ -205,31 +195,23 @@ void main() {
     // The invocation's pair (x, y) and its run of RUN_Z elements along z from z0.
     uvec3 pair = uvec3(rmin.x + 2u * g.x, rmin.y + g.y, rmin.z + g.z * RUN_Z);
     uint colour = (s.pass - s.first_pass) & 1u;
-    uint n_processed = 0u, n_moved = 0u;
-    float most = 0.0;
-    uvec3 lo = uvec3(0xffffffffu), hi = uvec3(0u);
+    RunCount c = run_count();
     if (pair.x < rmax.x && pair.y < rmax.y) {
         uint here = pair.x + 1u < rmax.x ? 2u : 1u;   // how many of the pair are in the region
         uint run = min(RUN_Z, rmax.z - min(pair.z, rmax.z));
         for (uint k = 0u; k < run; k++) {
             uint z = pair.z + k;
-            n_processed += here;
+            c.processed += here;
             // The pair's element of the pass's colour.
             uint x = pair.x + ((pair.x + pair.y + z + colour) & 1u);
             if (x < rmax.x) {
                 ivec3 e = ivec3(x, pair.y, z);
                 float m = process(e, 0u);
-                if (m >= 0.0) {
-                    n_moved++;
-                    most = max(most, m);
-                    lo = min(lo, uvec3(e));
-                    hi = max(hi, uvec3(e));
-                }
+                if (m >= 0.0) run_moved(c, uvec3(e), m);
             }
         }
     }
-    if (n_processed > 0u) atomicAdd(g_processed, n_processed);
-    if (n_moved > 0u) count_run(n_moved, most, lo, hi);
+    FOLD_RUN(c);
 #else
     uvec3 rmin = uvec3(s.region_min_x, s.region_min_y, s.region_min_z);
     uvec3 rmax = uvec3(s.region_max_x, s.region_max_y, s.region_max_z);

@@ -27,10 +27,10 @@ layout(set = 0, binding = MATERIAL_TABLE_BINDING, std430) readonly buffer Materi
 // MaterialCoefficients), for the per-element lookups of the grid kernels (coeff_of_material).
 // On lavapipe (Mesa 22.3) a storage-buffer read is a loop over the subgroup's lanes, each with
 // its bounds check, three per lookup; a uniform-block read at a run-time index is a gather
-// (docs/PERFORMANCE.md, "The material coefficients in a uniform block"). Read only at
-// run-time indices: lavapipe compiles a shader again, with the value folded in, for a
-// uniform read at a constant offset that decides a branch or a loop, and the header (material
-// count, source) does, so it stays in the storage block. The includer defines
+// (docs/PERFORMANCE.md, "Relaxation in runs along z; the coefficients in a uniform block").
+// Read only at run-time indices: lavapipe compiles a shader again, with the value folded in,
+// at every bind for a uniform read at a constant offset that decides a branch or a loop, and
+// the header (material count, source) does, so it stays in the storage block. The includer defines
 // MATERIAL_COEFF_BINDING. stages::tissue::MAX_TABLE entries (256, what the one-byte index
 // holds); those past the table's materials are zero.
 #define MAX_TABLE 256

@@ -23,7 +23,7 @@ pub struct DeviceSettings {
     pub workgroup: [u32; 3],
     /// Invocations per 8³ block of the block ChainMail kernel.
     pub block_workgroup: u32,
-    /// Elements along z per invocation of the dense red-black relaxation pass.
+    /// Elements along z per invocation of the dense per-element passes.
     pub z_run: u32,
     pub brick: u32,
     pub memory_budget_mib: f64,
@@ -97,7 +97,7 @@ impl DeviceSettings {
             }
         ));
         reasons.push(format!(
-            "dense relaxation runs of {z_run} along z per invocation: {}",
+            "dense relaxation and global ChainMail passes in runs of {z_run} along z per invocation: {}",
             if z_run != crate::vk::z_run_for(info, restricted) {
                 "set by --z-run"
             } else if restricted {

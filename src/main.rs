@@ -43,8 +43,8 @@ struct Cli {
     /// device, 64 on a GPU; kept as given for every scene).
     #[arg(long, global = true, value_name = "N")]
     block_workgroup: Option<u32>,
-    /// Elements along z each invocation of the dense red-black relaxation pass relaxes, 1 to
-    /// 64 (default 16 on a CPU device, 1 on a GPU).
+    /// Elements along z each invocation of the dense per-element passes (red-black relaxation,
+    /// the global ChainMail pass) takes, 1 to 64 (default 16 on a CPU device, 1 on a GPU).
     #[arg(long, global = true, value_name = "N")]
     z_run: Option<u32>,
     /// Longest wait for one GPU submission, in seconds (default 120). A timeout ends the run

@@ -112,6 +112,57 @@ fn inhomogeneous_case(count: usize) {
     }
 }
 
+/// The dense global pass (`chainmail.comp`) with each invocation taking a run of elements
+/// along z (`--z-run`): runs of 1, 5 (which does not divide the grid's 12 layers) and 64 (the
+/// most, longer than the grid) reach the largest-displacement-first reference's equilibrium,
+/// with as many passes and moves as runs of 1 (within rounding at the epsilon edge).
+#[test]
+fn the_global_pass_in_runs_along_z_matches_largest_displacement_first() {
+    use vkdeform::scene::Storage;
+    let dims = [16, 14, 12];
+    let model_box = ModelBox { extent: Vec3::new(1.0, 0.8, 0.6) };
+    let coeff = common::random_coefficients_of(dims, 0x2_5eed, 16);
+    let geometry = GridGeometry::new(UVec3::from_array(dims), model_box).unwrap();
+    let h = geometry.spacing();
+    let at = [0.55, 0.45, 0.5];
+    let mv = (Vec3::new(-2.5, 2.0, 3.0) * h).to_array();
+    let mut start = DisplacementField::at_rest(geometry);
+    start.grab(&geometry.nearest_eight(Vec3::from_array(at)), Vec3::ZERO, false);
+    let mut ldf_field = start.clone();
+    ldf_field.grab(&geometry.nearest_eight(Vec3::from_array(at)), Vec3::from_array(mv), true);
+    ldf::ldf_chainmail(&mut ldf_field, &coeff.coeff, &start, 1e-6);
+    let mut first: Option<(u32, u64)> = None;
+    for n in [1, 5, 64] {
+        common::one_gpu_test_at_a_time();
+        let opts = vkdeform::vk::ContextOptions {
+            validation: true,
+            device: std::env::var("VKDEFORM_DEVICE").ok(),
+            z_run: Some(n),
+            ..Default::default()
+        };
+        let ctx =
+            vkdeform::vk::Context::new(&opts).expect("a Vulkan device with the validation layer (see common::gpu)");
+        let mut scene = common::scene(dims, vec![common::grab(at, mv, false)], 1000);
+        scene.pipeline.chainmail_schedule = ChainMailSchedule::Global;
+        scene.grid.storage = Storage::Dense;
+        let mut engine = Engine::with_coefficients(ctx.clone(), scene, model_box, coeff.clone(), true).unwrap();
+        let f = engine.run_scene().unwrap().remove(0);
+        assert_eq!(f.status, FrameStatus::Equilibrium, "z-run {n}");
+        let d = max_diff_h(&engine.read_forward().unwrap(), &ldf_field);
+        assert!(d < 1e-5, "z-run {n}: GPU vs largest-displacement-first: {d} h");
+        assert!(f.verification.unwrap().forward_max_diff_h < 1e-5, "z-run {n}");
+        assert!(f.chainmail.moved_total > 0);
+        match first {
+            None => first = Some((f.chainmail.passes, f.chainmail.moved_total)),
+            Some((passes, moved)) => {
+                common::assert_passes_close(f.chainmail.passes, passes, &format!("z-run {n} against 1"));
+                common::assert_moves_close(f.chainmail.moved_total, moved, &format!("z-run {n} against 1"));
+            }
+        }
+        common::assert_clean(&ctx);
+    }
+}
+
 #[test]
 fn rigid_material_translates_the_whole_grid() {
     let ctx = common::gpu();

@@ -57,6 +57,7 @@ fn restricted_mode_chooses_the_embedded_settings() {
     let ctx = restricted_gpu();
     assert_eq!(ctx.workgroup(), RESTRICTED_WORKGROUP);
     assert_eq!(ctx.block_workgroup(), vkdeform::vk::RESTRICTED_BLOCK_WORKGROUP);
+    assert_eq!(ctx.z_run(), 1, "restricted mode: one element per invocation, as on a GPU");
     assert!(!ctx.info().rgba32f_linear_filter, "restricted: RGBA32F is not linearly filterable");
     // The Vulkan 1.1 path on a 1.1 instance: validation checks every call against 1.1.
     assert_eq!(ctx.api_path(), ApiPath::Vulkan11);

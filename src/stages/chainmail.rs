@@ -11,7 +11,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::grid_kernel;
-use super::passes::{GpuPassReport, PassLoop};
+use super::passes::{run_along_z, GpuPassReport, PassLoop};
 use crate::error::Result;
 use crate::grid::{ForwardGrid, Region};
 use crate::reference::parallel::CHAINMAIL_BLOCK;
@@ -143,7 +143,7 @@ impl ChainMailStage {
         let pool = grid.pool();
         let (code, mut spec) = grid_kernel(ctx, pool, &shaders::CHAINMAIL_COMP, &shaders::CHAINMAIL_BRICKED_COMP);
         if pool.is_none() {
-            spec.push(MaterialNeighbours::spec(neighbours));
+            spec.extend([MaterialNeighbours::spec(neighbours), ctx.z_run()]);
         }
         let pass = ComputePipeline::new(ctx, "chainmail pass", code, std::mem::size_of::<PassPush>() as u32, &spec)?;
         let (code, mut spec) =
@@ -258,7 +258,13 @@ impl ChainMailStage {
             }
             (_, _, false) => (&self.pass, &self.sets),
         };
-        let side = if block { CHAINMAIL_BLOCK } else { 0 };
+        // The dense global pass takes runs along z (chainmail.comp, RUN_Z); a bricked one
+        // dispatches its resident bricks.
+        let side = match (block, grid.is_bricked()) {
+            (true, _) => CHAINMAIL_BLOCK,
+            (false, false) => run_along_z(ctx.z_run()),
+            (false, true) => 0,
+        };
         self.passes.run(ctx, grid, initial, settings.max_passes, batch, 1, side, |rec, src| {
             rec.bind_compute(pipeline, &sets[src]);
             rec.push(pipeline, &push);

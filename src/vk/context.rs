@@ -38,7 +38,8 @@ pub(crate) struct Shared {
     pub block_workgroup: u32,
     /// Whether `block_workgroup` was set by the caller (`--block-workgroup`) rather than chosen.
     pub block_workgroup_set: bool,
-    /// Elements along z per invocation of the dense red-black relaxation pass.
+    /// Elements along z per invocation of the dense per-element passes (red-black relaxation,
+    /// the global ChainMail pass).
     pub z_run: u32,
     /// The feature level commands are recorded for.
     pub api: ApiPath,
@@ -380,7 +381,8 @@ impl Context {
         self.shared.block_workgroup
     }
 
-    /// Elements along z each invocation of the dense red-black relaxation pass relaxes
+    /// Elements along z each invocation of the dense per-element passes takes (red-black
+    /// relaxation, the global ChainMail pass)
     /// ([`z_run_for`], or `--z-run`).
     pub fn z_run(&self) -> u32 {
         self.shared.z_run

@@ -26,8 +26,8 @@ pub struct ContextOptions {
     /// Invocations per block of the block kernels (`chainmail_block.comp`; default: chosen
     /// from the device, [`block_workgroup_for`]).
     pub block_workgroup: Option<u32>,
-    /// Elements along z each invocation of the dense red-black relaxation pass relaxes
-    /// (`relax.comp`, RUN_Z; default: chosen from the device, [`z_run_for`]).
+    /// Elements along z each invocation of the dense per-element passes takes (`relax.comp`
+    /// RED_BLACK and `chainmail.comp`, RUN_Z; default: chosen from the device, [`z_run_for`]).
     pub z_run: Option<u32>,
     /// Injected faults (tests; `VKDEFORM_INJECT`, see `vk::fault`).
     pub inject: super::fault::FaultPlan,
@@ -148,20 +148,20 @@ pub fn block_workgroup_for(info: &DeviceInfo, restricted: bool) -> u32 {
     }
 }
 
-/// The dense red-black relaxation pass's run along z on a CPU device (lavapipe).
+/// The dense per-element passes' run along z on a CPU device (lavapipe).
 pub const CPU_Z_RUN: u32 = 16;
 
 /// The longest run along z `--z-run` takes.
 pub const MAX_Z_RUN: u32 = 64;
 
-/// Elements along z each invocation of the dense red-black relaxation pass relaxes, one after
-/// another: [`CPU_Z_RUN`] (16) on a CPU device, 1 on every other and in restricted mode. On
+/// Elements along z each invocation of the dense per-element passes (red-black relaxation, the
+/// global ChainMail pass) takes, one after another: [`CPU_Z_RUN`] (16) on a CPU device, 1 on every other and in restricted mode. On
 /// lavapipe every workgroup counter (its shared variables and atomics) and every read of the
 /// pass's control block costs a loop over the subgroup's lanes, paid per invocation, so longer
 /// runs pay it for more elements: 16 ran the 64³ bench drag's relaxation about twice as fast
-/// as 1 (docs/PERFORMANCE.md, "Relaxation in runs along z"). A GPU wants the invocations
-/// instead (a 128³ pass has 64 x 128 x 128 pairs of elements); `--z-run` sets it for
-/// measurement.
+/// as 1 (docs/PERFORMANCE.md, "Relaxation in runs along z; the coefficients in a uniform
+/// block"). A GPU wants the invocations instead (a 128³ pass has 64 x 128 x 128 pairs of
+/// elements); `--z-run` sets it for measurement.
 pub fn z_run_for(info: &DeviceInfo, restricted: bool) -> u32 {
     if !restricted && info.device_type == DeviceType::Cpu {
         CPU_Z_RUN
