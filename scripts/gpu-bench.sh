@@ -20,9 +20,8 @@
 #                    ChainMail schedule: dispatches, local iterations, ms (issue 15)
 #   relax-block/     the same with `--relax-schedule block` (relaxation in blocks: two
 #                    dispatches a frame; chainmail-block/ is its red-black baseline)
-#   relax-z-run/     the same with `--z-run 16`: the dense relaxation (and global ChainMail)
-#                    passes in runs of 16 along z, lavapipe's choice, against the GPU's 1 in
-#                    chainmail-block/
+#   relax-z-run/     the same with `--z-run 16`: the dense relaxation pass in runs of 16
+#                    along z, lavapipe's choice, against the GPU's 1 in chainmail-block/
 #   demo/            `demo` under validation; its log must end with "validation messages: 0"
 #   <step>.log       each step's stdout and stderr
 #

@@ -56,8 +56,8 @@ struct PassState {
 
 // A run of elements along z that one invocation of a dense per-element pass takes (relax.comp
 // RED_BLACK, chainmail.comp; RUN_Z, `--z-run`, vk::z_run_for): its moves are counted in
-// registers and folded into the workgroup's shared counters (g_moved, g_max_move, g_min,
-// g_max, which the kernel declares) once per run: on lavapipe each shared atomic is a loop over
+// registers and folded into the workgroup's shared counters (g_processed, g_moved, g_max_move,
+// g_min, g_max, which the kernel declares) once per run: on lavapipe each shared atomic is a loop over
 // the subgroup's lanes (docs/PERFORMANCE.md, "Relaxation in runs along z; the coefficients in
 // a uniform block").
 struct RunCount { uint processed; uint moved; float most; uvec3 lo; uvec3 hi; };

@@ -21,15 +21,17 @@
 // (pass - first_pass) & 1. The six neighbours of an element all have the other colour, so none of
 // them moves in the same pass and the clamp holds against the positions they keep: a pass cannot
 // break a link that held when it began. Two consecutive passes that move nothing (one of each
-// colour) are a fixed point of the rule. Invocation (i, y, z) of the region takes the row's pair
-// of elements 2i and 2i + 1 (from the region's start): it relaxes the one of the pass's colour,
-// so every lane of a subgroup runs the rule (one element per invocation would leave half of them
-// idle on a checkerboard). No invocation reads an element another one writes, so an element that
+// colour) are a fixed point of the rule. Invocation (i, y, j) of the region takes the pairs of
+// elements 2i and 2i + 1 (from the region's start) of row y in the RUN_Z layers from
+// j * RUN_Z, one layer after another (`--z-run`; pass_state.glsl, RunCount): in each it
+// relaxes the one of the pass's colour, so every lane of a subgroup runs the rule (one element
+// per invocation would leave half of them idle on a checkerboard). No invocation reads an element another one writes, so an element that
 // moved is written to both images in place and the others are not written at all: the images
 // agree after every pass, as in relax_block.comp.
 // Materials: dense grids of at most 16 materials read an element's material and its six
 // neighbours' as one texel (tissue.glsl, materials_around); others read them from the index (or,
-// BRICKED, the atlas), seven reads. The table is read only for mixed links.
+// BRICKED, the atlas), seven reads. The coefficients (tissue.glsl's uniform block) are read
+// for the element and, only for mixed links, for its neighbours.
 // The rule itself is relax_rule.glsl (shared with relax_block.comp). CPU reference: reference::relax.
 #include "common.glsl"
 #ifdef BRICKED

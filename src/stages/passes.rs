@@ -68,8 +68,9 @@ pub const EVERY_PASS_BLOCKS: u32 = 1 << 16;
 /// pass runs half the workgroups along x.
 pub const TWO_ALONG_X: u32 = 1 << 17;
 
-/// Or'ed into `PassLoop::run`'s `block` with [`TWO_ALONG_X`]: each invocation also takes a run
-/// of `k` elements along z (1 to 255), so the pass runs 1/k of the workgroups along z.
+/// Or'ed into a per-element pass loop's `block` (alone, for the dense global ChainMail pass, or
+/// with [`TWO_ALONG_X`], for dense red-black relaxation): each invocation also takes a run of
+/// `k` elements along z (1 to 255), so the pass runs 1/k of the workgroups along z.
 pub const fn run_along_z(k: u32) -> u32 {
     (k & 0xff) << 18
 }
@@ -218,7 +219,7 @@ impl PassLoop {
     /// `block`³ block that meets the region (ChainMail's block schedule: after the first pass
     /// the blocks the previous pass listed; with [`EVERY_PASS_BLOCKS`] or'ed in, the region's
     /// blocks in every pass), else one invocation per element of the region, or per two along
-    /// x with [`TWO_ALONG_X`].
+    /// x with [`TWO_ALONG_X`], and per run of layers along z with [`run_along_z`].
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,

@@ -47,7 +47,7 @@ pub struct RelaxStage {
 
 /// The red-black passes' kernel, its sets and how the pass loop dispatches it. Dense grids:
 /// `relax.comp`'s RED_BLACK variant, an invocation per pair of elements along x
-/// ([`TWO_ALONG_X`]). Bricked grids: `relax_block.comp`'s RED_BLACK variant, one sweep of the
+/// ([`TWO_ALONG_X`]) in each of a run of layers along z ([`run_along_z`], `Context::z_run`). Bricked grids: `relax_block.comp`'s RED_BLACK variant, one sweep of the
 /// pass's colour in every 8³ tile of the region, which finds each neighbour's brick once per
 /// tile instead of once per element and neighbour. The same passes and results; each is the
 /// faster of the two on its storage on lavapipe (docs/PERFORMANCE.md, "Relaxation in tiles").

@@ -525,7 +525,7 @@ impl TissueImage {
         bound
     }
 
-    /// GPU bytes: the index image and the table.
+    /// GPU bytes: the index image, the table and the coefficients' uniform buffer.
     pub fn bytes(&self) -> u64 {
         self.index.byte_size() + self.table.size() + self.coefficients.size()
     }
