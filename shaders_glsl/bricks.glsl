@@ -50,6 +50,30 @@ void request_brick(ivec3 bc, ivec3 bdims) {
     }
 }
 
+// The faces of its brick that element e lies on, as bits: 2a the low face of axis a, 2a + 1
+// the high one (-x, +x, -y, +y, -z, +z).
+uint brick_faces(ivec3 e) {
+    ivec3 l = e - (e / BRICK) * BRICK;
+    uvec3 lo = uvec3(equal(l, ivec3(0)));
+    uvec3 hi = uvec3(equal(l, ivec3(BRICK - 1)));
+    return lo.x | (hi.x << 1) | (lo.y << 2) | (hi.y << 3) | (lo.z << 4) | (hi.z << 5);
+}
+
+// Asks for the bricks across the faces `faces` (brick_faces' bits) of brick bc: what
+// request_across_faces asks for each element, once for a workgroup whose elements all lie in
+// brick bc. A kernel ORs its elements' faces together and calls this from one invocation: on
+// lavapipe every storage-buffer read and atomic of request_brick is a loop over the
+// subgroup's lanes, paid by every element that reaches the call, masked or not
+// (docs/PERFORMANCE.md, "Bricked passes: one request per workgroup").
+void request_faces(ivec3 bc, uint faces, ivec3 bdims) {
+    if ((faces & 1u) != 0u) request_brick(bc - ivec3(1, 0, 0), bdims);
+    if ((faces & 2u) != 0u) request_brick(bc + ivec3(1, 0, 0), bdims);
+    if ((faces & 4u) != 0u) request_brick(bc - ivec3(0, 1, 0), bdims);
+    if ((faces & 8u) != 0u) request_brick(bc + ivec3(0, 1, 0), bdims);
+    if ((faces & 16u) != 0u) request_brick(bc - ivec3(0, 0, 1), bdims);
+    if ((faces & 32u) != 0u) request_brick(bc + ivec3(0, 0, 1), bdims);
+}
+
 // An element on a brick face that moved (or is pinned) asks for the neighbour bricks across
 // the faces it touches, so that the next pass can reach its neighbours there.
 void request_across_faces(ivec3 e, ivec3 bdims) {

@@ -115,6 +115,7 @@ shared uint g_min[3];
 shared uint g_max[3];
 shared uint g_processed;
 shared uint g_faces;  // bit f: an element on face f (-x, +x, -y, +y, -z, +z) moved in this pass
+shared uint g_requests;  // BRICKED: brick_faces bits of the moved or pinned elements (request_faces)
 
 int sidx(ivec3 l) { return (l.x + 1) + S * ((l.y + 1) + S * (l.z + 1)); }
 
@@ -204,7 +205,7 @@ void main() {
 
     if (lid == 0u) {
         g_eval[0] = 0u; g_eval[1] = 0u; g_mov[0] = 0u; g_mov[1] = 0u;
-        g_max_move = 0u; g_processed = 0u; g_faces = 0u;
+        g_max_move = 0u; g_processed = 0u; g_faces = 0u; g_requests = 0u;
         g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
     }
@@ -374,7 +375,7 @@ void main() {
     // the moves gather in registers, then go to shared memory once per invocation.
     uint processed = 0u;
     uvec3 box_lo = uvec3(0xffffffffu), box_hi = uvec3(0u);
-    uint faces = 0u;
+    uint faces = 0u, requests = 0u;
     for (uint i = lid; i < NB; i += wg) {
         ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
         int si = sidx(l);
@@ -403,7 +404,7 @@ void main() {
         // Otherwise it moved neither now nor in the previous pass: both images hold the same
         // texel already (the block ran in every pass after its elements' last moves).
 #ifdef BRICKED
-        if ((info & (MOVED_NOW | PINNED)) != 0u) request_across_faces(e, bdims);
+        requests |= (info & (MOVED_NOW | PINNED)) != 0u ? brick_faces(e) : 0u;
 #endif
     }
     if (box_hi.x >= box_lo.x) {
@@ -411,9 +412,16 @@ void main() {
         atomicMax(g_max[0], box_hi.x); atomicMax(g_max[1], box_hi.y); atomicMax(g_max[2], box_hi.z);
     }
     if (faces != 0u) atomicOr(g_faces, faces);
+#ifdef BRICKED
+    if (requests != 0u) atomicOr(g_requests, requests);
+#endif
     if (processed > 0u) atomicAdd(g_processed, processed);
     barrier();
     if (lid == 0u) {
+#ifdef BRICKED
+        // The bricks across the faces its moved and pinned elements lie on (request_faces).
+        if (g_requests != 0u) request_faces(base / BRICK, g_requests, bdims);
+#endif
         atomicAdd(s.processed, g_processed);
         if (it > 0u) {
             atomicAdd(s.local_iterations, it);

@@ -73,20 +73,18 @@ const uint EXISTS = 1u << 16;    // inside the grid (corners and edges of the ha
 const uint HELD = 1u << 17;      // pinned or fixed: never moves
 const uint MOVED = 1u << 18;     // moved in a sweep of this pass
 
-shared float sx[NS];
-shared float sy[NS];
-shared float sz[NS];
-shared uint sinfo[NS];
+// An element: xyz = its displacement's float bits, w = its facts word. One 16-byte word, so
+// that a neighbour is one shared load (on lavapipe each shared access is a loop over the
+// subgroup's lanes: four arrays were four; docs/PERFORMANCE.md, "Bricked passes: one request
+// per workgroup").
+shared uvec4 sd[NS];
 shared uint g_eval[3];
 shared uint g_mov[3];
 shared uint g_max_move;
 shared uint g_min[3];
 shared uint g_max[3];
 shared uint g_processed;
-const uint CACHED_MATERIALS = 16u;
-shared float m_amin[CACHED_MATERIALS];
-shared float m_amax[CACHED_MATERIALS];
-shared float m_shear[CACHED_MATERIALS];
+shared uint g_requests;  // BRICKED: brick_faces bits of the moved elements (request_faces)
 
 #ifdef RED_BLACK
 const bool red_black = true;
@@ -100,13 +98,9 @@ int sidx(ivec3 l) { return (l.x + 1) + S * ((l.y + 1) + S * (l.z + 1)); }
 
 const int NSTEP[6] = int[6](-1, 1, -S, S, -S * S, S * S);
 
-bool cached_table() { return uint(tissue.grid.w) <= CACHED_MATERIALS; }
-
-vec3 coeff_of(uint info) {
-    uint k = info & MAT_MASK;
-    if (cached_table()) return vec3(m_amin[k], m_amax[k], m_shear[k]);
-    return coeff_of_material(k);
-}
+// The coefficients of a shared element's material: tissue.glsl's uniform block (a gather on
+// lavapipe, where a copy in shared memory cost three loops over the lanes per lookup).
+vec3 coeff_of(uint info) { return coeff_of_material(info & MAT_MASK); }
 
 uint facts(uint material, vec4 t) {
     return EXISTS | (material & MAT_MASK) | ((floatBitsToUint(t.w) & HELD_BITS) != 0u ? HELD : 0u);
@@ -121,11 +115,12 @@ void sweep(uint colour, uint lid, uint wg, ivec3 base, ivec3 rmin, ivec3 rmax, i
         int y = int(j >> 2) & 7, z = int(j >> 5);
         ivec3 l = ivec3(2 * int(j & 3u) + ((y + z + int(colour)) & 1), y, z);
         int si = sidx(l);
-        uint info = sinfo[si];
+        uvec4 me = sd[si];
+        uint info = me.w;
         if ((info & EXISTS) == 0u || (info & HELD) != 0u) continue;
         if (red_black && !in_region(base + l, rmin, rmax)) continue;
         ev++;
-        vec3 d = vec3(sx[si], sy[si], sz[si]);
+        vec3 d = uintBitsToFloat(me.xyz);
         vec3 dn6[6];
         vec3 cn6[6];
         uint have = 0u;
@@ -134,9 +129,10 @@ void sweep(uint colour, uint lid, uint wg, ivec3 base, ivec3 rmin, ivec3 rmax, i
         // skipped by a branch (see relax_rule).
         [[unroll]] for (int q = 0; q < 6; q++) {
             int ns = si + NSTEP[q];
-            uint ni = sinfo[ns];
+            uvec4 nq = sd[ns];
+            uint ni = nq.w;
             bool present = (ni & EXISTS) != 0u;
-            vec3 dq = vec3(sx[ns], sy[ns], sz[ns]);
+            vec3 dq = uintBitsToFloat(nq.xyz);
             vec3 cq = coeff_of(ni);
             dn6[q] = present ? dq : vec3(0.0);
             cn6[q] = present ? cq : vec3(0.0);
@@ -149,8 +145,7 @@ void sweep(uint colour, uint lid, uint wg, ivec3 base, ivec3 rmin, ivec3 rmax, i
         float mh = relax_move_h(d, nd, pc.h.xyz, pc.h.w);
         if (mh < 0.0) continue;
         // In place: no element of this colour reads it in this sweep.
-        sx[si] = nd.x; sy[si] = nd.y; sz[si] = nd.z;
-        sinfo[si] = info | MOVED;
+        sd[si] = uvec4(floatBitsToUint(nd), info | MOVED);
         mvc++;
         mm = max(mm, mh);
     }
@@ -187,13 +182,9 @@ void main() {
     uint cap = max(uint(pc.dims.w) >> 2, 2u);
     if (lid == 0u) {
         g_eval[0] = 0u; g_eval[1] = 0u; g_mov[0] = 0u; g_mov[1] = 0u;
-        g_max_move = 0u; g_processed = 0u;
+        g_max_move = 0u; g_processed = 0u; g_requests = 0u;
         g_min[0] = 0xffffffffu; g_min[1] = 0xffffffffu; g_min[2] = 0xffffffffu;
         g_max[0] = 0u; g_max[1] = 0u; g_max[2] = 0u;
-    }
-    if (lid < CACHED_MATERIALS && cached_table() && lid < uint(tissue.grid.w)) {
-        vec3 c = coeff_of_material(lid);
-        m_amin[lid] = c.x; m_amax[lid] = c.y; m_shear[lid] = c.z;
     }
     // The block's own elements; each invocation keeps the flags of its eight for the write-back.
     uint wbits[PER];
@@ -210,9 +201,7 @@ void main() {
             d = t.xyz;
             wbits[k] = floatBitsToUint(t.w);
         }
-        int si = sidx(l);
-        sx[si] = d.x; sy[si] = d.y; sz[si] = d.z;
-        sinfo[si] = info;
+        sd[sidx(l)] = uvec4(floatBitsToUint(d), info);
     }
     // The face halo: 6 faces of 8 x 8.
     for (uint i = lid; i < 6u * uint(B * B); i += wg) {
@@ -225,9 +214,7 @@ void main() {
             info = facts(material_of(e), t);
             d = t.xyz;
         }
-        int si = sidx(l);
-        sx[si] = d.x; sy[si] = d.y; sz[si] = d.z;
-        sinfo[si] = info;
+        sd[sidx(l)] = uvec4(floatBitsToUint(d), info);
     }
     barrier();
 
@@ -278,31 +265,44 @@ void main() {
     }
 #endif
 
-    // Write the elements that moved to both images (the others agree in both already).
+    // Write the elements that moved to both images (the others agree in both already). Their
+    // box and the brick faces they lie on gather in registers, then go to shared memory once.
     uint processed = 0u;
+    uvec3 box_lo = uvec3(0xffffffffu), box_hi = uvec3(0u);
+    uint faces = 0u;
     [[unroll]] for (uint k = 0u; k < PER; k++) {
         uint i = lid + k * wg;
         ivec3 l = ivec3(int(i) % B, (int(i) / B) % B, int(i) / (B * B));
         int si = sidx(l);
-        uint info = sinfo[si];
+        uvec4 me = sd[si];
+        uint info = me.w;
         if ((info & EXISTS) == 0u) continue;
         if (red_black && !in_region(base + l, rmin, rmax)) continue;
         processed++;
         if ((info & MOVED) == 0u) continue;
         ivec3 e = base + l;
-        vec4 v = vec4(sx[si], sy[si], sz[si], uintBitsToFloat(wbits[k]));
+        vec4 v = vec4(uintBitsToFloat(me.xyz), uintBitsToFloat(wbits[k]));
         GRID_STORE_IN(src, sl, e, v);
         GRID_STORE_IN(dst, sl, e, v);
-        uvec3 eu = uvec3(e);
-        atomicMin(g_min[0], eu.x); atomicMin(g_min[1], eu.y); atomicMin(g_min[2], eu.z);
-        atomicMax(g_max[0], eu.x); atomicMax(g_max[1], eu.y); atomicMax(g_max[2], eu.z);
+        box_lo = min(box_lo, uvec3(e));
+        box_hi = max(box_hi, uvec3(e));
 #ifdef BRICKED
-        request_across_faces(e, bdims);
+        faces |= brick_faces(e);
 #endif
     }
+    if (box_hi.x >= box_lo.x) {
+        atomicMin(g_min[0], box_lo.x); atomicMin(g_min[1], box_lo.y); atomicMin(g_min[2], box_lo.z);
+        atomicMax(g_max[0], box_hi.x); atomicMax(g_max[1], box_hi.y); atomicMax(g_max[2], box_hi.z);
+    }
+#ifdef BRICKED
+    if (faces != 0u) atomicOr(g_requests, faces);
+#endif
     if (processed > 0u) atomicAdd(g_processed, processed);
     barrier();
     if (lid == 0u) {
+#ifdef BRICKED
+        if (g_requests != 0u) request_faces(base / BRICK, g_requests, bdims);
+#endif
         atomicAdd(s.processed, g_processed);
         if (it > 0u) {
             atomicAdd(s.local_iterations, it);
