@@ -21,7 +21,7 @@
 //
 // Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), the
 // 256-material table (4,096), 512 wake bits and 512 pin bits (128), three iteration lists of
-// 256 (3,072) and counters (76): 23,372 bytes (CHAINMAIL_BLOCK_SHARED_BYTES in
+// 256 (3,072) and counters (80): 23,376 bytes (CHAINMAIL_BLOCK_SHARED_BYTES in
 // stages/chainmail.rs, checked against the device's limit; Vulkan promises only 16 KiB,
 // lavapipe and the GPUs of this decade have 32 KiB or more).
 //

@@ -25,8 +25,9 @@
 // the other colour and do not move in this pass, so the result is relax.comp's, element for
 // element, and so are the counts (the region's elements processed, those that moved).
 //
-// Shared memory: 10³ elements of displacement (3 floats) and a word of facts (16,000 bytes), a
-// 16-material table and counters: 16,248 bytes, under the 16 KiB every Vulkan device has.
+// Shared memory: 10³ elements of displacement (3 floats) and a word of facts, one uvec4 each
+// (16,000 bytes), and counters (60): 16,060 bytes, under the 16 KiB every Vulkan device has.
+// The coefficients come from tissue.glsl's uniform block.
 #include "common.glsl"
 #ifdef BRICKED
 #define MATERIAL_COEFF_BINDING 9

@@ -22,7 +22,7 @@ use crate::vk::{Bound, Buffer, ComputePipeline, Context, DescriptorSet, Named};
 
 /// Shared memory of `chainmail_block.comp` in bytes (its header adds it up). A device with
 /// less (Vulkan promises 16 KiB) runs the global schedule only.
-pub const CHAINMAIL_BLOCK_SHARED_BYTES: u32 = 23_372;
+pub const CHAINMAIL_BLOCK_SHARED_BYTES: u32 = 23_376;
 
 /// Lavapipe's cap on the loop iterations of one subgroup's run of a shader (gallivm's
 /// `LP_MAX_TGSI_LOOP_ITERATIONS`): past it every loop of the run ends early, silently.
@@ -53,8 +53,10 @@ pub struct BlockLoad {
 /// (6 x 64 = 384 elements), each trip of the halo with a lazy cell's classification
 /// (`classify.glsl`: one iteration per row of the cell, one per voxel, at most one per
 /// material in the search); the wake setup (512 elements); at most `local_cap` local
-/// iterations, each over a list of at most 256 elements; the write-back (512, each with the
-/// three axes of `request_across_faces`); the next pass's schedule (6 faces) and the canary
+/// iterations, each over a list of at most 256 elements; the write-back (512, each counted with
+/// the three trips `request_across_faces` took there before the bricked kernels came to ask
+/// once per workgroup, 2026-12-22: an upper bound kept so that the worked figures and the
+/// choices they make stay as measured); the next pass's schedule (6 faces) and the canary
 /// (2). Loops of a constant trip count (the six neighbours, the three components of the rule)
 /// are unrolled by the compiler and not counted.
 ///
