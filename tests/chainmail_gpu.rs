@@ -133,15 +133,7 @@ fn the_global_pass_in_runs_along_z_matches_largest_displacement_first() {
     ldf::ldf_chainmail(&mut ldf_field, &coeff.coeff, &start, 1e-6);
     let mut first: Option<(u32, u64)> = None;
     for n in [1, 5, 64] {
-        common::one_gpu_test_at_a_time();
-        let opts = vkdeform::vk::ContextOptions {
-            validation: true,
-            device: std::env::var("VKDEFORM_DEVICE").ok(),
-            z_run: Some(n),
-            ..Default::default()
-        };
-        let ctx =
-            vkdeform::vk::Context::new(&opts).expect("a Vulkan device with the validation layer (see common::gpu)");
+        let ctx = common::gpu_with(|o| o.z_run = Some(n));
         let mut scene = common::scene(dims, vec![common::grab(at, mv, false)], 1000);
         scene.pipeline.chainmail_schedule = ChainMailSchedule::Global;
         scene.grid.storage = Storage::Dense;
@@ -357,14 +349,7 @@ fn the_block_schedule_matches_its_twin_and_the_closed_form_dense_and_bricked() {
 
 /// A context like `common::gpu()` with the block kernel's workgroup set.
 fn gpu_with_block_workgroup(n: u32) -> vkdeform::vk::Context {
-    common::one_gpu_test_at_a_time();
-    let opts = vkdeform::vk::ContextOptions {
-        validation: true,
-        device: std::env::var("VKDEFORM_DEVICE").ok(),
-        block_workgroup: Some(n),
-        ..Default::default()
-    };
-    vkdeform::vk::Context::new(&opts).expect("a Vulkan device with the validation layer (see common::gpu)")
+    common::gpu_with(|o| o.block_workgroup = Some(n))
 }
 
 /// The chain worked by hand in tests/reference_cpu.rs

@@ -162,18 +162,6 @@ fn relaxation_rules_match_the_cpu_with_and_without_constraints() {
     common::assert_clean(&ctx);
 }
 
-/// A context like `common::gpu()` with the dense relaxation pass's run along z set.
-fn gpu_with_z_run(n: u32) -> vkdeform::vk::Context {
-    common::one_gpu_test_at_a_time();
-    let opts = vkdeform::vk::ContextOptions {
-        validation: true,
-        device: std::env::var("VKDEFORM_DEVICE").ok(),
-        z_run: Some(n),
-        ..Default::default()
-    };
-    vkdeform::vk::Context::new(&opts).expect("a Vulkan device with the validation layer (see common::gpu)")
-}
-
 /// The dense red-black pass relaxes each invocation's run of elements along z one after another
 /// (`relax.comp`, RUN_Z; `--z-run`): any run length gives the CPU twin's result, the same moves
 /// pass for pass and the same elements processed. Runs of 1, 3 (which does not divide the
@@ -187,7 +175,7 @@ fn red_black_relaxation_in_runs_along_z_matches_the_cpu_for_any_run() {
     for rule in [RelaxRule::Median, RelaxRule::Gibson] {
         let mut first: Option<(Vec<u32>, u64, u64)> = None;
         for n in [1, 3, 16, 64] {
-            let ctx = gpu_with_z_run(n);
+            let ctx = common::gpu_with(|o| o.z_run = Some(n));
             assert_eq!(ctx.z_run(), n);
             let grabs = vec![
                 common::grab([0.5, 0.5, 0.5], [0.12, 0.05, 0.0], false),

@@ -36,8 +36,15 @@ pub fn one_gpu_test_at_a_time() {
 /// A context with the validation layer and synchronization validation on. Without a Vulkan
 /// device, loader or layer this fails the test with what to install; it never skips.
 pub fn gpu() -> Context {
+    gpu_with(|_| {})
+}
+
+/// [`gpu`] with some options set by `set` (a block workgroup, a run along z, ...).
+pub fn gpu_with(set: impl FnOnce(&mut ContextOptions)) -> Context {
     one_gpu_test_at_a_time();
-    let opts = ContextOptions { validation: true, device: std::env::var("VKDEFORM_DEVICE").ok(), ..Default::default() };
+    let mut opts =
+        ContextOptions { validation: true, device: std::env::var("VKDEFORM_DEVICE").ok(), ..Default::default() };
+    set(&mut opts);
     match Context::new(&opts) {
         Ok(ctx) => {
             assert!(ctx.validation_enabled());
